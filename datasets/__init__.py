@@ -1,0 +1,1 @@
+"""Windowed, normalised, versioned datasets built from manifests of takes."""

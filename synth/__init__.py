@@ -1,0 +1,1 @@
+"""The synthetic paired speech-animation corpus with known ground truth (`facts synth`)."""

@@ -1,0 +1,67 @@
+"""The exceptions the toolkit raises.
+
+Every error a user can cause is a :class:`FactsError`; the CLI prints its message on one line
+and exits non-zero (tracebacks only with ``--debug``). Messages name the file and, where it
+applies, the line or frame and the column, so the user can go straight to the problem.
+"""
+
+from __future__ import annotations
+
+from os import PathLike
+
+
+class FactsError(Exception):
+    """A problem with the user's input or environment, reported as one clear line."""
+
+
+class FormatError(FactsError):
+    """A file that cannot be read as the format it claims to be.
+
+    ``where`` names the position: ``line 12``, ``frame 40`` and ``column 'jawOpen'`` are
+    joined after the path as ``path: line 12, column 'jawOpen': message``.
+    """
+
+    def __init__(
+        self,
+        path: str | PathLike[str] | None,
+        message: str,
+        *,
+        line: int | None = None,
+        frame: int | None = None,
+        column: str | int | None = None,
+    ) -> None:
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.frame = frame
+        self.column = column
+        self.reason = message
+        where = []
+        if line is not None:
+            where.append(f"line {line}")
+        if frame is not None:
+            where.append(f"frame {frame}")
+        if column is not None:
+            where.append(f"column {column!r}" if isinstance(column, str) else f"column {column}")
+        head = self.path or "<input>"
+        if where:
+            head += ": " + ", ".join(where)
+        super().__init__(f"{head}: {message}")
+
+
+class SchemaVersionError(FactsError):
+    """A file written by a newer (or unknown) version of a format this build does not read."""
+
+    def __init__(self, path: str | PathLike[str] | None, schema: str, found: object, known: tuple[int, ...]) -> None:
+        known_s = ", ".join(str(k) for k in known)
+        super().__init__(
+            f"{path or '<input>'}: {schema} schema version {found!r} is not one this facts reads "
+            f"(known: {known_s}); upgrade facts or re-create the file"
+        )
+
+
+class MissingDependencyError(FactsError):
+    """An optional package is needed for what was asked; the message says what to install."""
+
+    def __init__(self, package: str, purpose: str, extra: str | None = None) -> None:
+        hint = f"pip install 'facts[{extra}]'" if extra else f"pip install {package}"
+        super().__init__(f"{purpose} needs the optional package '{package}': {hint}")

@@ -1,0 +1,1 @@
+"""Networks, losses, the plain-PyTorch trainer and versioned checkpoints."""
