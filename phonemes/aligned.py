@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from facts.toolkit.atomic import atomic_file
-from facts.toolkit.errors import FormatError, SchemaVersionError
+from facts.toolkit.errors import FormatError
+from facts.toolkit.versioned_npz import open_versioned_npz, require, schema_of, write_versioned_npz
 
 from .visemes import N_VISEMES, VISEMES
 
@@ -90,48 +90,33 @@ def _check(t: AlignedTake, path: str | os.PathLike[str] | None) -> None:
 
 def write_aligned(path: str | os.PathLike[str], take: AlignedTake) -> Path:
     """Write ``take`` to ``path`` atomically (temporary file, then rename); return the path."""
-    path = Path(path)
-    with atomic_file(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(
-                f,
-                schema=np.array(SCHEMA),
-                version=np.array(VERSION),
-                phoneme_logprobs=take.phoneme_logprobs,
-                viseme_probs=take.viseme_probs,
-                frame_times=take.frame_times,
-                fps=np.array(take.fps),
-                tokens=np.array(take.tokens, dtype=np.str_),
-                visemes=np.array(VISEMES, dtype=np.str_),
-                phone_source=np.array(take.phone_source),
-                provenance=np.array(json.dumps(take.provenance, sort_keys=True)),
-            )
-    return path
+    return write_versioned_npz(
+        path,
+        SCHEMA,
+        VERSION,
+        {
+            "phoneme_logprobs": take.phoneme_logprobs,
+            "viseme_probs": take.viseme_probs,
+            "frame_times": take.frame_times,
+            "fps": np.array(take.fps),
+            "tokens": np.array(take.tokens, dtype=np.str_),
+            "visemes": np.array(VISEMES, dtype=np.str_),
+            "phone_source": np.array(take.phone_source),
+            "provenance": np.array(json.dumps(take.provenance, sort_keys=True)),
+        },
+    )
 
 
 def is_aligned_file(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is an ``.npz`` that declares the aligned-take schema."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return "schema" in z.files and str(z["schema"]) == SCHEMA
-    except Exception:  # not an npz at all: the caller tries other formats
-        return False
+    return schema_of(path) == SCHEMA
 
 
 def read_aligned(path: str | os.PathLike[str]) -> AlignedTake:
     """Read an aligned take; refuse unknown schema versions and malformed contents."""
-    try:
-        z = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise FormatError(path, "no such file") from None
-    except Exception as e:
-        raise FormatError(path, f"not a readable .npz ({e})") from None
-    with z:
-        if "schema" not in z.files or str(z["schema"]) != SCHEMA:
-            raise FormatError(path, f"not a facts aligned file (no '{SCHEMA}' schema marker)")
-        version = int(z["version"])
-        if version not in KNOWN_VERSIONS:
-            raise SchemaVersionError(path, SCHEMA, version, KNOWN_VERSIONS)
+    with open_versioned_npz(path, SCHEMA, KNOWN_VERSIONS, "facts aligned") as z:
+        require(z, path, ("phoneme_logprobs", "viseme_probs", "frame_times", "fps", "tokens", "visemes",
+                          "phone_source", "provenance"), SCHEMA)
         visemes = tuple(str(v) for v in z["visemes"])
         if visemes != VISEMES:
             raise FormatError(path, f"viseme set {visemes} differs from this build's {VISEMES}")

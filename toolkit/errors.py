@@ -47,21 +47,36 @@ class FormatError(FactsError):
             head += ": " + ", ".join(where)
         super().__init__(f"{head}: {message}")
 
+    def __reduce__(self):  # keyword-only fields: rebuild explicitly so errors cross process pools
+        return (_rebuild_format_error, (self.path, self.reason, self.line, self.frame, self.column))
+
+
+def _rebuild_format_error(path, reason, line, frame, column) -> FormatError:
+    return FormatError(path, reason, line=line, frame=frame, column=column)
+
 
 class SchemaVersionError(FactsError):
     """A file written by a newer (or unknown) version of a format this build does not read."""
 
     def __init__(self, path: str | PathLike[str] | None, schema: str, found: object, known: tuple[int, ...]) -> None:
+        self._args = (path, schema, found, known)
         known_s = ", ".join(str(k) for k in known)
         super().__init__(
             f"{path or '<input>'}: {schema} schema version {found!r} is not one this facts reads "
             f"(known: {known_s}); upgrade facts or re-create the file"
         )
 
+    def __reduce__(self):
+        return (SchemaVersionError, self._args)
+
 
 class MissingDependencyError(FactsError):
     """An optional package is needed for what was asked; the message says what to install."""
 
     def __init__(self, package: str, purpose: str, extra: str | None = None) -> None:
+        self._args = (package, purpose, extra)
         hint = f"pip install 'facts[{extra}]'" if extra else f"pip install {package}"
         super().__init__(f"{purpose} needs the optional package '{package}': {hint}")
+
+    def __reduce__(self):
+        return (MissingDependencyError, self._args)

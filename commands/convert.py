@@ -1,0 +1,53 @@
+"""``facts convert``: any clip format to any other, optionally resampled and retargeted."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "convert"
+HELP = "convert an animation clip between formats, frame rates and rigs"
+DESCRIPTION = """\
+Read IN in any supported format (livelinkface, csv, a2f, npz; detected from its content)
+and write OUT in the format its extension implies: .npz (facts clip), .json (Audio2Face),
+.csv (Live Link Face when the clip is a full ARKit-52 set, generic CSV otherwise), .tsv.
+--to-format forces the output format, --format the input one.
+
+--to-rig metahuman retargets ARKit shapes to MetaHuman CTRL_expressions_* controls with
+Epic's pose weights; --to-rig arkit keeps exactly the 52 ARKit shapes (--fill-missing puts
+neutral values in absent ones). --fps resamples to a new rate by linear interpolation,
+keeping the duration. Live Link Face row timecodes are kept unless the rate changes.
+
+examples:
+  facts convert samples/livelinkface/S07-001.csv take.npz --fps 60
+  facts convert take.npz take_mh.csv --to-rig metahuman
+  facts convert capture.csv capture.json --in-fps 30
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", type=Path, metavar="IN", help="clip to read")
+    p.add_argument("output", type=Path, metavar="OUT", help="clip to write")
+    p.add_argument("--fps", type=float, help="resample to this frame rate (e.g. 60)")
+    p.add_argument("--to-rig", help="retarget or select controls: arkit or metahuman")
+    p.add_argument("--fill-missing", action="store_true", help="with --to-rig, fill absent controls with neutral")
+    p.add_argument("--format", help="input format instead of detecting it (livelinkface, csv, a2f, npz)")
+    p.add_argument("--to-format", help="output format instead of the one OUT's extension implies")
+    p.add_argument("--in-fps", type=float, help="frame rate of an input that does not give one (CSV without time)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from facts.toolkit.curve_resample import resample_clip
+    from facts.toolkit.formats import canonical_format, format_for_writing, read_clip, write_clip
+    from facts.toolkit.retarget import to_rig
+
+    clip = read_clip(args.input, format=args.format, fps=args.in_fps)
+    if args.to_rig:
+        clip = to_rig(clip, args.to_rig, fill_missing=args.fill_missing)
+    if args.fps is not None:
+        clip = resample_clip(clip, args.fps)
+    fmt = canonical_format(args.to_format) if args.to_format else format_for_writing(clip, args.output)
+    out = write_clip(clip, args.output, format=fmt)
+    print(f"wrote {out}: {fmt}, {clip.n_frames} frames at {clip.fps:g} fps ({clip.duration:.3f} s), "
+          f"{clip.n_controls} controls")
+    return 0

@@ -1,0 +1,75 @@
+"""``facts evaluate``: measure a style-transfer model (style, lip-sync, content, ground truth)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "evaluate"
+HELP = "measure a trained model: style accuracy, lip-sync, cycle, jitter, error to ground truth"
+DESCRIPTION = """\
+Transfer every take of a dataset split to every other label of every style axis and
+measure the result, beside the same measurements of the real takes ("captured"):
+
+  style       accuracy of the independent style classifier E on the changed axis, and
+              per-axis tables by (source, target) label
+  lip-sync    viseme agreement V(G(x, s')) vs V(x) and vs the aligned audio visemes;
+              bilabial closure: of the frames the audio calls p b m, the share whose
+              midline lip gap on the ARKit face (--mesh) is under 3 mm; the mouth
+              controls' mean absolute change
+  content     cycle error |G(G(x, s'), s) - x| and jitter (mean |second difference|)
+  paired      on a `facts synth` corpus, the error to the true take in the target style
+              (frames matched through the stored time warps), whole face and mouth,
+              against two baselines: the unchanged input, and the input plus the mean
+              per-control difference between the styles on the training split
+
+MODEL is a StarGAN checkpoint (run in PyTorch) or an exported generator .onnx (run in
+onnxruntime). V and E default to the checkpoints the StarGAN was trained with. Writes
+REPORT_DIR/metrics.json (schema facts.metrics v1) and REPORT_DIR/report.md with curve,
+training, confusion and face-preview pictures.
+
+examples:
+  facts evaluate runs/g/best.safetensors data/corpus -o reports/g
+  facts evaluate exports/stargan.v1.onnx data/corpus --split test \\
+      --viseme runs/v/best.safetensors --style-classifier runs/e/best.safetensors -o reports/g-onnx
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("model", type=Path, help="StarGAN checkpoint (.safetensors) or generator export (.onnx)")
+    p.add_argument("dataset", type=Path, help="dataset directory (facts build-dataset)")
+    p.add_argument("--split", default="val", choices=("train", "val", "test"), help="split to measure (default val)")
+    p.add_argument("--viseme", type=Path, default=None, help="viseme classifier V (default: the run's)")
+    p.add_argument("--style-classifier", type=Path, default=None, help="style classifier E (default: the run's)")
+    p.add_argument("--mesh", type=Path, default=None, help="blendshape mesh for the lip gap (default: bundled ARKit face)")
+    p.add_argument("--max-takes", type=int, default=None, help="measure at most this many takes of the split")
+    p.add_argument("--threads", type=int, default=None, help="onnxruntime threads for an .onnx model")
+    p.add_argument("--no-pictures", action="store_true", help="write metrics.json and report.md without pictures")
+    p.add_argument("-o", "--out", type=Path, default=Path("report"), help="report folder (default ./report)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from facts.datasets.store import open_dataset
+    from facts.evaluation.models import Classifier, default_classifier, open_model, run_dir_of
+    from facts.evaluation.report import METRICS_FILE, summary_lines, write_report
+    from facts.evaluation.runner import evaluate
+    from facts.toolkit.blendshape_mesh import BlendshapeMesh
+    from facts.toolkit.errors import FactsError
+
+    if args.max_takes is not None and args.max_takes < 1:
+        raise FactsError(f"--max-takes must be at least 1, got {args.max_takes}")
+    mut = open_model(args.model, args.threads)
+    store = open_dataset(args.dataset)
+    controls = tuple(store.control_names)
+    v_path = default_classifier(args.viseme, mut.config, "viseme_checkpoint")
+    e_path = default_classifier(args.style_classifier, mut.config, "style_checkpoint")
+    viseme = Classifier(v_path, "viseme", controls) if v_path else None
+    style = Classifier(e_path, "style", controls) if e_path else None
+    mesh = BlendshapeMesh.load(args.mesh) if args.mesh else None
+    result = evaluate(mut.generator, store, args.split, viseme, style, mesh, args.max_takes)
+    report = write_report(args.out, result.metrics, result, run_dir_of(mut.checkpoint), not args.no_pictures)
+    print("\n".join(summary_lines(result.metrics)))
+    for note in result.notes:
+        print(f"note: {note}")
+    print(f"\nwrote {args.out / METRICS_FILE}\n      {report}")
+    return 0

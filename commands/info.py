@@ -1,0 +1,209 @@
+"""``facts info``: what a file holds (format, frames, rate, rig, value ranges) and its problems.
+
+Each file goes to the entries of :data:`DESCRIBERS` in order: the first that claims it and
+returns lines describes it (one may decline with ``None`` after a closer look). The last
+entry, the animation-clip describer, takes anything and reports a clear error for what it
+cannot read. Another kind of file is one more :class:`Describer` placed before it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from facts.toolkit.clip import Clip
+    from facts.toolkit.rigs import RigMatch
+
+NAME = "info"
+HELP = "describe clips, aligned takes and checkpoints: format, rate, rig, ranges, problems"
+DESCRIPTION = """\
+Describe each FILE: for an animation clip (Live Link Face CSV, generic CSV, Audio2Face JSON,
+facts .npz) its format, frames, frame rate, duration and start timecode; which rig profile
+its control names match (arkit, metahuman, or a custom rig of its own names) with missing
+and unknown names; each control's min and max; and problems worth knowing before training:
+constant columns, values outside the rig's usual range (0..1 for ARKit and MetaHuman),
+uneven Live Link Face timing. For an aligned take (facts .npz of phoneme/viseme
+probabilities) its frames, rate, phone source and viseme histogram. For a training
+checkpoint (.safetensors) its kind, step, rig, style axes, networks and metrics.
+
+A generic CSV without a time column needs its rate: --fps.
+
+examples:
+  facts info samples/livelinkface/S07-001.csv
+  facts info take.csv --fps 30 --brief
+"""
+
+
+@dataclass(frozen=True)
+class Describer:
+    """One kind of file ``facts info`` understands: ``claims(path)`` says cheaply whether the
+    file may be of this kind; ``describe(path, args)`` returns the report's lines, or ``None``
+    when the file turns out not to be (the next describer is tried)."""
+
+    kind: str
+    claims: Callable[[Path], bool]
+    describe: Callable[[Path, argparse.Namespace], list[str] | None]
+
+
+def _is_aligned(path: Path) -> bool:
+    from facts.phonemes.aligned import is_aligned_file
+
+    return path.is_file() and is_aligned_file(path)
+
+
+def _describe_aligned(path: Path, args: argparse.Namespace) -> list[str]:
+    from facts.phonemes.aligned import describe, read_aligned
+
+    return describe(read_aligned(path))
+
+
+def _describe_checkpoint(path: Path, args: argparse.Namespace) -> list[str] | None:
+    from facts.train.checkpoint import describe  # imports torch: only for .safetensors files
+
+    return describe(path)
+
+
+def _timing_problems(clip: Clip) -> list[str]:
+    """Uneven Live Link Face row spacing: rows further apart than 1.5 frames."""
+    from facts.toolkit.format_livelinkface import BASE_KEY, TIMECODES_KEY
+    from facts.toolkit.timecode import timecodes_to_frames
+
+    codes = clip.extras.get(TIMECODES_KEY)
+    if not codes or len(codes) < 3:
+        return []
+    base = clip.extras.get(BASE_KEY, 60)
+    gaps = np.diff(timecodes_to_frames(codes, base)) / base * clip.fps
+    late = np.flatnonzero(gaps > 1.5)
+    if not late.size:
+        return []
+    worst = int(late[np.argmax(gaps[late])])
+    return [f"uneven timing: {late.size} rows follow a gap over 1.5 frames (dropped frames?); largest "
+            f"{gaps[worst]:.1f} frames before row {worst + 1} ({codes[worst + 1]})"]
+
+
+def _range_problems(clip: Clip, match: RigMatch) -> list[str]:
+    rng = match.profile.value_range
+    if rng is None:
+        return []
+    lo, hi = rng
+    out = []
+    for canon, src in match.mapping.items():
+        col = clip.column(src)
+        cmin, cmax = float(col.min()), float(col.max())
+        if cmin < lo - 1e-6 or cmax > hi + 1e-6:
+            out.append(f"{src} [{cmin:.4g}, {cmax:.4g}]")
+    if not out:
+        return []
+    shown = ", ".join(out[:8]) + (f" ... ({len(out)} in all)" if len(out) > 8 else "")
+    return [f"values outside {lo:g}..{hi:g} for {match.profile.name}: {shown}"]
+
+
+def _names(names: tuple[str, ...], limit: int = 12) -> str:
+    if not names:
+        return "none"
+    return ", ".join(names[:limit]) + (f" ... ({len(names)} in all)" if len(names) > limit else "")
+
+
+def describe_clip(clip: Clip, format_name: str, brief: bool = False) -> list[str]:
+    """The report's lines for an animation clip read as ``format_name``."""
+    from facts.toolkit.formats import FORMATS
+    from facts.toolkit.rigs import detect_rig
+
+    match = detect_rig(clip.names)
+    lines = [
+        f"format: {format_name} ({FORMATS[format_name].description})",
+        f"frames: {clip.n_frames}  fps: {clip.fps:g}  duration: {clip.duration:.3f} s"
+        + (f"  start timecode: {clip.start_timecode}" if clip.start_timecode else ""),
+        f"controls: {clip.n_controls}  rig: {match.profile.name} ({len(match.mapping)}/{len(match.profile.controls)} "
+        f"matched)",
+    ]
+    if match.profile.name != "custom":
+        lines.append(f"  missing: {_names(match.missing)}")
+        lines.append(f"  unknown: {_names(match.unknown)}")
+        if match.extra:
+            lines.append(f"  extra known columns: {_names(match.extra)}")
+    mouth = [c for c in match.profile.groups.get("mouth", ()) if c in match.mapping]
+    lines.append(f"  mouth group (lips + jaw + tongue): {len(mouth)} controls")
+    mins, maxs = clip.values.min(axis=0), clip.values.max(axis=0)
+    constant = tuple(n for n, a, b in zip(clip.names, mins, maxs) if a == b)
+    problems = []
+    if constant:
+        problems.append(f"constant columns ({len(constant)}): {_names(constant, 8)}")
+    problems += _range_problems(clip, match)
+    problems += _timing_problems(clip)
+    if match.missing and match.profile.name != "custom":
+        problems.append(f"{len(match.missing)} {match.profile.name} controls missing")
+    lines.append("problems:" + ("" if problems else " none"))
+    lines += [f"  - {p}" for p in problems]
+    if not brief:
+        width = max((len(n) for n in clip.names), default=7)
+        lines.append(f"  {'control':<{width}}  {'min':>10} {'max':>10}")
+        for n, a, b in zip(clip.names, mins.tolist(), maxs.tolist()):
+            lines.append(f"  {n:<{width}}  {a:10.4f} {b:10.4f}" + ("  constant" if a == b else ""))
+    return lines
+
+
+def _describe_any_clip(path: Path, args: argparse.Namespace) -> list[str]:
+    from facts.toolkit.formats import canonical_format, detect_format, read_clip
+
+    fmt = canonical_format(args.format) if args.format else detect_format(path)
+    clip = read_clip(path, format=fmt, fps=args.fps)
+    return describe_clip(clip, fmt, brief=args.brief)
+
+
+def _describe_textgrid(path: Path, args: argparse.Namespace) -> list[str]:
+    from facts.phonemes.textgrid import describe, read_textgrid
+
+    return ["format: Praat TextGrid"] + describe(read_textgrid(path))
+
+
+#: Tried in order; the first whose ``claims`` is true describes the file.
+DESCRIBERS: list[Describer] = [
+    Describer("aligned take", _is_aligned, _describe_aligned),
+    Describer("training checkpoint", lambda path: path.suffix.lower() == ".safetensors", _describe_checkpoint),
+    Describer("TextGrid", lambda path: path.suffix.lower() == ".textgrid", _describe_textgrid),
+    Describer("animation clip", lambda path: True, _describe_any_clip),
+]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("files", nargs="+", type=Path, metavar="FILE", help="files to describe")
+    p.add_argument("--format", help="read clips as this format (livelinkface, csv, a2f, npz) instead of detecting it")
+    p.add_argument("--fps", type=float, help="frame rate of a clip whose file does not give one (overrides the file)")
+    p.add_argument("--brief", action="store_true", help="leave out the per-control min/max table")
+
+
+def describe_file(path: Path, args: argparse.Namespace) -> list[str]:
+    """The report's lines for one file, from the first describer that claims it."""
+    describers = DESCRIBERS[-1:] if args.format else DESCRIBERS
+    for d in describers[:-1]:
+        if d.claims(path):
+            lines = d.describe(path, args)
+            if lines is not None:
+                return lines
+    return describers[-1].describe(path, args)  # claims everything and never declines
+
+
+def run(args: argparse.Namespace) -> int:
+    from facts.toolkit.errors import FactsError
+
+    status = 0
+    for i, path in enumerate(args.files):
+        try:
+            lines = describe_file(path, args)
+        except FactsError as e:
+            if len(args.files) == 1:
+                raise
+            print(f"facts info: error: {e}", file=sys.stderr)
+            status = 1
+            continue
+        print(("\n" if i else "") + f"{path}:")
+        print("\n".join(f"  {line}" for line in lines))
+    return status

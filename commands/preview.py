@@ -1,0 +1,171 @@
+"""``facts preview``: render takes on a blendshape face, side by side, as a GIF or a PNG strip.
+
+:func:`render_takes` is the same rendering for clips already in memory (the evaluator's
+pictures): it returns the panels, which :func:`facts.toolkit.image_io.hstack` and
+:func:`~facts.toolkit.image_io.write_gif` turn into a file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from facts.toolkit.blendshape_mesh import BlendshapeMesh
+    from facts.toolkit.clip import Clip
+
+NAME = "preview"
+HELP = "render a take (and its transferred version) on a face mesh as a GIF or PNG strip"
+DESCRIPTION = """\
+Pose a blendshape face mesh with each frame of a take and render it (software rasteriser,
+no display or GPU needed). With two takes the panels are side by side, SOURCE on the left
+and TRANSFERRED on the right, on the same camera and frames, so lip closures and openings
+can be compared. Controls match the mesh's blendshapes by name, ignoring case (Live Link
+Face's JawOpen drives jawOpen); controls without a blendshape (head rotations) are ignored.
+
+The default mesh is the bundled ARKit face (samples/meshes/arkit-said, Apache-2.0); --mesh
+takes any folder with Neutral.obj plus one OBJ per blendshape in the same vertex order.
+
+Outputs: -o FILE.gif (an animated GIF at --fps, at most 50) and/or --png-strip FILE.png
+(--strip-frames frames evenly spaced over the span, one row per take). With neither,
+preview.gif is written.
+
+examples:
+  facts preview samples/livelinkface/S07-001.csv -o s07.gif --start 2 --seconds 3
+  facts preview take.csv transferred.npz -o compare.gif --size 320 --png-strip compare.png
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``facts preview``."""
+    p.add_argument("source", type=Path, metavar="SOURCE", help="the take to show (any clip format)")
+    p.add_argument("transferred", type=Path, nargs="?", metavar="TRANSFERRED", help="a second take shown to the right")
+    p.add_argument("--mesh", type=Path, default=None, help="blendshape mesh folder (default: the bundled ARKit face)")
+    p.add_argument(
+        "-o", "--output", type=Path, default=None, help="animated GIF to write (default preview.gif unless --png-strip)"
+    )
+    p.add_argument("--png-strip", type=Path, default=None, help="also (or only) write a PNG strip of sampled frames")
+    p.add_argument("--strip-frames", type=int, default=8, help="frames in the PNG strip (default 8)")
+    p.add_argument("--start", type=float, default=0.0, help="first second to show (default 0)")
+    p.add_argument("--seconds", type=float, default=4.0, help="how many seconds to show (default 4)")
+    p.add_argument("--fps", type=float, default=30.0, help="frames per second rendered (default 30, at most 50)")
+    p.add_argument("--size", type=int, default=256, help="panel width and height in pixels (default 256)")
+    p.add_argument("--flat", action="store_true", help="flat shading per triangle instead of smooth")
+    p.add_argument("--no-labels", action="store_true", help="leave out the take names and frame times")
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    from facts.toolkit.errors import FactsError
+    from facts.toolkit.image_io import MAX_GIF_FPS
+
+    if not args.seconds > 0:
+        raise FactsError(f"--seconds must be a positive number of seconds, got {args.seconds:g}")
+    if not args.start >= 0:
+        raise FactsError(f"--start must be 0 or more seconds, got {args.start:g}")
+    if not 0 < args.fps <= MAX_GIF_FPS:
+        raise FactsError(f"--fps must be in (0, {MAX_GIF_FPS:g}] (GIF delays are whole centiseconds), got {args.fps:g}")
+    if not 16 <= args.size <= 2048:
+        raise FactsError(f"--size must be 16..2048 pixels, got {args.size}")
+    if args.strip_frames < 1:
+        raise FactsError(f"--strip-frames must be at least 1, got {args.strip_frames}")
+
+
+def _caption(panel: np.ndarray, name: str, seconds: float | None) -> np.ndarray:
+    """``panel`` with the take's name at the top and, if given, the time at the bottom."""
+    from facts.toolkit.image_io import label
+
+    scale = max(1, panel.shape[1] // 160)
+    fits = max(1, (panel.shape[1] - 6) // (6 * scale))
+    out = label(panel, name[:fits], (3, 3), (235, 235, 235), scale)
+    if seconds is not None:
+        out = label(out, f"{seconds:.2f} S", (3, panel.shape[0] - 3 - 7 * scale), (235, 235, 235), scale)
+    return out
+
+
+def render_takes(
+    mesh: BlendshapeMesh,
+    clips: Sequence[Clip],
+    labels: Sequence[str],
+    *,
+    fps: float = 30.0,
+    start: float = 0.0,
+    seconds: float = 4.0,
+    size: int = 256,
+    smooth: bool = True,
+    captions: bool = True,
+) -> np.ndarray:
+    """Render ``clips`` on ``mesh`` over the same span: uint8 [frames, len(clips), size, size, 3].
+
+    Each clip is resampled to ``fps``; the span starts at ``start`` seconds and lasts
+    ``seconds`` (or up to the end of the shortest clip). All panels share one camera, framed
+    on the mesh with every blendshape at full weight so no pose leaves the picture. With
+    ``captions`` each panel carries its label and the first also the time. Raises
+    :class:`FactsError` when ``start`` is past the end or a clip drives no blendshape.
+    """
+    from facts.toolkit.curve_resample import resample_clip
+    from facts.toolkit.errors import FactsError
+    from facts.toolkit.progress import Progress
+    from facts.toolkit.raster import Renderer, Style, View
+
+    clips = [resample_clip(c, fps) for c in clips]
+    first = round(start * fps)
+    shortest = min(c.n_frames for c in clips)
+    if first >= shortest:
+        raise FactsError(f"start time {start:g} s is past the end of the take ({shortest / fps:.2f} s)")
+    last = min(shortest, first + max(1, round(seconds * fps)))
+    poses = [mesh.apply(c.values[first:last], c.names, c.source) for c in clips]
+    view = View.fit(np.concatenate([mesh.neutral[None], mesh.neutral + mesh.deltas]), size)
+    renderer = Renderer(mesh.faces, view, mesh.neutral, Style(smooth=smooth))
+    out = np.empty((last - first, len(clips), size, size, 3), dtype=np.uint8)
+    with Progress(len(out), "rendering", "frame") as bar:
+        for i in range(len(out)):
+            for k, pose in enumerate(poses):
+                panel = renderer.render(pose[i])
+                out[i, k] = _caption(panel, labels[k], (first + i) / fps if k == 0 else None) if captions else panel
+            bar.update()
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Render the preview; return 0."""
+    from facts.toolkit.blendshape_mesh import BlendshapeMesh, default_mesh_dir
+    from facts.toolkit.formats import read_clip
+    from facts.toolkit.image_io import hstack, vstack, write_gif, write_png
+
+    _check_args(args)
+    mesh = BlendshapeMesh.load(args.mesh or default_mesh_dir())
+    paths = [args.source] + ([args.transferred] if args.transferred else [])
+    clips = [read_clip(p) for p in paths]
+    panels = render_takes(
+        mesh,
+        clips,
+        [p.stem for p in paths],
+        fps=args.fps,
+        start=args.start,
+        seconds=args.seconds,
+        size=args.size,
+        smooth=not args.flat,
+        captions=not args.no_labels,
+    )
+    for path, clip in zip(paths, clips):
+        note = mesh.match(clip.names).note()
+        if note:
+            print(f"facts preview: note: {path}: {note}", file=sys.stderr)
+    n = len(panels)
+    gif = args.output or (None if args.png_strip else Path("preview.gif"))
+    if gif:
+        write_gif(gif, [hstack(list(frame)) for frame in panels], args.fps)
+        print(
+            f"wrote {gif}: {n} frames ({n / args.fps:.2f} s at {args.fps:g} fps), "
+            f"{len(paths)} panel(s) of {args.size}x{args.size}"
+        )
+    if args.png_strip:
+        picked = np.unique(np.linspace(0, n - 1, min(args.strip_frames, n)).round().astype(int))
+        write_png(args.png_strip, vstack([hstack(list(panels[picked, k])) for k in range(len(paths))]))
+        print(f"wrote {args.png_strip}: {len(picked)} frames x {len(paths)} row(s)")
+    return 0

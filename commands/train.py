@@ -1,0 +1,106 @@
+"""``facts train viseme|stargan|style-classifier``: train a model on a dataset store."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "train"
+HELP = "train the viseme classifier, the style classifier or the StarGAN"
+DESCRIPTION = """\
+Train one of the FACTS networks on a dataset built by `facts build-dataset`.
+
+  viseme            the viseme classifier V: per-frame visemes from animation alone; the
+                    StarGAN's viseme-preserving loss needs it, so train it first
+  style-classifier  the style classifier E: recognises styles on real data; only used to
+                    measure how well the StarGAN transfers style (optional)
+  stargan           the generator G and discriminator D (the style transfer itself)
+
+Settings come from the defaults (the paper's: hidden 256, dropout 0.4, batch 32, T 30,
+Adam 1e-4; StarGAN's where the paper is silent), then --config FILE.toml, then KEY=VALUE
+overrides with dotted keys (optim.lr=3e-4, net.hidden=128, loss.mouth=cosine, steps=20000).
+The merged configuration is saved as RUN/config.toml; metrics go to RUN/metrics.jsonl;
+checkpoints to RUN/checkpoints/ plus RUN/best.safetensors and RUN/final.safetensors.
+Ctrl-C saves a checkpoint; --resume continues from the latest one exactly (--resume-from
+names another), with RUN/config.toml as the base configuration unless --config is given.
+On a small or busy CPU, threads=1 is often several times faster than torch's default.
+
+Several GPUs (torchrun would take --run for its own --run-path, so spell it --run-dir):
+  torchrun --nproc-per-node 4 "$(which facts)" train stargan --data ds --run-dir runs/g ...
+
+examples:
+  facts train viseme --data ds --run runs/v steps=20000
+  facts train style-classifier --data ds --run runs/e steps=5000
+  facts train stargan --data ds --run runs/g viseme_checkpoint=runs/v/best.safetensors \\
+      style_checkpoint=runs/e/best.safetensors gan.ema_decay=0.999
+  facts train stargan --data ds --run runs/g --resume
+"""
+
+MODELS = ("viseme", "stargan", "style-classifier")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``facts train``."""
+    parser.add_argument("model", choices=MODELS, help="which network to train")
+    parser.add_argument("--data", required=True, metavar="DATASET_DIR", help="dataset store (facts build-dataset)")
+    parser.add_argument("--run", "--run-dir", dest="run", required=True, metavar="RUN_DIR",
+                        help="run directory for config, metrics and checkpoints")
+    parser.add_argument("--config", metavar="CFG.toml", help="TOML configuration file (see the keys in RUN/config.toml)")
+    parser.add_argument("--resume", action="store_true", help="continue the run from its latest checkpoint")
+    parser.add_argument("--resume-from", metavar="CKPT", help="continue the run from this step checkpoint")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="configuration overrides, e.g. optim.lr=3e-4")
+    _collect_overrides_anywhere(parser)
+
+
+def _collect_overrides_anywhere(parser: argparse.ArgumentParser) -> None:
+    """Let KEY=VALUE overrides stand anywhere on the line, not only right after the model.
+
+    argparse fills a positional list only from the words directly after the previous
+    positional, so ``--data D steps=5`` would leave ``steps=5`` unrecognised. The parent
+    parser asks this subparser for ``parse_known_args``; the wrapper moves leftover
+    ``KEY=VALUE`` words (in order) into ``overrides``.
+    """
+    inner = parser.parse_known_args
+
+    def parse_known_args(args=None, namespace=None):  # type: ignore[no-untyped-def]
+        ns, extras = inner(args, namespace)
+        late = [a for a in extras if "=" in a and not a.startswith("-")]
+        ns.overrides = list(getattr(ns, "overrides", None) or []) + late
+        return ns, [a for a in extras if a not in late]
+
+    parser.parse_known_args = parse_known_args  # type: ignore[method-assign]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train; print where the final checkpoint is."""
+    from pathlib import Path
+
+    from facts.datasets.store import open_dataset
+    from facts.toolkit.errors import FactsError
+    from facts.train.config import load_config
+    from facts.train.run_dir import RunDir
+    from facts.train.train_stargan import StarGANTrainer
+    from facts.train.train_style import StyleTrainer
+    from facts.train.train_viseme import VisemeTrainer
+
+    run_dir = RunDir(args.run)
+    base = args.config
+    resuming = bool(args.resume or args.resume_from)
+    if base is None and resuming and run_dir.config.is_file():
+        base = run_dir.config
+    cfg = load_config(base, args.overrides)
+    if not resuming and run_dir.latest() is not None:
+        raise FactsError(f"{run_dir.path}: already holds checkpoints; pass --resume to continue it, "
+                         "or choose another --run")
+    store = open_dataset(args.data)
+    cls = {"viseme": VisemeTrainer, "stargan": StarGANTrainer, "style-classifier": StyleTrainer}[args.model]
+    trainer = cls(cfg, store, run_dir.path)
+    if resuming:
+        resumed = trainer.resume(Path(args.resume_from) if args.resume_from else None)
+        if trainer.env.is_main:
+            print(f"resumed from {resumed} at step {trainer.step}")
+    final = trainer.fit()
+    if final is not None:
+        print(f"final checkpoint: {run_dir.final}")
+        if run_dir.best.is_file() and trainer.best is not None:
+            print(f"best checkpoint: {run_dir.best} ({trainer.best_key()[0]} {trainer.best:.4g})")
+    return 0

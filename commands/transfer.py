@@ -1,0 +1,91 @@
+"""``facts transfer``: apply a trained generator to takes, writing the same format back."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "transfer"
+HELP = "transfer takes to another style (emotion, actor) keeping lip-sync"
+DESCRIPTION = """\
+Transfer a take (any readable format) to a target style and write it in the same format,
+with the same frame times. Only the model's controls change: other columns (head and eye
+rotations, timecodes, controls the model does not know) pass through untouched.
+
+--style names the target labels (axis=label, comma separated). Axes not named keep the
+source label from --from. --strength 0..1 blends source and target codes (0 = the source
+style, 1 = the full target; below 1 needs --from for every axis). A manifest's style columns
+give each take's --from automatically.
+
+The model is an exported .onnx or a checkpoint (.safetensors); onnxruntime runs it by
+default, PyTorch with --backend torch (checkpoints only).
+
+examples:
+  facts transfer take.csv --model exports/stargan.v1.onnx --style emotion=happy -o happy.csv
+  facts transfer take.csv --model runs/stargan/best.safetensors --backend torch \\
+      --style emotion=sad --from emotion=neutral,actor=A --strength 0.5 -o sad-half.csv
+  facts transfer corpus/manifest.csv --model exports/stargan.v1.onnx --style emotion=happy -o out/happy/
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", type=Path, help="a take, a folder of takes, or a manifest (.csv/.jsonl with take,animation)")
+    p.add_argument("--model", type=Path, required=True, help="exported .onnx or checkpoint .safetensors")
+    p.add_argument("--style", required=True, help="target style, e.g. emotion=happy[,actor=B]")
+    p.add_argument("--from", dest="source", default=None, help="source style, e.g. emotion=neutral,actor=A")
+    p.add_argument("--strength", type=float, default=1.0, help="0..1 blend from source to target (default 1)")
+    p.add_argument("--backend", choices=("onnx", "torch"), default="onnx", help="runtime (default onnx)")
+    p.add_argument("--threads", type=int, default=None, help="onnxruntime threads (default: all cores)")
+    p.add_argument("--format", default=None, help="output format (default: the input's)")
+    p.add_argument("-o", "--out", type=Path, required=True, help="output file (one take) or folder (batch)")
+
+
+def _is_manifest(path: Path) -> bool:
+    if path.suffix.lower() in (".jsonl", ".ndjson"):
+        return True
+    if path.suffix.lower() != ".csv":
+        return False
+    with open(path, encoding="utf-8-sig", errors="replace") as f:
+        for line in f:
+            if line.strip() and not line.startswith("#"):
+                cols = [c.strip() for c in line.replace(";", ",").replace("\t", ",").split(",")]
+                return "take" in cols and "animation" in cols
+    return False
+
+
+def run(args: argparse.Namespace) -> int:
+    from facts.datasets.manifest import read_manifest
+    from facts.export.backends import open_generator
+    from facts.export.transfer import CLIP_SUFFIXES, parse_style, transfer_file
+    from facts.toolkit.errors import FactsError
+    from facts.toolkit.progress import Progress
+
+    gen = open_generator(args.model, args.backend, args.threads)
+    target = parse_style(args.style)
+    source = parse_style(args.source, "--from") if args.source else None
+    known_axes = {n for n, _ in gen.style_axes}
+
+    jobs: list[tuple[Path, Path, dict[str, str] | None]] = []
+    if args.input.is_dir():
+        files = sorted(p for p in args.input.iterdir() if p.is_file() and p.suffix.lower() in CLIP_SUFFIXES)
+        if not files:
+            raise FactsError(f"{args.input}: no takes ({', '.join(CLIP_SUFFIXES)}) in this folder")
+        jobs = [(p, args.out / p.name, source) for p in files]
+    elif args.input.is_file() and _is_manifest(args.input):
+        for row in read_manifest(args.input).rows:
+            row_source = {k: v for k, v in row.styles.items() if k in known_axes}
+            row_source.update(source or {})
+            jobs.append((row.animation, args.out / f"{row.take}{row.animation.suffix}", row_source or None))
+    elif args.input.is_file():
+        transfer_file(args.input, args.out, gen, target, source, args.strength, args.format)
+        print(f"wrote {args.out} ({args.backend}, style {args.style}, strength {args.strength:g})")
+        return 0
+    else:
+        raise FactsError(f"{args.input}: no such take, folder or manifest")
+
+    with Progress(len(jobs), "transfer", "takes") as bar:
+        for src, dst, src_style in jobs:
+            transfer_file(src, dst, gen, target, src_style, args.strength, args.format)
+            bar.update()
+    print(f"wrote {len(jobs)} takes to {args.out}/ ({args.backend}, style {args.style})")
+    return 0

@@ -1,0 +1,415 @@
+"""Build a dataset store from a manifest of takes (``facts build-dataset``).
+
+For every take, in manifest order (memory holds one take, or ``2 * jobs`` with worker
+processes, never the corpus):
+
+1. read the animation (:func:`facts.toolkit.formats.read_clip`), keep exactly the rig
+   profile's controls in profile order (``--rig arkit|metahuman|auto``; ``auto`` detects the
+   rig from the first take, falling back to a custom rig of that take's own control names);
+   a missing control is an error naming the take and control, or is filled with the
+   profile's neutral value under ``fill_missing``;
+2. read the aligned file when the manifest gives one. It is per animation frame at the
+   animation's own rate, so it must have the animation's frame rate and exactly its frame
+   count (an error naming the manifest line otherwise). Both are then resampled to the
+   dataset rate by the same linear interpolation (:mod:`facts.toolkit.curve_resample`),
+   the visemes to exactly the animation's resampled frame count, so they stay frame-aligned
+   at any rate; viseme rows are renormalised to sum to 1 afterwards;
+3. takes shorter than the window T are reported and left out; the others are appended to
+   ``frames.npy`` / ``visemes.npy`` and, for the training split, folded into the streaming
+   normalisation statistics.
+
+Splits (:mod:`facts.datasets.split`) and style vocabularies (:mod:`facts.datasets.styles`)
+are decided from the manifest before any take is read, and every referenced file is checked
+to exist first, so most mistakes fail in a second. Everything is written inside
+:func:`facts.toolkit.atomic.atomic_dir`: an error or interruption leaves no directory that
+looks like a dataset. Errors are :class:`FactsError` / :class:`FormatError` naming the
+manifest line and column.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from itertools import islice
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from facts import __version__
+from facts.phonemes.aligned import read_aligned
+from facts.phonemes.visemes import N_VISEMES, VISEMES
+from facts.toolkit.atomic import atomic_dir
+from facts.toolkit.clip import Clip
+from facts.toolkit.curve_resample import resample_clip, resample_curves
+from facts.toolkit.errors import FactsError, FormatError
+from facts.toolkit.formats import read_clip
+from facts.toolkit.hashing import file_sha256
+from facts.toolkit.progress import Progress
+from facts.toolkit.rigs import RigProfile, detect_rig, get_rig
+
+from .manifest import Manifest, ManifestRow, read_manifest
+from .normalise import STD_FLOOR, RunningStats
+from .split import SPLITS, SplitItem, assign_splits
+from .store import FRAMES, VISEME_FILE, NpyAppender, TakeTable, split_counts, write_store
+from .styles import build_axes, n_codes
+from .window_index import window_starts
+
+RIG_CHOICES = ("auto", "arkit", "metahuman")
+# Frame rates closer than this are the same rate (timecode-derived rates carry float noise).
+FPS_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """Everything that decides a dataset's content (recorded in ``meta.json``)."""
+
+    fps: float = 60.0
+    window: int = 30
+    stride: int = 1
+    rig: str = "auto"
+    styles: tuple[str, ...] | None = None
+    labels: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    val: float = 0.1
+    test: float = 0.0
+    seed: int = 0
+    holdout_sentences: float | None = None
+    fill_missing: bool = False
+
+    def check(self) -> None:
+        """Raise :class:`FactsError` for options that cannot build anything."""
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise FactsError(f"--fps must be a positive frame rate, got {self.fps}")
+        if self.window < 1 or self.stride < 1:
+            raise FactsError(f"--window ({self.window}) and --stride ({self.stride}) must be at least 1 frame")
+        if self.rig not in RIG_CHOICES:
+            raise FactsError(f"--rig must be one of {', '.join(RIG_CHOICES)}, got {self.rig!r}")
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready form (tuples as lists)."""
+        d = asdict(self)
+        d["styles"] = None if self.styles is None else list(self.styles)
+        d["labels"] = {k: list(v) for k, v in sorted(self.labels.items())}
+        return d
+
+
+@dataclass(frozen=True)
+class SkippedTake:
+    """A take left out of the dataset, and why."""
+
+    take: str
+    line: int
+    frames: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class BuildReport:
+    """What a build wrote: the final path, its meta, the skipped takes and the warnings."""
+
+    path: Path
+    meta: dict[str, Any]
+    skipped: tuple[SkippedTake, ...]
+    warnings: tuple[str, ...]
+
+    def summary_lines(self) -> list[str]:
+        """A short human summary (the CLI prints it)."""
+        m = self.meta
+        lines = [
+            f"dataset: {self.path}  fingerprint {m['fingerprint'][:16]}",
+            f"rig: {m['rig']} ({len(m['control_names'])} controls)  fps: {m['fps']:g}  "
+            f"window: {m['window']}  stride: {m['stride']}",
+            "styles: "
+            + "; ".join(f"{a['name']} ({', '.join(a['labels'])})" for a in m["style_axes"])
+            + f"  -> code width {m['n_style_codes']}",
+        ]
+        for split in SPLITS:
+            c = m["splits"][split]
+            if c["takes"]:
+                lines.append(f"{split}: {c['takes']} takes, {c['seconds']:.1f} s, {c['windows']} windows")
+        if self.skipped:
+            lines.append(
+                f"left out {len(self.skipped)} take(s) shorter than {m['window']} frames: "
+                + ", ".join(s.take for s in self.skipped)
+            )
+        return lines
+
+
+def _at(manifest: Path, row: ManifestRow, column: str, message: str) -> FormatError:
+    """A problem with one take, pointing at its manifest line and column."""
+    return FormatError(manifest, f"take {row.take!r}: {message}", line=row.line, column=column)
+
+
+def _check_files(manifest: Manifest) -> None:
+    for row in manifest.rows:
+        for column in ("animation", "aligned"):
+            p = getattr(row, column)
+            if p is not None and not Path(p).is_file():
+                raise _at(manifest.path, row, column, f"no such file {p}")
+
+
+@dataclass(frozen=True)
+class LoadedTake:
+    """One take ready to store: controls and visemes at the dataset rate, source hashes."""
+
+    profile: RigProfile
+    values: np.ndarray  # float32 [frames, N]
+    visemes: np.ndarray | None  # float32 [frames, 16], None without an aligned file
+    sources: tuple[dict[str, str], ...]
+
+
+def _read_animation(
+    manifest: Path, row: ManifestRow, profile: RigProfile | None, options: BuildOptions
+) -> tuple[RigProfile, Clip, Clip]:
+    """(profile, native-rate clip of its controls, the same at the dataset rate).
+
+    ``profile`` is ``None`` for the first take: it is then resolved from ``options.rig``
+    (``auto``: detected from this take's control names).
+    """
+    try:
+        clip = read_clip(row.animation)
+        if profile is None:
+            profile = detect_rig(clip.names).profile if options.rig == "auto" else get_rig(options.rig)
+        native = profile.select(clip, fill_missing=options.fill_missing)
+    except FactsError as e:
+        raise _at(manifest, row, "animation", str(e)) from None
+    resampled = native if abs(native.fps - options.fps) < FPS_TOLERANCE else resample_clip(native, options.fps)
+    return profile, native, resampled
+
+
+def _read_visemes(manifest: Path, row: ManifestRow, native: Clip, clip: Clip) -> np.ndarray | None:
+    """float32 ``[clip frames, 16]`` viseme probabilities, or ``None`` without an aligned file."""
+    if row.aligned is None:
+        return None
+    try:
+        aligned = read_aligned(row.aligned)
+    except FactsError as e:
+        raise _at(manifest, row, "aligned", str(e)) from None
+    if abs(aligned.fps - native.fps) >= FPS_TOLERANCE:
+        raise _at(
+            manifest,
+            row,
+            "aligned",
+            f"the aligned file is at {aligned.fps:g} fps but the animation at "
+            f"{native.fps:g} fps (align the animation at its own rate)",
+        )
+    if aligned.n_frames != native.n_frames:
+        raise _at(
+            manifest,
+            row,
+            "aligned",
+            f"the aligned file has {aligned.n_frames} frames but the animation "
+            f"{native.n_frames} (re-run facts align on this take)",
+        )
+    probs = aligned.viseme_probs
+    if clip is not native:
+        probs = resample_curves(probs, native.fps, clip.fps, n_out=clip.n_frames)
+        probs = probs / np.maximum(probs.sum(axis=1, keepdims=True), 1e-12)
+    return np.ascontiguousarray(probs, np.float32)
+
+
+def _source_entry(manifest: Path, row: ManifestRow, column: str) -> dict[str, str]:
+    p = Path(getattr(row, column))
+    try:
+        shown = os.path.relpath(p, manifest.parent)
+    except ValueError:  # another drive on Windows
+        shown = str(p)
+    return {"take": row.take, "column": column, "path": shown, "sha256": file_sha256(p)}
+
+
+def load_take(manifest: Path, row: ManifestRow, profile: RigProfile | None, options: BuildOptions) -> LoadedTake:
+    """Read, select, check and resample one take (``profile`` None: resolve it from this take)."""
+    profile, native, clip = _read_animation(manifest, row, profile, options)
+    visemes = _read_visemes(manifest, row, native, clip)
+    sources = [_source_entry(manifest, row, "animation")]
+    if row.aligned is not None:
+        sources.append(_source_entry(manifest, row, "aligned"))
+    return LoadedTake(profile, clip.values, visemes, tuple(sources))
+
+
+def _loaded_takes(manifest: Manifest, options: BuildOptions, jobs: int) -> Iterator[tuple[ManifestRow, LoadedTake]]:
+    """Each row with its loaded take, in manifest order; ``jobs > 1`` reads ahead in processes.
+
+    At most ``2 * jobs`` takes are in flight, so memory stays bounded whatever the corpus.
+    """
+    rows = manifest.rows
+    first = load_take(manifest.path, rows[0], None, options)
+    yield rows[0], first
+    if jobs <= 1 or len(rows) < 3:
+        for row in rows[1:]:
+            yield row, load_take(manifest.path, row, first.profile, options)
+        return
+    # spawn, not fork: the caller may have started threads (torch) that fork would break.
+    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        pending: deque = deque()
+        todo = iter(rows[1:])
+        for row in islice(todo, 2 * jobs):
+            pending.append((row, pool.submit(load_take, manifest.path, row, first.profile, options)))
+        while pending:
+            row, future = pending.popleft()
+            result = future.result()
+            nxt = next(todo, None)
+            if nxt is not None:
+                pending.append((nxt, pool.submit(load_take, manifest.path, nxt, first.profile, options)))
+            yield row, result
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def build_dataset(
+    manifest_path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    options: BuildOptions = BuildOptions(),
+    *,
+    force: bool = False,
+    jobs: int = 1,
+    on_warning: Callable[[str], None] | None = None,
+) -> BuildReport:
+    """Build the dataset of ``manifest_path`` into ``out_dir`` (atomically); return a report.
+
+    ``force`` replaces an existing ``out_dir`` once the new one is complete. ``jobs > 1``
+    reads and resamples takes in that many worker processes (the result is identical).
+    Warnings (rare style labels, unused ``labels``) go to ``on_warning`` as they are found
+    and into the report.
+    """
+    options.check()
+    if jobs < 1:
+        raise FactsError(f"--jobs must be at least 1, got {jobs}")
+    warnings: list[str] = []
+
+    def warn(message: str) -> None:
+        warnings.append(message)
+        if on_warning is not None:
+            on_warning(message)
+
+    manifest = read_manifest(manifest_path)
+    axes_report = build_axes(manifest, options.styles, options.labels)
+    for w in axes_report.warnings:
+        warn(w)
+    axes = axes_report.axes
+    _check_files(manifest)
+    items = [
+        SplitItem(row.take, tuple(row.styles[a] for a, _ in axes), row.sentence, row.split) for row in manifest.rows
+    ]
+    splits = assign_splits(
+        items, val=options.val, test=options.test, seed=options.seed, holdout_sentences=options.holdout_sentences
+    )
+    for name, fraction in (("val", options.val), ("test", options.test)):
+        if fraction > 0 and name not in splits:
+            warn(
+                f"--{name} {fraction:g} of {len(items)} takes gives no {name} take; "
+                "pass a larger fraction or a split column"
+            )
+    out_dir = Path(out_dir)
+    with atomic_dir(out_dir, overwrite=force) as tmp:
+        meta, takes, windows, skipped = _write_takes(manifest, axes, splits, options, tmp, warn, jobs)
+        meta = write_store(tmp, meta, takes, windows)
+    return BuildReport(out_dir, meta, tuple(skipped), tuple(warnings))
+
+
+def _write_takes(
+    manifest: Manifest,
+    axes: list[tuple[str, tuple[str, ...]]],
+    splits: Sequence[str],
+    options: BuildOptions,
+    tmp: Path,
+    warn: Callable[[str], None],
+    jobs: int,
+) -> tuple[dict[str, Any], TakeTable, dict[str, np.ndarray], list[SkippedTake]]:
+    """Stream every take into ``tmp``; return the meta, take table, windows and skipped takes."""
+    frames_out: NpyAppender | None = None
+    visemes_out = NpyAppender(tmp / VISEME_FILE, N_VISEMES)
+    stats: RunningStats | None = None
+    profile: RigProfile | None = None
+    kept: list[tuple[ManifestRow, str, int, bool]] = []
+    skipped: list[SkippedTake] = []
+    sources: list[dict[str, str]] = []
+    split_of = dict(zip((r.take for r in manifest.rows), splits))
+    try:
+        with Progress(len(manifest.rows), "build-dataset", "take") as bar:
+            for row, take in _loaded_takes(manifest, options, jobs):
+                if frames_out is None:
+                    profile = take.profile
+                    frames_out = NpyAppender(tmp / FRAMES, len(profile.controls))
+                    stats = RunningStats(len(profile.controls))
+                assert stats is not None
+                sources.extend(take.sources)
+                n = len(take.values)
+                bar.update(postfix=row.take)
+                if n < options.window:
+                    skipped.append(
+                        SkippedTake(
+                            row.take,
+                            row.line,
+                            n,
+                            f"{n} frames at {options.fps:g} fps, shorter than the {options.window}-frame window",
+                        )
+                    )
+                    warn(f"{manifest.path}: line {row.line}: take {row.take!r} left out: {skipped[-1].reason}")
+                    continue
+                frames_out.append(take.values)
+                visemes_out.append(np.zeros((n, N_VISEMES), np.float32) if take.visemes is None else take.visemes)
+                if split_of[row.take] == "train":
+                    stats.update(take.values)
+                kept.append((row, split_of[row.take], n, take.visemes is not None))
+    finally:
+        visemes_out.close()
+        if frames_out is not None:
+            frames_out.close()
+    assert profile is not None and stats is not None
+    if not kept:
+        raise FactsError(
+            f"{manifest.path}: every take is shorter than the {options.window}-frame window; nothing to build"
+        )
+    if stats.count == 0:
+        raise FactsError(f"{manifest.path}: no take of the training split is at least {options.window} frames long")
+    lengths = np.array([n for _, _, n, _ in kept], np.int64)
+    label_of = {a: {label: i for i, label in enumerate(labels)} for a, labels in axes}
+    takes = TakeTable(
+        take=tuple(r.take for r, _, _, _ in kept),
+        offset=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64),
+        length=lengths,
+        styles=np.array([[label_of[a][r.styles[a]] for a, _ in axes] for r, _, _, _ in kept], np.int64).reshape(
+            len(kept), len(axes)
+        ),
+        split=tuple(s for _, s, _, _ in kept),
+        sentence=tuple(r.sentence for r, _, _, _ in kept),
+        pair_group=tuple(r.pair_group for r, _, _, _ in kept),
+        has_visemes=np.array([h for _, _, _, h in kept], bool),
+    )
+    windows = {}
+    for split in SPLITS:
+        rows = takes.in_split(split)
+        windows[split] = window_starts(takes.offset[rows], takes.length[rows], options.window, options.stride)[0]
+    norm = stats.normaliser()
+    meta = {
+        "facts_version": __version__,
+        "rig": profile.name,
+        "control_names": list(profile.controls),
+        "fps": float(options.fps),
+        "window": int(options.window),
+        "stride": int(options.stride),
+        "frames": int(lengths.sum()),
+        "visemes": list(VISEMES),
+        "style_axes": [{"name": a, "labels": list(labels)} for a, labels in axes],
+        "n_style_codes": n_codes(axes),
+        "normalisation": {
+            "split": "train",
+            "std_floor": STD_FLOOR,
+            "mean": norm.mean.tolist(),
+            "std": norm.std.tolist(),
+            "min": norm.min.tolist(),
+            "max": norm.max.tolist(),
+        },
+        "splits": split_counts(takes, windows, options.fps),
+        "skipped": [asdict(s) for s in skipped],
+        "build": options.to_json(),
+        "manifest": {"path": str(manifest.path.resolve()), "sha256": file_sha256(manifest.path)},
+        "sources": sources,
+    }
+    return meta, takes, windows, skipped

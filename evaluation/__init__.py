@@ -1,0 +1,1 @@
+"""Evaluation of trained models: style accuracy, lip-sync, content metrics, the ablation, reports."""

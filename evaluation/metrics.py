@@ -1,0 +1,108 @@
+"""Per-take metric primitives in NumPy: jitter, errors, lip gap, bilabial closure, agreement.
+
+- :func:`jitter_abs`: mean ABSOLUTE second difference over time (the evaluation's jitter; the
+  trainer's :func:`facts.train.validation.jitter` is the mean SQUARED one, used in training
+  logs; both exist because they answer different questions: this one is in control units).
+- :func:`mae`: mean absolute error between two equal-shaped arrays.
+- :class:`LipGap` / :func:`lip_gap_model`: the midline lip gap of a blendshape face as a
+  function of rig controls. A blendshape mesh is linear in its weights, so the gap
+  ``(upper - lower) . axis`` (before clamping at 0) is exactly ``offset + values @ coef``; the
+  coefficients come from the mesh's own lip vertices
+  (:attr:`facts.toolkit.blendshape_mesh.BlendshapeMesh.lip_pair`), so for that mesh the
+  result equals :meth:`~facts.toolkit.blendshape_mesh.BlendshapeMesh.midline_lip_gap`.
+- :func:`closure_stats`: of the frames the audio calls bilabial (p, b, m), how many have the
+  lips closed (gap under :data:`CLOSED_GAP`), and of the bilabial spans (runs of such frames),
+  how many close at least once.
+- :func:`agreement`: frames where two per-frame label sequences agree.
+
+Raises :class:`~facts.toolkit.errors.FactsError` when a mesh cannot drive the rig's controls.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from facts.phonemes.visemes import BILABIAL
+from facts.toolkit.blendshape_mesh import BlendshapeMesh
+from facts.toolkit.errors import FactsError
+
+#: Lips closer than this are closed (mesh units: metres for the bundled ARKit face).
+CLOSED_GAP = 0.003
+
+
+def jitter_abs(x: np.ndarray) -> float:
+    """Mean absolute second difference over axis 0 of ``x [T, N]`` (0 for T < 3)."""
+    x = np.asarray(x, np.float64)
+    if x.shape[0] < 3:
+        return 0.0
+    return float(np.abs(x[2:] - 2.0 * x[1:-1] + x[:-2]).mean())
+
+
+def mae(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean absolute difference of two arrays of one shape."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.shape != b.shape:
+        raise ValueError(f"shapes differ: {a.shape} vs {b.shape}")
+    return float(np.abs(a - b).mean()) if a.size else 0.0
+
+
+@dataclass(frozen=True)
+class LipGap:
+    """Midline lip gap ``max(0, offset + values @ coef)`` for controls ``names``."""
+
+    names: tuple[str, ...]
+    offset: float
+    coef: np.ndarray
+    source: str
+
+    def gap(self, values: np.ndarray) -> np.ndarray:
+        """Lip gap per frame of ``values [T, len(names)]`` (mesh units)."""
+        return np.maximum(self.offset + np.asarray(values, np.float64) @ self.coef, 0.0)
+
+
+def lip_gap_model(mesh: BlendshapeMesh, names: tuple[str, ...] | list[str]) -> LipGap:
+    """The exact linear lip-gap response of ``mesh`` to controls ``names`` (see module doc)."""
+    upper, lower, axis = mesh.lip_pair
+    match = mesh.match(tuple(names))
+    if match.n_matched == 0:
+        raise FactsError(f"{mesh.source}: none of the model's controls drives a blendshape of this mesh")
+    rest = float((mesh.neutral[upper].astype(np.float64) - mesh.neutral[lower]) @ axis)
+    per_target = (mesh.deltas[:, upper].astype(np.float64) - mesh.deltas[:, lower]) @ axis
+    coef = np.zeros(len(names), np.float64)
+    for k, col in enumerate(match.columns):
+        if col >= 0:
+            coef[col] = per_target[k]
+    return LipGap(tuple(names), rest, coef, str(mesh.source))
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``(start, end)`` of each run of True in a 1-D mask."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    edges = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
+
+
+def closure_stats(gap: np.ndarray, audio_visemes: np.ndarray, closed: float = CLOSED_GAP) -> dict[str, int]:
+    """Counts for bilabial closure: frames and spans labelled ``p`` by the audio, and closed ones.
+
+    Returns ``{"frames", "closed_frames", "spans", "closed_spans"}``; rates are the ratios.
+    """
+    bil = np.asarray(audio_visemes) == BILABIAL
+    shut = np.asarray(gap) < closed
+    spans = _runs(bil)
+    return {
+        "frames": int(bil.sum()),
+        "closed_frames": int((bil & shut).sum()),
+        "spans": len(spans),
+        "closed_spans": sum(1 for s, e in spans if shut[s:e].any()),
+    }
+
+
+def agreement(a: np.ndarray, b: np.ndarray) -> tuple[int, int]:
+    """``(frames equal, frames)`` for two label sequences of one length."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape:
+        raise ValueError(f"shapes differ: {a.shape} vs {b.shape}")
+    return int((a == b).sum()), int(a.size)

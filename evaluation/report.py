@@ -1,0 +1,263 @@
+"""The evaluation's outputs: ``metrics.json``, the on-screen table and ``report.md`` with pictures.
+
+- :func:`write_metrics` / :func:`read_metrics`: ``metrics.json``, schema ``facts.metrics``
+  version 1 (the metrics of :func:`facts.evaluation.runner.evaluate` plus the schema fields);
+  the reader refuses other schemas and versions (:class:`SchemaVersionError`).
+- :func:`summary_lines`: the table printed on screen (captured data vs transferred, and the
+  paired ground-truth errors against the baselines).
+- :func:`write_report`: ``report.md`` beside ``metrics.json`` with its pictures: curves of
+  chosen controls before and after transfer (and the true target take) over the shaded
+  viseme timeline, the training curves of the run's ``metrics.jsonl``, the style confusion
+  tables, and a source / transferred face preview (GIF and PNG strip, ``facts preview`` on
+  the bundled ARKit mesh). Pictures need matplotlib (the ``plots`` extra); without it the
+  report says so and keeps the tables.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from facts.toolkit.atomic import atomic_file
+from facts.toolkit.errors import FactsError, FormatError, MissingDependencyError, SchemaVersionError
+
+SCHEMA = "facts.metrics"
+VERSION = 1
+KNOWN_VERSIONS = (1,)
+METRICS_FILE = "metrics.json"
+REPORT_FILE = "report.md"
+#: Lip-sync controls always drawn in the curve plot, when the rig has them.
+CURVE_CONTROLS = ("jawOpen", "mouthClose")
+#: Rows of the on-screen table: (key, label, format).
+ROWS = (
+    ("style_acc", "style accuracy (E)", "{:.3f}"),
+    ("viseme_agreement", "viseme agreement V(G(x,s')) vs V(x)", "{:.3f}"),
+    ("viseme_audio_agreement", "viseme agreement vs audio", "{:.3f}"),
+    ("bilabial_closure", "bilabial closure (frames)", "{:.3f}"),
+    ("bilabial_closure_spans", "bilabial closure (p b m spans)", "{:.3f}"),
+    ("mouth_error", "mouth-control change (MAE)", "{:.4f}"),
+    ("cycle_error", "cycle error (MAE)", "{:.4f}"),
+    ("jitter", "jitter (mean abs. 2nd difference)", "{:.5f}"),
+    ("jitter_ratio", "jitter ratio to source", "{:.3f}"),
+)
+
+
+def _clean(obj: Any) -> Any:
+    """JSON-safe copy: NaN and infinity become null, NumPy scalars plain numbers."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return None if not math.isfinite(float(obj)) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def write_metrics(path: str | os.PathLike[str], metrics: dict[str, Any]) -> Path:
+    """Write ``metrics`` as ``metrics.json`` (schema first) atomically; return the path."""
+    path = Path(path)
+    doc = {"schema": SCHEMA, "version": VERSION, **_clean(metrics)}
+    with atomic_file(path) as tmp:
+        tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    return path
+
+
+def read_metrics(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a ``metrics.json``; refuse other schemas and unknown versions."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FactsError(f"{path}: no such metrics file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise FormatError(path, f"not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
+        raise FormatError(path, f"not a facts metrics file (schema is not {SCHEMA!r})")
+    if doc.get("version") not in KNOWN_VERSIONS:
+        raise SchemaVersionError(path, SCHEMA, doc.get("version"), KNOWN_VERSIONS)
+    return doc
+
+
+def _fmt(fmt: str, v: Any) -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+def summary_lines(metrics: dict[str, Any]) -> list[str]:
+    """The table shown on screen (also the top of ``report.md``)."""
+    cap, tr = metrics["captured"], metrics["transferred"]
+    w = max(len(label) for _, label, _ in ROWS)
+    lines = [
+        f"{metrics['takes']} {metrics['split']} takes, {metrics['frames']} frames, {metrics['transfers']} transfers",
+        f"{'metric':<{w}}  {'captured':>10}  {'transferred':>11}",
+    ]
+    for key, label, fmt in ROWS:
+        lines.append(f"{label:<{w}}  {_fmt(fmt, cap.get(key)):>10}  {_fmt(fmt, tr.get(key)):>11}")
+    for axis, acc in (tr.get("style_acc_per_axis") or {}).items():
+        lines.append(f"{'  style accuracy, ' + axis:<{w}}  {'':>10}  {_fmt('{:.3f}', acc):>11}")
+    paired = metrics.get("paired")
+    if paired:
+        lines.append("")
+        lines.append(f"error to the true target-style take (MAE, {paired['pairs']} pairs):")
+        lines.append(f"{'':<{w}}  {'face':>10}  {'mouth':>11}")
+        for what, label in (("model", "model"), ("unchanged", "baseline: unchanged input"),
+                            ("mean_shift", "baseline: input + mean style difference")):
+            e = paired[what]
+            lines.append(f"{label:<{w}}  {_fmt('{:.4f}', e['face']):>10}  {_fmt('{:.4f}', e['mouth']):>11}")
+    return lines
+
+
+def headline_lines(metrics: dict[str, Any]) -> list[str]:
+    """A few lines with the figures that matter most (what ``facts demo`` ends with)."""
+    cap, tr = metrics["captured"], metrics["transferred"]
+    f3 = lambda v: _fmt("{:.3f}", v)  # noqa: E731
+    lines = [
+        f"style accuracy (E) {f3(tr.get('style_acc'))} (on real takes {f3(cap.get('style_acc'))})",
+        f"viseme agreement with the source {f3(tr.get('viseme_agreement'))}, with the audio "
+        f"{f3(tr.get('viseme_audio_agreement'))} (real takes {f3(cap.get('viseme_audio_agreement'))})",
+        f"bilabial closure {f3(tr.get('bilabial_closure'))} of p b m frames (real takes {f3(cap.get('bilabial_closure'))})",
+        f"cycle error {_fmt('{:.4f}', tr.get('cycle_error'))}, jitter ratio {f3(tr.get('jitter_ratio'))}",
+    ]
+    paired = metrics.get("paired")
+    if paired:
+        lines.append("error to the true target take (face MAE): model "
+                     f"{_fmt('{:.4f}', paired['model']['face'])}, unchanged input {_fmt('{:.4f}', paired['unchanged']['face'])}, "
+                     f"input + mean style difference {_fmt('{:.4f}', paired['mean_shift']['face'])}")
+    return lines
+
+
+def _curve_controls(ex: Any) -> list[str]:
+    """jawOpen and mouthClose (lip-sync), then the two controls the transfer changed most."""
+    fixed = [c for c in CURVE_CONTROLS[:2] if c in ex.names]
+    change = np.abs(np.asarray(ex.transferred) - np.asarray(ex.source)).mean(0)
+    ranked = [ex.names[i] for i in np.argsort(-change) if ex.names[i] not in fixed]
+    return fixed + ranked[: max(2, 4 - len(fixed))]
+
+
+def _markdown_table(metrics: dict[str, Any]) -> list[str]:
+    cap, tr = metrics["captured"], metrics["transferred"]
+    out = ["| metric | captured data | transferred |", "| --- | ---: | ---: |"]
+    for key, label, fmt in ROWS:
+        out.append(f"| {label} | {_fmt(fmt, cap.get(key))} | {_fmt(fmt, tr.get(key))} |")
+    for axis, acc in (tr.get("style_acc_per_axis") or {}).items():
+        out.append(f"| style accuracy, {axis} axis | | {_fmt('{:.3f}', acc)} |")
+    paired = metrics.get("paired")
+    if paired:
+        out += ["", f"Error to the true take in the target style (mean absolute, raw units, {paired['pairs']} pairs):", "",
+                "| | whole face | mouth |", "| --- | ---: | ---: |"]
+        for what, label in (("model", "model"), ("unchanged", "baseline: unchanged input"),
+                            ("mean_shift", "baseline: input + mean style difference (train split)")):
+            e = paired[what]
+            out.append(f"| {label} | {_fmt('{:.4f}', e['face'])} | {_fmt('{:.4f}', e['mouth'])} |")
+    return out
+
+
+def _confusion_tables(metrics: dict[str, Any]) -> list[str]:
+    out: list[str] = []
+    for axis, c in (metrics.get("confusion") or {}).items():
+        labels = c["labels"]
+        out += ["", f"Style accuracy on the **{axis}** axis by source (rows) and target (columns); "
+                "the diagonal sends a take to its own style:", "",
+                "| source \\ target | " + " | ".join(labels) + " |", "| --- |" + " ---: |" * len(labels)]
+        for lab, row in zip(labels, c["transfer_accuracy"]):
+            out.append(f"| {lab} | " + " | ".join(_fmt("{:.2f}", v) for v in row) + " |")
+    return out
+
+
+def _training_keys(jsonl: Path) -> list[str]:
+    """Metrics logged in only one phase (train or val), so one panel holds one series."""
+    from facts.toolkit.plots import read_metrics as read_log
+
+    by_phase: dict[str, set[str]] = {}
+    for row in read_log(jsonl):
+        keys = {k for k, v in row.items() if isinstance(v, (int, float)) and k not in ("step", "time", "lr")}
+        by_phase.setdefault(str(row.get("phase", "")), set()).update(keys)
+    val, train = by_phase.get("val", set()), by_phase.get("train", set())
+    preferred = ("score", "style_acc", "viseme_agreement", "d_style_acc", "cycle", "loss_g", "loss_d", "wasserstein")
+    unique = (val - train) | (train - val)
+    keys = [k for k in preferred if k in unique]
+    return keys[:6] or sorted(unique)[:4]
+
+
+def _pictures(out: Path, metrics: dict[str, Any], evaluation: Any, run_dir: Path | None) -> tuple[list[str], list[str]]:
+    """Write the pictures; return the Markdown lines and notes about pictures left out."""
+    from facts.toolkit.clip import Clip
+    from facts.toolkit.formats import write_clip
+    from facts.toolkit.plots import plot_confusion, plot_curves, plot_training_curves
+
+    md: list[str] = []
+    notes: list[str] = []
+    ex = evaluation.example
+    if ex is not None:
+        clips = {"source": Clip(ex.source, ex.names, ex.fps), "transferred": Clip(ex.transferred, ex.names, ex.fps)}
+        if ex.truth is not None:
+            clips["true target take"] = Clip(ex.truth, ex.names, ex.fps)
+        plot_curves(out / "curves.png", clips, _curve_controls(ex), ex.audio_visemes, ex.fps)
+        style = ", ".join(f"{k}={v}" for k, v in ex.target_style.items() if ex.source_style.get(k) != v)
+        md += ["## Curves", "",
+               f"Take `{ex.take}` ({', '.join(f'{k}={v}' for k, v in ex.source_style.items())}) "
+               f"transferred to {style}; shading: the aligned audio visemes.", "", "![curves](curves.png)", ""]
+        src = write_clip(clips["source"], out / "example-source.npz")
+        dst = write_clip(clips["transferred"], out / "example-transferred.npz")
+        from facts.cli import main as cli_main
+
+        seconds = min(3.0, ex.source.shape[0] / ex.fps)
+        status = cli_main(["preview", str(src), str(dst), "-o", str(out / "preview.gif"), "--png-strip",
+                           str(out / "preview.png"), "--seconds", f"{seconds:.2f}", "--fps", "15", "--size", "160",
+                           "--strip-frames", "6"])
+        if status == 0:
+            md += ["## Face preview", "", "Source (left) and transferred (right) on the bundled ARKit face:", "",
+                   "![preview](preview.gif)", "", "![strip](preview.png)", ""]
+        else:
+            notes.append("the face preview failed (see the message above)")
+    if run_dir is not None:
+        keys = _training_keys(run_dir / "metrics.jsonl")
+        if keys:
+            plot_training_curves(out / "training.png", run_dir / "metrics.jsonl", keys)
+            md += ["## Training", "", f"From `{run_dir / 'metrics.jsonl'}`:", "", "![training](training.png)", ""]
+    for axis, c in (metrics.get("confusion") or {}).items():
+        counts = np.asarray(c["predicted_counts"], np.float64)
+        if counts.sum() == 0:
+            continue
+        rates = counts / np.maximum(counts.sum(1, keepdims=True), 1)
+        plot_confusion(out / f"confusion-{axis}.png", rates, [f"target {v}" for v in c["labels"]],
+                       [f"E says {v}" for v in c["labels"]], title=f"style classifier on transferred takes: {axis}")
+        md += [f"![confusion {axis}](confusion-{axis}.png)", ""]
+    return md, notes
+
+
+def write_report(out: str | os.PathLike[str], metrics: dict[str, Any], evaluation: Any,
+                 run_dir: Path | None = None, pictures: bool = True) -> Path:
+    """Write ``metrics.json`` and ``report.md`` (with pictures) into folder ``out``; return the report path."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_metrics(out / METRICS_FILE, metrics)
+    md = ["# facts evaluate", "",
+          f"Model `{metrics['model']}` ({metrics['backend']}) on `{metrics['dataset']}`, split {metrics['split']}. "
+          "Errors are mean absolute differences in raw rig units; the captured column measures the real "
+          "takes themselves.", "", *_markdown_table(metrics), *_confusion_tables(metrics), ""]
+    notes = list(evaluation.notes)
+    if pictures:
+        try:
+            pics, more = _pictures(out, metrics, evaluation, run_dir)
+            md += pics
+            notes += more
+        except MissingDependencyError as e:
+            notes.append(f"no pictures: {e}")
+    if notes:
+        md += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
+    md += ["Definitions: style accuracy is the independent style classifier's recognition of the target label on the "
+           "changed axis; viseme agreement compares top visemes frame by frame; bilabial closure is the share of "
+           f"frames (or p b m spans) the aligned audio calls bilabial whose midline lip gap is under "
+           f"{metrics['lip_gap']['closed_below'] * 1000:g} mm on `{metrics['lip_gap']['mesh']}`; jitter is the mean "
+           "absolute second difference over time.", ""]
+    path = out / REPORT_FILE
+    with atomic_file(path) as tmp:
+        tmp.write_text("\n".join(md), encoding="utf-8")
+    return path

@@ -1,0 +1,1 @@
+"""Trained models into files engines run: ONNX export with model cards, and style transfer of takes."""

@@ -1,0 +1,101 @@
+"""One interface over the two ways a generator runs: onnxruntime and PyTorch.
+
+:func:`open_generator` takes an exported ``.onnx`` (with its facts model card) or a training
+checkpoint (``.safetensors``). ``backend="onnx"`` (the default) runs onnxruntime; given a
+checkpoint it exports the graph in memory first, so what runs is what an engine would run.
+``backend="torch"`` runs the checkpoint's network in PyTorch. Either way
+:meth:`Generator.run` maps raw controls ``[B, T, N]`` and style codes ``[B, C]`` to raw
+controls. Raises :class:`~facts.toolkit.errors.FactsError` for a model that is not ours, a
+non-generator model, or an ONNX file with the torch backend.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from facts.toolkit.errors import FactsError, FormatError
+
+BACKENDS = ("onnx", "torch")
+
+
+@dataclass(frozen=True)
+class Generator:
+    """A runnable generator and the contract from its card."""
+
+    source: Path
+    backend: str
+    controls: tuple[str, ...]
+    rig: str
+    fps: float
+    style_axes: list[tuple[str, tuple[str, ...]]]
+    _run: Callable[[np.ndarray, np.ndarray], np.ndarray] = field(repr=False)
+
+    def run(self, controls: np.ndarray, style: np.ndarray) -> np.ndarray:
+        """Transfer raw ``controls [B, T, N]`` to the styles ``style [B, C]``."""
+        return self._run(np.ascontiguousarray(controls, np.float32), np.ascontiguousarray(style, np.float32))
+
+
+def _session(model: Any, threads: int | None):
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3
+    if threads:
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+    return ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
+
+
+def _from_card(source: Path, backend: str, card: dict[str, Any], run) -> Generator:
+    if card["what"] != "generator":
+        raise FactsError(f"{source}: a {card['what']} model, not a generator; transfer needs a generator")
+    axes = [(a["name"], tuple(a["labels"])) for a in card["style_axes"]]
+    return Generator(source, backend, tuple(card["controls"]), card["rig"], float(card["fps"]), axes, run)
+
+
+def open_generator(path: str | Path, backend: str = "onnx", threads: int | None = None) -> Generator:
+    """Open an ONNX export or a StarGAN checkpoint as a :class:`Generator`."""
+    from .model_card import card_from_metadata
+
+    path = Path(path)
+    if backend not in BACKENDS:
+        raise FactsError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if not path.is_file():
+        raise FactsError(f"{path}: no such model file")
+    if path.suffix.lower() == ".onnx":
+        if backend == "torch":
+            raise FactsError(f"{path}: the torch backend needs a training checkpoint (.safetensors), not an ONNX file")
+        try:
+            sess = _session(str(path), threads)
+        except Exception as e:  # onnxruntime raises its own exception types for unreadable models
+            raise FormatError(path, f"onnxruntime cannot load it ({e.__class__.__name__})") from None
+        card = card_from_metadata(sess.get_modelmeta().custom_metadata_map, str(path))
+        if card.get("streaming"):
+            raise FactsError(f"{path}: a streaming export; transfer takes the offline export")
+        return _from_card(path, "onnx", card, lambda x, s: sess.run(["controls_out"], {"controls": x, "style": s})[0])
+    return _from_checkpoint(path, backend, threads)
+
+
+def _from_checkpoint(path: Path, backend: str, threads: int | None) -> Generator:
+    import torch
+
+    from facts.train.checkpoint import load_checkpoint
+
+    from .graph import graph_for
+    from .model_card import build_card
+    from .onnx_export import example_inputs, to_onnx_bytes
+
+    ckpt = load_checkpoint(path)
+    graph, io_ = graph_for(ckpt, "generator")
+    card = build_card(ckpt, "", "generator", False, io_.inputs, io_.outputs, 0, None, graph.hidden)
+    if backend == "torch":
+        def run(x: np.ndarray, s: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                return graph(torch.from_numpy(x), torch.from_numpy(s)).numpy()
+        return _from_card(path, "torch", card, run)
+    sess = _session(to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 1, 30)), threads)
+    return _from_card(path, "onnx", card, lambda x, s: sess.run(["controls_out"], {"controls": x, "style": s})[0])

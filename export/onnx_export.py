@@ -1,0 +1,155 @@
+"""Checkpoints to ONNX: export, parity check against PyTorch, model card, versioned name.
+
+:func:`export_onnx` traces the export wrapper (:mod:`facts.export.graph`) with the
+TorchScript-based exporter (``dynamo=False``: the dynamo exporter bakes a GRU's example
+length into the output shape) at opset :data:`OPSET` with dynamic batch and frame axes,
+then runs the ONNX model in onnxruntime against PyTorch for every case in
+:data:`PARITY_CASES` (frames 30 and 1000, batch 1 and 3). Only when the largest difference
+is within :data:`PARITY_TOLERANCE` is the model written, with its card inside and beside it.
+
+Versions: ``-o exports/happy.onnx`` writes ``exports/happy.v<N>.onnx`` and
+``exports/happy.v<N>.json`` with ``N`` one more than the highest version already there, so
+an export never replaces another. Naming a version explicitly (``happy.v2.onnx``) that
+exists is refused unless ``force``. Raises :class:`~facts.toolkit.errors.FactsError`.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from facts.toolkit.atomic import atomic_file
+from facts.toolkit.errors import FactsError
+from facts.toolkit.hashing import file_sha256
+from facts.train.checkpoint import Checkpoint, load_checkpoint
+
+from .graph import GraphIO, graph_for
+from .model_card import build_card, embed_card, write_card
+
+OPSET = 17
+PARITY_TOLERANCE = 1e-4
+PARITY_CASES: tuple[tuple[int, int], ...] = ((1, 30), (3, 30), (1, 1000), (3, 1000))
+_VERSIONED = re.compile(r"^(?P<stem>.+)\.v(?P<n>\d+)$")
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """Where an export went and what its card says."""
+
+    path: Path
+    card_path: Path
+    card: dict[str, Any]
+
+
+def example_inputs(ckpt: Checkpoint, io_: GraphIO, batch: int, frames: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Plausible inputs: controls uniform in each control's training range, one-hot styles."""
+    rng = np.random.default_rng(seed)
+    lo, hi = ckpt.data.minimum, ckpt.data.maximum
+    feeds: dict[str, np.ndarray] = {
+        "controls": (lo + (hi - lo) * rng.random((batch, frames, len(lo)))).astype(np.float32)
+    }
+    if "style" in io_.inputs:
+        blocks = [np.eye(n, dtype=np.float32)[rng.integers(0, n, batch)] for n in ckpt.data.axis_sizes]
+        feeds["style"] = np.concatenate(blocks, axis=1)
+    if "state_in" in io_.inputs:
+        hidden = next(iter(ckpt.specs.values())).hidden
+        feeds["state_in"] = (0.1 * rng.standard_normal((1, batch, hidden))).astype(np.float32)
+    return feeds
+
+
+def to_onnx_bytes(graph: nn.Module, io_: GraphIO, example: dict[str, np.ndarray]) -> bytes:
+    """Export ``graph`` to ONNX (opset 17, dynamic batch/frames) in memory."""
+    axes: dict[str, dict[int, str]] = {}
+    for name in io_.inputs + io_.outputs:
+        if name in ("state_in", "state_out"):
+            axes[name] = {1: "batch"}
+        elif name in ("style", "style_logits"):
+            axes[name] = {0: "batch"}
+        else:
+            axes[name] = {0: "batch", 1: "frames"}
+    buf = io.BytesIO()
+    args = tuple(torch.from_numpy(example[n]) for n in io_.inputs)
+    with warnings.catch_warnings():
+        # The exporter warns that a batch-first GRU with dynamic batch may be traced with
+        # the example batch; parity at other batch sizes below proves it is not.
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            graph.eval(), args, buf, dynamo=False, opset_version=OPSET,
+            input_names=list(io_.inputs), output_names=list(io_.outputs), dynamic_axes=axes,
+        )
+    return buf.getvalue()
+
+
+def check_parity(graph: nn.Module, io_: GraphIO, model_bytes: bytes, ckpt: Checkpoint) -> dict[str, Any]:
+    """Largest |onnxruntime - PyTorch| for each case of :data:`PARITY_CASES`."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3
+    sess = ort.InferenceSession(model_bytes, opts, providers=["CPUExecutionProvider"])
+    cases = []
+    for k, (batch, frames) in enumerate(PARITY_CASES):
+        feeds = example_inputs(ckpt, io_, batch, frames, seed=1 + k)
+        with torch.no_grad():
+            ref = graph(*(torch.from_numpy(feeds[n]) for n in io_.inputs))
+        refs = ref if isinstance(ref, tuple) else (ref,)
+        got = sess.run(list(io_.outputs), feeds)
+        err = max(float(np.max(np.abs(g - r.numpy()))) for g, r in zip(got, refs))
+        cases.append({"batch": batch, "frames": frames, "max_abs_error": err})
+    return {
+        "tolerance": PARITY_TOLERANCE,
+        "max_abs_error": max(c["max_abs_error"] for c in cases),
+        "cases": cases,
+    }
+
+
+def versioned_path(out: Path, force: bool) -> tuple[Path, int]:
+    """The file an export to ``out`` writes and its version (see the module doc)."""
+    out = Path(out)
+    if out.suffix.lower() != ".onnx":
+        raise FactsError(f"{out}: the output must end in .onnx")
+    m = _VERSIONED.match(out.stem)
+    if m:
+        if out.exists() and not force:
+            raise FactsError(f"{out}: already exists; pass --force to replace it, or omit the version to get a new one")
+        return out, int(m.group("n"))
+    taken = [int(v.group("n")) for p in out.parent.glob(f"{out.stem}.v*.onnx")
+             if (v := _VERSIONED.match(p.stem)) and v.group("stem") == out.stem]
+    n = max(taken, default=0) + 1
+    return out.with_name(f"{out.stem}.v{n}.onnx"), n
+
+
+def export_onnx(
+    ckpt_path: str | Path,
+    out: str | Path,
+    what: str = "generator",
+    streaming: bool = False,
+    force: bool = False,
+) -> ExportResult:
+    """Export one network of a checkpoint to a versioned, parity-checked ONNX file."""
+    ckpt = load_checkpoint(ckpt_path)
+    graph, io_ = graph_for(ckpt, what, streaming)
+    path, version = versioned_path(Path(out), force)
+    model_bytes = to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 2, 30))
+    parity = check_parity(graph, io_, model_bytes, ckpt)
+    if not parity["max_abs_error"] <= PARITY_TOLERANCE:
+        worst = max(parity["cases"], key=lambda c: c["max_abs_error"])
+        raise FactsError(
+            f"{path}: not written: ONNX output differs from PyTorch by {worst['max_abs_error']:.3g} "
+            f"(batch {worst['batch']}, {worst['frames']} frames; tolerance {PARITY_TOLERANCE:g})"
+        )
+    card = build_card(ckpt, file_sha256(ckpt.path), what, streaming, io_.inputs, io_.outputs, version, parity,
+                      graph.hidden)
+    card_path = path.with_suffix(".json")
+    with atomic_file(path) as tmp:
+        tmp.write_bytes(embed_card(model_bytes, card))
+    write_card(card_path, card)
+    return ExportResult(path, card_path, card)

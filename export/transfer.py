@@ -1,0 +1,129 @@
+"""Style transfer of takes: any readable clip in, the same format out, same frame times.
+
+:func:`transfer_clip` finds the model's controls among the clip's columns (exact names first,
+then the rig's spelling-independent match, so a Live Link Face ``JawOpen`` feeds a model's
+``jawOpen``), runs the generator over the whole take in one pass (the GRU takes any length),
+and writes the result back into those columns only: every other column (head rotation, eye
+rotation, controls the model does not know) and the format's extras (timecodes) pass
+through untouched. A take at another frame rate than the model's is resampled to the model's
+rate for the network and back to its own frame times afterwards.
+
+:func:`style_code` builds the code: axes named in the target take the target label, the
+others keep the source label; ``strength`` blends ``(1 - s) * source + s * target``, so 0 is
+the source's own code (the generator's reconstruction of the take) and 1 the full target.
+
+Raises :class:`~facts.toolkit.errors.FactsError`: controls the take lacks (all listed), an
+unknown style axis or label (the known ones listed), a strength outside 0..1.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from facts.datasets.styles import encode
+from facts.toolkit.clip import Clip
+from facts.toolkit.curve_resample import resample_curves
+from facts.toolkit.errors import FactsError
+from facts.toolkit.formats import detect_format, read_clip, write_clip
+from facts.toolkit.rigs import control_key
+
+from .backends import Generator
+
+CLIP_SUFFIXES = (".csv", ".tsv", ".txt", ".json", ".npz")
+
+
+def parse_style(text: str, option: str = "--style") -> dict[str, str]:
+    """``"emotion=happy,actor=B"`` -> ``{"emotion": "happy", "actor": "B"}``."""
+    out: dict[str, str] = {}
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        axis, sep, label = part.partition("=")
+        if not sep or not axis.strip() or not label.strip():
+            raise FactsError(f"{option} {text!r}: expected axis=label[,axis=label...], e.g. emotion=happy")
+        out[axis.strip()] = label.strip()
+    if not out:
+        raise FactsError(f"{option} is empty: expected axis=label[,axis=label...], e.g. emotion=happy")
+    return out
+
+
+def style_code(
+    gen: Generator, target: Mapping[str, str], source: Mapping[str, str] | None = None, strength: float = 1.0
+) -> np.ndarray:
+    """The float32 ``[C]`` style code for ``target`` (see the module doc)."""
+    if not 0.0 <= strength <= 1.0:
+        raise FactsError(f"--strength must be between 0 and 1, got {strength:g}")
+    axes = gen.style_axes
+    names = [n for n, _ in axes]
+    for axis in list(target) + list(source or {}):
+        if axis not in names:
+            raise FactsError(f"unknown style axis {axis!r}; this model's axes: {', '.join(names)}")
+    full = {**(source or {}), **target}
+    missing = [n for n in names if n not in full]
+    if missing:
+        labels = dict(axes)[missing[0]]
+        raise FactsError(f"no label for style axis {missing[0]!r}: give --style or --from "
+                         f"{missing[0]}=LABEL (known: {', '.join(labels)})")
+    code = encode(full, axes)
+    if strength < 1.0:
+        lacking = [n for n in names if n not in (source or {})]
+        if lacking:
+            raise FactsError(f"--strength below 1 blends from the source style: give --from {lacking[0]}=LABEL "
+                             f"(known: {', '.join(dict(axes)[lacking[0]])})")
+        code = (1.0 - strength) * encode(dict(source or {}), axes) + strength * code
+    return code.astype(np.float32)
+
+
+def model_columns(clip: Clip, gen: Generator) -> list[int]:
+    """Index in ``clip`` of each of the model's controls; all missing ones listed if any."""
+    exact = {n: i for i, n in enumerate(clip.names)}
+    keyed: dict[str, int] = {}
+    for i, n in enumerate(clip.names):
+        keyed.setdefault(control_key(n), i)
+    cols, missing = [], []
+    for c in gen.controls:
+        i = exact.get(c, keyed.get(control_key(c)))
+        if i is None:
+            missing.append(c)
+        else:
+            cols.append(i)
+    if missing:
+        shown = ", ".join(missing[:12]) + (f" ... ({len(missing)} in all)" if len(missing) > 12 else "")
+        raise FactsError(f"{clip.source or '<clip>'}: the take lacks controls the model needs: {shown}")
+    return cols
+
+
+def transfer_clip(clip: Clip, gen: Generator, code: np.ndarray) -> Clip:
+    """The clip with the model's controls replaced by their transferred values."""
+    cols = model_columns(clip, gen)
+    x = clip.values[:, cols]
+    same_rate = abs(clip.fps - gen.fps) < 1e-9
+    if not same_rate:
+        x = resample_curves(x, clip.fps, gen.fps)
+    y = gen.run(x[None], code[None].astype(np.float32))[0]
+    if not same_rate:
+        y = resample_curves(y, gen.fps, clip.fps, n_out=clip.n_frames)
+    values = clip.values.copy()
+    values[:, cols] = y
+    return clip.replace(values=values)
+
+
+def transfer_file(
+    src: Path,
+    dst: Path,
+    gen: Generator,
+    target: Mapping[str, str],
+    source: Mapping[str, str] | None = None,
+    strength: float = 1.0,
+    format: str | None = None,
+) -> Path:
+    """Read ``src``, transfer it, and write ``dst`` in ``src``'s format (or ``format``)."""
+    clip = read_clip(src, format=format)
+    out = transfer_clip(clip, gen, style_code(gen, target, source, strength))
+    if Path(dst).resolve() == Path(src).resolve():
+        raise FactsError(f"{dst}: refusing to overwrite the input take")
+    fmt = format or (detect_format(src) if Path(dst).suffix.lower() == Path(src).suffix.lower() else None)
+    return write_clip(out, dst, format=fmt)

@@ -1,0 +1,194 @@
+"""facts evaluate: metric primitives, paired ground truth, the evaluator and its files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from facts.cli import main
+from facts.datasets.store import open_dataset
+from facts.evaluation.metrics import CLOSED_GAP, agreement, closure_stats, jitter_abs, lip_gap_model, mae
+from facts.evaluation.models import Classifier, open_model
+from facts.evaluation.paired import MeanShift, Pairs
+from facts.evaluation.report import read_metrics, summary_lines, write_metrics
+from facts.evaluation.runner import evaluate
+from facts.phonemes.visemes import BILABIAL
+from facts.toolkit.blendshape_mesh import BlendshapeMesh, default_mesh_dir
+from facts.toolkit.errors import FactsError, SchemaVersionError
+from facts.train.checkpoint import save_checkpoint
+from facts.train.networks import NetSpec, build_network
+from facts.train.trainer import data_info
+
+
+@pytest.fixture(scope="module")
+def mesh() -> BlendshapeMesh:
+    return BlendshapeMesh.load(default_mesh_dir())
+
+
+def test_jitter_abs_is_zero_on_straight_lines_and_counts_kinks() -> None:
+    t = np.linspace(0, 1, 50)[:, None]
+    assert jitter_abs(np.hstack([t, 2 * t + 1])) == pytest.approx(0.0, abs=1e-12)
+    x = np.zeros((5, 1))
+    x[2] = 1.0  # second differences 1, -2, 1
+    assert jitter_abs(x) == pytest.approx(4 / 3)
+    assert jitter_abs(np.ones((2, 3))) == 0.0
+
+
+def test_mae_and_agreement() -> None:
+    assert mae(np.zeros((2, 2)), np.full((2, 2), 0.5)) == pytest.approx(0.5)
+    assert agreement(np.array([1, 2, 3]), np.array([1, 0, 3])) == (2, 3)
+    with pytest.raises(ValueError):
+        mae(np.zeros(3), np.zeros(4))
+
+
+def test_lip_gap_model_equals_the_mesh_gap(mesh: BlendshapeMesh) -> None:
+    names = ("jawOpen", "mouthClose", "mouthLowerDownLeft", "mouthUpperUpRight", "mouthFunnel", "HeadYaw")
+    model = lip_gap_model(mesh, names)
+    w = np.random.default_rng(3).uniform(0, 1, (40, len(names))).astype(np.float32)
+    w[:5] = 0.0  # the rest pose
+    expected = mesh.midline_lip_gap(mesh.apply(w, names))
+    np.testing.assert_allclose(model.gap(w), expected, atol=1e-6)
+    assert model.coef[names.index("HeadYaw")] == 0.0
+    assert model.coef[names.index("jawOpen")] > 0  # opening the jaw parts the lips
+    wide = np.zeros((1, len(names)), np.float32)
+    wide[0, 0] = 1.0
+    assert model.gap(wide)[0] > CLOSED_GAP
+
+
+def test_closure_stats_counts_frames_and_spans() -> None:
+    p = BILABIAL
+    visemes = np.array([0, p, p, p, 7, p, p, 0, p])
+    gap = np.array([9, 9, 1, 9, 9, 9, 9, 0, 2]) * 1e-3  # millimetres to metres
+    # spans: [1,4) closes at 2; [5,7) never; [8,9) closes
+    c = closure_stats(gap, visemes)
+    assert c == {"frames": 6, "closed_frames": 2, "spans": 3, "closed_spans": 2}
+
+
+# --- a tiny paired corpus, built through the real CLI -------------------------------------------
+
+
+def _checkpoint(path: Path, store, kind: str, identity: bool = False, seed: int = 0, config=None) -> Path:
+    torch.manual_seed(seed)
+    sizes = tuple(len(labels) for _, labels in store.style_axes)
+    net_kind = {"stargan": "generator", "viseme": "viseme", "style": "style"}[kind]
+    net = build_network(NetSpec(kind=net_kind, n_controls=len(store.control_names), axis_sizes=sizes,
+                                hidden=8, enc_blocks=1, dec_blocks=1))
+    if identity:  # G(x, s) = x exactly: the skip connection alone
+        with torch.no_grad():
+            net.out.weight.zero_()
+            net.out.bias.zero_()
+    return save_checkpoint(path, kind, {net_kind: net}, data_info(store), dict(config or {"window": 30}), step=1)
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("eval")
+    assert main(["synth", "-o", str(root / "corpus"), "--sentences", "2", "--actors", "2",
+                 "--emotions", "neutral,happy", "--workers", "1"]) == 0
+    manifest = root / "corpus" / "manifest.csv"
+    assert main(["align", "--manifest", str(manifest), "--source", "textgrid"]) == 0
+    assert main(["build-dataset", str(manifest), "-o", str(root / "data"), "--holdout-sentences", "1"]) == 0
+    store = open_dataset(root / "data")
+    v = _checkpoint(root / "v.safetensors", store, "viseme", seed=1)
+    e = _checkpoint(root / "e.safetensors", store, "style", seed=2)
+    cfg = {"window": 30, "viseme_checkpoint": str(v), "style_checkpoint": str(e)}
+    return {
+        "root": root, "data": root / "data", "v": v, "e": e,
+        "identity": _checkpoint(root / "g_id.safetensors", store, "stargan", identity=True, config=cfg),
+        "random": _checkpoint(root / "g_rand.safetensors", store, "stargan", seed=3, config=cfg),
+    }
+
+
+def test_pairs_map_frames_through_the_warps(corpus: dict[str, Path]) -> None:
+    store = open_dataset(corpus["data"])
+    pairs = Pairs(store)
+    assert pairs.available
+    row = int(store.takes.in_split("val")[0])
+    n = int(store.takes.length[row])
+    np.testing.assert_array_equal(pairs.frames(row, row), np.arange(n))
+    other_style = store.takes.styles[row].copy()
+    other_style[0] = 1 - other_style[0]
+    partner = pairs.partner(row, other_style)
+    assert partner is not None and partner != row
+    assert store.takes.pair_group[partner] == store.takes.pair_group[row]
+    idx = pairs.frames(row, partner)
+    assert len(idx) == n and (np.diff(idx) >= 0).all()
+    assert idx[0] == 0 and idx[-1] == store.takes.length[partner] - 1
+
+
+def test_mean_shift_is_antisymmetric(corpus: dict[str, Path]) -> None:
+    store = open_dataset(corpus["data"])
+    shift = MeanShift(store)
+    a, b = np.array([0, 0]), np.array([0, 1])
+    np.testing.assert_allclose(shift.shift(a, a), 0.0)
+    np.testing.assert_allclose(shift.shift(a, b), -shift.shift(b, a))
+    assert np.abs(shift.shift(a, b)).max() > 0
+
+
+def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path]) -> None:
+    store = open_dataset(corpus["data"])
+    mut = open_model(corpus["identity"])
+    v = Classifier(corpus["v"], "viseme", store.control_names)
+    e = Classifier(corpus["e"], "style", store.control_names)
+    res = evaluate(mut.generator, store, "val", v, e)
+    m, cap, tr = res.metrics, res.metrics["captured"], res.metrics["transferred"]
+    assert m["takes"] == 4 and m["transfers"] == 8  # every val take to the other label of 2 axes
+    # the exported graph clamps to the training range, so held-out takes move a hair
+    assert tr["mouth_error"] == pytest.approx(0.0, abs=1e-3)
+    assert tr["cycle_error"] == pytest.approx(0.0, abs=1e-3)
+    assert tr["jitter_ratio"] == pytest.approx(1.0, abs=1e-2)
+    assert tr["viseme_agreement"] == pytest.approx(1.0)
+    assert tr["bilabial_closure"] == pytest.approx(cap["bilabial_closure"])
+    assert tr["viseme_audio_agreement"] == pytest.approx(cap["viseme_audio_agreement"])
+    # two labels per axis: E names the target on an unchanged take exactly when it is wrong on the real one
+    assert tr["style_acc"] == pytest.approx(1.0 - cap["style_acc"])
+    paired = m["paired"]
+    assert paired["pairs"] == 8
+    assert paired["model"]["face"] == pytest.approx(paired["unchanged"]["face"], abs=1e-3)
+    assert paired["mean_shift"]["face"] != pytest.approx(paired["unchanged"]["face"])
+    acc = m["confusion"]["emotion"]["transfer_accuracy"]
+    assert len(acc) == 2 and all(v is not None for r in acc for v in r)
+    assert res.example is not None and res.example.truth is not None
+
+
+def test_cli_writes_metrics_and_report(corpus: dict[str, Path], tmp_path: Path, capsys) -> None:
+    out = tmp_path / "rep"
+    assert main(["evaluate", str(corpus["random"]), str(corpus["data"]), "-o", str(out), "--no-pictures"]) == 0
+    printed = capsys.readouterr().out
+    assert "style accuracy (E)" in printed and "baseline: unchanged input" in printed
+    m = read_metrics(out / "metrics.json")
+    assert m["schema"] == "facts.metrics" and m["version"] == 1
+    assert m["viseme_classifier"] == str(corpus["v"])  # found through the run's configuration
+    assert m["transferred"]["cycle_error"] > 0
+    assert (out / "report.md").read_text(encoding="utf-8").startswith("# facts evaluate")
+
+
+def test_metrics_file_refuses_unknown_versions(tmp_path: Path) -> None:
+    p = write_metrics(tmp_path / "metrics.json", {"x": float("nan"), "takes": np.int64(3)})
+    doc = json.loads(p.read_text())
+    assert doc["x"] is None and doc["takes"] == 3
+    doc["version"] = 2
+    p.write_text(json.dumps(doc))
+    with pytest.raises(SchemaVersionError):
+        read_metrics(p)
+    p.write_text("{}")
+    with pytest.raises(FactsError):
+        read_metrics(p)
+
+
+def test_summary_lines_show_missing_values_as_dashes() -> None:
+    metrics = {"takes": 1, "split": "val", "frames": 10, "transfers": 2,
+               "captured": {"style_acc": None}, "transferred": {"style_acc": 0.5}, "paired": None}
+    lines = summary_lines(metrics)
+    row = next(line for line in lines if line.startswith("style accuracy"))
+    assert row.split()[-2:] == ["-", "0.500"]
+
+
+def test_wrong_classifier_kind_is_an_error(corpus: dict[str, Path]) -> None:
+    store = open_dataset(corpus["data"])
+    with pytest.raises(FactsError, match="expected a style checkpoint"):
+        Classifier(corpus["v"], "style", store.control_names)

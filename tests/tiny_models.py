@@ -1,0 +1,38 @@
+"""Tiny random-weight facts checkpoints for export and transfer tests (no training needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from facts.toolkit.arkit import ARKIT_52
+from facts.train.checkpoint import DataInfo, save_checkpoint
+from facts.train.networks import NetSpec, build_network
+
+AXES = (("emotion", ("happy", "neutral", "sad")), ("actor", ("A", "B")))
+
+
+def data_info(controls: tuple[str, ...] = ARKIT_52, fps: float = 60.0) -> DataInfo:
+    """Plausible ARKit statistics: values in 0..1."""
+    n = len(controls)
+    rng = np.random.default_rng(0)
+    return DataInfo(
+        controls=controls, rig="arkit", fps=fps, style_axes=AXES,
+        mean=rng.uniform(0.1, 0.3, n).astype(np.float32), std=rng.uniform(0.05, 0.2, n).astype(np.float32),
+        minimum=np.zeros(n, np.float32), maximum=np.ones(n, np.float32), fingerprint="test-dataset",
+    )
+
+
+def make_checkpoint(path: Path, kind: str = "stargan", hidden: int = 16, seed: int = 0) -> Path:
+    """A checkpoint of ``kind`` (stargan, viseme, style) with random weights."""
+    torch.manual_seed(seed)
+    info = data_info()
+    sizes = tuple(len(labels) for _, labels in info.style_axes)
+    net_kind = {"stargan": "generator", "viseme": "viseme", "style": "style"}[kind]
+    spec = NetSpec(kind=net_kind, n_controls=len(info.controls), axis_sizes=sizes, hidden=hidden,
+                   enc_blocks=1, dec_blocks=1)
+    net = build_network(spec)
+    part = {"stargan": "generator", "viseme": "viseme", "style": "style"}[kind]
+    return save_checkpoint(path, kind, {part: net}, info, {"test": True}, step=7)

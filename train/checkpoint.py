@@ -1,0 +1,282 @@
+"""Versioned model checkpoints: safetensors weights plus a JSON header in their metadata.
+
+A checkpoint file (``*.safetensors``) holds one or more networks ("parts": ``viseme``,
+``style``, or ``generator``/``discriminator``/``generator_ema`` for a StarGAN run) with tensor
+names ``<part>.<parameter>``, and under the metadata key ``facts`` a JSON header
+(:data:`SCHEMA` version :data:`VERSION`): facts version, git commit when known, model kind,
+the merged training config, each part's :class:`~facts.train.networks.NetSpec`, control names
+and rig, frame rate, style axes and labels, normalisation mean/std, per-control min/max of the
+training data (raw units), the viseme set, the dataset fingerprint, the step and the latest
+validation metrics. Loading never unpickles anything.
+
+- :func:`save_checkpoint` writes one atomically; :func:`load_checkpoint` reads it back as a
+  :class:`Checkpoint` and refuses an unknown schema version (:class:`SchemaVersionError`) or
+  a file that is not a facts checkpoint (:class:`FormatError`);
+- :func:`build_model` rebuilds a part as an ``nn.Module`` in eval mode (by default the part a
+  user deploys: the EMA generator if any, else the generator, or the classifier);
+- :func:`check_controls` refuses a dataset whose controls differ, saying which;
+- :func:`describe` gives ``facts info`` its lines (``None`` for a file that is not ours).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+from torch import nn
+
+from facts import __version__
+from facts.phonemes.visemes import VISEMES
+from facts.toolkit.atomic import atomic_file
+from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
+
+from .networks import NetSpec, build_network
+
+SCHEMA = "facts.checkpoint"
+VERSION = 1
+KNOWN_VERSIONS: tuple[int, ...] = (1,)
+MODEL_KINDS: tuple[str, ...] = ("viseme", "style", "stargan")
+_DEFAULT_PART = {"viseme": ("viseme",), "style": ("style",), "stargan": ("generator_ema", "generator")}
+
+
+@dataclass(frozen=True)
+class DataInfo:
+    """What a model must know about the data it was trained on."""
+
+    controls: tuple[str, ...]
+    rig: str
+    fps: float
+    style_axes: tuple[tuple[str, tuple[str, ...]], ...]
+    mean: np.ndarray
+    std: np.ndarray
+    minimum: np.ndarray
+    maximum: np.ndarray
+    fingerprint: str
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready fields (float32 arrays as exact float lists)."""
+        return {
+            "controls": list(self.controls),
+            "rig": self.rig,
+            "fps": float(self.fps),
+            "style_axes": [[name, list(labels)] for name, labels in self.style_axes],
+            "mean": [float(v) for v in self.mean],
+            "std": [float(v) for v in self.std],
+            "min": [float(v) for v in self.minimum],
+            "max": [float(v) for v in self.maximum],
+            "visemes": list(VISEMES),
+            "dataset_fingerprint": self.fingerprint,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "DataInfo":
+        """Inverse of :meth:`to_json`."""
+        f32 = lambda k: np.asarray(d[k], dtype=np.float32)  # noqa: E731
+        return cls(
+            controls=tuple(d["controls"]),
+            rig=str(d["rig"]),
+            fps=float(d["fps"]),
+            style_axes=tuple((str(n), tuple(str(x) for x in labels)) for n, labels in d["style_axes"]),
+            mean=f32("mean"),
+            std=f32("std"),
+            minimum=f32("min"),
+            maximum=f32("max"),
+            fingerprint=str(d["dataset_fingerprint"]),
+        )
+
+    @property
+    def axis_sizes(self) -> tuple[int, ...]:
+        """Number of labels per style axis."""
+        return tuple(len(labels) for _, labels in self.style_axes)
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A loaded checkpoint: header fields, per-part specs and the weights (CPU tensors)."""
+
+    path: Path
+    kind: str
+    step: int
+    specs: dict[str, NetSpec]
+    data: DataInfo
+    config: dict[str, Any]
+    metrics: dict[str, float]
+    header: dict[str, Any]
+    tensors: dict[str, torch.Tensor]
+
+    def state_dict(self, part: str) -> dict[str, torch.Tensor]:
+        """The weights of ``part`` with the part prefix removed."""
+        if part not in self.specs:
+            raise FactsError(f"{self.path}: no part {part!r} in this {self.kind} checkpoint "
+                             f"(it has: {', '.join(self.specs)})")
+        prefix = part + "."
+        return {k[len(prefix):]: v for k, v in self.tensors.items() if k.startswith(prefix)}
+
+    def default_part(self) -> str:
+        """The part a user deploys: the (EMA) generator, or the classifier itself."""
+        for part in _DEFAULT_PART[self.kind]:
+            if part in self.specs:
+                return part
+        raise FactsError(f"{self.path}: {self.kind} checkpoint without a deployable network")
+
+
+def git_commit() -> str | None:
+    """The source tree's commit, when it is a git checkout and git is installed."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+            capture_output=True, text=True, timeout=5, check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    commit = out.stdout.strip()
+    return commit if out.returncode == 0 and len(commit) == 40 else None
+
+
+def save_checkpoint(
+    path: str | Path,
+    kind: str,
+    parts: dict[str, nn.Module],
+    data: DataInfo,
+    config: dict[str, Any],
+    step: int,
+    metrics: dict[str, float] | None = None,
+) -> Path:
+    """Write ``parts`` (name -> network with a ``spec``) and the header to ``path`` atomically."""
+    if kind not in MODEL_KINDS:
+        raise ValueError(f"unknown model kind {kind!r}")
+    tensors: dict[str, torch.Tensor] = {}
+    specs: dict[str, Any] = {}
+    for name, module in parts.items():
+        specs[name] = module.spec.to_json()
+        for k, v in module.state_dict().items():
+            tensors[f"{name}.{k}"] = v.detach().to("cpu").contiguous()
+    header = {
+        "schema": SCHEMA,
+        "version": VERSION,
+        "facts_version": __version__,
+        "git_commit": git_commit(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "kind": kind,
+        "step": int(step),
+        "parts": specs,
+        "data": data.to_json(),
+        "config": config,
+        "metrics": {k: float(v) for k, v in (metrics or {}).items()},
+    }
+    path = Path(path)
+    with atomic_file(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"facts": json.dumps(header)})
+    return path
+
+
+def read_header(path: str | Path) -> dict[str, Any]:
+    """The JSON header of a checkpoint, checked for schema and version."""
+    path = Path(path)
+    if not path.is_file():
+        raise FactsError(f"{path}: no such checkpoint")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+    except Exception as e:  # safetensors raises its own error types for damaged files
+        raise FormatError(path, f"not a safetensors checkpoint ({e})") from None
+    if "facts" not in meta:
+        raise FormatError(path, "a safetensors file without a facts checkpoint header")
+    try:
+        header = json.loads(meta["facts"])
+    except json.JSONDecodeError as e:
+        raise FormatError(path, f"damaged checkpoint header: {e}") from None
+    if header.get("schema") != SCHEMA:
+        raise FormatError(path, f"schema {header.get('schema')!r} is not {SCHEMA!r}")
+    if header.get("version") not in KNOWN_VERSIONS:
+        raise SchemaVersionError(path, SCHEMA, header.get("version"), KNOWN_VERSIONS)
+    if header.get("kind") not in MODEL_KINDS:
+        raise FormatError(path, f"unknown model kind {header.get('kind')!r}")
+    return header
+
+
+def load_checkpoint(path: str | Path) -> Checkpoint:
+    """Read a checkpoint written by :func:`save_checkpoint` (weights on the CPU)."""
+    path = Path(path)
+    header = read_header(path)
+    try:
+        specs = {name: NetSpec.from_json(s) for name, s in header["parts"].items()}
+        data = DataInfo.from_json(header["data"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise FormatError(path, f"incomplete checkpoint header: {e}") from None
+    tensors: dict[str, torch.Tensor] = {}
+    with safe_open(str(path), framework="pt") as f:
+        for key in f.keys():
+            tensors[key] = f.get_tensor(key)
+    return Checkpoint(
+        path=path, kind=header["kind"], step=int(header["step"]), specs=specs, data=data,
+        config=header.get("config", {}), metrics=header.get("metrics", {}), header=header, tensors=tensors,
+    )
+
+
+def build_model(ckpt: Checkpoint, part: str | None = None) -> nn.Module:
+    """Rebuild ``part`` (default :meth:`Checkpoint.default_part`) with its weights, in eval mode."""
+    part = part or ckpt.default_part()
+    state = ckpt.state_dict(part)
+    model = build_network(ckpt.specs[part])
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        raise FormatError(ckpt.path, f"weights of part {part!r} do not fit its network: {e}") from None
+    return model.eval()
+
+
+def check_controls(ckpt: Checkpoint, controls: tuple[str, ...] | list[str], what: str) -> None:
+    """Raise :class:`FactsError` unless ``controls`` equal the checkpoint's, naming the difference."""
+    mine, theirs = list(ckpt.data.controls), list(controls)
+    if mine == theirs:
+        return
+    missing = [c for c in mine if c not in theirs]
+    extra = [c for c in theirs if c not in mine]
+    if missing or extra:
+        parts = []
+        if missing:
+            parts.append(f"missing from {what}: {', '.join(missing[:8])}" + (" ..." if len(missing) > 8 else ""))
+        if extra:
+            parts.append(f"not in the checkpoint: {', '.join(extra[:8])}" + (" ..." if len(extra) > 8 else ""))
+        detail = "; ".join(parts)
+    else:
+        i = next(i for i, (a, b) in enumerate(zip(mine, theirs)) if a != b)
+        detail = f"same controls in another order (column {i}: {mine[i]!r} vs {theirs[i]!r})"
+    raise FactsError(f"{ckpt.path}: controls differ from {what} ({detail})")
+
+
+def describe(path: str | Path) -> list[str] | None:
+    """Lines describing a checkpoint for ``facts info``; ``None`` if it is not a facts checkpoint."""
+    path = Path(path)
+    try:
+        header = read_header(path)
+    except SchemaVersionError:
+        raise
+    except FactsError:
+        return None
+    d = header.get("data", {})
+    lines = [
+        f"facts checkpoint (schema {header['schema']} v{header['version']}), kind {header['kind']}, "
+        f"step {header.get('step')}",
+        f"written by facts {header.get('facts_version')} at {header.get('created')}"
+        + (f", commit {header['git_commit'][:12]}" if header.get("git_commit") else ""),
+        f"rig {d.get('rig')}: {len(d.get('controls', []))} controls at {d.get('fps')} fps; "
+        f"dataset {str(d.get('dataset_fingerprint'))[:16]}",
+    ]
+    for name, labels in d.get("style_axes", []):
+        lines.append(f"style axis {name}: {', '.join(labels)}")
+    for name, spec in header.get("parts", {}).items():
+        lines.append(f"part {name}: {spec['kind']} network, hidden {spec['hidden']}, "
+                     f"blocks {spec['enc_blocks']}+{spec['dec_blocks']}, dropout {spec['dropout']}")
+    if header.get("metrics"):
+        lines.append("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in sorted(header["metrics"].items())))
+    return lines

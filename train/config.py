@@ -1,0 +1,290 @@
+"""Training configuration: a dataclass schema, TOML files and ``key=value`` overrides.
+
+:func:`load_config` starts from the schema's defaults, applies a TOML file (``tomllib``), then
+command-line overrides such as ``optim.lr=3e-4`` or ``loss.mouth=cosine`` (dotted keys; the
+value is read as a TOML value, and as a plain string when it is not one, so paths need no
+quotes). Unknown keys and values of the wrong type are :class:`ConfigError` naming the key
+(and the file). :func:`config_to_toml` writes the merged result back (saved in each run
+directory); :func:`config_to_dict` gives it as plain data for checkpoints.
+
+Defaults follow the paper (hidden 256, dropout 0.4, batch 32, T 30, Adam lr 1e-4) and StarGAN
+where the paper is silent (lambda_cls 1, lambda_cyc 10, lambda_gp 10, n_critic 5, Adam betas
+(0.5, 0.999), linear decay of the learning rate over the last half of training).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from facts.toolkit.errors import FactsError
+
+
+class ConfigError(FactsError):
+    """A configuration key that does not exist or a value of the wrong type."""
+
+
+@dataclass
+class NetConfig:
+    """Network size (Section 3.2: hidden 256, dropout 0.4 after every layer but the GRU)."""
+
+    hidden: int = 256
+    enc_blocks: int = 2
+    dec_blocks: int = 2
+    dropout: float = 0.4
+    leaky_slope: float = 0.2
+
+
+@dataclass
+class OptimConfig:
+    """Adam and the learning-rate schedule (a pure function of the step, see schedule.py)."""
+
+    lr: float = 1e-4
+    beta1: float = 0.5
+    beta2: float = 0.999
+    weight_decay: float = 0.0
+    grad_clip: float = 0.0
+    """Clip each network's gradient norm to this (0: no clipping)."""
+    warmup_steps: int = 0
+    decay_start: float = 0.5
+    """Fraction of training after which the rate decays linearly to zero (1: never)."""
+
+
+@dataclass
+class LossConfig:
+    """Weights of the objective and the mouth term."""
+
+    lambda_cls: float = 1.0
+    lambda_cyc: float = 10.0
+    lambda_gp: float = 10.0
+    lambda_mouth: float = 1.0
+    mouth: str = "viseme"
+    """``viseme`` (the paper), ``cosine`` (NSPVD's mouth loss) or ``none``."""
+    viseme_weights: dict[str, float] = field(default_factory=dict)
+    """Per-viseme weights by name, e.g. ``{p = 3.0}`` (others weigh 1), in the viseme
+    classifier's loss and in the generator's viseme-preserving loss."""
+
+
+@dataclass
+class GanConfig:
+    """StarGAN-specific settings."""
+
+    n_critic: int = 5
+    """D steps per G step; one training step is one D step."""
+    gp_gru: str = "auto"
+    """GRU kernel in the penalty pass: auto, native, unrolled, cudnn_off (see gru.py)."""
+    target_axes: list[str] = field(default_factory=list)
+    """Style axes the generator learns to change (empty: all)."""
+    target_mode: str = "one"
+    """``one``: one changed axis per window; ``all``: every listed axis redrawn."""
+    ema_decay: float = 0.0
+    """Exponential moving average of G's weights (0: off; e.g. 0.999)."""
+
+
+@dataclass
+class ValConfig:
+    """Validation passes over the validation split."""
+
+    every: int = 500
+    max_windows: int = 2048
+    """Windows per pass (0: all)."""
+    batch_size: int = 256
+
+
+@dataclass
+class CheckpointConfig:
+    """When to write checkpoints and which to keep."""
+
+    every: int = 1000
+    keep_last: int = 3
+    best_metric: str = ""
+    """Validation metric for ``best`` (empty: the model kind's default)."""
+    best_mode: str = "max"
+
+
+@dataclass
+class LogConfig:
+    """Training-metric logging (JSONL always, TensorBoard when installed)."""
+
+    every: int = 50
+    tensorboard: bool = True
+
+
+@dataclass
+class TrainConfig:
+    """The whole training configuration."""
+
+    seed: int = 0
+    device: str = "auto"
+    """``auto`` (CUDA, then MPS, then CPU), or a torch device string such as ``cuda:1``."""
+    threads: int = 0
+    """CPU threads for torch (0: torch's default). On a busy or small machine 1 can be several
+    times faster than 2 (see bench/bench_train.py)."""
+    steps: int = 0
+    """Training steps (0: from ``epochs``)."""
+    epochs: float = 100.0
+    """Passes over the training windows when ``steps`` is 0 (the paper trains 100)."""
+    batch_size: int = 32
+    window: int = 30
+    """Frames per training window (0: the dataset's)."""
+    precision: str = "auto"
+    """``auto`` (bf16 autocast on CUDA, fp32 elsewhere), ``bf16`` or ``fp32``."""
+    compile: bool = False
+    """Wrap the networks in ``torch.compile``."""
+    viseme_checkpoint: str = ""
+    """Trained viseme classifier, needed by the ``viseme`` mouth loss."""
+    style_checkpoint: str = ""
+    """Trained style classifier, used to measure transfer in validation."""
+    net: NetConfig = field(default_factory=NetConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    gan: GanConfig = field(default_factory=GanConfig)
+    val: ValConfig = field(default_factory=ValConfig)
+    ckpt: CheckpointConfig = field(default_factory=CheckpointConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "precision": ("auto", "bf16", "fp32"),
+    "loss.mouth": ("viseme", "cosine", "none"),
+    "gan.gp_gru": ("auto", "native", "unrolled", "cudnn_off"),
+    "gan.target_mode": ("one", "all"),
+    "ckpt.best_mode": ("max", "min"),
+}
+
+
+def _check_value(key: str, tp: Any, value: Any, where: str) -> Any:
+    """``value`` converted to field type ``tp``, or a ConfigError naming ``key``."""
+    def bad(expected: str) -> ConfigError:
+        return ConfigError(f"{where}{key}: expected {expected}, got {value!r}")
+
+    origin = typing.get_origin(tp)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise bad("true or false")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("an integer")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad("a number")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise bad("a string")
+        if key in _CHOICES and value not in _CHOICES[key]:
+            raise bad("one of " + ", ".join(_CHOICES[key]))
+        return value
+    if origin is list:
+        (item,) = typing.get_args(tp)
+        if isinstance(value, str) and item is str:
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        if not isinstance(value, list):
+            raise bad("a list")
+        return [_check_value(f"{key}[{i}]", item, v, where) for i, v in enumerate(value)]
+    if origin is dict:
+        _, item = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise bad("a table")
+        return {str(k): _check_value(f"{key}.{k}", item, v, where) for k, v in value.items()}
+    raise TypeError(f"unsupported config field type {tp!r}")  # a schema bug, not user input
+
+
+def _apply(obj: Any, data: dict[str, Any], prefix: str, where: str) -> None:
+    hints = typing.get_type_hints(type(obj))
+    names = {f.name for f in dataclasses.fields(obj)}
+    for k, v in data.items():
+        key = f"{prefix}{k}"
+        if k not in names:
+            known = ", ".join(sorted(f"{prefix}{n}" for n in names))
+            raise ConfigError(f"{where}unknown key {key!r} (known: {known})")
+        tp = hints[k]
+        if dataclasses.is_dataclass(tp):
+            if not isinstance(v, dict):
+                raise ConfigError(f"{where}{key}: expected a table of settings, got {v!r}")
+            _apply(getattr(obj, k), v, f"{key}.", where)
+        else:
+            setattr(obj, k, _check_value(key, tp, v, where))
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``'optim.lr=3e-4'`` -> ``(['optim', 'lr'], 0.0003)``; non-TOML values stay strings."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError(f"override {text!r}: expected key=value, e.g. optim.lr=3e-4")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key.split("."), value
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
+    """Defaults, then the TOML file at ``path``, then each ``key=value`` override, checked."""
+    cfg = TrainConfig()
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"{p}: no such configuration file") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{p}: not valid TOML: {e}") from None
+        _apply(cfg, data, "", f"{p}: ")
+    for text in overrides:
+        parts, value = parse_override(text)
+        nested: dict[str, Any] = {parts[-1]: value}
+        for part in reversed(parts[:-1]):
+            nested = {part: nested}
+        _apply(cfg, nested, "", f"override {text!r}: ")
+    return cfg
+
+
+def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
+    """The configuration as nested plain data."""
+    return dataclasses.asdict(cfg)
+
+
+def config_from_dict(data: dict[str, Any]) -> TrainConfig:
+    """Rebuild a configuration from :func:`config_to_dict` output (checked like a file)."""
+    cfg = TrainConfig()
+    _apply(cfg, data, "", "")
+    return cfg
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if k.replace("_", "").replace("-", "").isalnum() else _toml_value(k)
+
+
+def config_to_toml(cfg: TrainConfig) -> str:
+    """TOML text that :func:`load_config` reads back to an equal configuration."""
+    data = config_to_dict(cfg)
+    top = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    sections = [
+        f"\n[{k}]\n" + "\n".join(f"{_toml_key(kk)} = {_toml_value(vv)}" for kk, vv in v.items())
+        for k, v in data.items()
+        if isinstance(v, dict)
+    ]
+    return "# facts training configuration (merged)\n" + "\n".join(top) + "\n" + "\n".join(sections) + "\n"

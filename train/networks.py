@@ -1,0 +1,221 @@
+"""The paper's four networks (Section 2.1): generator G, discriminator D, viseme classifier V
+and the measuring style classifier E.
+
+All share one shape: a per-frame encoder (linear to ``hidden``, then residual MLP blocks), a
+single-layer GRU over time (:class:`facts.train.gru.GRU`), and a per-frame decoder (residual
+blocks) followed by linear heads. Dropout (``dropout``, 0.4 in the paper) follows every
+layer except the GRU and the output heads. They run on any sequence length.
+
+- :class:`Generator` ``G(x, s', h0=None) -> (y, h_n)``: the style code ``s' [B, C]`` is
+  repeated over time and concatenated to ``x``; ``y = x + decoder(...)`` (the skip connection).
+- :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
+  skip; both heads read the decoder features averaged over time (mean pooling), so one score
+  and one set of per-axis logits per window.
+- :class:`VisemeClassifier` ``V(x, h0=None) -> (logits [B, T, 16], h_n)``: per-frame logits.
+- :class:`StyleClassifier` ``E(x) -> style_logits [B, C]``: D's shape without the critic,
+  trained only on real data to measure transfer.
+
+Style logits concatenate the axes in dataset order; :func:`split_axes` cuts them per axis.
+:class:`NetSpec` holds every hyperparameter needed to rebuild a network
+(:func:`build_network`); checkpoints store it. Raises :class:`ValueError` on a bad spec.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+from torch import nn
+
+from facts.phonemes.visemes import N_VISEMES
+
+from .gru import GRU
+
+NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
+
+
+@dataclass(frozen=True)
+class NetSpec:
+    """Everything needed to rebuild one network (stored in checkpoints as JSON)."""
+
+    kind: str
+    n_controls: int
+    axis_sizes: tuple[int, ...] = ()
+    hidden: int = 256
+    enc_blocks: int = 2
+    dec_blocks: int = 2
+    dropout: float = 0.4
+    leaky_slope: float = 0.2
+    n_visemes: int = N_VISEMES
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_styles(self) -> int:
+        """C, the length of the concatenated style code."""
+        return int(sum(self.axis_sizes))
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict (:meth:`from_json` reverses it)."""
+        d = asdict(self)
+        d["axis_sizes"] = list(self.axis_sizes)
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "NetSpec":
+        """Rebuild from :meth:`to_json` output; unknown keys are a :class:`ValueError`."""
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown network hyperparameters: {', '.join(sorted(unknown))}")
+        d = dict(d)
+        d["axis_sizes"] = tuple(int(a) for a in d.get("axis_sizes", ()))
+        return cls(**d)
+
+
+class ResidualBlock(nn.Module):
+    """``act(h + drop(W2 drop(act(W1 h))))``: two linear layers, each followed by dropout."""
+
+    def __init__(self, width: int, dropout: float, slope: float) -> None:
+        super().__init__()
+        self.fc1 = nn.Linear(width, width)
+        self.fc2 = nn.Linear(width, width)
+        self.drop = nn.Dropout(dropout)
+        self.act = nn.LeakyReLU(slope)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        z = self.drop(self.act(self.fc1(h)))
+        z = self.drop(self.fc2(z))
+        return self.act(h + z)
+
+
+class Trunk(nn.Module):
+    """Encoder -> GRU -> decoder, per frame in and out: ``[B, T, in] -> [B, T, hidden]``."""
+
+    def __init__(self, in_features: int, spec: NetSpec) -> None:
+        super().__init__()
+        if spec.hidden < 1 or spec.enc_blocks < 0 or spec.dec_blocks < 0:
+            raise ValueError(f"bad network size: hidden {spec.hidden}, blocks {spec.enc_blocks}/{spec.dec_blocks}")
+        if not 0.0 <= spec.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {spec.dropout}")
+        h, p, a = spec.hidden, spec.dropout, spec.leaky_slope
+        self.inp = nn.Sequential(nn.Linear(in_features, h), nn.LeakyReLU(a), nn.Dropout(p))
+        self.encoder = nn.Sequential(*[ResidualBlock(h, p, a) for _ in range(spec.enc_blocks)])
+        self.gru = GRU(h, h)
+        self.decoder = nn.Sequential(*[ResidualBlock(h, p, a) for _ in range(spec.dec_blocks)])
+
+    def forward(
+        self, x: torch.Tensor, h0: torch.Tensor | None = None, gru_mode: str = "native"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.encoder(self.inp(x))
+        z, h_n = self.gru(z, h0, gru_mode)
+        return self.decoder(z), h_n
+
+
+def _check_input(x: torch.Tensor, n: int, what: str) -> None:
+    if x.dim() != 3 or x.shape[-1] != n:
+        raise ValueError(f"{what} expects [batch, time, {n}] controls, got shape {tuple(x.shape)}")
+
+
+class Generator(nn.Module):
+    """G(x, s'): style-conditioned sequence-to-sequence mapping with a skip connection."""
+
+    def __init__(self, spec: NetSpec) -> None:
+        super().__init__()
+        if spec.n_styles < 1:
+            raise ValueError("the generator needs at least one style code entry")
+        self.spec = spec
+        self.trunk = Trunk(spec.n_controls + spec.n_styles, spec)
+        self.out = nn.Linear(spec.hidden, spec.n_controls)
+
+    def forward(
+        self, x: torch.Tensor, style: torch.Tensor, h0: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x [B, T, N]``, ``style [B, C]`` (one-hot per axis), ``h0 [1, B, H]`` or None.
+
+        Returns ``(x' [B, T, N], h_n [1, B, H])``; feeding ``h_n`` back as the next chunk's
+        ``h0`` streams a long take chunk by chunk with the same result as one pass.
+        """
+        _check_input(x, self.spec.n_controls, "the generator")
+        s = style.to(x.dtype).unsqueeze(1).expand(-1, x.shape[1], -1)
+        z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
+        return x + self.out(z), h_n
+
+
+class Discriminator(nn.Module):
+    """D(x): Wasserstein critic score and per-axis style logits, one of each per window."""
+
+    def __init__(self, spec: NetSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        self.trunk = Trunk(spec.n_controls, spec)
+        self.critic = nn.Linear(spec.hidden, 1)
+        self.classify = nn.Linear(spec.hidden, max(spec.n_styles, 1))
+
+    def forward(self, x: torch.Tensor, gru_mode: str = "native") -> tuple[torch.Tensor, torch.Tensor]:
+        """``x [B, T, N]`` -> ``(critic [B], style_logits [B, C])`` (features mean-pooled over time).
+
+        ``gru_mode`` selects the GRU kernel (:mod:`facts.train.gru`); the penalty pass passes
+        a twice-differentiable one.
+        """
+        _check_input(x, self.spec.n_controls, "the discriminator")
+        z, _ = self.trunk(x, None, gru_mode)
+        pooled = z.mean(dim=1)
+        return self.critic(pooled).squeeze(-1), self.classify(pooled)
+
+
+class VisemeClassifier(nn.Module):
+    """V(x): per-frame logits over the 16 visemes."""
+
+    def __init__(self, spec: NetSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        self.trunk = Trunk(spec.n_controls, spec)
+        self.out = nn.Linear(spec.hidden, spec.n_visemes)
+
+    def forward(self, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x [B, T, N]`` -> ``(logits [B, T, 16], h_n [1, B, H])``."""
+        _check_input(x, self.spec.n_controls, "the viseme classifier")
+        z, h_n = self.trunk(x, h0)
+        return self.out(z), h_n
+
+
+class StyleClassifier(nn.Module):
+    """E(x): per-axis style logits for a window (mean-pooled features), for measuring transfer."""
+
+    def __init__(self, spec: NetSpec) -> None:
+        super().__init__()
+        if spec.n_styles < 1:
+            raise ValueError("the style classifier needs at least one style")
+        self.spec = spec
+        self.trunk = Trunk(spec.n_controls, spec)
+        self.classify = nn.Linear(spec.hidden, spec.n_styles)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x [B, T, N]`` -> ``style_logits [B, C]``."""
+        _check_input(x, self.spec.n_controls, "the style classifier")
+        z, _ = self.trunk(x)
+        return self.classify(z.mean(dim=1))
+
+
+_CLASSES: dict[str, type[nn.Module]] = {
+    "generator": Generator,
+    "discriminator": Discriminator,
+    "viseme": VisemeClassifier,
+    "style": StyleClassifier,
+}
+
+
+def build_network(spec: NetSpec) -> nn.Module:
+    """A freshly initialised network of ``spec.kind``."""
+    try:
+        cls = _CLASSES[spec.kind]
+    except KeyError:
+        raise ValueError(f"unknown network kind {spec.kind!r}; known: {', '.join(NETWORK_KINDS)}") from None
+    return cls(spec)
+
+
+def split_axes(logits: torch.Tensor, axis_sizes: tuple[int, ...]) -> list[torch.Tensor]:
+    """Cut concatenated style logits ``[..., C]`` into one tensor per axis."""
+    return list(torch.split(logits, list(axis_sizes), dim=-1))
+

@@ -1,0 +1,243 @@
+"""``facts train stargan``: the FACTS generator G and discriminator D (paper Section 2).
+
+One training step is one D step (Wasserstein critic with gradient penalty, plus style
+cross-entropy on real windows); every ``gan.n_critic``-th step is followed by one G step
+(adversarial term, D's classifier on the target style, L2 cycle consistency and the mouth
+term: ``viseme`` through a frozen viseme classifier V from ``viseme_checkpoint``, NSPVD's
+``cosine`` loss on the rig's mouth controls, or ``none``). Target styles are drawn per window
+on the axes in ``gan.target_axes`` (all when empty), see
+:func:`facts.train.losses.sample_target_styles`. Optional EMA of G (``gan.ema_decay``); the
+EMA network is then the one validated and deployed.
+
+Validation (deterministic: fixed targets, networks in eval mode) reports
+``d_style_acc``/``style_acc`` (D's / the style classifier E's recognition of the target style
+on the axes that changed; E from ``style_checkpoint``), ``viseme_agreement`` (frames where V
+gives G(x, s') the same top viseme as x), ``cycle`` (L2 of G(G(x, s'), s) - x), ``jitter``
+and ``jitter_ratio`` (generated over real mean squared acceleration) and
+``score = style accuracy x viseme agreement``, which ``best.safetensors`` follows.
+
+A classifier trained on a dataset with the same controls but other normalisation statistics
+is used through an exact affine re-normalisation. Raises
+:class:`~facts.toolkit.errors.FactsError` for a missing or mismatched classifier checkpoint,
+unknown style axes, or a rig without a mouth group (``cosine``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import nn
+
+from facts.datasets.styles import one_hot
+from facts.toolkit.errors import FactsError
+
+from .checkpoint import build_model, check_controls, load_checkpoint
+from .ema import EMA
+from .gru import resolve_gp_mode
+from .losses import (
+    LossWeights,
+    discriminator_loss,
+    generator_loss,
+    gradient_penalty,
+    mouth_loss,
+    sample_target_styles,
+)
+from .networks import Discriminator, Generator, split_axes
+from .train_viseme import viseme_weight_vector
+from .trainer import Trainer, frozen, net_spec
+from .validation import Tally, agreement_stats, jitter
+
+
+class Renormalised(nn.Module):
+    """Feeds a network trained under other normalisation statistics: ``net(x * a + b, ...)``."""
+
+    def __init__(self, net: nn.Module, scale: torch.Tensor, shift: torch.Tensor) -> None:
+        super().__init__()
+        self.net = net
+        self.register_buffer("scale", scale)
+        self.register_buffer("shift", shift)
+
+    def forward(self, x: torch.Tensor, *args: Any) -> Any:
+        return self.net(x * self.scale + self.shift, *args)
+
+
+def load_classifier(path: str, kind: str, store: Any, device: torch.device, what: str) -> nn.Module:
+    """A frozen classifier of ``kind`` from ``path``, in eval mode, fitted to ``store``'s data.
+
+    Its controls must be the dataset's; other normalisation statistics are bridged exactly
+    (:class:`Renormalised`).
+    """
+    ckpt = load_checkpoint(path)
+    if ckpt.kind != kind:
+        raise FactsError(f"{path}: {what} must be a {kind} checkpoint, this one is a {ckpt.kind}")
+    check_controls(ckpt, tuple(store.control_names), f"dataset {store.path}")
+    if kind == "style" and [tuple(a) for a in ckpt.data.style_axes] != [(n, tuple(l)) for n, l in store.style_axes]:
+        raise FactsError(f"{path}: style axes {ckpt.data.style_axes} differ from the dataset's {store.style_axes}")
+    net: nn.Module = build_model(ckpt)
+    mean_d, std_d = torch.as_tensor(store.mean), torch.as_tensor(store.std)
+    mean_c, std_c = torch.as_tensor(ckpt.data.mean), torch.as_tensor(ckpt.data.std)
+    if not (torch.equal(mean_d, mean_c) and torch.equal(std_d, std_c)):
+        # x_raw = x * std_d + mean_d; the classifier wants (x_raw - mean_c) / std_c.
+        net = Renormalised(net, std_d / std_c, (mean_d - mean_c) / std_c)
+    net = net.to(device).eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    for m in net.modules():
+        # cuDNN refuses to backpropagate through an RNN in eval mode, and the mouth loss sends
+        # G's gradient through V. A one-layer GRU has no dropout, so train mode is the same maths.
+        if isinstance(m, nn.RNNBase):
+            m.train()
+    return net
+
+
+def mouth_indices(store: Any) -> list[int]:
+    """Column indices of the rig's mouth controls (lips, jaw, tongue) in ``store``.
+
+    A built-in rig uses its profile's ``mouth`` group; a custom rig groups its own control
+    names by keyword (:func:`facts.toolkit.rigs.custom_rig`).
+    """
+    from facts.toolkit.rigs import custom_rig, get_rig
+
+    names = tuple(store.control_names)
+    try:
+        rig = get_rig(store.rig)
+    except FactsError:  # not a built-in rig: the dataset's own controls
+        rig = custom_rig(names)
+    mouth = set(rig.groups.get("mouth", ()))
+    idx = [i for i, name in enumerate(names) if name in mouth]
+    if not idx:
+        raise FactsError(f"loss.mouth=cosine: none of the dataset's controls is in rig {store.rig!r}'s mouth group")
+    return idx
+
+
+class StarGANTrainer(Trainer):
+    """Trains G and D with the FACTS objective."""
+
+    kind = "stargan"
+    default_best = ("score", "max")
+
+    def build(self) -> None:
+        cfg = self.cfg
+        self.nets["generator"] = Generator(net_spec("generator", cfg, self.store)).to(self.device)
+        self.nets["discriminator"] = Discriminator(net_spec("discriminator", cfg, self.store)).to(self.device)
+        self.opts["generator"] = self.make_adam(self.nets["generator"])
+        self.opts["discriminator"] = self.make_adam(self.nets["discriminator"])
+        self.target_gen = self.make_generator("targets", 1)
+        self.gp_gen = self.make_generator("penalty", 2)
+        self.gp_mode = resolve_gp_mode(cfg.gan.gp_gru, self.device)
+        lc = cfg.loss
+        self.weights = LossWeights(cls=lc.lambda_cls, cyc=lc.lambda_cyc, gp=lc.lambda_gp, mouth=lc.lambda_mouth)
+        names = [n for n, _ in self.axes]
+        unknown = [a for a in cfg.gan.target_axes if a not in names]
+        if unknown:
+            raise FactsError(f"gan.target_axes: unknown style axis {unknown[0]!r}; axes: {', '.join(names)}")
+        self.change = [names.index(a) for a in cfg.gan.target_axes] if cfg.gan.target_axes else list(range(len(names)))
+        self.ema = EMA(self.nets["generator"], cfg.gan.ema_decay) if cfg.gan.ema_decay > 0 else None
+        if lc.mouth == "viseme" and not cfg.viseme_checkpoint:
+            raise FactsError("loss.mouth=viseme needs viseme_checkpoint=PATH (train one with facts train viseme), "
+                             "or choose loss.mouth=cosine or none")
+        self.viseme = (load_classifier(cfg.viseme_checkpoint, "viseme", self.store, self.device, "viseme_checkpoint")
+                       if cfg.viseme_checkpoint else None)
+        self.style = (load_classifier(cfg.style_checkpoint, "style", self.store, self.device, "style_checkpoint")
+                      if cfg.style_checkpoint else None)
+        self.viseme_weights = viseme_weight_vector(lc.viseme_weights, self.device)
+        self.mouth = mouth_indices(self.store) if lc.mouth == "cosine" else []
+        self.mean = torch.as_tensor(self.store.mean, device=self.device)
+        self.std = torch.as_tensor(self.store.std, device=self.device)
+        self._g_metrics: dict[str, torch.Tensor] = {}
+
+    def checkpoint_parts(self) -> dict[str, nn.Module]:
+        parts = dict(self.nets)
+        if self.ema is not None:
+            parts["generator_ema"] = self.ema.model
+        return parts
+
+    def _code(self, styles: torch.Tensor) -> torch.Tensor:
+        return one_hot(styles, self.axes)
+
+    def train_step(self, step: int) -> dict[str, torch.Tensor]:
+        batch = self.sampler.sample()
+        x, s = batch.controls, batch.styles
+        s_trg = sample_target_styles(s, self.axis_sizes, self.change, self.cfg.gan.target_mode, self.target_gen)
+        c_org, c_trg = self._code(s), self._code(s_trg)
+        G, D = self.fwd["generator"], self.fwd["discriminator"]
+        d_raw = self.nets["discriminator"]
+
+        # Critic step: real and fake windows in one forward pass.
+        with self.autocast():
+            with torch.no_grad():
+                x_fake, _ = G(x, c_trg)
+            critic, logits = D(torch.cat([x, x_fake]))
+        b = x.shape[0]
+        penalty = gradient_penalty(lambda z: d_raw(z, self.gp_mode)[0], x, x_fake, self.gp_gen)
+        loss_d, metrics = discriminator_loss((critic[:b], logits[:b]), critic[b:], s, self.axis_sizes,
+                                             penalty, self.weights)
+        self.backward_and_step(loss_d, "discriminator")
+
+        if (step + 1) % self.cfg.gan.n_critic == 0:
+            with frozen(self.nets["discriminator"]), self.autocast():
+                x_fake, _ = G(x, c_trg)
+                d_fake = D(x_fake)
+                x_cycle, _ = G(x_fake, c_org)
+                mouth = mouth_loss(self.cfg.loss.mouth, x, x_fake, viseme_net=self.viseme,
+                                   viseme_weights=self.viseme_weights, mouth=self.mouth, mean=self.mean, std=self.std)
+                loss_g, g_metrics = generator_loss(d_fake, s_trg, self.axis_sizes, x, x_cycle, mouth, self.weights)
+            self.backward_and_step(loss_g, "generator")
+            if self.ema is not None:
+                self.ema.update(self.nets["generator"])
+            self._g_metrics = g_metrics
+        return {**metrics, **self._g_metrics}
+
+    def deployed_generator(self) -> nn.Module:
+        """The generator validation measures and users deploy (the EMA one when enabled)."""
+        return self.ema.model if self.ema is not None else self.nets["generator"]
+
+    def validate(self) -> dict[str, float]:
+        G = self.deployed_generator().eval()
+        D = self.nets["discriminator"].eval()
+        gen = torch.Generator(device=self.device)
+        gen.manual_seed(self.cfg.seed + 424242)
+        tally = Tally()
+        for batch in self.val_batches():
+            x, s = batch.controls, batch.styles
+            b = x.shape[0]
+            s_trg = sample_target_styles(s, self.axis_sizes, self.change, self.cfg.gan.target_mode, gen)
+            changed = s_trg != s
+            x_fake, _ = G(x, self._code(s_trg))
+            x_cycle, _ = G(x_fake, self._code(s))
+            critic_real, _ = D(x)
+            critic_fake, d_logits = D(x_fake)
+            tally.add_mean("wasserstein", critic_real.float().mean() - critic_fake.float().mean(), b)
+            tally.add("d_style_acc", *_changed_hits(d_logits, s_trg, changed, self.axis_sizes))
+            if self.style is not None:
+                tally.add("style_acc", *_changed_hits(self.style(x_fake), s_trg, changed, self.axis_sizes))
+            if self.viseme is not None:
+                real_v, _ = self.viseme(x)
+                fake_v, _ = self.viseme(x_fake)
+                tally.add("viseme_agreement", *agreement_stats(fake_v, real_v))
+            tally.add_mean("cycle", torch.mean((x_cycle.float() - x.float()) ** 2), b)
+            tally.add_mean("jitter", jitter(x_fake), b)
+            tally.add_mean("jitter_real", jitter(x), b)
+        out = tally.means()
+        if not out:
+            return out
+        out["jitter_ratio"] = out["jitter"] / max(out.pop("jitter_real"), 1e-12)
+        style_acc = out.get("style_acc", out.get("d_style_acc", 0.0))
+        out["score"] = style_acc * out.get("viseme_agreement", 1.0)
+        return out
+
+    def extra_state(self) -> dict[str, Any]:
+        return {"g_metrics": {k: v.detach().cpu() for k, v in self._g_metrics.items()}}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        self._g_metrics = {k: v.to(self.device) for k, v in state.get("g_metrics", {}).items()}
+
+
+def _changed_hits(
+    logits: torch.Tensor, target: torch.Tensor, changed: torch.Tensor, axis_sizes: tuple[int, ...]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Correct predictions of the target label on the (window, axis) pairs that changed."""
+    pred = torch.stack([p.argmax(-1) for p in split_axes(logits, axis_sizes)], dim=1)
+    return ((pred == target) & changed).sum(), changed.sum()
+

@@ -1,0 +1,485 @@
+"""The shared training loop, written directly in PyTorch (what people use Lightning for).
+
+:class:`Trainer` owns the machinery; a subclass (``train_viseme``, ``train_style``,
+``train_stargan``) builds its networks and optimisers and defines one training step and one
+validation pass. The machinery:
+
+- seeding (``seed + rank``), the CPU thread count (``threads``), device choice (:func:`resolve_device`: CUDA, then MPS, then CPU,
+  or the config's ``device``), bf16 autocast on CUDA (``precision``), optional
+  ``torch.compile``;
+- the learning rate as a pure function of the step (:mod:`facts.train.schedule`), gradient
+  clipping (:meth:`Trainer.backward_and_step`);
+- validation every ``val.every`` steps and at the end, run with the global RNG saved and
+  restored so it never changes what training does; a one-line summary per pass;
+- metrics in ``metrics.jsonl`` (and TensorBoard when installed), a progress bar with rate
+  and ETA;
+- checkpoints every ``ckpt.every`` steps, at the end and on Ctrl-C (the step in flight is
+  finished first; a second Ctrl-C stops at once, without saving), the last ``ckpt.keep_last`` kept plus
+  ``best.safetensors`` by the validation metric;
+- resume from a run's latest (or a named) checkpoint: networks, optimisers, EMA, step, RNG
+  states and data order, so ``N`` steps, resume, ``N`` steps equals ``2N`` steps; metric rows
+  logged after that checkpoint (by a run that crashed later) are dropped, so none repeat;
+- data parallel over ``torchrun`` processes (``WORLD_SIZE > 1``): the process group starts
+  from the environment, rank 0's initial weights are broadcast, and gradients are averaged
+  with ``all_reduce`` after each backward pass, which is what DistributedDataParallel does but
+  also holds for the critic's double-backward penalty, which DDP's reducer does not support.
+  Each rank draws its own batches; rank 0 alone writes files.
+
+Raises :class:`~facts.toolkit.errors.FactsError` for unusable data, devices or checkpoints.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import os
+import signal
+import sys
+import threading
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from facts.datasets.loader import DeviceWindowSampler
+from facts.toolkit.atomic import atomic_file
+from facts.toolkit.errors import FactsError
+from facts.toolkit.progress import Progress
+
+from .checkpoint import DataInfo, check_controls, load_checkpoint, save_checkpoint
+from .config import TrainConfig, config_to_dict, config_to_toml
+from .metrics_log import MetricsLog, truncate_metrics
+from .networks import NetSpec
+from .run_dir import RunDir, load_state, save_state
+from .schedule import lr_at, set_lr
+from .seeding import capture_rng, restore_rng, seed_everything
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> CUDA, then MPS, then CPU; anything else is a torch device string."""
+    if name == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda")
+        mps = getattr(torch.backends, "mps", None)
+        if mps is not None and mps.is_available():
+            return torch.device("mps")
+        return torch.device("cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise FactsError(f"device={name!r} is not a device (use auto, cpu, cuda, cuda:1, mps)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise FactsError(f"device={name!r} was asked for but this torch has no CUDA device")
+    if dev.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise FactsError(f"device={name!r} was asked for but MPS is not available")
+    return dev
+
+
+@dataclass(frozen=True)
+class Env:
+    """Where this process runs: device, rank and world size, mixed precision."""
+
+    device: torch.device
+    rank: int = 0
+    world: int = 1
+    amp: bool = False
+
+    @property
+    def is_main(self) -> bool:
+        """Whether this process writes files and prints."""
+        return self.rank == 0
+
+
+def setup_env(cfg: TrainConfig) -> Env:
+    """Start the process group when launched by ``torchrun`` and pick this rank's device."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if world > 1:
+        import torch.distributed as dist
+
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        if cfg.device in ("auto", "cuda") and torch.cuda.is_available():
+            device = torch.device("cuda", local)
+            torch.cuda.set_device(device)
+        else:
+            device = resolve_device(cfg.device)
+        if not dist.is_initialized():
+            dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    else:
+        device = resolve_device(cfg.device)
+    amp = cfg.precision == "bf16" or (cfg.precision == "auto" and device.type == "cuda")
+    if amp and device.type != "cuda":
+        raise FactsError(f"precision=bf16 needs a CUDA device (running on {device})")
+    return Env(device=device, rank=rank, world=world, amp=amp)
+
+
+def data_info(store: Any) -> DataInfo:
+    """What checkpoints record about the dataset ``store``."""
+    return DataInfo(
+        controls=tuple(store.control_names),
+        rig=str(store.rig),
+        fps=float(store.fps),
+        style_axes=tuple((n, tuple(labels)) for n, labels in store.style_axes),
+        mean=np.asarray(store.mean, np.float32),
+        std=np.asarray(store.std, np.float32),
+        minimum=np.asarray(store.min, np.float32),
+        maximum=np.asarray(store.max, np.float32),
+        fingerprint=str(store.fingerprint),
+    )
+
+
+def net_spec(kind: str, cfg: TrainConfig, store: Any) -> NetSpec:
+    """The :class:`NetSpec` of a ``kind`` network for ``store``'s controls and styles."""
+    n = cfg.net
+    return NetSpec(
+        kind=kind, n_controls=len(store.control_names),
+        axis_sizes=tuple(len(labels) for _, labels in store.style_axes),
+        hidden=n.hidden, enc_blocks=n.enc_blocks, dec_blocks=n.dec_blocks,
+        dropout=n.dropout, leaky_slope=n.leaky_slope,
+    )
+
+
+@contextlib.contextmanager
+def frozen(module: nn.Module) -> Iterator[None]:
+    """Parameters of ``module`` need no gradient inside the block (activations still do)."""
+    params = [p for p in module.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
+class _StepBoundaryStop(KeyboardInterrupt):
+    """Ctrl-C honoured between two steps, where the training state is consistent."""
+
+
+class _StopFlag:
+    """Turns the first Ctrl-C into a request to stop after the current step."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: Any = None
+
+    def __enter__(self) -> "_StopFlag":
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
+class Trainer:
+    """Shared loop; subclasses set :attr:`kind` and implement the hooks below."""
+
+    kind: ClassVar[str] = ""
+    """Checkpoint model kind (``viseme``, ``style``, ``stargan``)."""
+    default_best: ClassVar[tuple[str, str]] = ("", "max")
+    """Default validation metric for ``best.safetensors`` and its direction."""
+
+    def __init__(self, cfg: TrainConfig, store: Any, run_dir: str | Path, env: Env | None = None) -> None:
+        self.cfg = cfg
+        self.store = store
+        self.run = RunDir(run_dir)
+        self.env = env or setup_env(cfg)
+        self.device = self.env.device
+        self.info = data_info(store)
+        self.axes = [(n, tuple(labels)) for n, labels in store.style_axes]
+        self.axis_sizes = tuple(len(labels) for _, labels in self.axes)
+        self.step = 0
+        self.best: float | None = None
+        self.last_val: dict[str, float] = {}
+        self._val_sampler: Any = None
+        self._warned_no_val = False
+        if cfg.threads < 0:
+            raise FactsError(f"threads must be 0 (torch's default) or more, got {cfg.threads}")
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        seed_everything(cfg.seed, self.env.rank)
+        self.window = cfg.window or None
+        self.sampler = DeviceWindowSampler(
+            store, "train", cfg.batch_size, self.device, seed=cfg.seed + self.env.rank, window=self.window
+        )
+        per_epoch = self.sampler.n_windows / (cfg.batch_size * self.env.world)
+        self.total_steps = cfg.steps or max(1, math.ceil(cfg.epochs * per_epoch))
+        self.nets: dict[str, nn.Module] = {}
+        self.opts: dict[str, torch.optim.Optimizer] = {}
+        self.generators: dict[str, torch.Generator] = {}
+        self.build()
+        self._broadcast_initial_weights()
+        self.fwd = {k: (torch.compile(m) if cfg.compile else m) for k, m in self.nets.items()}
+
+    # -- hooks --------------------------------------------------------------------------------
+    def build(self) -> None:
+        """Create ``self.nets``, ``self.opts`` and any private ``self.generators``."""
+        raise NotImplementedError
+
+    def train_step(self, step: int) -> dict[str, torch.Tensor]:
+        """One optimisation step; returns metrics as (device) tensors."""
+        raise NotImplementedError
+
+    def validate(self) -> dict[str, float]:
+        """One pass over the validation windows (networks in eval mode inside)."""
+        raise NotImplementedError
+
+    def checkpoint_parts(self) -> dict[str, nn.Module]:
+        """Networks written to each checkpoint (name -> module with a ``spec``)."""
+        return dict(self.nets)
+
+    def extra_state(self) -> dict[str, Any]:
+        """Resume state beyond networks, optimisers, RNG and data order."""
+        return {}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`extra_state`."""
+
+    # -- helpers for subclasses -------------------------------------------------------------
+    def make_adam(self, module: nn.Module) -> torch.optim.Adam:
+        """Adam with the configured betas and weight decay."""
+        o = self.cfg.optim
+        return torch.optim.Adam(module.parameters(), lr=o.lr, betas=(o.beta1, o.beta2), weight_decay=o.weight_decay)
+
+    def make_generator(self, name: str, offset: int) -> torch.Generator:
+        """A private, seeded RNG on the training device (saved with the resume state)."""
+        gen = torch.Generator(device=self.device)
+        gen.manual_seed(self.cfg.seed * 1000003 + offset * 7919 + self.env.rank)
+        self.generators[name] = gen
+        return gen
+
+    def autocast(self) -> contextlib.AbstractContextManager:
+        """bf16 autocast on CUDA when mixed precision is on, else a no-op."""
+        if self.env.amp:
+            return torch.autocast(device_type="cuda", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def backward_and_step(self, loss: torch.Tensor, name: str) -> None:
+        """Backward, average gradients across ranks, clip, and step optimiser ``name``."""
+        opt = self.opts[name]
+        params = [p for p in self.nets[name].parameters() if p.requires_grad]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.env.world > 1:
+            import torch.distributed as dist
+
+            for p in params:
+                if p.grad is not None:
+                    dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
+                    p.grad.div_(self.env.world)
+        if self.cfg.optim.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(params, self.cfg.optim.grad_clip)
+        opt.step()
+
+    def val_batches(self) -> Iterable[Any]:
+        """The validation windows, in order; at most ``val.max_windows`` of them, evenly spaced
+        over the split (so every take is represented); none without a validation split."""
+        if self._val_sampler is None:
+            if len(self.store.window_starts("val", self.window)) == 0:
+                if not self._warned_no_val:
+                    self._say(f"{self.store.path}: no validation windows; validation is skipped")
+                    self._warned_no_val = True
+                return []
+            self._val_sampler = DeviceWindowSampler(self.store, "val", self.cfg.val.batch_size, self.device,
+                                                    seed=self.cfg.seed, window=self.window)
+        sampler = self._val_sampler
+        n, limit = sampler.n_windows, self.cfg.val.max_windows
+        index = torch.arange(n) if not limit or n <= limit else torch.arange(limit) * n // limit
+        return (sampler.batch(chunk) for chunk in torch.split(index, self.cfg.val.batch_size))
+
+    # -- machinery -------------------------------------------------------------------------
+    def _broadcast_initial_weights(self) -> None:
+        if self.env.world <= 1:
+            return
+        import torch.distributed as dist
+
+        for net in self.nets.values():
+            for t in list(net.parameters()) + list(net.buffers()):
+                dist.broadcast(t.data, src=0)
+
+    def lr(self, step: int) -> float:
+        """Learning rate of ``step``."""
+        o = self.cfg.optim
+        return lr_at(step, o.lr, self.total_steps, o.warmup_steps, o.decay_start)
+
+    def best_key(self) -> tuple[str, str]:
+        c = self.cfg.ckpt
+        if c.best_metric:
+            return c.best_metric, c.best_mode
+        return self.default_best
+
+    def _run_validation(self) -> dict[str, float]:
+        rng = capture_rng()
+        try:
+            with torch.no_grad():
+                metrics = self.validate()
+        finally:
+            for net in self.nets.values():
+                net.train()
+            restore_rng(rng)
+        self.last_val = metrics
+        return metrics
+
+    def _rank_state(self) -> dict[str, Any]:
+        """What differs between data-parallel ranks: RNG states and data order."""
+        return {
+            "rng": capture_rng(),
+            "generators": {k: g.get_state() for k, g in self.generators.items()},
+            "sampler": self.sampler.state_dict(),
+        }
+
+    def _gather_rank_states(self) -> list[dict[str, Any]]:
+        mine = self._rank_state()
+        if self.env.world <= 1:
+            return [mine]
+        import torch.distributed as dist
+
+        states: list[Any] = [None] * self.env.world
+        dist.all_gather_object(states, mine)
+        return states
+
+    def save(self, final: bool = False) -> Path | None:
+        """Write the step checkpoint pair (and ``best``/``final``); every rank calls it, rank 0 writes."""
+        ranks = self._gather_rank_states()
+        if not self.env.is_main:
+            return None
+        self.run.checkpoints.mkdir(parents=True, exist_ok=True)
+        ckpt = self.run.ckpt_path(self.step)
+        state = {
+            "step": self.step,
+            "best": self.best,
+            "world": self.env.world,
+            "optim": {k: o.state_dict() for k, o in self.opts.items()},
+            "ranks": ranks,
+            "extra": self.extra_state(),
+        }
+        save_state(self.run.state_path_for(ckpt), state)
+        save_checkpoint(ckpt, self.kind, self.checkpoint_parts(), self.info, config_to_dict(self.cfg),
+                        self.step, self.last_val)
+        self.run.prune(self.cfg.ckpt.keep_last)
+        key, mode = self.best_key()
+        value = self.last_val.get(key)
+        if value is not None and math.isfinite(value):
+            better = self.best is None or (value > self.best if mode == "max" else value < self.best)
+            if better:
+                self.best = value
+                self.run.copy_to(ckpt, self.run.best)
+        if final:
+            self.run.copy_to(ckpt, self.run.final)
+        return ckpt
+
+    def resume(self, ckpt_path: str | Path | None = None) -> Path:
+        """Restore everything from ``ckpt_path`` (default: the run's latest checkpoint)."""
+        path = self.run.resume_target(ckpt_path)
+        ckpt = load_checkpoint(path)
+        if ckpt.kind != self.kind:
+            raise FactsError(f"{path}: a {ckpt.kind} checkpoint cannot resume a {self.kind} run")
+        check_controls(ckpt, self.info.controls, f"dataset {self.store.path}")
+        for name, net in self.checkpoint_parts().items():
+            if ckpt.specs.get(name) != net.spec:
+                raise FactsError(f"{path}: network {name!r} was built with other hyperparameters "
+                                 f"({ckpt.specs.get(name)}) than this configuration ({net.spec})")
+            net.load_state_dict(ckpt.state_dict(name))
+        state = load_state(self.run.state_path_for(path))
+        if int(state["world"]) != self.env.world:
+            raise FactsError(f"{path}: saved by {state['world']} processes; resume it with the same number "
+                             f"(this run has {self.env.world})")
+        for name, opt in self.opts.items():
+            opt.load_state_dict(state["optim"][name])
+        mine = state["ranks"][self.env.rank]
+        for name, gen in self.generators.items():
+            gen.set_state(mine["generators"][name])
+        self.sampler.load_state_dict(mine["sampler"])
+        self.load_extra_state(state["extra"])
+        restore_rng(mine["rng"])
+        self.step = int(state["step"])
+        self.best = state["best"]
+        self.last_val = dict(ckpt.metrics)
+        if self.env.is_main:
+            truncate_metrics(self.run.path / "metrics.jsonl", self.step)
+        return path
+
+    def _stop_everywhere(self, requested: bool) -> bool:
+        """Whether any rank was asked to stop (all ranks must stop at the same step)."""
+        if self.env.world <= 1:
+            return requested
+        import torch.distributed as dist
+
+        flag = torch.tensor([1.0 if requested else 0.0], device=self.device)
+        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        return bool(flag.item() > 0)
+
+    def _say(self, text: str) -> None:
+        if not self.env.is_main:
+            return
+        tty = hasattr(sys.stderr, "isatty") and sys.stderr.isatty()
+        sys.stderr.write(("\r\x1b[K" if tty else "") + text + "\n")
+        sys.stderr.flush()
+
+    def _write_config(self) -> None:
+        if self.env.is_main:
+            with atomic_file(self.run.config) as tmp:
+                tmp.write_text(config_to_toml(self.cfg), encoding="utf-8")
+
+    def fit(self) -> Path | None:
+        """Train from the current step to ``total_steps``; returns the final checkpoint (rank 0)."""
+        cfg = self.cfg
+        self._write_config()
+        log = MetricsLog(self.run.path, enabled=self.env.is_main, tensorboard=cfg.log.tensorboard)
+        for net in self.nets.values():
+            net.train()
+        start = self.step
+        if start >= self.total_steps:
+            raise FactsError(f"{self.run.path}: already at step {start} of {self.total_steps}; "
+                             f"raise steps= to train further")
+        last: Path | None = None
+        try:
+            stream = sys.stderr if self.env.is_main else io.StringIO()
+            desc = f"train {self.kind}" + (f" from step {start}" if start else "")
+            with _StopFlag() as stop, Progress(self.total_steps - start, desc=desc, unit="step", stream=stream) as bar:
+                while self.step < self.total_steps:
+                    lr = self.lr(self.step)
+                    set_lr(self.opts.values(), lr)
+                    metrics = self.train_step(self.step)
+                    self.step += 1
+                    done = self.step == self.total_steps
+                    if self.step % max(cfg.log.every, 1) == 0 or done:
+                        row = {k: float(v) for k, v in metrics.items()}
+                        row["lr"] = lr
+                        log.write(self.step, "train", row)
+                        bar.postfix = " ".join(f"{k} {v:.3g}" for k, v in list(row.items())[:3])
+                    if (cfg.val.every and self.step % cfg.val.every == 0) or done:
+                        val = self._run_validation()
+                        if val:
+                            log.write(self.step, "val", val)
+                            self._say(f"step {self.step}/{self.total_steps} val " +
+                                      " ".join(f"{k} {v:.4g}" for k, v in val.items()))
+                    if done:
+                        last = self.save(final=True)
+                    elif cfg.ckpt.every and self.step % cfg.ckpt.every == 0:
+                        last = self.save()
+                    bar.update(1)
+                    if self._stop_everywhere(stop.requested):
+                        raise _StepBoundaryStop
+        except _StepBoundaryStop:
+            # A mid-step interrupt (a second Ctrl-C) is not caught here: its state is half-updated.
+            if self.step < self.total_steps:
+                saved = self.save()
+                self._say(f"interrupted at step {self.step}; saved {saved} (resume with --resume)")
+            raise
+        finally:
+            log.close()
+        return last
+
