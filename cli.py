@@ -1,13 +1,15 @@
 """The ``facts`` command line: one subcommand per module in :mod:`facts.commands`.
 
 Errors a user can cause (:class:`~facts.toolkit.errors.FactsError`) print one line and exit
-with status 1; ``--debug`` shows the traceback instead. Ctrl-C exits with 130.
+with status 1; ``--debug`` shows the traceback instead. Ctrl-C exits with 130, a closed
+output pipe with 141.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 import traceback
@@ -72,6 +74,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         print(f"facts {args.command}: error: {e}", file=sys.stderr)
         return 1
+    except BrokenPipeError:
+        # `facts info x | head` closed our stdout: stop quietly, as other Unix tools do.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt:
         print(f"facts {args.command}: interrupted", file=sys.stderr)
         return 130

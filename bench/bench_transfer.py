@@ -6,7 +6,7 @@ ARKit-52, two style axes), exports it offline and streaming, and times a 60-seco
 1 and 10 frames per call. Prints frames per second, the real-time factor against 60 fps,
 and the ratio between backends. Goals: offline >= 2000x real time, streaming < 1 ms/frame.
 
-    .venv/bin/python bench/bench_transfer.py [--repeats 5]
+    .venv/bin/python bench/bench_transfer.py [--repeats 5] [--hidden 256]
 """
 
 from __future__ import annotations
@@ -43,11 +43,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--hidden", type=int, default=256, help="network width (the paper's: 256)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     frames = int(args.seconds * 60)
     with tempfile.TemporaryDirectory() as d:
-        ckpt_path = make_checkpoint(Path(d) / "g.safetensors", hidden=256)
+        ckpt_path = make_checkpoint(Path(d) / "g.safetensors", hidden=args.hidden, blocks=2)
         off = export_onnx(ckpt_path, Path(d) / "g.onnx").path
         st = export_onnx(ckpt_path, Path(d) / "s.onnx", streaming=True).path
         ckpt = load_checkpoint(ckpt_path)
@@ -61,14 +62,14 @@ def main() -> None:
         x, s = torch.from_numpy(feeds["controls"]), torch.from_numpy(feeds["style"])
         with torch.no_grad():
             t_torch = _best(lambda: graph(x, s), args.repeats)
-        print(f"offline, {frames} frames ({args.seconds:g} s at 60 fps), 1 thread, hidden 256:")
+        print(f"offline, {frames} frames ({args.seconds:g} s at 60 fps), 1 thread, hidden {args.hidden}:")
         for name, t in (("onnxruntime", t_ort), ("torch", t_torch)):
             print(f"  {name:12s} {t * 1e3:8.1f} ms  {frames / t:10.0f} frames/s  {frames / t / 60:7.0f}x real time")
         print(f"  torch / onnxruntime time ratio: {t_torch / t_ort:.2f}")
         ssess = ort.InferenceSession(str(st), opts, providers=["CPUExecutionProvider"])
         print("streaming export, per call (state carried):")
         for chunk in (1, 10):
-            state = np.zeros((1, 1, 256), np.float32)
+            state = np.zeros((1, 1, args.hidden), np.float32)
             n_calls = 600 // chunk
             piece = feeds["controls"][:, :chunk]
 

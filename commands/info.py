@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from facts.toolkit.rigs import RigMatch
 
 NAME = "info"
-HELP = "describe clips, aligned takes and checkpoints: format, rate, rig, ranges, problems"
+HELP = "describe clips, aligned takes, TextGrids, warps, checkpoints and ONNX exports"
 DESCRIPTION = """\
 Describe each FILE: for an animation clip (Live Link Face CSV, generic CSV, Audio2Face JSON,
 facts .npz) its format, frames, frame rate, duration and start timecode; which rig profile
@@ -31,13 +31,16 @@ and unknown names; each control's min and max; and problems worth knowing before
 constant columns, values outside the rig's usual range (0..1 for ARKit and MetaHuman),
 uneven Live Link Face timing. For an aligned take (facts .npz of phoneme/viseme
 probabilities) its frames, rate, phone source and viseme histogram. For a training
-checkpoint (.safetensors) its kind, step, rig, style axes, networks and metrics.
+checkpoint (.safetensors) its kind, step, rig, style axes, networks and metrics. For an ONNX
+export its model card (what, version, controls, style code layout, inputs and outputs,
+checkpoint, parity). Praat TextGrids and `facts synth` time warps are summarised too.
 
 A generic CSV without a time column needs its rate: --fps.
 
 examples:
   facts info samples/livelinkface/S07-001.csv
   facts info take.csv --fps 30 --brief
+  facts info corpus/aligned/*.npz runs/g/best.safetensors exports/stargan.v1.onnx
 """
 
 
@@ -164,11 +167,51 @@ def _describe_textgrid(path: Path, args: argparse.Namespace) -> list[str]:
     return ["format: Praat TextGrid"] + describe(read_textgrid(path))
 
 
+def _is_warp(path: Path) -> bool:
+    from facts.toolkit.versioned_npz import schema_of
+
+    return path.suffix.lower() == ".npz" and schema_of(path) == "facts.warp"
+
+
+def _describe_warp(path: Path, args: argparse.Namespace) -> list[str]:
+    from facts.synth.timewarp import read_warp
+
+    w = read_warp(path)
+    return [
+        "format: facts time warp (schema facts.warp), from `facts synth`",
+        f"frames: {w.n_frames}  fps: {w.fps:g}  duration: {w.duration:.3f} s  "
+        f"canonical duration: {w.canonical_duration:.3f} s",
+        f"pair group: {w.pair_group}  knots: {len(w.knots_take)}",
+    ]
+
+
+def _describe_onnx(path: Path, args: argparse.Namespace) -> list[str]:
+    from facts.export.model_card import card_from_onnx
+
+    card = card_from_onnx(path)
+    axes = "; ".join(f"{a['name']} [{a['offset']}:{a['offset'] + a['size']}]: {', '.join(a['labels'])}"
+                     for a in card["style_axes"])
+    parity = card.get("parity") or {}
+    return [
+        f"format: facts ONNX export v{card['export_version']} ({card['what']}"
+        f"{', streaming' if card.get('streaming') else ''}, opset {card.get('opset')})",
+        f"rig: {card['rig']}  controls: {len(card['controls'])}  fps: {card['fps']:g}",
+        f"style code ({card['style_code_length']}): {axes}",
+        "inputs: " + ", ".join(i["name"] for i in card["inputs"])
+        + "  outputs: " + ", ".join(o["name"] for o in card["outputs"]),
+        f"checkpoint: {card['checkpoint']['path']} (step {card['checkpoint']['step']}, "
+        f"sha256 {card['checkpoint']['sha256'][:16]})",
+        f"parity vs PyTorch: max |error| {parity.get('max_abs_error', float('nan')):.2e}",
+    ]
+
+
 #: Tried in order; the first whose ``claims`` is true describes the file.
 DESCRIBERS: list[Describer] = [
     Describer("aligned take", _is_aligned, _describe_aligned),
     Describer("training checkpoint", lambda path: path.suffix.lower() == ".safetensors", _describe_checkpoint),
     Describer("TextGrid", lambda path: path.suffix.lower() == ".textgrid", _describe_textgrid),
+    Describer("time warp", _is_warp, _describe_warp),
+    Describer("ONNX export", lambda path: path.suffix.lower() == ".onnx", _describe_onnx),
     Describer("animation clip", lambda path: True, _describe_any_clip),
 ]
 

@@ -73,6 +73,11 @@ def _check_args(args: argparse.Namespace) -> None:
         raise FactsError(f"--size must be 16..2048 pixels, got {args.size}")
     if args.strip_frames < 1:
         raise FactsError(f"--strip-frames must be at least 1, got {args.strip_frames}")
+    # The bytes written follow the option, not the name: refuse a name that would mislabel them.
+    if args.output is not None and args.output.suffix.lower() != ".gif":
+        raise FactsError(f"{args.output}: -o writes an animated GIF, so name it .gif (--png-strip writes a PNG)")
+    if args.png_strip is not None and args.png_strip.suffix.lower() != ".png":
+        raise FactsError(f"{args.png_strip}: --png-strip writes a PNG, so name it .png")
 
 
 def _caption(panel: np.ndarray, name: str, seconds: float | None) -> np.ndarray:

@@ -335,6 +335,8 @@ def open_dataset(path: str | os.PathLike[str], verify: bool = False) -> DatasetS
     :class:`SchemaVersionError`.
     """
     path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise FactsError(f"{path}: a file, not a dataset directory (facts build-dataset writes one)")
     if not path.is_dir():
         raise FactsError(f"{path}: no such dataset directory")
     meta = _read_meta(path)

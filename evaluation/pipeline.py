@@ -70,7 +70,7 @@ def _net(sizes: Sizes, seed: int, hidden: int = 0) -> list[str]:
 
 
 def _schedule(steps: int) -> list[str]:
-    every = max(1, steps // 2)
+    every = max(1, steps // 4)
     return [f"steps={steps}", f"val.every={every}", f"ckpt.every={steps}", f"log.every={max(1, steps // 20)}"]
 
 

@@ -179,7 +179,7 @@ def _training_keys(jsonl: Path) -> list[str]:
         keys = {k for k, v in row.items() if isinstance(v, (int, float)) and k not in ("step", "time", "lr")}
         by_phase.setdefault(str(row.get("phase", "")), set()).update(keys)
     val, train = by_phase.get("val", set()), by_phase.get("train", set())
-    preferred = ("score", "style_acc", "viseme_agreement", "d_style_acc", "cycle", "loss_g", "loss_d", "wasserstein")
+    preferred = ("style_acc", "viseme_agreement", "d_style_acc", "g_cls", "d_cls", "g_cyc", "g_mouth", "g_adv")
     unique = (val - train) | (train - val)
     keys = [k for k in preferred if k in unique]
     return keys[:6] or sorted(unique)[:4]

@@ -75,8 +75,9 @@ def build_card(
         "style_code_length": sum(len(labels) for _, labels in axes),
         "visemes": ckpt.header.get("data", {}).get("visemes"),
         "hidden": hidden,
-        "inputs": {n: _IO_DOC["controls_in" if n == "controls" else n] for n in inputs},
-        "outputs": {n: _IO_DOC[n] for n in outputs},
+        # Lists, not objects: the card is written with sorted keys and the order matters.
+        "inputs": [{"name": n, "description": _IO_DOC["controls_in" if n == "controls" else n]} for n in inputs],
+        "outputs": [{"name": n, "description": _IO_DOC[n]} for n in outputs],
         "checkpoint": {
             "path": str(ckpt.path),
             "sha256": ckpt_sha256,

@@ -120,8 +120,9 @@ def transfer_file(
     strength: float = 1.0,
     format: str | None = None,
 ) -> Path:
-    """Read ``src``, transfer it, and write ``dst`` in ``src``'s format (or ``format``)."""
-    clip = read_clip(src, format=format)
+    """Read ``src`` (format detected), transfer it, and write ``dst`` in ``src``'s format or,
+    when given, in the output ``format``."""
+    clip = read_clip(src)
     out = transfer_clip(clip, gen, style_code(gen, target, source, strength))
     if Path(dst).resolve() == Path(src).resolve():
         raise FactsError(f"{dst}: refusing to overwrite the input take")

@@ -221,6 +221,9 @@ class TextGridSource:
         from .textgrid_source import intervals_from_textgrid
 
         intervals = intervals_from_textgrid(inputs.textgrid, self.tier, self.inventory)  # type: ignore[arg-type]
+        if intervals:
+            # The tier stands for the audio: a TextGrid of another take shows up as a length gap.
+            ctx.check_length(max(iv.end for iv in intervals), inputs.offset_s)
         intervals = _shift(intervals, inputs.offset_s)
         return aligned_from_intervals(intervals, ctx.frame_times, ctx.fps, self.inventory, self.name, ctx.provenance)
 
@@ -255,6 +258,8 @@ def _check_inputs(inputs: TakeInputs, source: PhoneSource) -> None:
     for need in source.needs:
         if getattr(inputs, need) in (None, ""):
             raise FactsError(f"take {inputs.take!r}: the {source.name} source needs {need}, and none was given")
+    if not math.isfinite(inputs.offset_s):
+        raise FactsError(f"take {inputs.take!r}: the audio offset must be a finite number of seconds, got {inputs.offset_s}")
     for name in ("animation", "audio", "textgrid"):
         p = getattr(inputs, name)
         if p is not None and (name == "animation" or name in source.needs) and not Path(p).is_file():

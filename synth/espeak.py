@@ -205,7 +205,8 @@ def timeline(events: list[list[object]], n_samples: int, rate: int, text: str) -
 
     A phone ends where the next phoneme event (phone or pause) starts, the last at the end of
     the audio; zero-length phones are dropped. A word is the span of the phones espeak
-    reported at its text position, and its text the text there (see :func:`_word_text`).
+    reported at its text position (a phone reported at an earlier word than the phone before
+    it stays in the later word), and its text the text there (see :func:`_word_text`).
     """
     word_at: dict[int, tuple[int, str]] = {}
     phone_events = []
@@ -215,6 +216,7 @@ def timeline(events: list[list[object]], n_samples: int, rate: int, text: str) -
         elif etype == _EVENT_PHONEME:
             phone_events.append((int(sample), int(pos), str(payload)))  # type: ignore[call-overload]
     phones: list[Phone] = []
+    latest = -1
     for k, (sample, pos, name) in enumerate(phone_events):
         if not name:
             continue
@@ -223,6 +225,12 @@ def timeline(events: list[list[object]], n_samples: int, rate: int, text: str) -
             continue
         ipa, stress = _split_stress(name)
         word = word_at.get(pos, (-1, ""))[0]
+        # A number's phones come tagged with alternating text positions ("12345" speaks
+        # as words at 0, 1, 0, 1); words never go back in time, so a phone stays in the
+        # latest word, which keeps word spans in order and apart.
+        if 0 <= word < latest:
+            word = latest
+        latest = max(latest, word)
         phones.append(Phone(sample / rate, end / rate, ipa, stress, word))
     by_word: dict[int, list[Phone]] = {}
     for p in phones:

@@ -94,6 +94,19 @@ def test_textgrid_errors_reach_the_user(tmp_path, capsys):
     assert not (tmp_path / "o.npz").exists()
 
 
+def test_textgrid_of_another_length_is_reported(tmp_path, capsys):
+    anim = tmp_path / "take.csv"
+    _clip(anim, 4.0)
+    tg = _textgrid(tmp_path / "take.TextGrid", False, "utf-8")
+    assert main(["align", str(anim), "--textgrid", str(tg), "-o", str(tmp_path / "o.npz")]) == 0
+    assert "ends 2.500 s before the animation" in capsys.readouterr().err
+    _clip(anim, 1.5)
+    assert main(["align", str(anim), "--textgrid", str(tg), "-o", str(tmp_path / "o.npz")]) == 0
+    assert "warning" not in capsys.readouterr().err
+    assert main(["align", str(anim), "--textgrid", str(tg), "--offset", "nan", "-o", str(tmp_path / "o.npz")]) == 1
+    assert "offset must be a finite number of seconds" in capsys.readouterr().err
+
+
 # --- pocketsphinx ------------------------------------------------------------------------
 
 TEXT = "Pack my box with five dozen jugs."

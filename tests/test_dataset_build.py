@@ -291,7 +291,7 @@ def test_worker_processes_give_the_same_dataset(tmp_path: Path) -> None:
     row = read_manifest(manifest).rows[6]
     row.aligned.write_bytes(b"not an npz")
     with pytest.raises(
-        FormatError, match=rf"line {row.line}, column 'aligned': take '{row.take}'.*not a readable .npz"
+        FormatError, match=rf"line {row.line}, column 'aligned': take '{row.take}'.*not an .npz .zip. file, so not a facts aligned .npz"
     ):
         build_dataset(manifest, tmp_path / "ds-bad", OPTS, jobs=2)
     assert not (tmp_path / "ds-bad").exists()

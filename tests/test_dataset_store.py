@@ -107,6 +107,9 @@ def test_not_a_dataset(tmp_path: Path) -> None:
         open_dataset(tmp_path / "nope")
     with pytest.raises(FormatError, match="not a facts dataset"):
         open_dataset(tmp_path)
+    (tmp_path / "manifest.csv").write_text("take,animation\n")
+    with pytest.raises(FactsError, match="manifest.csv: a file, not a dataset directory"):
+        open_dataset(tmp_path / "manifest.csv")
 
 
 def test_other_window_recomputes_starts(built: Path) -> None:

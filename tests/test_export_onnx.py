@@ -116,3 +116,12 @@ def test_cli_export_and_not_ours(ckpts, tmp_path, capsys):
     assert main(["export-onnx", str(bogus), "-o", str(tmp_path / "w.onnx")]) == 1
     assert "not a safetensors checkpoint" in capsys.readouterr().err
     assert not list(tmp_path.glob("w*"))
+
+
+def test_info_describes_exports(ckpts, tmp_path, capsys):
+    res = export_onnx(ckpts["stargan"], tmp_path / "g.onnx", streaming=True)
+    assert main(["info", str(res.path)]) == 0
+    out = capsys.readouterr().out
+    assert "facts ONNX export v1 (generator, streaming, opset 17)" in out
+    assert "emotion [0:3]: happy, neutral, sad; actor [3:5]: A, B" in out
+    assert "inputs: controls, style, state_in  outputs: controls_out, state_out" in out

@@ -113,6 +113,7 @@ def test_preview_real_live_link_face_take(samples: Path, tmp_path: Path, capsys:
         (["--start", "99"], "start time 99 s is past the end"),
         (["--fps", "60"], "--fps must be in (0, 50]"),
         (["--mesh", "no/such/mesh"], "no/such/mesh: mesh folder not found"),
+        (["--png-strip", "strip.gif"], "strip.gif: --png-strip writes a PNG"),
     ],
 )
 def test_preview_errors_are_one_line(
@@ -122,6 +123,14 @@ def test_preview_errors_are_one_line(
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err
     assert not (tmp_path / "x.gif").exists()
+
+
+def test_output_named_for_another_format_is_refused(
+    takes: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["preview", str(takes[0]), "-o", str(tmp_path / "x.png")]) == 1
+    assert "-o writes an animated GIF, so name it .gif" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()
 
 
 def test_clip_without_matching_controls_lists_expected_names(

@@ -87,6 +87,17 @@ def test_timeline_from_events():
     assert [(w.start_s, w.end_s, w.text) for w in words] == [(1.0, 5.0, "ab"), (6.0, 10.0, "c")]
 
 
+def test_phones_reported_at_an_earlier_word_stay_in_order():
+    # espeak speaks "12 3" with phones tagged 0, 0, 1, 0 (a number's parts alternate)
+    events = [[1, 1, 2, 0, 1], [1, 4, 1, 0, 1], [7, 1, 0, 0, "a"], [7, 1, 0, 10, "b"],
+              [7, 4, 0, 20, "c"], [7, 1, 0, 30, "d"]]
+    phones, words = timeline(events, 40, 10, "12 3")
+    assert [p.word for p in phones] == [0, 0, 1, 1]
+    assert [(w.start_s, w.end_s) for w in words] == [(0.0, 2.0), (2.0, 4.0)]
+    spoken = speak("In 1995 we met at 5 pm.").words
+    assert all(a.end_s <= b.start_s for a, b in zip(spoken, spoken[1:]))
+
+
 def test_word_texts_survive_non_ascii_punctuation():
     words = speak("Zoë’s “quotes”, naïvely (well-known).").words
     assert [w.text for w in words] == ["Zoë’s", "quotes", "naïvely", "well-known"]

@@ -49,6 +49,13 @@ def test_toml_round_trip(tmp_path):
     ("loss.mouth=l1", "loss.mouth: expected one of viseme, cosine, none"),
     ("loss.viseme_weights={p='x'}", "loss.viseme_weights.p: expected a number"),
     ("steps", "expected key=value"),
+    ("optim.lr=-1", "optim.lr: expected a number > 0, got -1.0"),
+    ("net.dropout=1", "net.dropout: expected a number in .0, 1.,"),
+    ("net.hidden=0", "net.hidden: expected an integer >= 1"),
+    ("gan.n_critic=0", "gan.n_critic: expected an integer >= 1"),
+    ("steps=-5", "steps: expected a number >= 0"),
+    ("optim.lr=nan", "optim.lr: expected a number > 0"),
+    ("loss.viseme_weights={p=inf}", "loss.viseme_weights.p: expected a finite number"),
 ])
 def test_override_errors_name_the_key(override, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace("[", r"\[")):
@@ -66,6 +73,12 @@ def test_file_errors_name_the_file(tmp_path):
         load_config(broken)
     with pytest.raises(ConfigError, match="no such configuration file"):
         load_config(tmp_path / "missing.toml")
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"steps = 3\n\xff\xfe\n")
+    with pytest.raises(ConfigError, match="binary.toml: not UTF-8 text"):
+        load_config(binary)
+    with pytest.raises(ConfigError, match="is a directory"):
+        load_config(tmp_path)
 
 
 def test_parse_override_values():

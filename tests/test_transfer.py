@@ -41,6 +41,16 @@ def test_live_link_face_take_round_trip(models, samples, tmp_path):
     assert b.values[:, shapes].min() >= 0.0 and b.values[:, shapes].max() <= 1.0
 
 
+def test_format_names_the_output_format_only(models, samples, tmp_path):
+    _, onnx_path = models
+    src = samples / "livelinkface" / "S07-001.csv"
+    out = tmp_path / "happy.npz"
+    assert main(["transfer", str(src), "--model", str(onnx_path), "--style", "emotion=happy,actor=A",
+                 "--format", "npz", "-o", str(out)]) == 0
+    a, b = read_clip(src), read_clip(out, format="npz")
+    assert b.names == a.names and b.n_frames == a.n_frames
+
+
 def test_onnx_and_torch_backends_agree(models, samples):
     ckpt, onnx_path = models
     clip = read_clip(samples / "livelinkface" / "S07-001.csv")

@@ -25,14 +25,15 @@ def data_info(controls: tuple[str, ...] = ARKIT_52, fps: float = 60.0) -> DataIn
     )
 
 
-def make_checkpoint(path: Path, kind: str = "stargan", hidden: int = 16, seed: int = 0) -> Path:
-    """A checkpoint of ``kind`` (stargan, viseme, style) with random weights."""
+def make_checkpoint(path: Path, kind: str = "stargan", hidden: int = 16, blocks: int = 1, seed: int = 0) -> Path:
+    """A checkpoint of ``kind`` (stargan, viseme, style) with random weights (``blocks`` residual
+    blocks in the encoder and in the decoder; the paper has 2)."""
     torch.manual_seed(seed)
     info = data_info()
     sizes = tuple(len(labels) for _, labels in info.style_axes)
     net_kind = {"stargan": "generator", "viseme": "viseme", "style": "style"}[kind]
     spec = NetSpec(kind=net_kind, n_controls=len(info.controls), axis_sizes=sizes, hidden=hidden,
-                   enc_blocks=1, dec_blocks=1)
+                   enc_blocks=blocks, dec_blocks=blocks)
     net = build_network(spec)
     part = {"stargan": "generator", "viseme": "viseme", "style": "style"}[kind]
     return save_checkpoint(path, kind, {part: net}, info, {"test": True}, step=7)

@@ -21,15 +21,28 @@ def _temp_beside(dest: Path) -> Path:
     return dest.with_name(f".{dest.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
 
 
+def _make_parent(dest: Path) -> None:
+    """Create ``dest``'s folder, or a FactsError when a file or permissions stand in the way."""
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise FactsError(f"{dest}: cannot write here: a file stands where a folder of its path should be") from None
+    except OSError as e:
+        raise FactsError(f"{dest}: cannot create its folder ({e.strerror})") from None
+
+
 @contextmanager
 def atomic_file(dest: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path; rename it to ``dest`` when the block succeeds.
 
-    The parent directory is created if needed. The temporary keeps ``dest``'s suffix so
-    libraries that choose behaviour by extension (``np.save``, ``np.savez``) do not add one.
+    The parent directory is created if needed; an existing folder at ``dest`` is an error. The
+    temporary keeps ``dest``'s suffix so libraries that choose behaviour by extension
+    (``np.save``, ``np.savez``) do not add one.
     """
     dest = Path(dest)
-    dest.parent.mkdir(parents=True, exist_ok=True)
+    if dest.is_dir():
+        raise FactsError(f"{dest}: is a folder, not a file (name a file to write)")
+    _make_parent(dest)
     tmp = _temp_beside(dest)
     tmp = tmp.with_name(tmp.name + dest.suffix)
     try:
@@ -47,12 +60,15 @@ def atomic_dir(dest: str | os.PathLike[str], *, overwrite: bool = False) -> Iter
     """Yield a fresh temporary directory; rename it to ``dest`` when the block succeeds.
 
     An existing ``dest`` is an error unless ``overwrite``; then it is replaced only after the
-    new directory is complete.
+    new directory is complete. An existing file at ``dest`` is always an error.
     """
     dest = Path(dest)
+    if dest.exists() and not dest.is_dir():
+        # Never let --force turn a mistyped output name into a deleted input file.
+        raise FactsError(f"{dest}: is a file, not a folder (name a folder to write)")
     if dest.exists() and not overwrite:
         raise FactsError(f"{dest}: already exists (pass --force to replace it)")
-    dest.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(dest)
     tmp = _temp_beside(dest)
     tmp.mkdir()
     try:

@@ -60,9 +60,17 @@ def open_versioned_npz(
     clip. The yielded file is closed on exit.
     """
     try:
+        with open(path, "rb") as f:
+            magic = f.read(6)
+        # np.load tries pickle on anything else and would blame pickling, not the file's kind.
+        if not magic.startswith((b"PK", b"\x93NUMPY")):
+            kind = "an empty file" if not magic else "not an .npz (zip) file"
+            raise FormatError(path, f"{kind}, so not a {what} .npz")
         z = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise FormatError(path, "no such file") from None
+    except IsADirectoryError:
+        raise FormatError(path, f"a folder, not a {what} .npz") from None
     except _UNREADABLE as e:
         raise FormatError(path, f"not a readable .npz ({e})") from None
     if not isinstance(z, np.lib.npyio.NpzFile):

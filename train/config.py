@@ -3,9 +3,10 @@
 :func:`load_config` starts from the schema's defaults, applies a TOML file (``tomllib``), then
 command-line overrides such as ``optim.lr=3e-4`` or ``loss.mouth=cosine`` (dotted keys; the
 value is read as a TOML value, and as a plain string when it is not one, so paths need no
-quotes). Unknown keys and values of the wrong type are :class:`ConfigError` naming the key
-(and the file). :func:`config_to_toml` writes the merged result back (saved in each run
-directory); :func:`config_to_dict` gives it as plain data for checkpoints.
+quotes). Unknown keys, values of the wrong type and numbers out of range (a negative rate,
+dropout 1) are :class:`ConfigError` naming the key (and the file). :func:`config_to_toml`
+writes the merged result back (saved in each run directory); :func:`config_to_dict` gives it
+as plain data for checkpoints.
 
 Defaults follow the paper (hidden 256, dropout 0.4, batch 32, T 30, Adam lr 1e-4) and StarGAN
 where the paper is silent (lambda_cls 1, lambda_cyc 10, lambda_gp 10, n_critic 5, Adam betas
@@ -15,6 +16,7 @@ where the paper is silent (lambda_cls 1, lambda_cyc 10, lambda_gp 10, n_critic 5
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -156,6 +158,43 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "ckpt.best_mode": ("max", "min"),
 }
 
+# Numbers outside these ranges would only fail later, deep inside torch, with a traceback.
+_AT_LEAST_0 = (lambda v: v >= 0, "a number >= 0")
+_AT_LEAST_1 = (lambda v: v >= 1, "an integer >= 1")
+_POSITIVE = (lambda v: v > 0, "a number > 0")
+_FRACTION = (lambda v: 0 <= v < 1, "a number in [0, 1)")
+_LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
+    "threads": _AT_LEAST_0,
+    "steps": _AT_LEAST_0,
+    "epochs": _POSITIVE,
+    "batch_size": _AT_LEAST_1,
+    "window": _AT_LEAST_0,
+    "net.hidden": _AT_LEAST_1,
+    "net.enc_blocks": _AT_LEAST_0,
+    "net.dec_blocks": _AT_LEAST_0,
+    "net.dropout": _FRACTION,
+    "net.leaky_slope": _AT_LEAST_0,
+    "optim.lr": _POSITIVE,
+    "optim.beta1": _FRACTION,
+    "optim.beta2": _FRACTION,
+    "optim.weight_decay": _AT_LEAST_0,
+    "optim.grad_clip": _AT_LEAST_0,
+    "optim.warmup_steps": _AT_LEAST_0,
+    "optim.decay_start": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
+    "loss.lambda_cls": _AT_LEAST_0,
+    "loss.lambda_cyc": _AT_LEAST_0,
+    "loss.lambda_gp": _AT_LEAST_0,
+    "loss.lambda_mouth": _AT_LEAST_0,
+    "gan.n_critic": _AT_LEAST_1,
+    "gan.ema_decay": _FRACTION,
+    "val.every": _AT_LEAST_0,
+    "val.max_windows": _AT_LEAST_0,
+    "val.batch_size": _AT_LEAST_1,
+    "ckpt.every": _AT_LEAST_0,
+    "ckpt.keep_last": _AT_LEAST_0,
+    "log.every": _AT_LEAST_0,
+}
+
 
 def _check_value(key: str, tp: Any, value: Any, where: str) -> Any:
     """``value`` converted to field type ``tp``, or a ConfigError naming ``key``."""
@@ -167,14 +206,14 @@ def _check_value(key: str, tp: Any, value: Any, where: str) -> Any:
         if not isinstance(value, bool):
             raise bad("true or false")
         return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise bad("an integer")
+    if tp is int or tp is float:
+        if isinstance(value, bool) or not isinstance(value, int if tp is int else (int, float)):
+            raise bad("an integer" if tp is int else "a number")
+        value = tp(value)
+        ok, expected = _LIMITS.get(key, (math.isfinite, "a finite number"))
+        if not (math.isfinite(value) and ok(value)):
+            raise bad(expected)
         return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad("a number")
-        return float(value)
     if tp is str:
         if not isinstance(value, str):
             raise bad("a string")
@@ -236,6 +275,10 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
             data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"{p}: no such configuration file") from None
+        except IsADirectoryError:
+            raise ConfigError(f"{p}: is a directory, not a configuration file") from None
+        except UnicodeDecodeError as e:
+            raise ConfigError(f"{p}: not UTF-8 text ({e.reason} at byte {e.start})") from None
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{p}: not valid TOML: {e}") from None
         _apply(cfg, data, "", f"{p}: ")
@@ -251,13 +294,6 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
     """The configuration as nested plain data."""
     return dataclasses.asdict(cfg)
-
-
-def config_from_dict(data: dict[str, Any]) -> TrainConfig:
-    """Rebuild a configuration from :func:`config_to_dict` output (checked like a file)."""
-    cfg = TrainConfig()
-    _apply(cfg, data, "", "")
-    return cfg
 
 
 def _toml_value(v: Any) -> str:

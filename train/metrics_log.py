@@ -4,8 +4,8 @@
 (``{"step": ..., "phase": "train"|"val", "time": ..., <metric>: <number>}``) and mirrors the
 numbers to ``tensorboard/`` when ``torch.utils.tensorboard`` imports (the optional
 ``tensorboard`` package). Only the main process logs; other ranks get a log that drops
-everything. :func:`truncate_metrics` drops rows past a resumed step; :func:`read_metrics`
-reads a file back.
+everything. :func:`truncate_metrics` drops rows past a resumed step;
+:func:`facts.toolkit.plots.read_metrics` reads a file back.
 """
 
 from __future__ import annotations
@@ -63,9 +63,3 @@ def truncate_metrics(path: Path, step: int) -> None:
             if line.strip() and json.loads(line)["step"] <= step]
     with atomic_file(path) as tmp:
         tmp.write_text("".join(keep), encoding="utf-8")
-
-
-def read_metrics(path: Path) -> list[dict[str, Any]]:
-    """All rows of a ``metrics.jsonl`` file."""
-    with open(path, encoding="utf-8") as f:
-        return [json.loads(line) for line in f if line.strip()]
