@@ -7,7 +7,7 @@ sentences, and prints the Table 1 analogue with the captured data as the referen
 default sizes fit a 2-core CPU in about ten minutes; the figures are from short runs of
 small networks (see evaluation/ablation.py for the columns).
 
-    .venv/bin/python bench/ablation.py [-o out/ablation] [--minutes 2] [--steps 200] [--seed 0]
+    .venv/bin/python bench/ablation.py [-o out/ablation] [--minutes 2] [--steps 600] [--seed 0]
 """
 
 from __future__ import annotations

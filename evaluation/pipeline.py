@@ -38,16 +38,21 @@ class Sizes:
     gan_hidden: int = 0  # the StarGAN's hidden width (0: ``hidden``); its steps cost the most
     n_critic: int = 5
     lr: float = 1e-3
+    # Short runs: the paper's cycle weight 10 holds G at the identity for the few hundred steps
+    # a CPU demo affords (style accuracy 0.02 at 300 steps); 1 and a class weight of 5 let the
+    # style move within 600 steps (0.54) while the cycle and mouth terms keep the content.
+    lambda_cyc: float = 10.0
+    lambda_cls: float = 1.0
 
 
 QUICK = Sizes(sentences=2, minutes=0.0, actors=2, emotions=("neutral", "happy"), holdout_sentences=1,
               hidden=16, blocks=1, batch=16, viseme_steps=30, style_steps=20, stargan_steps=20, val_windows=64)
 DEMO = Sizes(sentences=None, minutes=2.0, actors=2, emotions=("neutral", "happy", "sad"), holdout_sentences=0.2,
-             hidden=64, blocks=1, batch=32, viseme_steps=400, style_steps=200, stargan_steps=300, val_windows=256,
-             gan_hidden=32, n_critic=2)
+             hidden=64, blocks=1, batch=32, viseme_steps=400, style_steps=200, stargan_steps=600, val_windows=256,
+             gan_hidden=32, n_critic=2, lambda_cyc=1.0, lambda_cls=5.0)
 ABLATION = Sizes(sentences=None, minutes=2.0, actors=2, emotions=("neutral", "happy", "sad"), holdout_sentences=0.2,
-                 hidden=64, blocks=1, batch=32, viseme_steps=400, style_steps=200, stargan_steps=200, val_windows=128,
-                 gan_hidden=32, n_critic=2)
+                 hidden=64, blocks=1, batch=32, viseme_steps=400, style_steps=200, stargan_steps=600, val_windows=128,
+                 gan_hidden=32, n_critic=2, lambda_cyc=1.0, lambda_cls=5.0)
 
 
 def cli(argv: list[str], log: list[tuple[str, float]] | None = None) -> None:
@@ -101,6 +106,7 @@ def train_stargan(run: Path, data: Path, sizes: Sizes, viseme: Path, style: Path
                   seed: int = 0, log: list | None = None) -> Path:
     """Train G and D with mouth loss ``mouth``; return the final checkpoint (the one measured)."""
     cli(["train", "stargan", "--data", str(data), "--run", str(run), *_net(sizes, seed, sizes.gan_hidden),
-         *_schedule(sizes.stargan_steps), f"gan.n_critic={sizes.n_critic}", f"loss.mouth={mouth}", f"viseme_checkpoint={viseme.resolve()}",
+         *_schedule(sizes.stargan_steps), f"gan.n_critic={sizes.n_critic}", f"loss.mouth={mouth}",
+         f"loss.lambda_cyc={sizes.lambda_cyc}", f"loss.lambda_cls={sizes.lambda_cls}", f"viseme_checkpoint={viseme.resolve()}",
          f"style_checkpoint={style.resolve()}"], log)
     return run / "final.safetensors"
