@@ -47,6 +47,14 @@ ROWS = (
 )
 
 
+#: The paired ground-truth comparison's rows: ``metrics["paired"]`` key and label.
+PAIRED_ROWS = (
+    ("model", "model"),
+    ("unchanged", "baseline: unchanged input"),
+    ("mean_shift", "baseline: input + mean style difference (train split)"),
+)
+
+
 def _clean(obj: Any) -> Any:
     """JSON-safe copy: NaN and infinity become null, NumPy scalars plain numbers."""
     if isinstance(obj, dict):
@@ -106,8 +114,7 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
         lines.append("")
         lines.append(f"error to the true target-style take (MAE, {paired['pairs']} pairs):")
         lines.append(f"{'':<{w}}  {'face':>10}  {'mouth':>11}")
-        for what, label in (("model", "model"), ("unchanged", "baseline: unchanged input"),
-                            ("mean_shift", "baseline: input + mean style difference")):
+        for what, label in PAIRED_ROWS:
             e = paired[what]
             lines.append(f"{label:<{w}}  {_fmt('{:.4f}', e['face']):>10}  {_fmt('{:.4f}', e['mouth']):>11}")
     return lines
@@ -151,8 +158,7 @@ def _markdown_table(metrics: dict[str, Any]) -> list[str]:
     if paired:
         out += ["", f"Error to the true take in the target style (mean absolute, raw units, {paired['pairs']} pairs):", "",
                 "| | whole face | mouth |", "| --- | ---: | ---: |"]
-        for what, label in (("model", "model"), ("unchanged", "baseline: unchanged input"),
-                            ("mean_shift", "baseline: input + mean style difference (train split)")):
+        for what, label in PAIRED_ROWS:
             e = paired[what]
             out.append(f"| {label} | {_fmt('{:.4f}', e['face'])} | {_fmt('{:.4f}', e['mouth'])} |")
     return out

@@ -55,11 +55,14 @@ def _load_model(hf_dir: Path):
     if not (hf_dir / "config.json").is_file():
         raise FactsError(f"{hf_dir}: not a Hugging Face model folder (no config.json)")
     try:
-        # Local-only load: local_files_only=True, nothing is downloaded.
+        # The folder's own files only (local_files_only=True): nothing is ever downloaded. We keep
+        # from_pretrained rather than loading the state dict by hand because it also converts
+        # older checkpoints' weight-norm names (pos_conv_embed weight_g/weight_v).
         model = transformers.Wav2Vec2ForCTC.from_pretrained(str(hf_dir), local_files_only=True)
     except Exception as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise FactsError(f"{hf_dir}: cannot load a Wav2Vec2ForCTC model ({first})") from None
+        raise FactsError(f"{hf_dir}: cannot load a Wav2Vec2ForCTC model from the folder's own files "
+                         f"(nothing is downloaded; it needs config.json and the weights) ({first})") from None
     return model.eval()
 
 
