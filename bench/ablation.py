@@ -19,8 +19,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from facts.evaluation.ablation import run_ablation, table_lines
-from facts.evaluation.pipeline import ABLATION
+from facts.commands._ablation import run_ablation, table_lines
+from facts.commands._pipeline import ABLATION
 from facts.toolkit.atomic import atomic_file
 
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from facts.phonemes.align_job import SOURCES
+from facts.phonemes.sources.align_job import SOURCES
 
 NAME = "align"
 HELP = "phoneme/viseme probabilities at each animation frame (recogniser, TextGrid or aligner)"
@@ -102,7 +102,7 @@ def _source_kind(args: argparse.Namespace) -> str:
 
 
 def _make_source(kind: str, args: argparse.Namespace):
-    from facts.phonemes.align_job import OnnxSource, PocketsphinxSource, TextGridSource
+    from facts.phonemes.sources.align_job import OnnxSource, PocketsphinxSource, TextGridSource
     from facts.phonemes.inventory import inventory_for_model, load_inventory
     from facts.toolkit.errors import FactsError
 
@@ -144,7 +144,7 @@ def _warn(take: str, message: str) -> None:
 
 
 def _run_single(args: argparse.Namespace) -> int:
-    from facts.phonemes.align_job import AlignOptions, TakeInputs, align_take
+    from facts.phonemes.sources.align_job import AlignOptions, TakeInputs, align_take
     from facts.phonemes.aligned import write_aligned
     from facts.toolkit.errors import FactsError
 
@@ -180,7 +180,7 @@ def _run_single(args: argparse.Namespace) -> int:
 
 
 def _run_batch(args: argparse.Namespace) -> int:
-    from facts.phonemes.align_job import AlignOptions, align_manifest, parse_shard
+    from facts.phonemes.sources.align_job import AlignOptions, align_manifest, parse_shard
     from facts.toolkit.errors import FactsError
 
     if args.paths:

@@ -76,8 +76,8 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     import facts
-    from facts.datasets.manifest import read_manifest
-    from facts.evaluation.pipeline import DEMO, QUICK, cli, make_dataset, train_classifiers, train_stargan
+    from facts.toolkit.manifest import read_manifest
+    from facts.commands._pipeline import DEMO, QUICK, cli, make_dataset, train_classifiers, train_stargan
     from facts.evaluation.report import headline_lines, read_metrics
     from facts.toolkit.atomic import atomic_file
     from facts.toolkit.errors import FactsError

@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from facts.evaluation.models import Classifier, default_classifier, open_model, run_dir_of
     from facts.evaluation.report import METRICS_FILE, summary_lines, write_report
     from facts.evaluation.runner import evaluate
-    from facts.toolkit.blendshape_mesh import BlendshapeMesh
+    from facts.render.blendshape_mesh import BlendshapeMesh
     from facts.toolkit.errors import FactsError
 
     if args.max_takes is not None and args.max_takes < 1:

@@ -1,23 +1,16 @@
 """``facts preview``: render takes on a blendshape face, side by side, as a GIF or a PNG strip.
 
-:func:`render_takes` is the same rendering for clips already in memory (the evaluator's
-pictures): it returns the panels, which :func:`facts.toolkit.image_io.hstack` and
-:func:`~facts.toolkit.image_io.write_gif` turn into a file.
+The rendering itself is :func:`facts.render.takes.render_takes`; this module reads the takes,
+checks the options and writes the files.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from facts.toolkit.blendshape_mesh import BlendshapeMesh
-    from facts.toolkit.clip import Clip
 
 NAME = "preview"
 HELP = "render a take (and its transferred version) on a face mesh as a GIF or PNG strip"
@@ -61,7 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _check_args(args: argparse.Namespace) -> None:
     from facts.toolkit.errors import FactsError
-    from facts.toolkit.image_io import MAX_GIF_FPS
+    from facts.render.image_io import MAX_GIF_FPS
 
     if not args.seconds > 0:
         raise FactsError(f"--seconds must be a positive number of seconds, got {args.seconds:g}")
@@ -80,67 +73,12 @@ def _check_args(args: argparse.Namespace) -> None:
         raise FactsError(f"{args.png_strip}: --png-strip writes a PNG, so name it .png")
 
 
-def _caption(panel: np.ndarray, name: str, seconds: float | None) -> np.ndarray:
-    """``panel`` with the take's name at the top and, if given, the time at the bottom."""
-    from facts.toolkit.image_io import label
-
-    scale = max(1, panel.shape[1] // 160)
-    fits = max(1, (panel.shape[1] - 6) // (6 * scale))
-    out = label(panel, name[:fits], (3, 3), (235, 235, 235), scale)
-    if seconds is not None:
-        out = label(out, f"{seconds:.2f} S", (3, panel.shape[0] - 3 - 7 * scale), (235, 235, 235), scale)
-    return out
-
-
-def render_takes(
-    mesh: BlendshapeMesh,
-    clips: Sequence[Clip],
-    labels: Sequence[str],
-    *,
-    fps: float = 30.0,
-    start: float = 0.0,
-    seconds: float = 4.0,
-    size: int = 256,
-    smooth: bool = True,
-    captions: bool = True,
-) -> np.ndarray:
-    """Render ``clips`` on ``mesh`` over the same span: uint8 [frames, len(clips), size, size, 3].
-
-    Each clip is resampled to ``fps``; the span starts at ``start`` seconds and lasts
-    ``seconds`` (or up to the end of the shortest clip). All panels share one camera, framed
-    on the mesh with every blendshape at full weight so no pose leaves the picture. With
-    ``captions`` each panel carries its label and the first also the time. Raises
-    :class:`FactsError` when ``start`` is past the end or a clip drives no blendshape.
-    """
-    from facts.toolkit.curve_resample import resample_clip
-    from facts.toolkit.errors import FactsError
-    from facts.toolkit.progress import Progress
-    from facts.toolkit.raster import Renderer, Style, View
-
-    clips = [resample_clip(c, fps) for c in clips]
-    first = round(start * fps)
-    shortest = min(c.n_frames for c in clips)
-    if first >= shortest:
-        raise FactsError(f"start time {start:g} s is past the end of the take ({shortest / fps:.2f} s)")
-    last = min(shortest, first + max(1, round(seconds * fps)))
-    poses = [mesh.apply(c.values[first:last], c.names, c.source) for c in clips]
-    view = View.fit(np.concatenate([mesh.neutral[None], mesh.neutral + mesh.deltas]), size)
-    renderer = Renderer(mesh.faces, view, mesh.neutral, Style(smooth=smooth))
-    out = np.empty((last - first, len(clips), size, size, 3), dtype=np.uint8)
-    with Progress(len(out), "rendering", "frame") as bar:
-        for i in range(len(out)):
-            for k, pose in enumerate(poses):
-                panel = renderer.render(pose[i])
-                out[i, k] = _caption(panel, labels[k], (first + i) / fps if k == 0 else None) if captions else panel
-            bar.update()
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
     """Render the preview; return 0."""
-    from facts.toolkit.blendshape_mesh import BlendshapeMesh, default_mesh_dir
+    from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
     from facts.toolkit.formats import read_clip
-    from facts.toolkit.image_io import hstack, vstack, write_gif, write_png
+    from facts.render.image_io import hstack, vstack, write_gif, write_png
+    from facts.render.takes import render_takes
 
     _check_args(args)
     mesh = BlendshapeMesh.load(args.mesh or default_mesh_dir())

@@ -54,7 +54,7 @@ def _is_manifest(path: Path) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from facts.datasets.manifest import read_manifest
+    from facts.toolkit.manifest import read_manifest
     from facts.export.backends import open_generator
     from facts.export.transfer import CLIP_SUFFIXES, parse_style, transfer_file
     from facts.toolkit.errors import FactsError

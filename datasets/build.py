@@ -52,7 +52,7 @@ from facts.toolkit.hashing import file_sha256
 from facts.toolkit.progress import Progress
 from facts.toolkit.rigs import RigProfile, detect_rig, get_rig
 
-from .manifest import Manifest, ManifestRow, read_manifest
+from facts.toolkit.manifest import Manifest, ManifestRow, read_manifest
 from .normalise import STD_FLOOR, RunningStats
 from .split import SPLITS, SplitItem, assign_splits
 from .store import FRAMES, VISEME_FILE, NpyAppender, TakeTable, split_counts, write_store

@@ -24,7 +24,7 @@ import numpy as np
 
 from facts.toolkit.errors import FactsError
 
-from .manifest import Manifest
+from facts.toolkit.manifest import Manifest
 
 StyleAxes = list[tuple[str, tuple[str, ...]]]
 """``[(axis_name, labels), ...]`` in code order; labels sorted."""

@@ -8,8 +8,8 @@
   function of rig controls. A blendshape mesh is linear in its weights, so the gap
   ``(upper - lower) . axis`` (before clamping at 0) is exactly ``offset + values @ coef``; the
   coefficients come from the mesh's own lip vertices
-  (:attr:`facts.toolkit.blendshape_mesh.BlendshapeMesh.lip_pair`), so for that mesh the
-  result equals :meth:`~facts.toolkit.blendshape_mesh.BlendshapeMesh.midline_lip_gap`.
+  (:attr:`facts.render.blendshape_mesh.BlendshapeMesh.lip_pair`), so for that mesh the
+  result equals :meth:`~facts.render.blendshape_mesh.BlendshapeMesh.midline_lip_gap`.
 - :func:`closure_stats`: of the frames the audio calls bilabial (p, b, m), how many have the
   lips closed (gap under :data:`CLOSED_GAP`), and of the bilabial spans (runs of such frames),
   how many close at least once.
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from facts.phonemes.visemes import BILABIAL
-from facts.toolkit.blendshape_mesh import BlendshapeMesh
+from facts.render.blendshape_mesh import BlendshapeMesh
 from facts.toolkit.errors import FactsError
 
 #: Lips closer than this are closed (mesh units: metres for the bundled ARKit face).

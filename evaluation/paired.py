@@ -38,7 +38,7 @@ class Pairs:
                 self._by_key[(group, tuple(int(v) for v in takes.styles[i]))] = i
         manifest = (store.meta.get("manifest") or {}).get("path")
         if manifest and Path(manifest).is_file() and self._by_key:
-            from facts.datasets.manifest import read_manifest
+            from facts.toolkit.manifest import read_manifest
 
             for row in read_manifest(manifest).rows:
                 if row.warp is not None and Path(row.warp).is_file():

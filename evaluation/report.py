@@ -178,7 +178,7 @@ def _confusion_tables(metrics: dict[str, Any]) -> list[str]:
 
 def _training_keys(jsonl: Path) -> list[str]:
     """Metrics logged in only one phase (train or val), so one panel holds one series."""
-    from facts.toolkit.plots import read_metrics as read_log
+    from facts.render.plots import read_metrics as read_log
 
     by_phase: dict[str, set[str]] = {}
     for row in read_log(jsonl):
@@ -191,11 +191,24 @@ def _training_keys(jsonl: Path) -> list[str]:
     return keys[:6] or sorted(unique)[:4]
 
 
+def _face_preview(out: Path, source: Any, transferred: Any, seconds: float) -> None:
+    """``preview.gif`` and ``preview.png`` in ``out``: the source and transferred faces side by side."""
+    from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
+    from facts.render.image_io import hstack, vstack, write_gif, write_png
+    from facts.render.takes import render_takes
+
+    fps = 15.0
+    panels = render_takes(BlendshapeMesh.load(default_mesh_dir()), [source, transferred], ["source", "transferred"],
+                          fps=fps, seconds=seconds, size=160)
+    write_gif(out / "preview.gif", [hstack(list(frame)) for frame in panels], fps)
+    picked = np.unique(np.linspace(0, len(panels) - 1, min(6, len(panels))).round().astype(int))
+    write_png(out / "preview.png", vstack([hstack(list(panels[picked, k])) for k in range(panels.shape[1])]))
+
+
 def _pictures(out: Path, metrics: dict[str, Any], evaluation: Any, run_dir: Path | None) -> tuple[list[str], list[str]]:
     """Write the pictures; return the Markdown lines and notes about pictures left out."""
     from facts.toolkit.clip import Clip
-    from facts.toolkit.formats import write_clip
-    from facts.toolkit.plots import plot_confusion, plot_curves, plot_training_curves
+    from facts.render.plots import plot_confusion, plot_curves, plot_training_curves
 
     md: list[str] = []
     notes: list[str] = []
@@ -209,19 +222,12 @@ def _pictures(out: Path, metrics: dict[str, Any], evaluation: Any, run_dir: Path
         md += ["## Curves", "",
                f"Take `{ex.take}` ({', '.join(f'{k}={v}' for k, v in ex.source_style.items())}) "
                f"transferred to {style}; shading: the aligned audio visemes.", "", "![curves](curves.png)", ""]
-        src = write_clip(clips["source"], out / "example-source.npz")
-        dst = write_clip(clips["transferred"], out / "example-transferred.npz")
-        from facts.cli import main as cli_main
-
-        seconds = min(3.0, ex.source.shape[0] / ex.fps)
-        status = cli_main(["preview", str(src), str(dst), "-o", str(out / "preview.gif"), "--png-strip",
-                           str(out / "preview.png"), "--seconds", f"{seconds:.2f}", "--fps", "15", "--size", "160",
-                           "--strip-frames", "6"])
-        if status == 0:
+        try:
+            _face_preview(out, clips["source"], clips["transferred"], min(3.0, ex.source.shape[0] / ex.fps))
             md += ["## Face preview", "", "Source (left) and transferred (right) on the bundled ARKit face:", "",
                    "![preview](preview.gif)", "", "![strip](preview.png)", ""]
-        else:
-            notes.append("the face preview failed (see the message above)")
+        except FactsError as e:
+            notes.append(f"the face preview failed: {e}")
     if run_dir is not None:
         keys = _training_keys(run_dir / "metrics.jsonl")
         if keys:

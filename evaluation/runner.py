@@ -125,13 +125,13 @@ def evaluate(
     """Measure ``model`` (a :class:`~facts.export.backends.Generator`) on ``store``'s ``split``.
 
     ``viseme`` / ``style`` are :class:`~facts.evaluation.models.Classifier` (or None: those
-    metrics are left out); ``mesh`` a :class:`~facts.toolkit.blendshape_mesh.BlendshapeMesh`
+    metrics are left out); ``mesh`` a :class:`~facts.render.blendshape_mesh.BlendshapeMesh`
     for the lip gap (default: the bundled ARKit face); ``max_takes`` caps the takes measured.
     """
     from facts.datasets.styles import one_hot
-    from facts.toolkit.blendshape_mesh import BlendshapeMesh, default_mesh_dir
+    from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
     from facts.toolkit.progress import Progress
-    from facts.train.train_stargan import mouth_indices
+    from facts.toolkit.rigs import mouth_indices
 
     names = tuple(store.control_names)
     if tuple(model.controls) != names:
@@ -144,7 +144,7 @@ def evaluate(
     sizes = [len(labels) for _, labels in axes]
     mesh = mesh or BlendshapeMesh.load(default_mesh_dir())
     gap_model = lip_gap_model(mesh, names)
-    mouth = mouth_indices(store)
+    mouth = mouth_indices(store.rig, names)
     takes = store.takes
     rows = takes.in_split(split)
     if len(rows) == 0:

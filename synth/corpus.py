@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facts.datasets.manifest import write_manifest
+from facts.toolkit.manifest import write_manifest
 from facts.phonemes.textgrid import Interval, TextGrid, write_textgrid
 from facts.toolkit.atomic import atomic_dir, atomic_file
 from facts.toolkit.clip import Clip

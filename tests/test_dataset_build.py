@@ -10,7 +10,7 @@ import pytest
 from test_dataset_corpus import rig_controls, standard_takes, write_corpus
 
 from facts.datasets.build import BuildOptions, build_dataset
-from facts.datasets.manifest import read_manifest
+from facts.toolkit.manifest import read_manifest
 from facts.datasets.store import open_dataset
 from facts.phonemes.aligned import read_aligned
 from facts.toolkit.errors import FactsError, FormatError
@@ -257,7 +257,7 @@ def test_label_vocabulary_from_the_command_line(tmp_path: Path) -> None:
 
 
 def test_sample_live_link_face_take_builds(tmp_path: Path, samples: Path) -> None:
-    from facts.datasets.manifest import write_manifest
+    from facts.toolkit.manifest import write_manifest
 
     src = samples / "livelinkface"
     rows = [

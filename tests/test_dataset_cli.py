@@ -9,7 +9,7 @@ import pytest
 from test_dataset_corpus import standard_takes, write_corpus
 
 from facts.cli import main
-from facts.datasets.manifest import read_manifest
+from facts.toolkit.manifest import read_manifest
 from facts.datasets.store import open_dataset
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facts.datasets.manifest import read_manifest, write_manifest
+from facts.toolkit.manifest import read_manifest, write_manifest
 from facts.phonemes.aligned import AlignedTake, write_aligned
 from facts.phonemes.visemes import N_VISEMES
 from facts.toolkit.clip import Clip

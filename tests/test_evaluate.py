@@ -17,7 +17,7 @@ from facts.evaluation.paired import MeanShift, Pairs
 from facts.evaluation.report import read_metrics, summary_lines, write_metrics
 from facts.evaluation.runner import evaluate
 from facts.phonemes.visemes import BILABIAL
-from facts.toolkit.blendshape_mesh import BlendshapeMesh, default_mesh_dir
+from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
 from facts.toolkit.errors import FactsError, SchemaVersionError
 from facts.train.checkpoint import save_checkpoint
 from facts.train.networks import NetSpec, build_network

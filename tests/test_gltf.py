@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from facts.toolkit.blendshape_mesh import BlendshapeMesh
+from facts.render.blendshape_mesh import BlendshapeMesh
 from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
-from facts.toolkit.gltf import SCHEMA, accessor_array, read_glb, write_glb
-from facts.toolkit.obj_sequence import frame_name, write_obj_sequence
+from facts.render.gltf import SCHEMA, accessor_array, read_glb, write_glb
+from facts.render.obj_sequence import frame_name, write_obj_sequence
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from facts.toolkit.errors import FactsError
-from facts.toolkit.image_io import (
+from facts.render.image_io import (
     encode_gif,
     encode_png,
     hstack,

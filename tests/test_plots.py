@@ -12,7 +12,7 @@ import pytest
 from facts.phonemes.visemes import VISEMES
 from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError, FormatError, MissingDependencyError
-from facts.toolkit.plots import plot_confusion, plot_curves, plot_training_curves, read_metrics
+from facts.render.plots import plot_confusion, plot_curves, plot_training_curves, read_metrics
 
 pytest.importorskip("matplotlib")
 Image = pytest.importorskip("PIL.Image")

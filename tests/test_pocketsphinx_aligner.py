@@ -20,8 +20,8 @@ pytest.importorskip("espeakng_loader")
 
 from facts.phonemes.inventory import load_inventory  # noqa: E402
 from facts.phonemes.phone_intervals import PhoneInterval, token_lookup  # noqa: E402
-from facts.phonemes.pocketsphinx_aligner import align_transcript, normalise_transcript  # noqa: E402
-from facts.phonemes.textgrid_source import ipa_token  # noqa: E402
+from facts.phonemes.sources.pocketsphinx_aligner import align_transcript, normalise_transcript  # noqa: E402
+from facts.phonemes.sources.textgrid_source import ipa_token  # noqa: E402
 from facts.phonemes.viseme_map import token_visemes  # noqa: E402
 from facts.phonemes.visemes import VISEMES  # noqa: E402
 from facts.synth.espeak import Speech, speak  # noqa: E402

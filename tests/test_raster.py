@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from facts.toolkit.blendshape_mesh import BlendshapeMesh
-from facts.toolkit.raster import Renderer, Style, View
+from facts.render.blendshape_mesh import BlendshapeMesh
+from facts.render.raster import Renderer, Style, View
 
 BG = Style().background
 

@@ -17,7 +17,7 @@ from facts.synth.phonemap import default_mapper, tokens_for_phones
 from facts.synth.styles import ACTORS, EMOTIONS, get_emotion, make_actors
 from facts.synth.timewarp import build_warp, corresponding_frames, read_warp, write_warp
 from facts.synth.visemes_pose import PARAMS, TARGETS, to_arkit
-from facts.toolkit.blendshape_mesh import BlendshapeMesh
+from facts.render.blendshape_mesh import BlendshapeMesh
 from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"

@@ -11,11 +11,11 @@ import pytest
 from test_synth_animation import arkit_mesh
 
 from facts.cli import main as cli_main
-from facts.datasets.manifest import read_manifest
+from facts.toolkit.manifest import read_manifest
 from facts.phonemes.inventory import load_inventory
 from facts.phonemes.phone_intervals import aligned_from_intervals
 from facts.phonemes.textgrid import read_textgrid
-from facts.phonemes.textgrid_source import intervals_from_textgrid
+from facts.phonemes.sources.textgrid_source import intervals_from_textgrid
 from facts.phonemes.viseme_map import token_visemes
 from facts.phonemes.visemes import BILABIAL, VISEMES
 from facts.synth.corpus import build_corpus

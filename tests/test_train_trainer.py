@@ -21,7 +21,7 @@ from facts.datasets.store import FRAMES, VISEME_FILE, NpyAppender, TakeTable, op
 from facts.datasets.window_index import window_starts
 from facts.phonemes.visemes import N_VISEMES, VISEMES
 from facts.toolkit.errors import FactsError
-from facts.toolkit.plots import read_metrics
+from facts.render.plots import read_metrics
 from facts.train.checkpoint import build_model, load_checkpoint
 from facts.train.config import load_config
 from facts.train.run_dir import RunDir

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from facts.cli import main
-from facts.datasets.manifest import write_manifest
+from facts.toolkit.manifest import write_manifest
 from facts.export.backends import open_generator
 from facts.export.onnx_export import export_onnx
 from facts.export.transfer import parse_style, style_code, transfer_clip

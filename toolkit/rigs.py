@@ -247,3 +247,22 @@ def detect_rig(names: Sequence[str]) -> RigMatch:
         return best
     rig = custom_rig(names)
     return RigMatch(rig, {n: n for n in rig.controls}, (), (), ())
+
+
+def mouth_indices(rig: str, names: Sequence[str]) -> list[int]:
+    """Column indices of the mouth controls (lips, jaw, tongue) among ``names``.
+
+    A built-in ``rig`` uses its profile's ``mouth`` group; any other rig name groups the
+    controls by keyword (:func:`custom_rig`). Raises :class:`FactsError` when no control is a
+    mouth control.
+    """
+    names = tuple(names)
+    try:
+        profile = get_rig(rig)
+    except FactsError:  # not a built-in rig: the controls' own names decide
+        profile = custom_rig(names)
+    mouth = set(profile.groups.get("mouth", ()))
+    idx = [i for i, name in enumerate(names) if name in mouth]
+    if not idx:
+        raise FactsError(f"none of the {len(names)} controls is in rig {rig!r}'s mouth group")
+    return idx

@@ -91,24 +91,14 @@ def load_classifier(path: str, kind: str, store: Any, device: torch.device, what
     return net
 
 
-def mouth_indices(store: Any) -> list[int]:
-    """Column indices of the rig's mouth controls (lips, jaw, tongue) in ``store``.
+def _mouth_columns(store: Any) -> list[int]:
+    """The store's mouth-control columns, for the cosine mouth term."""
+    from facts.toolkit.rigs import mouth_indices
 
-    A built-in rig uses its profile's ``mouth`` group; a custom rig groups its own control
-    names by keyword (:func:`facts.toolkit.rigs.custom_rig`).
-    """
-    from facts.toolkit.rigs import custom_rig, get_rig
-
-    names = tuple(store.control_names)
     try:
-        rig = get_rig(store.rig)
-    except FactsError:  # not a built-in rig: the dataset's own controls
-        rig = custom_rig(names)
-    mouth = set(rig.groups.get("mouth", ()))
-    idx = [i for i, name in enumerate(names) if name in mouth]
-    if not idx:
-        raise FactsError(f"loss.mouth=cosine: none of the dataset's controls is in rig {store.rig!r}'s mouth group")
-    return idx
+        return mouth_indices(store.rig, store.control_names)
+    except FactsError as e:
+        raise FactsError(f"loss.mouth=cosine: {e}") from None
 
 
 class StarGANTrainer(Trainer):
@@ -142,7 +132,7 @@ class StarGANTrainer(Trainer):
         self.style = (load_classifier(cfg.style_checkpoint, "style", self.store, self.device, "style_checkpoint")
                       if cfg.style_checkpoint else None)
         self.viseme_weights = viseme_weight_vector(lc.viseme_weights, self.device)
-        self.mouth = mouth_indices(self.store) if lc.mouth == "cosine" else []
+        self.mouth = _mouth_columns(self.store) if lc.mouth == "cosine" else []
         self.mean = torch.as_tensor(self.store.mean, device=self.device)
         self.std = torch.as_tensor(self.store.std, device=self.device)
         self._g_metrics: dict[str, torch.Tensor] = {}

@@ -24,9 +24,9 @@ import numpy as np
 
 from facts.phonemes.visemes import VISEMES
 
-from .atomic import atomic_file
-from .clip import Clip
-from .errors import FactsError, FormatError, MissingDependencyError
+from facts.toolkit.atomic import atomic_file
+from facts.toolkit.clip import Clip
+from facts.toolkit.errors import FactsError, FormatError, MissingDependencyError
 
 _DPI = 100
 

@@ -7,9 +7,9 @@ A *phone source* (:class:`PhoneSource`) turns one take's inputs into an
   policy (:mod:`facts.phonemes.posterior`) and linear interpolation to the animation frames
   (:mod:`facts.phonemes.frame_align`);
 - :class:`TextGridSource`: phone intervals from a Praat TextGrid
-  (:mod:`facts.phonemes.textgrid_source`);
+  (:mod:`facts.phonemes.sources.textgrid_source`);
 - :class:`PocketsphinxSource`: phone intervals from forced alignment of a transcript
-  (:mod:`facts.phonemes.pocketsphinx_aligner`).
+  (:mod:`facts.phonemes.sources.pocketsphinx_aligner`).
 
 Timing: animation frame ``i`` is at ``i / fps``; ``offset_s`` is when the audio starts on
 the animation's clock (positive: the audio starts late). For the recogniser the audio is
@@ -43,15 +43,15 @@ from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.hashing import file_sha256
 from facts.toolkit.progress import Progress
 
-from .aligned import AlignedTake, read_aligned, write_aligned
-from .frame_align import logprobs_at, n_recogniser_frames, visemes_at
-from .inventory import Inventory
-from .posterior import PosteriorOptions, frame_energy_db, viseme_posterior
-from .recogniser import RATE, check_samples
-from .viseme_map import token_visemes
+from ..aligned import AlignedTake, read_aligned, write_aligned
+from ..frame_align import logprobs_at, n_recogniser_frames, visemes_at
+from ..inventory import Inventory
+from ..posterior import PosteriorOptions, frame_energy_db, viseme_posterior
+from ..recogniser import RATE, check_samples
+from ..viseme_map import token_visemes
 
 if TYPE_CHECKING:
-    from .recogniser import Recogniser
+    from ..recogniser import Recogniser
 
 SOURCES = ("onnx", "textgrid", "pocketsphinx")
 PROVENANCE_SCHEMA = "facts.align-provenance"
@@ -204,7 +204,7 @@ def _shift(intervals: list[Any], offset_s: float) -> list[Any]:
 
 
 class TextGridSource:
-    """Phones from a TextGrid tier (another helper's :mod:`facts.phonemes.textgrid_source`)."""
+    """Phones from a TextGrid tier (another helper's :mod:`facts.phonemes.sources.textgrid_source`)."""
 
     name = "textgrid"
     needs = ("textgrid",)
@@ -217,7 +217,7 @@ class TextGridSource:
         return {"vocab_sha256": self.inventory.sha256, "tier": self.tier}
 
     def align(self, inputs: TakeInputs, ctx: TakeContext) -> AlignedTake:
-        from .phone_intervals import aligned_from_intervals
+        from ..phone_intervals import aligned_from_intervals
         from .textgrid_source import intervals_from_textgrid
 
         intervals = intervals_from_textgrid(inputs.textgrid, self.tier, self.inventory)  # type: ignore[arg-type]
@@ -229,7 +229,7 @@ class TextGridSource:
 
 
 class PocketsphinxSource:
-    """Phones by forced alignment of a transcript (:mod:`facts.phonemes.pocketsphinx_aligner`)."""
+    """Phones by forced alignment of a transcript (:mod:`facts.phonemes.sources.pocketsphinx_aligner`)."""
 
     name = "pocketsphinx"
     needs = ("audio", "transcript")
@@ -244,7 +244,7 @@ class PocketsphinxSource:
     def align(self, inputs: TakeInputs, ctx: TakeContext) -> AlignedTake:
         from facts.toolkit.wav import read_audio
 
-        from .phone_intervals import aligned_from_intervals
+        from ..phone_intervals import aligned_from_intervals
         from .pocketsphinx_aligner import align_transcript
 
         audio = read_audio(inputs.audio, mono=True)  # type: ignore[arg-type]
@@ -382,7 +382,7 @@ def align_manifest(
     out_dir: Path | None = None,
 ) -> BatchSummary:
     """Align the takes of ``manifest`` (one shard of them), skipping up-to-date outputs."""
-    from facts.datasets.manifest import read_manifest
+    from facts.toolkit.manifest import read_manifest
 
     rows = shard_rows(read_manifest(manifest).rows, shard)
     summary = BatchSummary()

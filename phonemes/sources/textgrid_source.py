@@ -31,10 +31,10 @@ from collections.abc import Callable, Mapping, Sequence
 
 from facts.toolkit.errors import FormatError
 
-from .arpabet import arpabet_to_ipa
-from .inventory import Inventory, load_inventory
-from .phone_intervals import PhoneInterval, token_lookup
-from .textgrid import Interval, TextGrid, read_textgrid
+from ..arpabet import arpabet_to_ipa
+from ..inventory import Inventory, load_inventory
+from ..phone_intervals import PhoneInterval, token_lookup
+from ..textgrid import Interval, TextGrid, read_textgrid
 
 #: Labels that mean "no phone here" (compared lower-cased, after trimming).
 SILENCE_LABELS: frozenset[str] = frozenset({"", "sil", "sp", "spn", "<eps>"})

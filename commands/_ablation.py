@@ -26,8 +26,8 @@ from typing import Any
 
 from facts.toolkit.atomic import atomic_file
 
-from .pipeline import Sizes, cli, make_dataset, train_classifiers, train_stargan
-from .report import read_metrics
+from ._pipeline import Sizes, cli, make_dataset, train_classifiers, train_stargan
+from facts.evaluation.report import read_metrics
 
 SCHEMA = "facts.ablation"
 VERSION = 1

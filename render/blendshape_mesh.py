@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .arkit import ARKIT_52
-from .clip import Clip
-from .errors import FactsError, FormatError
+from facts.toolkit.arkit import ARKIT_52
+from facts.toolkit.clip import Clip
+from facts.toolkit.errors import FactsError, FormatError
 
 #: Shapes that open the mouth, tried in order to find the lips (see :meth:`BlendshapeMesh.lip_pair`).
 OPENING_SHAPES: tuple[tuple[str, ...], ...] = (("jawOpen",), ("mouthLowerDownLeft", "mouthLowerDownRight"))

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_file
-from .errors import FactsError
+from facts.toolkit.atomic import atomic_file
+from facts.toolkit.errors import FactsError
 
 SCHEMA = "facts.image"
 SCHEMA_VERSION = 1

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_file
-from .errors import FormatError, SchemaVersionError
+from facts.toolkit.atomic import atomic_file
+from facts.toolkit.errors import FormatError, SchemaVersionError
 
 SCHEMA = "facts.mesh-animation"
 SCHEMA_VERSION = 1

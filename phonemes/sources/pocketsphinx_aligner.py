@@ -45,9 +45,9 @@ import numpy as np
 from facts.toolkit.errors import FactsError, MissingDependencyError
 from facts.toolkit.resample import resample_audio
 
-from .arpabet import CORE_PHONES, arpabet_to_ipa, strip_stress
-from .inventory import Inventory
-from .phone_intervals import PhoneInterval, token_lookup
+from ..arpabet import CORE_PHONES, arpabet_to_ipa, strip_stress
+from ..inventory import Inventory
+from ..phone_intervals import PhoneInterval, token_lookup
 
 if TYPE_CHECKING:
     from facts.toolkit.wav import Audio

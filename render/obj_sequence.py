@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_dir
-from .progress import Progress
+from facts.toolkit.atomic import atomic_dir
+from facts.toolkit.progress import Progress
 
 SCHEMA = "facts.obj-sequence"
 SCHEMA_VERSION = 1
