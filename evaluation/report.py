@@ -178,7 +178,7 @@ def _confusion_tables(metrics: dict[str, Any]) -> list[str]:
 
 def _training_keys(jsonl: Path) -> list[str]:
     """Metrics logged in only one phase (train or val), so one panel holds one series."""
-    from facts.render.plots import read_metrics as read_log
+    from facts.render.plots import read_training_log as read_log
 
     by_phase: dict[str, set[str]] = {}
     for row in read_log(jsonl):

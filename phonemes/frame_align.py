@@ -25,14 +25,19 @@ from facts.toolkit.errors import FactsError
 from .aligned import LOG_FLOOR
 from .visemes import N_VISEMES, SIL
 
-HOP_S = 0.020
-CENTRE_S = 0.0125
+#: The recogniser's audio rate and its front end's geometry: frame n covers samples
+#: ``[HOP * n, HOP * n + WINDOW)`` (the product of the conv strides, and the receptive field).
+RATE = 16000
+HOP = 320
+WINDOW = 400
+HOP_S = HOP / RATE
+CENTRE_S = WINDOW / 2 / RATE
 BLOCK = 4096
 
 
 def n_recogniser_frames(n_samples: int) -> int:
     """Frames a wav2vec2 front end gives for ``n_samples``: ``floor((n - 400) / 320) + 1``, or 0."""
-    return 0 if n_samples < 400 else (n_samples - 400) // 320 + 1
+    return 0 if n_samples < WINDOW else (n_samples - WINDOW) // HOP + 1
 
 
 def recogniser_frame_times(n_frames: int) -> np.ndarray:

@@ -26,12 +26,11 @@ import numpy as np
 
 from facts.toolkit.errors import FactsError
 
+from .frame_align import HOP, HOP_S, WINDOW
 from .visemes import N_VISEMES, SIL
 
 POLICIES = ("hold", "renorm")
-FRAME_RATE = 50.0
-HOP = 320
-WINDOW = 400
+FRAME_RATE = 1.0 / HOP_S
 # Below exp(-23) ~ 1e-10 of phone mass a frame carries no phone information.
 MIN_PHONE_LOGPROB = -23.0
 

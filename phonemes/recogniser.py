@@ -35,12 +35,9 @@ from facts.toolkit.hashing import file_sha256
 from facts.toolkit.progress import Progress
 
 from .aligned import LOG_FLOOR
-from .frame_align import n_recogniser_frames
+from .frame_align import HOP, RATE, WINDOW, n_recogniser_frames
 from .inventory import Inventory, inventory_for_model
 
-RATE = 16000
-HOP = 320
-WINDOW = 400
 EPS = 1e-7
 INPUT = "input_values"
 OUTPUT = "logits"

@@ -136,7 +136,7 @@ def plot_curves(
     return _save(fig, path)
 
 
-def read_metrics(path: str | PathLike[str]) -> list[dict[str, Any]]:
+def read_training_log(path: str | PathLike[str]) -> list[dict[str, Any]]:
     """The JSON objects of a JSONL metrics log that carry a ``step`` (others, e.g. a header, skipped)."""
     rows = []
     try:
@@ -162,7 +162,7 @@ def plot_training_curves(
     size: tuple[int, int] | None = None,
 ) -> Path:
     """Plot each of ``keys`` against ``step`` from the trainer's JSONL log, one panel per key."""
-    rows = read_metrics(metrics_jsonl_path)
+    rows = read_training_log(metrics_jsonl_path)
     if not keys:
         raise ValueError("no keys to plot")
     present = sorted({k for r in rows for k in r if k != "step"})

@@ -15,17 +15,19 @@ from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError
 
 from .blendshape_mesh import BlendshapeMesh
-from .image_io import label
+from .image_io import label, text_size
 from .raster import Renderer, Style, View
 
 
 def _caption(panel: np.ndarray, name: str, seconds: float | None) -> np.ndarray:
     """``panel`` with the take's name at the top and, if given, the time at the bottom."""
     scale = max(1, panel.shape[1] // 160)
-    fits = max(1, (panel.shape[1] - 6) // (6 * scale))
-    out = label(panel, name[:fits], (3, 3), (235, 235, 235), scale)
+    while len(name) > 1 and text_size(name, scale)[0] > panel.shape[1] - 6:
+        name = name[:-1]
+    out = label(panel, name, (3, 3), (235, 235, 235), scale)
     if seconds is not None:
-        out = label(out, f"{seconds:.2f} S", (3, panel.shape[0] - 3 - 7 * scale), (235, 235, 235), scale)
+        stamp = f"{seconds:.2f} s"
+        out = label(out, stamp, (3, panel.shape[0] - 3 - text_size(stamp, scale)[1]), (235, 235, 235), scale)
     return out
 
 

@@ -1,65 +1,35 @@
-"""PNG and GIF writing: decoded back by hand (zlib, block walk) and by Pillow."""
+"""PNG/GIF writing through Pillow: exact pixels, one palette, tags, frame delays, captions, stable bytes."""
 
 from __future__ import annotations
 
 import io
 import struct
-import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from PIL import Image
 
-from facts.toolkit.errors import FactsError
 from facts.render.image_io import (
     encode_gif,
     encode_png,
     hstack,
     label,
-    lzw_encode,
     quantise,
-    text_mask,
+    text_size,
     vstack,
     write_gif,
     write_png,
 )
+from facts.toolkit.errors import FactsError
 
-Image = pytest.importorskip("PIL.Image")
 
-
-def _decode_png(data: bytes) -> tuple[dict[bytes, list[bytes]], np.ndarray]:
-    """Chunks (CRC-checked) and the RGB pixels of an 8-bit RGB PNG using filters 0-2."""
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    chunks: dict[bytes, list[bytes]] = {}
-    at = 8
-    while at < len(data):
-        (n,) = struct.unpack_from(">I", data, at)
-        kind, body = data[at + 4 : at + 8], data[at + 8 : at + 8 + n]
-        (crc,) = struct.unpack_from(">I", data, at + 8 + n)
-        assert crc == zlib.crc32(kind + body) & 0xFFFFFFFF
-        chunks.setdefault(kind, []).append(body)
-        at += 12 + n
-    w, h, depth, colour, _, _, interlace = struct.unpack(">IIBBBBB", chunks[b"IHDR"][0])
-    assert (depth, colour, interlace) == (8, 2, 0)
-    raw = np.frombuffer(zlib.decompress(b"".join(chunks[b"IDAT"])), dtype=np.uint8).reshape(h, 1 + 3 * w)
-    rows = np.zeros((h, 3 * w), dtype=np.uint8)
-    for y in range(h):
-        kind, line = raw[y, 0], raw[y, 1:]
-        prior = rows[y - 1] if y else np.zeros_like(line)
-        if kind == 0:
-            rows[y] = line
-        elif kind == 2:
-            rows[y] = line + prior
-        elif kind == 1:
-            out = line.copy()
-            for i in range(3, len(out)):
-                out[i] = out[i] + out[i - 3]
-            rows[y] = out
-        else:
-            raise AssertionError(f"filter {kind} not expected")
-    return chunks, rows.reshape(h, w, 3)
+def _png_pixels(data: bytes) -> tuple[dict, np.ndarray]:
+    im = Image.open(io.BytesIO(data))
+    assert im.format == "PNG" and im.mode == "RGB"
+    return im.info, np.asarray(im)
 
 
 def _gif_blocks(data: bytes) -> dict:
@@ -89,7 +59,9 @@ def _gif_blocks(data: bytes) -> dict:
         else:
             assert data[at] == 0x2C
             info["rects"].append(struct.unpack_from("<HHHH", data, at + 1))
-            _, at = blocks(at + 11)  # 10-byte descriptor, then the LZW minimum code size byte
+            local = data[at + 9]
+            table = 3 * (1 << ((local & 7) + 1)) if local & 0x80 else 0
+            _, at = blocks(at + 11 + table)  # descriptor, local colour table, then the LZW code size byte
     assert at == len(data) - 1
     return info
 
@@ -103,20 +75,19 @@ def _pillow_frames(path: Path) -> list[np.ndarray]:
     return frames
 
 
-def test_png_round_trips_through_zlib_and_pillow(tmp_path: Path) -> None:
+def test_png_round_trips_through_pillow_with_its_tag(tmp_path: Path) -> None:
     rng = np.random.default_rng(1)
     img = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
     path = write_png(tmp_path / "sub" / "a.png", img)
-    chunks, pixels = _decode_png(path.read_bytes())
+    info, pixels = _png_pixels(path.read_bytes())
     np.testing.assert_array_equal(pixels, img)
-    assert chunks[b"tEXt"][0].startswith(b"Software\x00facts facts.image 1")
-    np.testing.assert_array_equal(np.asarray(Image.open(path).convert("RGB")), img)
+    assert info["Software"] == "facts facts.image 1"
     assert [p.name for p in (tmp_path / "sub").iterdir()] == ["a.png"]  # no temporary left
 
 
 def test_png_grey_is_expanded_and_bad_arrays_are_refused(tmp_path: Path) -> None:
     grey = np.arange(64, dtype=np.uint8).reshape(8, 8)
-    _, pixels = _decode_png(write_png(tmp_path / "g.png", grey).read_bytes())
+    _, pixels = _png_pixels(write_png(tmp_path / "g.png", grey).read_bytes())
     assert (pixels == grey[..., None]).all()
     with pytest.raises(ValueError):
         write_png(tmp_path / "f.png", np.zeros((4, 4, 3), dtype=np.float32))
@@ -125,41 +96,30 @@ def test_png_grey_is_expanded_and_bad_arrays_are_refused(tmp_path: Path) -> None
     assert not (tmp_path / "f.png").exists()
 
 
+def test_same_frames_give_the_same_bytes() -> None:
+    rng = np.random.default_rng(5)
+    frames = rng.integers(0, 256, (3, 30, 40, 3), dtype=np.uint8)  # > 256 colours: median cut
+    assert encode_gif(frames, fps=20) == encode_gif(frames.copy(), fps=20)
+    assert encode_png(frames[0]) == encode_png(frames[0].copy())
+
+
 def test_gif_structure_frames_delays_and_exact_pixels(tmp_path: Path) -> None:
     rng = np.random.default_rng(2)
     palette = rng.integers(0, 256, (7, 3), dtype=np.uint8)
     frames = palette[rng.integers(0, 7, (5, 40, 60))]
-    frames[2] = frames[1]  # an unchanged frame
+    frames[2] = frames[1]  # an unchanged frame: its delay is folded into the frame before
+    frames[3] = frames[2]
     frames[3, 10:20, 30:45] = frames[2, 10:20, 30:45] ^ 1  # a small change
-    frames[3, :10] = frames[2, :10]
-    frames[3, 20:] = frames[2, 20:]
-    frames[3, 10:20, :30] = frames[2, 10:20, :30]
-    frames[3, 10:20, 45:] = frames[2, 10:20, 45:]
     path = write_gif(tmp_path / "a.gif", frames, fps=30)
     info = _gif_blocks(path.read_bytes())
     assert info["size"] == (60, 40) and info["loop"]
     assert info["comments"] == [b"facts facts.image 1"]
-    assert len(info["rects"]) == 5
+    assert len(info["rects"]) == 4
     assert sum(info["delays"]) == round(5 * 100 / 30) and min(info["delays"]) >= 3
     assert info["rects"][0] == (0, 0, 60, 40)
-    assert info["rects"][2] == (0, 0, 1, 1)  # unchanged: a one-pixel patch
-    assert info["rects"][3] == (30, 10, 15, 10)  # only the changed rectangle
+    assert info["rects"][2] == (30, 10, 15, 10)  # only the changed rectangle
     got = _pillow_frames(path)
-    assert len(got) == 5
-    for g, f in zip(got, frames):
-        np.testing.assert_array_equal(g, f)
-
-
-@pytest.mark.parametrize("colours", [2, 4, 200, 256])
-def test_lzw_survives_table_resets(tmp_path: Path, colours: int) -> None:
-    # noise fills the 4096-entry table many times over, exercising every code width and resets
-    rng = np.random.default_rng(colours)
-    palette = np.stack([np.arange(colours), np.arange(colours)[::-1], (np.arange(colours) * 7) % 256], axis=1).astype(
-        np.uint8
-    )
-    frames = palette[rng.integers(0, colours, (2, 150, 170))]
-    got = _pillow_frames(write_gif(tmp_path / "n.gif", frames, fps=10))
-    for g, f in zip(got, frames):
+    for g, f in zip(got, frames[[0, 1, 3, 4]]):
         np.testing.assert_array_equal(g, f)
 
 
@@ -183,12 +143,6 @@ def test_quantise_is_exact_for_few_colours() -> None:
     palette, index = quantise(frames)
     assert len(palette) == 2
     np.testing.assert_array_equal(palette[index], frames)
-
-
-def test_lzw_of_nothing_and_one_pixel() -> None:
-    # clear (100) then end (101) at 3 bits: 0b101_100 -> 0x2c
-    assert lzw_encode(b"", 2) == bytes([0b00101100])
-    assert len(lzw_encode(b"\x01", 2)) == 2
 
 
 def test_gif_frame_rate_limits() -> None:
@@ -217,21 +171,18 @@ def test_hstack_and_vstack_place_panels() -> None:
     assert (v[:4, :3] == 10).all() and (v[4] == 0).all() and (v[5:, :] == 20).all()
 
 
-def test_text_mask_and_label() -> None:
-    mask = text_mask("I-", scale=2)
-    assert mask.shape == (14, 24)
-    assert mask[:, 4:6].all()  # the I's stem, two pixels wide at scale 2
-    assert mask[6:8, 12:22].all() and not mask[:6, 12:].any()  # the dash, in the middle row only
-    assert (text_mask("abc") == text_mask("ABC")).all()
-    assert (text_mask("\u00e9") == text_mask("?")).all()
-    img = np.zeros((20, 30, 3), np.uint8)
+def test_label_draws_inside_its_box_and_clips() -> None:
+    img = np.zeros((30, 80, 3), np.uint8)
+    w, h = text_size("HI", 1)
+    assert 0 < w < 30 and 0 < h < 20 and text_size("HI", 2)[0] > w
     out = label(img, "HI", (2, 3), (200, 100, 50))
-    ink = (out == (200, 100, 50)).all(axis=-1)
-    assert ink[3:10, 2:13].any() and not ink[:3].any() and not ink[10:].any() and not ink[:, 13:].any()
+    ink = out.any(axis=-1)
+    assert ink[3 : 3 + h, 2 : 2 + w].any() and not ink[:, 2 + w + 1 :].any() and not ink[3 + h + 1 :].any()
+    assert (out[ink].max(axis=0) <= (200, 100, 50)).all()
     assert not img.any()  # the input is left alone
-    clipped = label(img, "WWWWWWWW", (25, 15))  # runs off the right and bottom edges
-    assert clipped.shape == img.shape and clipped[15:, 25:].any()
-    assert not label(img, "X", (40, 40)).any()
+    clipped = label(img, "WWWWWWWWWWWW", (70, 25))  # runs off the right and bottom edges
+    assert clipped.shape == img.shape and clipped[25:, 70:].any()
+    assert not label(img, "X", (90, 40)).any()
 
 
 @settings(max_examples=25, deadline=None)
@@ -248,9 +199,10 @@ def test_gif_and_png_round_trip_property(h: int, w: int, n: int, colours: int, s
     frames = palette[rng.integers(0, colours, (n, h, w))]
     pal, index = quantise(frames)
     im = Image.open(io.BytesIO(encode_gif(frames, fps=24)))
-    assert im.n_frames == n
-    for i in range(n):
-        im.seek(i)
+    shown = [i for i in range(n) if i == 0 or not np.array_equal(index[i], index[i - 1])]
+    assert im.n_frames == len(shown)
+    for k, i in enumerate(shown):
+        im.seek(k)
         np.testing.assert_array_equal(np.asarray(im.convert("RGB")), pal[index[i]])
-    _, pixels = _decode_png(encode_png(frames[0]))
+    _, pixels = _png_pixels(encode_png(frames[0]))
     np.testing.assert_array_equal(pixels, frames[0])

@@ -12,7 +12,7 @@ import pytest
 from facts.phonemes.visemes import VISEMES
 from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError, FormatError, MissingDependencyError
-from facts.render.plots import plot_confusion, plot_curves, plot_training_curves, read_metrics
+from facts.render.plots import plot_confusion, plot_curves, plot_training_curves, read_training_log
 
 pytest.importorskip("matplotlib")
 Image = pytest.importorskip("PIL.Image")
@@ -66,7 +66,7 @@ def _metrics(path: Path) -> Path:
 
 def test_training_curves(tmp_path: Path) -> None:
     log = _metrics(tmp_path / "metrics.jsonl")
-    assert len(read_metrics(log)) == 41
+    assert len(read_training_log(log)) == 41
     _check_png(plot_training_curves(tmp_path / "t.png", log, ["loss", "acc"], size=(600, 500)), (600, 500))
 
 
@@ -78,7 +78,7 @@ def test_training_curves_errors(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="line 2"):
         plot_training_curves(tmp_path / "t.png", log, ["loss"])
     with pytest.raises(FactsError, match="cannot read"):
-        read_metrics(tmp_path / "missing.jsonl")
+        read_training_log(tmp_path / "missing.jsonl")
 
 
 def test_confusion(tmp_path: Path) -> None:

@@ -50,7 +50,7 @@ def test_preview_side_by_side_gif(takes: tuple[Path, Path], tmp_path: Path, caps
     # with labels (the default): take names at the top of each panel, the time under the first
     assert main(argv) == 0
     labelled = _frames(gif)
-    ink = (labelled[0] == 235).all(axis=-1)
+    ink = (np.abs(labelled[0].astype(int) - frames[0]) > 60).any(axis=-1)  # the captions (palettes differ a little)
     assert ink[:12, :64].any() and ink[:12, 68:].any() and ink[-12:, :64].any() and not ink[-12:, 68:].any()
     assert not ink[12:-12].any()
 

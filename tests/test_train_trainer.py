@@ -21,7 +21,7 @@ from facts.datasets.store import FRAMES, VISEME_FILE, NpyAppender, TakeTable, op
 from facts.datasets.window_index import window_starts
 from facts.phonemes.visemes import N_VISEMES, VISEMES
 from facts.toolkit.errors import FactsError
-from facts.render.plots import read_metrics
+from facts.render.plots import read_training_log
 from facts.train.checkpoint import build_model, load_checkpoint
 from facts.train.config import load_config
 from facts.train.run_dir import RunDir
@@ -144,12 +144,12 @@ def viseme_ckpt(store, tmp_path_factory):
 
 
 def test_viseme_classifier_beats_chance(viseme_ckpt):
-    rows = [r for r in read_metrics(viseme_ckpt / "metrics.jsonl") if r["phase"] == "val"]
+    rows = [r for r in read_training_log(viseme_ckpt / "metrics.jsonl") if r["phase"] == "val"]
     acc = rows[-1]["frame_acc"]
     # Six visemes occur; the most frequent class is ~1/6 of frames.
     assert acc > 0.6, rows[-1]
     assert rows[-1]["bilabial_recall"] > 0.3
-    train = [r["loss"] for r in read_metrics(viseme_ckpt / "metrics.jsonl") if r["phase"] == "train"]
+    train = [r["loss"] for r in read_training_log(viseme_ckpt / "metrics.jsonl") if r["phase"] == "train"]
     assert train[-1] < train[0]
 
 
@@ -175,7 +175,7 @@ def test_viseme_classifier_on_synthetic_corpus(corpus_store, tmp_path):
     cfg = load_config(None, TINY + ["net.hidden=32", "steps=120", "optim.lr=3e-3", "val.every=120",
                                     "val.max_windows=256"])
     VisemeTrainer(cfg, st, tmp_path / "v", CPU).fit()
-    val = [r for r in read_metrics(tmp_path / "v" / "metrics.jsonl") if r["phase"] == "val"][-1]
+    val = [r for r in read_training_log(tmp_path / "v" / "metrics.jsonl") if r["phase"] == "val"][-1]
     assert val["frame_acc"] > max(0.5, 2.5 * majority), (val, majority)
     assert val["bilabial_recall"] > 0.5
 
@@ -198,7 +198,7 @@ def test_run_directory_contents(viseme_ckpt, store):
 def test_style_classifier_learns_emotion(store, tmp_path):
     cfg = load_config(None, TINY + ["steps=60", "optim.lr=3e-3", "val.every=60"])
     StyleTrainer(cfg, store, tmp_path / "e", CPU).fit()
-    val = [r for r in read_metrics(tmp_path / "e" / "metrics.jsonl") if r["phase"] == "val"][-1]
+    val = [r for r in read_training_log(tmp_path / "e" / "metrics.jsonl") if r["phase"] == "val"][-1]
     assert val["acc"] > 0.9 and val["acc_emotion"] == val["acc"]
 
 
@@ -213,7 +213,7 @@ def test_stargan_trains_and_validates(store, viseme_ckpt, tmp_path):
     trainer = StarGANTrainer(cfg, store, tmp_path / "g", CPU)
     assert trainer.gp_mode == "unrolled"
     final = trainer.fit()
-    rows = read_metrics(tmp_path / "g" / "metrics.jsonl")
+    rows = read_training_log(tmp_path / "g" / "metrics.jsonl")
     train = [r for r in rows if r["phase"] == "train"]
     val = [r for r in rows if r["phase"] == "val"]
     for key in ("d_adv", "d_gp", "d_cls", "g_adv", "g_cls", "g_cyc", "g_mouth"):
@@ -237,7 +237,7 @@ def test_stargan_cosine_mouth_loss_and_style_measure(store, tmp_path):
     trainer = StarGANTrainer(cfg, store, tmp_path / "g", CPU)
     assert trainer.mouth == [0, 1, 2, 3]
     trainer.fit()
-    rows = read_metrics(tmp_path / "g" / "metrics.jsonl")
+    rows = read_training_log(tmp_path / "g" / "metrics.jsonl")
     assert rows[-2]["g_mouth"] > 0 and "style_acc" in rows[-1] and "viseme_agreement" not in rows[-1]
 
 
@@ -344,7 +344,7 @@ def test_resume_from_an_older_checkpoint_relogs_without_duplicates(store, tmp_pa
     again.resume(RunDir(tmp_path / "e").ckpt_path(4))
     assert again.step == 4
     again.fit()
-    steps = [r["step"] for r in read_metrics(tmp_path / "e" / "metrics.jsonl") if r["phase"] == "train"]
+    steps = [r["step"] for r in read_training_log(tmp_path / "e" / "metrics.jsonl") if r["phase"] == "train"]
     assert steps == [1, 2, 3, 4, 5, 6]
     done = StyleTrainer(cfg, store, tmp_path / "e", CPU)
     done.resume()

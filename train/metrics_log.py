@@ -5,7 +5,7 @@
 numbers to ``tensorboard/`` when ``torch.utils.tensorboard`` imports (the optional
 ``tensorboard`` package). Only the main process logs; other ranks get a log that drops
 everything. :func:`truncate_metrics` drops rows past a resumed step;
-:func:`facts.render.plots.read_metrics` reads a file back.
+:func:`facts.render.plots.read_training_log` reads a file back.
 """
 
 from __future__ import annotations

@@ -204,7 +204,7 @@ def _shift(intervals: list[Any], offset_s: float) -> list[Any]:
 
 
 class TextGridSource:
-    """Phones from a TextGrid tier (another helper's :mod:`facts.phonemes.sources.textgrid_source`)."""
+    """Phones from a TextGrid tier (:mod:`facts.phonemes.sources.textgrid_source`)."""
 
     name = "textgrid"
     needs = ("textgrid",)
