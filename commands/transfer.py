@@ -54,7 +54,7 @@ def _is_manifest(path: Path) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from facts.toolkit.manifest import read_manifest
+    from facts.toolkit.manifest import output_path, read_manifest
     from facts.export.backends import open_generator
     from facts.export.transfer import CLIP_SUFFIXES, parse_style, transfer_file
     from facts.toolkit.errors import FactsError
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         for row in read_manifest(args.input).rows:
             row_source = {k: v for k, v in row.styles.items() if k in known_axes}
             row_source.update(source or {})
-            jobs.append((row.animation, args.out / f"{row.take}{row.animation.suffix}", row_source or None))
+            jobs.append((row.animation, output_path(args.out, row.take, row.animation.suffix), row_source or None))
     elif args.input.is_file():
         transfer_file(args.input, args.out, gen, target, source, args.strength, args.format)
         print(f"wrote {args.out} ({args.backend}, style {args.style}, strength {args.strength:g})")

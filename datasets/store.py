@@ -16,8 +16,10 @@ length; NumPy pads headers so this happens in place), so a build holds one take 
 time. :func:`write_store` finishes a directory (normally the temporary one of
 :func:`facts.toolkit.atomic.atomic_dir`). :func:`open_dataset` maps it back and refuses
 unknown schema versions (:class:`SchemaVersionError`) and damaged stores
-(:class:`FormatError` naming the file and what is wrong); ``verify=True`` also checks every
-file's SHA-256 against ``meta.json``.
+(:class:`FormatError` naming the file and what is wrong). By default it also checks every
+file's SHA-256 against ``meta.json`` and that every stored value is finite, so training and
+evaluation never run on a damaged store (about 2 s per GB; ``verify=False`` skips it).
+:data:`META_KEYS` is the one list of the keys ``meta.json`` must hold.
 """
 
 from __future__ import annotations
@@ -47,6 +49,11 @@ META = "meta.json"
 FRAMES = "frames.npy"
 VISEME_FILE = "visemes.npy"
 TAKES = "takes.json"
+# The keys meta.json must hold for the store to open (write_store adds files and fingerprint).
+META_KEYS = (
+    "control_names", "rig", "fps", "window", "stride", "style_axes", "normalisation", "frames", "splits",
+    "files", "fingerprint",
+)
 # Meta keys that describe where and by what a dataset was built, not what it holds.
 _NOT_FINGERPRINTED = ("fingerprint", "facts_version", "manifest", "sources", "files")
 
@@ -189,6 +196,9 @@ def write_store(
         np.save(directory / windows_file(split), np.asarray(windows.get(split, np.zeros(0, np.int64)), np.int64))
         names.append(windows_file(split))
     meta = {"schema": SCHEMA, "version": VERSION, **meta}
+    missing = [k for k in META_KEYS if k not in meta and k not in ("files", "fingerprint")]
+    if missing:
+        raise ValueError(f"dataset meta lacks {', '.join(missing)}")
     meta["files"] = {name: file_sha256(directory / name) for name in names}
     meta["fingerprint"] = fingerprint(meta)
     (directory / META).write_text(json.dumps(meta, indent=1), encoding="utf-8")
@@ -266,10 +276,21 @@ class DatasetStore:
         return int(self.takes.length[rows].min()) if len(rows) else 0
 
     def verify(self) -> None:
-        """Check every file's SHA-256 against ``meta.json``; :class:`FormatError` if one differs."""
+        """Check every file's SHA-256 against ``meta.json`` and that the stored values are
+        finite; :class:`FormatError` naming the file (and first bad frame) otherwise."""
         for name, digest in self.meta["files"].items():
             if file_sha256(self.path / name) != digest:
-                raise FormatError(self.path / name, "damaged: its content hash differs from the one in meta.json")
+                raise _damaged(self.path / name, "its content hash differs from the one in meta.json")
+        for name, array in ((FRAMES, self.frames), (VISEME_FILE, self.visemes)):
+            for start in range(0, len(array), _CHUNK_ROWS):
+                bad = ~np.isfinite(array[start:start + _CHUNK_ROWS]).all(axis=1)
+                if bad.any():
+                    frame = start + int(np.argmax(bad))
+                    raise FormatError(self.path / name, "damaged dataset: a value is not finite (NaN or infinite)",
+                                      frame=frame)
+
+
+_CHUNK_ROWS = 1 << 16
 
 
 def _damaged(path: Path, what: str) -> FormatError:
@@ -297,20 +318,7 @@ def _read_meta(path: Path) -> dict[str, Any]:
         raise FormatError(mpath, f"not a facts dataset (schema is not {SCHEMA!r})")
     if meta.get("version") not in KNOWN_VERSIONS:
         raise SchemaVersionError(mpath, SCHEMA, meta.get("version"), KNOWN_VERSIONS)
-    required = (
-        "control_names",
-        "rig",
-        "fps",
-        "window",
-        "stride",
-        "style_axes",
-        "normalisation",
-        "frames",
-        "splits",
-        "files",
-        "fingerprint",
-    )
-    for key in required:
+    for key in META_KEYS:
         if key not in meta:
             raise _damaged(mpath, f"meta.json lacks {key!r}")
     return meta
@@ -327,11 +335,11 @@ def _check_takes(path: Path, takes: TakeTable, n_frames: int, axes: StyleAxes) -
         raise _damaged(path, "a take has an unknown split")
 
 
-def open_dataset(path: str | os.PathLike[str], verify: bool = False) -> DatasetStore:
+def open_dataset(path: str | os.PathLike[str], verify: bool = True) -> DatasetStore:
     """Open a dataset directory written by ``facts build-dataset``.
 
     Structural checks (shapes, take table, window ranges) always run; ``verify`` also
-    re-hashes every file. Raises :class:`FactsError`, :class:`FormatError` or
+    re-hashes every file and checks the values are finite. Raises :class:`FactsError`, :class:`FormatError` or
     :class:`SchemaVersionError`.
     """
     path = Path(path)

@@ -11,7 +11,7 @@ import pytest
 from test_dataset_corpus import standard_takes, write_corpus
 
 from facts.datasets.build import BuildOptions, build_dataset
-from facts.datasets.store import NpyAppender, open_dataset
+from facts.datasets.store import META_KEYS, NpyAppender, open_dataset
 from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 
 
@@ -42,20 +42,7 @@ def test_npy_appender_grows_in_place(tmp_path: Path) -> None:
 def test_meta_is_self_describing(built: Path) -> None:
     meta = json.loads((built / "meta.json").read_text())
     assert meta["schema"] == "facts.dataset" and meta["version"] == 1
-    for key in (
-        "control_names",
-        "rig",
-        "fps",
-        "window",
-        "stride",
-        "style_axes",
-        "normalisation",
-        "splits",
-        "build",
-        "sources",
-        "files",
-        "fingerprint",
-    ):
+    for key in META_KEYS + ("build", "sources"):
         assert key in meta
     assert all(len(s["sha256"]) == 64 for s in meta["sources"])
     store = open_dataset(built)
@@ -97,9 +84,9 @@ def test_flipped_bytes_fail_verification(copy: Path) -> None:
     raw = bytearray((copy / "visemes.npy").read_bytes())
     raw[-5] ^= 0xFF
     (copy / "visemes.npy").write_bytes(bytes(raw))
-    open_dataset(copy)  # structurally fine
+    open_dataset(copy, verify=False)  # structurally fine
     with pytest.raises(FormatError, match="visemes.npy: damaged"):
-        open_dataset(copy, verify=True)
+        open_dataset(copy)  # hashes are checked by default
 
 
 def test_not_a_dataset(tmp_path: Path) -> None:

@@ -1,24 +1,105 @@
 """Atomic writes: a file or directory appears complete under its final name, or not at all.
 
-:func:`atomic_file` and :func:`atomic_dir` yield a temporary path beside the destination; on
-success it is renamed over the destination (``os.replace``), on any exception it is removed.
-An interrupted run therefore never leaves something that looks valid.
+:func:`atomic_file` and :func:`atomic_dir` yield a temporary path beside the destination
+(``.NAME.tmp-PID-XXXXXXXX``); on success it is renamed to the destination, on any exception it
+is removed. An interrupted run therefore never leaves something that looks valid, and a
+temporary that a killed run left behind (its process is gone) is removed, with a note on
+stderr, the next time the same output is written (:func:`remove_stale_temporaries`).
+
+Failures of the file system itself (permission denied, no space left, read-only disk) become
+one :class:`~facts.toolkit.errors.FactsError` naming the real output and the reason, never
+the temporary. Files get the usual mode (0666 less the umask) whichever library wrote them.
+:func:`atomic_dir` never replaces a folder that appeared while it worked, and replaces an
+existing one only with ``overwrite`` (after an optional ``check_replace``).
+:func:`reserve_name` claims a name for the length of a slow job (exclusive create), so two
+concurrent writers never pick the same one.
 """
 
 from __future__ import annotations
 
+import errno
 import os
+import re
 import shutil
+import sys
+import time
 import uuid
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 from .errors import FactsError
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+# Errors of the file system that say nothing about the data being written.
+_FS_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO}
+_REASONS = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded",
+            errno.EROFS: "read-only file system", errno.EACCES: "permission denied",
+            errno.EPERM: "permission denied", errno.EFBIG: "file too large for the file system"}
+
 
 def _temp_beside(dest: Path) -> Path:
     return dest.with_name(f".{dest.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
+def _say(message: str) -> None:
+    sys.stderr.write(f"facts: note: {message}\n")
+    sys.stderr.flush()
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this machine (a permission error means it does)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(dest: str | os.PathLike[str], say: Callable[[str], None] = _say) -> list[Path]:
+    """Remove ``dest``'s hidden temporaries whose writing process is gone; return them.
+
+    Temporaries of live processes (another writer at work) are left alone.
+    """
+    dest = Path(dest)
+    if not dest.parent.is_dir():
+        return []
+    pattern = re.compile(rf"^\.{re.escape(dest.name)}\.tmp-(\d+)-[0-9a-f]{{8}}")
+    removed = []
+    try:
+        entries = list(dest.parent.iterdir())
+    except OSError:
+        return []
+    for p in entries:
+        m = pattern.match(p.name)
+        if not m or int(m.group(1)) == os.getpid() or process_alive(int(m.group(1))):
+            continue
+        with suppress(OSError):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            removed.append(p)
+            say(f"removed {p}, left by an interrupted run (process {m.group(1)} is gone)")
+    return removed
+
+
+def _reason(e: OSError) -> str:
+    return _REASONS.get(e.errno or 0, e.strerror or str(e))
+
+
+def _is_ours(e: OSError, *paths: Path) -> bool:
+    """Whether ``e`` is the file system refusing one of ``paths`` (not an input's problem)."""
+    names = {str(p) for p in paths}
+    if e.filename is None:
+        return (e.errno or 0) in _FS_ERRNOS
+    return str(e.filename) in names or str(e.filename2) in names or (
+        (e.errno or 0) in _FS_ERRNOS and Path(str(e.filename)).parent in {p.parent for p in paths})
 
 
 def _make_parent(dest: Path) -> None:
@@ -28,7 +109,15 @@ def _make_parent(dest: Path) -> None:
     except (FileExistsError, NotADirectoryError):
         raise FactsError(f"{dest}: cannot write here: a file stands where a folder of its path should be") from None
     except OSError as e:
-        raise FactsError(f"{dest}: cannot create its folder ({e.strerror})") from None
+        raise FactsError(f"{dest}: cannot create its folder ({_reason(e)})") from None
+
+
+def _remove(tmp: Path) -> None:
+    with suppress(OSError):
+        if tmp.is_dir() and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+        elif tmp.exists() or tmp.is_symlink():
+            tmp.unlink()
 
 
 @contextmanager
@@ -43,24 +132,36 @@ def atomic_file(dest: str | os.PathLike[str]) -> Iterator[Path]:
     if dest.is_dir():
         raise FactsError(f"{dest}: is a folder, not a file (name a file to write)")
     _make_parent(dest)
+    remove_stale_temporaries(dest)
     tmp = _temp_beside(dest)
     tmp = tmp.with_name(tmp.name + dest.suffix)
     try:
         yield tmp
         if not tmp.exists():
             raise FactsError(f"{dest}: nothing was written")
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, dest)
+    except OSError as e:
+        if _is_ours(e, tmp, dest):
+            raise FactsError(f"{dest}: cannot write it ({_reason(e)})") from None
+        raise
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        _remove(tmp)
 
 
 @contextmanager
-def atomic_dir(dest: str | os.PathLike[str], *, overwrite: bool = False) -> Iterator[Path]:
+def atomic_dir(
+    dest: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    check_replace: Callable[[Path], None] | None = None,
+) -> Iterator[Path]:
     """Yield a fresh temporary directory; rename it to ``dest`` when the block succeeds.
 
-    An existing ``dest`` is an error unless ``overwrite``; then it is replaced only after the
-    new directory is complete. An existing file at ``dest`` is always an error.
+    An existing ``dest`` is an error unless ``overwrite``; then ``check_replace(dest)`` (which
+    raises to refuse) runs before the work and again just before the old folder is replaced
+    by the complete new one. A folder that appears at ``dest`` while the block runs is never
+    replaced without ``overwrite``. An existing file at ``dest`` is always an error.
     """
     dest = Path(dest)
     if dest.exists() and not dest.is_dir():
@@ -68,18 +169,97 @@ def atomic_dir(dest: str | os.PathLike[str], *, overwrite: bool = False) -> Iter
         raise FactsError(f"{dest}: is a file, not a folder (name a folder to write)")
     if dest.exists() and not overwrite:
         raise FactsError(f"{dest}: already exists (pass --force to replace it)")
+    if dest.exists() and check_replace is not None:
+        check_replace(dest)
     _make_parent(dest)
+    remove_stale_temporaries(dest)
     tmp = _temp_beside(dest)
-    tmp.mkdir()
     try:
+        tmp.mkdir()
         yield tmp
-        if dest.exists():
+        if dest.exists() and overwrite:
+            if check_replace is not None:
+                check_replace(dest)
             old = _temp_beside(dest)
             os.replace(dest, old)
             os.replace(tmp, dest)
             shutil.rmtree(old, ignore_errors=True)
         else:
-            os.replace(tmp, dest)
+            _rename_no_replace(tmp, dest)
+    except OSError as e:
+        if _is_ours(e, tmp, dest):
+            raise FactsError(f"{dest}: cannot write it ({_reason(e)})") from None
+        raise
     finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+        _remove(tmp)
+
+
+def _rename_no_replace(tmp: Path, dest: Path) -> None:
+    """Rename folder ``tmp`` to ``dest``, refusing if ``dest`` appeared meanwhile.
+
+    ``rename`` onto a non-empty folder fails, so only an empty one could be replaced between
+    the check and the rename; a finished writer's folder is never empty.
+    """
+    appeared = FactsError(f"{dest}: appeared while this was being written (another run?); "
+                          "nothing was replaced (pass --force to replace it)")
+    if dest.exists():
+        raise appeared
+    try:
+        os.rename(tmp, dest)
+    except OSError as e:
+        if e.errno in (errno.ENOTEMPTY, errno.EEXIST, errno.ENOTDIR, errno.EISDIR):
+            raise appeared from None
+        raise
+
+
+@contextmanager
+def reserve_name(dest: str | os.PathLike[str]) -> Iterator[bool]:
+    """Claim ``dest`` for the block by creating ``.NAME.reserved`` exclusively.
+
+    Yields True when the claim succeeded (``dest`` did not exist and nobody else holds it),
+    False otherwise; the reservation is removed on exit. A reservation whose process is gone
+    is removed, with a note.
+    """
+    dest = Path(dest)
+    marker = dest.with_name(f".{dest.name}.reserved")
+    _make_parent(dest)
+    for _ in range(2):
+        try:
+            fd = os.open(marker, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            try:
+                pid = int(marker.read_text(encoding="ascii").strip() or "0")
+            except (OSError, ValueError):
+                pid = 0
+            if pid and process_alive(pid):
+                yield False
+                return
+            if not pid and _fresh(marker):
+                # Just created by another writer that has not written its pid yet: taken.
+                yield False
+                return
+            with suppress(OSError):
+                marker.unlink()
+                _say(f"removed {marker}, left by an interrupted run (process {pid or 'unknown'} is gone)")
+            continue
+        except OSError as e:
+            raise FactsError(f"{dest}: cannot write here ({_reason(e)})") from None
+        try:
+            os.write(fd, str(os.getpid()).encode("ascii"))
+        finally:
+            os.close(fd)
+        try:
+            yield not dest.exists()
+        finally:
+            with suppress(OSError):
+                marker.unlink()
+        return
+    yield False
+
+
+def _fresh(path: Path, seconds: float = 60.0) -> bool:
+    """Whether ``path`` was modified in the last ``seconds`` (False when it is gone)."""
+    try:
+        return time.time() - path.stat().st_mtime < seconds
+    except OSError:
+        return False

@@ -7,6 +7,11 @@ required), ``animation`` (required), and the optional ``audio``, ``aligned`` (th
 ``test``), ``warp`` and ``offset`` (audio start offset in seconds). Every other column is a
 style axis (``emotion``, ``actor``, ...). Paths are relative to the manifest's folder.
 
+Take ids name output files (``OUT/<take>.aligned.npz``, ``OUT/<take>.csv``), so they must be
+plain file names: no ``/`` or ``\\``, not ``.`` or ``..``, no leading dot, no NUL or other
+control characters (:func:`check_take_id`). :func:`output_path` builds a batch output path
+and checks it stays inside the output folder.
+
 CSV manifests may start with a ``# facts.manifest 1`` line and JSONL manifests with a
 ``{"schema": "facts.manifest", "version": 1}`` line; :func:`write_manifest` writes them, and
 readers refuse other versions. Problems raise :class:`FormatError` naming the manifest line
@@ -23,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from facts.toolkit.atomic import atomic_file
-from facts.toolkit.errors import FormatError, SchemaVersionError
+from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 
 SCHEMA = "facts.manifest"
 VERSION = 1
@@ -67,6 +72,35 @@ class Manifest:
     def error(self, row: ManifestRow, message: str, column: str | None = None) -> FormatError:
         """A :class:`FormatError` pointing at ``row``'s line (and ``column``)."""
         return FormatError(self.path, message, line=row.line, column=column)
+
+
+def check_take_id(take: str) -> str | None:
+    """Why ``take`` cannot name a file inside an output folder, or None when it can."""
+    if not take:
+        return "empty take id"
+    if any(c in take for c in "/\\"):
+        return f"take id {take!r} holds a path separator; take ids must be plain names (they name output files)"
+    if take in (".", ".."):
+        return f"take id {take!r} is not a plain name (they name output files)"
+    if take.startswith("."):
+        return f"take id {take!r} starts with a dot; take ids name output files, which must not be hidden"
+    if any(ord(c) < 32 or ord(c) == 127 for c in take):
+        return f"take id {take!r} holds a control character (NUL, tab, newline ...)"
+    if (len(take) > 1 and take[1] == ":" and take[0].isalpha()) or Path(take).is_absolute():
+        return f"take id {take!r} looks like an absolute path; take ids must be plain names"
+    return None
+
+
+def output_path(out_dir: str | os.PathLike[str], take: str, suffix: str) -> Path:
+    """``out_dir/<take><suffix>``, refusing any take id that would land outside ``out_dir``."""
+    out_dir = Path(out_dir)
+    problem = check_take_id(take)
+    path = out_dir / f"{take}{suffix}"
+    if problem is None and path.resolve().parent != out_dir.resolve():
+        problem = f"take id {take!r} would write outside {out_dir}"
+    if problem is not None:
+        raise FactsError(problem)
+    return path
 
 
 def _records(path: Path, text: str) -> tuple[list[tuple[int, dict[str, str]]], list[str]]:
@@ -155,8 +189,9 @@ def read_manifest(path: str | os.PathLike[str]) -> Manifest:
     rows = []
     for line, rec in records:
         take = rec.get("take", "")
-        if not take:
-            raise FormatError(path, "empty take id", line=line, column="take")
+        problem = check_take_id(take)
+        if problem is not None:
+            raise FormatError(path, problem, line=line, column="take")
         if take in seen:
             raise FormatError(path, f"duplicate take id {take!r} (first on line {seen[take]})", line=line, column="take")
         seen[take] = line

@@ -7,6 +7,13 @@ opens a file for reading after checking them, raising
 :class:`~facts.toolkit.errors.FormatError` for a missing or unreadable file or another
 schema (naming the schema found, with a hint for known ones) and
 :class:`~facts.toolkit.errors.SchemaVersionError` for a version this build does not read.
+
+Before any array is loaded, :func:`check_members` reads every member's ``.npy`` header
+(a few bytes, decompressing nothing else): a member holding Python objects (which only
+pickle could load; facts never loads pickle) or declaring more bytes than the zip entry
+holds or than :data:`facts.toolkit.limits.MAX_NPZ_BYTES` is refused, naming the member, so
+loading never takes unbounded memory. A member of the wrong kind (a string where a number belongs) raises ``ValueError``/``TypeError`` in the reader, which
+:func:`open_versioned_npz` turns into a :class:`FormatError` naming the member read last.
 """
 
 from __future__ import annotations
@@ -19,10 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
+from . import limits
 from .atomic import atomic_file
 from .errors import FormatError, SchemaVersionError
 
 _UNREADABLE = (OSError, ValueError, zipfile.BadZipFile, EOFError)
+# What a reader raises on a member of the wrong kind: float("abc"), int(array of 3), ...
+_MALFORMED = (ValueError, TypeError, IndexError, KeyError, OverflowError)
 
 
 def write_versioned_npz(path: str | os.PathLike[str], schema: str, version: int, arrays: Mapping[str, np.ndarray]) -> Path:
@@ -34,16 +44,70 @@ def write_versioned_npz(path: str | os.PathLike[str], schema: str, version: int,
     return path
 
 
-def schema_of(path: str | os.PathLike[str]) -> str | None:
-    """The ``schema`` an ``.npz`` declares, or None (not an npz, or no schema)."""
+def check_members(path: str | os.PathLike[str], max_bytes: int | None = None) -> None:
+    """Refuse an ``.npz`` whose members hold objects or declare too much data (see module doc)."""
+    limit = limits.MAX_NPZ_BYTES if max_bytes is None else max_bytes
+    total = 0
     try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                member = info.filename.removesuffix(".npy")
+                if info.file_size > limit:
+                    raise FormatError(path, f"member {member!r} declares {info.file_size} bytes, over the "
+                                      f"{limit}-byte limit for one .npz (a damaged or hostile file?)")
+                with zf.open(info) as f:
+                    try:
+                        version = np.lib.format.read_magic(f)
+                        reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                                  else np.lib.format.read_array_header_2_0)
+                        shape, _, dtype = reader(f)
+                    except (ValueError, EOFError, SyntaxError) as e:
+                        raise FormatError(path, f"member {member!r} is not a readable array ({e})") from None
+                if dtype.hasobject:
+                    raise FormatError(path, f"member {member!r} holds Python objects, which only pickle could "
+                                      "load (facts never loads pickle)")
+                nbytes = int(np.prod(shape, dtype=object)) * dtype.itemsize
+                if nbytes > info.file_size:
+                    raise FormatError(path, f"member {member!r} declares shape {list(shape)} of {dtype} "
+                                      f"({nbytes} bytes) but holds only {info.file_size} bytes")
+                total += nbytes
+                if total > limit:
+                    raise FormatError(path, f"the arrays declare over {limit} bytes in all, the limit for one "
+                                      ".npz (a damaged or hostile file?)")
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, RuntimeError, EOFError) as e:
+        raise FormatError(path, f"not a readable .npz ({e})") from None
+
+
+def schema_of(path: str | os.PathLike[str]) -> str | None:
+    """The ``schema`` an ``.npz`` declares, or None (not an npz, no schema, or a refused one)."""
+    try:
+        check_members(path)
         z = np.load(path, allow_pickle=False)
         if not isinstance(z, np.lib.npyio.NpzFile):
             return None
         with z:
             return str(z["schema"]) if "schema" in z.files else None
-    except _UNREADABLE:
+    except (*_UNREADABLE, FormatError):
         return None
+
+
+class _Members:
+    """An open ``NpzFile`` that remembers which member was read last (for messages)."""
+
+    def __init__(self, z: np.lib.npyio.NpzFile) -> None:
+        self._z = z
+        self.files = z.files
+        self.last: str | None = None
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        self.last = key
+        return self._z[key]
+
+    def __contains__(self, key: str) -> bool:
+        return key in self._z
+
+    def get(self, key: str, default=None):
+        return self[key] if key in self.files else default
 
 
 @contextmanager
@@ -66,6 +130,9 @@ def open_versioned_npz(
         if not magic.startswith((b"PK", b"\x93NUMPY")):
             kind = "an empty file" if not magic else "not an .npz (zip) file"
             raise FormatError(path, f"{kind}, so not a {what} .npz")
+        if not magic.startswith(b"PK"):
+            raise FormatError(path, f"a single .npy array, not a {what} .npz")
+        check_members(path)
         z = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise FormatError(path, "no such file") from None
@@ -76,16 +143,24 @@ def open_versioned_npz(
     if not isinstance(z, np.lib.npyio.NpzFile):
         raise FormatError(path, f"a single .npy array, not a {what} .npz")
     with z:
-        found = str(z["schema"]) if "schema" in z.files else None
-        if found != schema:
-            if hints and found in hints:
-                raise FormatError(path, hints[found])
-            detail = f"schema {found!r}, expected {schema!r}" if found else f"no {schema!r} schema marker"
-            raise FormatError(path, f"not a {what} file ({detail})")
-        version = int(z["version"]) if "version" in z.files else None
+        members = _Members(z)
+        try:
+            found = str(z["schema"]) if "schema" in z.files else None
+            if found != schema:
+                if hints and found in hints:
+                    raise FormatError(path, hints[found])
+                detail = f"schema {found!r}, expected {schema!r}" if found else f"no {schema!r} schema marker"
+                raise FormatError(path, f"not a {what} file ({detail})")
+            version = int(z["version"]) if "version" in z.files else None
+        except _MALFORMED as e:
+            raise FormatError(path, f"malformed schema or version member ({e})") from None
         if version not in known_versions:
             raise SchemaVersionError(path, schema, version, known_versions)
-        yield z
+        try:
+            yield members  # type: ignore[misc]
+        except _MALFORMED as e:
+            where = f"member {members.last!r}" if members.last else "a member"
+            raise FormatError(path, f"{where} is malformed ({type(e).__name__}: {e})") from None
 
 
 def require(z: np.lib.npyio.NpzFile, path: str | os.PathLike[str], keys: tuple[str, ...], what: str) -> None:

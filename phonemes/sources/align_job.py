@@ -41,6 +41,7 @@ import numpy as np
 
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.hashing import file_sha256
+from facts.toolkit.manifest import output_path
 from facts.toolkit.progress import Progress
 
 from ..aligned import AlignedTake, read_aligned, write_aligned
@@ -359,7 +360,7 @@ def inputs_from_row(row: Any, source: PhoneSource, out_dir: Path | None) -> Take
     if output is None:
         if out_dir is None:
             raise FactsError(f"take {row.take!r} (line {row.line}): no 'aligned' path in the manifest and no -o folder")
-        output = out_dir / f"{row.take}.aligned.npz"
+        output = output_path(out_dir, row.take, ".aligned.npz")
     return TakeInputs(
         take=row.take,
         animation=row.animation,
