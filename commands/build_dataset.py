@@ -18,7 +18,7 @@ Splits are by take (windows of one take never land in two splits), stratified ov
 labels and reproducible for a --seed; a manifest `split` column overrides, and
 --holdout-sentences keeps whole sentences out of training. Takes shorter than --window are
 reported and left out. The directory appears only when complete (an interrupted build leaves
-nothing that looks valid); --force replaces an existing one.
+nothing that looks valid); --force replaces an existing dataset (never another folder).
 
 examples:
   facts build-dataset corpus/manifest.csv -o data/corpus-60
@@ -84,7 +84,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--jobs", type=int, default=1, help="worker processes reading takes (default: 1; the result is the same)"
     )
-    p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    p.add_argument("--force", action="store_true", help="replace an existing dataset directory (only one that is a facts dataset)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -39,8 +39,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from facts.toolkit.curve_resample import resample_clip
     from facts.toolkit.formats import canonical_format, format_for_writing, read_clip, write_clip
+    from facts.toolkit.limits import check_fps
     from facts.toolkit.retarget import to_rig
 
+    check_fps(args.fps, "--fps")
+    check_fps(args.in_fps, "--in-fps")
     clip = read_clip(args.input, format=args.format, fps=args.in_fps)
     if args.to_rig:
         clip = to_rig(clip, args.to_rig, fill_missing=args.fill_missing)

@@ -58,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max_takes is not None and args.max_takes < 1:
         raise FactsError(f"--max-takes must be at least 1, got {args.max_takes}")
+    if args.out.exists() and not args.out.is_dir():
+        raise FactsError(f"{args.out}: is a file; -o names the report folder to write")
     mut = open_model(args.model, args.threads)
     store = open_dataset(args.dataset)
     controls = tuple(store.control_names)

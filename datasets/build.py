@@ -28,6 +28,7 @@ manifest line and column.
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
 from collections import deque
@@ -49,13 +50,14 @@ from facts.toolkit.curve_resample import resample_clip, resample_curves
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.formats import read_clip
 from facts.toolkit.hashing import file_sha256
+from facts.toolkit.limits import check_fps
 from facts.toolkit.progress import Progress
 from facts.toolkit.rigs import RigProfile, detect_rig, get_rig
 
 from facts.toolkit.manifest import Manifest, ManifestRow, read_manifest
 from .normalise import STD_FLOOR, RunningStats
 from .split import SPLITS, SplitItem, assign_splits
-from .store import FRAMES, VISEME_FILE, NpyAppender, TakeTable, split_counts, write_store
+from .store import FRAMES, META, SCHEMA, VISEME_FILE, NpyAppender, TakeTable, split_counts, write_store
 from .styles import build_axes, n_codes
 from .window_index import window_starts
 
@@ -82,8 +84,7 @@ class BuildOptions:
 
     def check(self) -> None:
         """Raise :class:`FactsError` for options that cannot build anything."""
-        if not (np.isfinite(self.fps) and self.fps > 0):
-            raise FactsError(f"--fps must be a positive frame rate, got {self.fps}")
+        check_fps(self.fps, "--fps")
         if self.window < 1 or self.stride < 1:
             raise FactsError(f"--window ({self.window}) and --stride ({self.stride}) must be at least 1 frame")
         if self.rig not in RIG_CHOICES:
@@ -306,10 +307,21 @@ def build_dataset(
                 "pass a larger fraction or a split column"
             )
     out_dir = Path(out_dir)
-    with atomic_dir(out_dir, overwrite=force) as tmp:
+    with atomic_dir(out_dir, overwrite=force, check_replace=_replaceable) as tmp:
         meta, takes, windows, skipped = _write_takes(manifest, axes, splits, options, tmp, warn, jobs)
         meta = write_store(tmp, meta, takes, windows)
     return BuildReport(out_dir, meta, tuple(skipped), tuple(warnings))
+
+
+def _replaceable(out_dir: Path) -> None:
+    """``--force`` replaces a facts dataset only: never a corpus, a home folder or the input."""
+    try:
+        is_dataset = json.loads((out_dir / META).read_text(encoding="utf-8")).get("schema") == SCHEMA
+    except (OSError, ValueError, AttributeError):
+        is_dataset = False
+    if not is_dataset:
+        raise FactsError(f"{out_dir}: exists and is not a facts dataset (no {META} of schema {SCHEMA}); "
+                         "--force only replaces a dataset: name another output folder")
 
 
 def _write_takes(

@@ -6,7 +6,8 @@ checkpoint it exports the graph in memory first, so what runs is what an engine 
 ``backend="torch"`` runs the checkpoint's network in PyTorch. Either way
 :meth:`Generator.run` maps raw controls ``[B, T, N]`` and style codes ``[B, C]`` to raw
 controls. Raises :class:`~facts.toolkit.errors.FactsError` for a model that is not ours, a
-non-generator model, or an ONNX file with the torch backend.
+non-generator model, an ONNX file with the torch backend, or non-finite output (a damaged
+model: the input is checked to be finite before it gets here).
 """
 
 from __future__ import annotations
@@ -36,7 +37,12 @@ class Generator:
 
     def run(self, controls: np.ndarray, style: np.ndarray) -> np.ndarray:
         """Transfer raw ``controls [B, T, N]`` to the styles ``style [B, C]``."""
-        return self._run(np.ascontiguousarray(controls, np.float32), np.ascontiguousarray(style, np.float32))
+        controls = np.ascontiguousarray(controls, np.float32)
+        out = self._run(controls, np.ascontiguousarray(style, np.float32))
+        if np.isfinite(controls).all() and not np.isfinite(out).all():
+            raise FactsError(f"{self.source}: the model gives non-finite output (NaN or infinite) for finite input: "
+                             "a damaged model; re-export it or use another checkpoint")
+        return out
 
 
 def _session(model: Any, threads: int | None):

@@ -10,7 +10,8 @@ is within :data:`PARITY_TOLERANCE` is the model written, with its card inside an
 Versions: ``-o exports/happy.onnx`` writes ``exports/happy.v<N>.onnx`` and
 ``exports/happy.v<N>.json`` with ``N`` one more than the highest version already there, so
 an export never replaces another. Naming a version explicitly (``happy.v2.onnx``) that
-exists is refused unless ``force``. Raises :class:`~facts.toolkit.errors.FactsError`.
+exists is refused unless ``force``. The version is reserved (exclusive create) before the
+slow parity check, so concurrent exports never pick the same one. Raises :class:`~facts.toolkit.errors.FactsError`.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from __future__ import annotations
 import io
 import re
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,7 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from facts.toolkit.atomic import atomic_file
+from facts.toolkit.atomic import atomic_file, reserve_name
 from facts.toolkit.errors import FactsError
 from facts.toolkit.hashing import file_sha256
 from facts.train.checkpoint import Checkpoint, load_checkpoint
@@ -111,8 +114,11 @@ def check_parity(graph: nn.Module, io_: GraphIO, model_bytes: bytes, ckpt: Check
     }
 
 
-def versioned_path(out: Path, force: bool) -> tuple[Path, int]:
-    """The file an export to ``out`` writes and its version (see the module doc)."""
+@contextmanager
+def claim_versioned_path(out: Path, force: bool) -> Iterator[tuple[Path, int]]:
+    """The file an export to ``out`` writes and its version (see the module doc), reserved
+    for the block (:func:`facts.toolkit.atomic.reserve_name`), so a concurrent export of the
+    same name takes the next version instead of the same one."""
     out = Path(out)
     if out.suffix.lower() != ".onnx":
         raise FactsError(f"{out}: the output must end in .onnx")
@@ -120,11 +126,21 @@ def versioned_path(out: Path, force: bool) -> tuple[Path, int]:
     if m:
         if out.exists() and not force:
             raise FactsError(f"{out}: already exists; pass --force to replace it, or omit the version to get a new one")
-        return out, int(m.group("n"))
+        with reserve_name(out) as ok:
+            if not ok and not (force and out.exists()):
+                raise FactsError(f"{out}: another export is writing it now")
+            yield out, int(m.group("n"))
+        return
     taken = [int(v.group("n")) for p in out.parent.glob(f"{out.stem}.v*.onnx")
              if (v := _VERSIONED.match(p.stem)) and v.group("stem") == out.stem]
     n = max(taken, default=0) + 1
-    return out.with_name(f"{out.stem}.v{n}.onnx"), n
+    while True:
+        candidate = out.with_name(f"{out.stem}.v{n}.onnx")
+        with reserve_name(candidate) as ok:
+            if ok:
+                yield candidate, n
+                return
+        n += 1
 
 
 def export_onnx(
@@ -137,19 +153,19 @@ def export_onnx(
     """Export one network of a checkpoint to a versioned, parity-checked ONNX file."""
     ckpt = load_checkpoint(ckpt_path)
     graph, io_ = graph_for(ckpt, what, streaming)
-    path, version = versioned_path(Path(out), force)
-    model_bytes = to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 2, 30))
-    parity = check_parity(graph, io_, model_bytes, ckpt)
-    if not parity["max_abs_error"] <= PARITY_TOLERANCE:
-        worst = max(parity["cases"], key=lambda c: c["max_abs_error"])
-        raise FactsError(
-            f"{path}: not written: ONNX output differs from PyTorch by {worst['max_abs_error']:.3g} "
-            f"(batch {worst['batch']}, {worst['frames']} frames; tolerance {PARITY_TOLERANCE:g})"
-        )
-    card = build_card(ckpt, file_sha256(ckpt.path), what, streaming, io_.inputs, io_.outputs, version, parity,
-                      graph.hidden)
-    card_path = path.with_suffix(".json")
-    with atomic_file(path) as tmp:
-        tmp.write_bytes(embed_card(model_bytes, card))
-    write_card(card_path, card)
+    with claim_versioned_path(Path(out), force) as (path, version):
+        model_bytes = to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 2, 30))
+        parity = check_parity(graph, io_, model_bytes, ckpt)
+        if not parity["max_abs_error"] <= PARITY_TOLERANCE:
+            worst = max(parity["cases"], key=lambda c: c["max_abs_error"])
+            raise FactsError(
+                f"{path}: not written: ONNX output differs from PyTorch by {worst['max_abs_error']:.3g} "
+                f"(batch {worst['batch']}, {worst['frames']} frames; tolerance {PARITY_TOLERANCE:g})"
+            )
+        card = build_card(ckpt, file_sha256(ckpt.path), what, streaming, io_.inputs, io_.outputs, version, parity,
+                          graph.hidden)
+        card_path = path.with_suffix(".json")
+        with atomic_file(path) as tmp:
+            tmp.write_bytes(embed_card(model_bytes, card))
+        write_card(card_path, card)
     return ExportResult(path, card_path, card)

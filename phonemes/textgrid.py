@@ -155,6 +155,7 @@ class _Parser:
     def __init__(self, path: Path, text: str) -> None:
         self.path = path
         self.tokens = list(_tokens(path, text))
+        self.text = text
         self.pos = 0
 
     def _next(self, kind: str, keys: tuple[str, ...], what: str) -> _Token:
@@ -190,7 +191,13 @@ class _Parser:
 
     def parse(self) -> TextGrid:
         if not self.tokens:
-            raise FormatError(self.path, "empty file: not a TextGrid")
+            if not self.text.strip():
+                raise FormatError(self.path, "empty file: not a TextGrid")
+            lines = self.text.splitlines()
+            line = next(i for i, l in enumerate(lines, start=1) if l.strip())
+            shown = lines[line - 1].strip()[:40]
+            raise FormatError(self.path, f"not a TextGrid: no 'File type = \"ooTextFile\"' header, found {shown!r}",
+                              line=line)
         file_type, line = self.string(("type",), 'File type = "ooTextFile"')
         if file_type not in ("ooTextFile", "ooTextFile short"):
             raise FormatError(self.path, f"file type {file_type!r} is not a Praat text file", line=line)

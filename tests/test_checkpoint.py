@@ -103,7 +103,11 @@ def test_refuses_foreign_and_damaged_files(tmp_path):
     junk.write_bytes(b"not a safetensors file at all")
     with pytest.raises(FormatError, match="not a safetensors checkpoint"):
         read_header(junk)
-    assert describe(plain) is None and describe(junk) is None
+    # facts info says what is wrong with a .safetensors, rather than calling it "not a clip format".
+    with pytest.raises(FormatError, match="without a facts checkpoint header"):
+        describe(plain)
+    with pytest.raises(FormatError, match="not a safetensors checkpoint"):
+        describe(junk)
     with pytest.raises(FactsError, match="no such checkpoint"):
         load_checkpoint(tmp_path / "missing.safetensors")
 

@@ -37,7 +37,7 @@ def test_info_reports_range_problems_and_aligned_takes(tmp_path, capsys):
     assert "format: facts aligned take" in out and "phone source: test" in out
 
 
-def test_info_describes_checkpoints_and_declines_other_safetensors(tmp_path, capsys):
+def test_info_describes_checkpoints_and_says_what_is_wrong_with_other_safetensors(tmp_path, capsys):
     import json
 
     from safetensors.numpy import save_file
@@ -52,9 +52,10 @@ def test_info_describes_checkpoints_and_declines_other_safetensors(tmp_path, cap
     assert "facts checkpoint" in capsys.readouterr().out
     other = tmp_path / "o.safetensors"
     save_file({"w": np.zeros(1, np.float32)}, str(other))
-    assert main(["info", str(other)]) == 1  # declined, then not a clip either: one clear line
+    assert main(["info", str(other)]) == 1  # one clear line about the safetensors, not "not a clip"
     err = capsys.readouterr().err
-    assert err.startswith("facts info: error: ") and err.count("\n") == 1 and "binary file" in err
+    assert err.startswith("facts info: error: ") and err.count("\n") == 1
+    assert "without a facts checkpoint header" in err
 
 
 def test_info_needs_a_rate_and_keeps_going_after_a_bad_file(tmp_path, samples, capsys):

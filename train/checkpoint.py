@@ -6,8 +6,10 @@ names ``<part>.<parameter>``, and under the metadata key ``facts`` a JSON header
 (:data:`SCHEMA` version :data:`VERSION`): facts version, git commit when known, model kind,
 the merged training config, each part's :class:`~facts.train.networks.NetSpec`, control names
 and rig, frame rate, style axes and labels, normalisation mean/std, per-control min/max of the
-training data (raw units), the viseme set, the dataset fingerprint, the step and the latest
-validation metrics. Loading never unpickles anything.
+training data (raw units), the viseme set, the dataset fingerprint, the step, the latest
+validation metrics and ``tensors_sha256``, a content hash of every tensor (name, dtype, shape,
+bytes). Loading never unpickles anything, verifies that hash (a flipped byte is a damaged
+checkpoint, not a slightly different model) and refuses non-finite weights, naming the tensor.
 
 - :func:`save_checkpoint` writes one atomically; :func:`load_checkpoint` reads it back as a
   :class:`Checkpoint` and refuses an unknown schema version (:class:`SchemaVersionError`) or
@@ -15,11 +17,13 @@ validation metrics. Loading never unpickles anything.
 - :func:`build_model` rebuilds a part as an ``nn.Module`` in eval mode (by default the part a
   user deploys: the EMA generator if any, else the generator, or the classifier);
 - :func:`check_controls` refuses a dataset whose controls differ, saying which;
-- :func:`describe` gives ``facts info`` its lines (``None`` for a file that is not ours).
+- :func:`describe` gives ``facts info`` its lines (a :class:`FormatError` saying what is wrong
+  for a damaged or foreign ``.safetensors``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import subprocess
 import time
@@ -30,7 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors import safe_open
-from safetensors.torch import save_file
+from safetensors.torch import save
 from torch import nn
 
 from facts import __version__
@@ -141,6 +145,16 @@ def git_commit() -> str | None:
     return commit if out.returncode == 0 and len(commit) == 40 else None
 
 
+def tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
+    """Hex SHA-256 over every tensor's name, dtype, shape and bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].detach().to("cpu").contiguous()
+        h.update(json.dumps([name, str(t.dtype), list(t.shape)]).encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
 def save_checkpoint(
     path: str | Path,
     kind: str,
@@ -171,10 +185,13 @@ def save_checkpoint(
         "data": data.to_json(),
         "config": config,
         "metrics": {k: float(v) for k, v in (metrics or {}).items()},
+        "tensors_sha256": tensors_sha256(tensors),
     }
     path = Path(path)
+    blob = save(tensors, metadata={"facts": json.dumps(header)})
     with atomic_file(path) as tmp:
-        save_file(tensors, str(tmp), metadata={"facts": json.dumps(header)})
+        # Written by Python, not safetensors' own writer, so a full disk is an OSError atomic_file reports.
+        tmp.write_bytes(blob)
     return path
 
 
@@ -203,6 +220,27 @@ def read_header(path: str | Path) -> dict[str, Any]:
     return header
 
 
+def read_tensors(path: str | Path, header: dict[str, Any]) -> dict[str, torch.Tensor]:
+    """The checkpoint's tensors, checked against ``header``'s content hash and for finiteness."""
+    path = Path(path)
+    tensors: dict[str, torch.Tensor] = {}
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            for key in f.keys():
+                tensors[key] = f.get_tensor(key)
+    except Exception as e:  # safetensors raises its own error types for damaged files
+        raise FormatError(path, f"damaged checkpoint: cannot read its tensors ({e})") from None
+    expected = header.get("tensors_sha256")
+    if expected is not None and tensors_sha256(tensors) != expected:
+        raise FormatError(path, "damaged checkpoint: its weights differ from the content hash in its header "
+                          "(the file was changed or corrupted; use another checkpoint of the run)")
+    for key, t in tensors.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            raise FormatError(path, f"damaged model: tensor {key!r} holds non-finite weights (NaN or infinite); "
+                              "the training run diverged or the file is corrupt")
+    return tensors
+
+
 def load_checkpoint(path: str | Path) -> Checkpoint:
     """Read a checkpoint written by :func:`save_checkpoint` (weights on the CPU)."""
     path = Path(path)
@@ -212,10 +250,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         data = DataInfo.from_json(header["data"])
     except (KeyError, TypeError, ValueError) as e:
         raise FormatError(path, f"incomplete checkpoint header: {e}") from None
-    tensors: dict[str, torch.Tensor] = {}
-    with safe_open(str(path), framework="pt") as f:
-        for key in f.keys():
-            tensors[key] = f.get_tensor(key)
+    tensors = read_tensors(path, header)
     return Checkpoint(
         path=path, kind=header["kind"], step=int(header["step"]), specs=specs, data=data,
         config=header.get("config", {}), metrics=header.get("metrics", {}), header=header, tensors=tensors,
@@ -254,15 +289,12 @@ def check_controls(ckpt: Checkpoint, controls: tuple[str, ...] | list[str], what
     raise FactsError(f"{ckpt.path}: controls differ from {what} ({detail})")
 
 
-def describe(path: str | Path) -> list[str] | None:
-    """Lines describing a checkpoint for ``facts info``; ``None`` if it is not a facts checkpoint."""
+def describe(path: str | Path) -> list[str]:
+    """Lines describing a checkpoint for ``facts info``; :class:`FormatError` saying what is wrong
+    with a damaged or foreign file."""
     path = Path(path)
-    try:
-        header = read_header(path)
-    except SchemaVersionError:
-        raise
-    except FactsError:
-        return None
+    header = read_header(path)
+    read_tensors(path, header)
     d = header.get("data", {})
     lines = [
         f"facts checkpoint (schema {header['schema']} v{header['version']}), kind {header['kind']}, "

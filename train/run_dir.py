@@ -17,6 +17,7 @@ Raises :class:`~facts.toolkit.errors.FactsError` when there is nothing to resume
 
 from __future__ import annotations
 
+import io
 import re
 import shutil
 from pathlib import Path
@@ -98,8 +99,11 @@ class RunDir:
 
 def save_state(path: Path, state: dict[str, Any]) -> None:
     """Write a resume-state dict (tensors and plain numbers only) atomically."""
+    buf = io.BytesIO()
+    torch.save({"schema": STATE_SCHEMA, "version": STATE_VERSION, **state}, buf)
     with atomic_file(path) as tmp:
-        torch.save({"schema": STATE_SCHEMA, "version": STATE_VERSION, **state}, tmp)
+        # Written by Python, so a full disk is an OSError that atomic_file reports on one line.
+        tmp.write_bytes(buf.getvalue())
 
 
 def load_state(path: Path) -> dict[str, Any]:

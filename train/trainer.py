@@ -15,7 +15,9 @@ validation pass. The machinery:
   and ETA;
 - checkpoints every ``ckpt.every`` steps, at the end and on Ctrl-C (the step in flight is
   finished first; a second Ctrl-C stops at once, without saving), the last ``ckpt.keep_last`` kept plus
-  ``best.safetensors`` by the validation metric;
+  ``best.safetensors`` by the validation metric (written from the validated weights);
+- a non-finite training loss or weight stops the run with a :class:`FactsError` naming the
+  step, writing nothing more (earlier checkpoints stay);
 - resume from a run's latest (or a named) checkpoint: networks, optimisers, EMA, step, RNG
   states and data order, so ``N`` steps, resume, ``N`` steps equals ``2N`` steps; metric rows
   logged after that checkpoint (by a run that crashed later) are dropped, so none repeat;
@@ -365,20 +367,46 @@ class Trainer:
             "ranks": ranks,
             "extra": self.extra_state(),
         }
+        self._check_finite_weights()
         save_state(self.run.state_path_for(ckpt), state)
         save_checkpoint(ckpt, self.kind, self.checkpoint_parts(), self.info, config_to_dict(self.cfg),
                         self.step, self.last_val)
         self.run.prune(self.cfg.ckpt.keep_last)
-        key, mode = self.best_key()
-        value = self.last_val.get(key)
-        if value is not None and math.isfinite(value):
-            better = self.best is None or (value > self.best if mode == "max" else value < self.best)
-            if better:
-                self.best = value
-                self.run.copy_to(ckpt, self.run.best)
         if final:
             self.run.copy_to(ckpt, self.run.final)
         return ckpt
+
+    def _update_best(self, metrics: dict[str, float]) -> None:
+        """Write ``best.safetensors`` from the networks just validated, when they are the best yet.
+
+        Written at validation time, not copied from the next step checkpoint, so ``best`` always
+        holds the weights its metrics belong to, also after a kill and ``--resume`` (which
+        replays to the same weights and re-decides).
+        """
+        key, mode = self.best_key()
+        value = metrics.get(key)
+        if value is None or not math.isfinite(value):
+            return
+        if self.best is not None and not (value > self.best if mode == "max" else value < self.best):
+            return
+        self.best = value
+        if self.env.is_main:
+            self._check_finite_weights()
+            save_checkpoint(self.run.best, self.kind, self.checkpoint_parts(), self.info, config_to_dict(self.cfg),
+                            self.step, metrics)
+
+    def _check_finite_weights(self) -> None:
+        """Refuse to write a checkpoint of diverged (non-finite) weights."""
+        for name, net in self.checkpoint_parts().items():
+            for pname, p in net.state_dict().items():
+                if p.is_floating_point() and not bool(torch.isfinite(p).all()):
+                    self._diverged(f"weight {name}.{pname} became non-finite")
+
+    def _diverged(self, what: str) -> None:
+        latest = self.run.latest()
+        kept = f"the last good checkpoint is {latest}" if latest else "no checkpoint was written"
+        raise FactsError(f"{self.run.path}: step {self.step}: {what}; training stopped, nothing more was saved "
+                         f"({kept}; lower optim.lr or check the data)")
 
     def resume(self, ckpt_path: str | Path | None = None) -> Path:
         """Restore everything from ``ckpt_path`` (default: the run's latest checkpoint)."""
@@ -459,10 +487,14 @@ class Trainer:
                         row = {k: float(v) for k, v in metrics.items()}
                         row["lr"] = lr
                         log.write(self.step, "train", row)
+                        bad = [k for k, v in row.items() if not math.isfinite(v)]
+                        if bad:
+                            self._diverged(f"training loss {bad[0]} became {row[bad[0]]}")
                         bar.postfix = " ".join(f"{k} {v:.3g}" for k, v in list(row.items())[:3])
                     if (cfg.val.every and self.step % cfg.val.every == 0) or done:
                         val = self._run_validation()
                         if val:
+                            self._update_best(val)
                             log.write(self.step, "val", val)
                             self._say(f"step {self.step}/{self.total_steps} val " +
                                       " ".join(f"{k} {v:.4g}" for k, v in val.items()))
