@@ -281,10 +281,10 @@ def read(path: str | os.PathLike[str], fps: float | None = None) -> Clip:
     extras: dict = {}
     if fps is None:
         if "time" not in index:
-            raise FormatError(path, "no 'time' column to give the frame rate: give it (facts convert --in-fps N, facts info --fps N), "
-                              "or convert the take to a format that keeps it")
+            raise FormatError(path, "no 'time' column to give the frame rate: pass the rate "
+                              "(facts convert --in-fps N, facts info --fps N)")
         if len(lines) < 2:
-            raise FormatError(path, "one row cannot give a frame rate: give it (facts convert --in-fps N, facts info --fps N)")
+            raise FormatError(path, "one row cannot give a frame rate: pass the rate (facts convert --in-fps N, facts info --fps N)")
         tcol = index["time"]
         first, last = (row[tcol] for row in csv.reader([lines[0], lines[-1]], delimiter=delim))
         fps = _rate_from_times(table[:, tcol], first, last)
