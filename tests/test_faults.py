@@ -161,7 +161,10 @@ class _Killed(Exception):
 
 
 def _viseme_run(store, run: Path, kill_at: int | None = None, resume: bool = False) -> None:
-    cfg = load_config(None, TINY + ["steps=40", "ckpt.every=10", "val.every=20", "ckpt.keep_last=10"])
+    # "min" frame accuracy: the first validation (step 20) stays the best, as in the run,
+    # so a step-30 checkpoint copied to best after the resume would show.
+    cfg = load_config(None, TINY + ["steps=40", "ckpt.every=10", "val.every=20", "ckpt.keep_last=10",
+                                    "ckpt.best_metric=frame_acc", "ckpt.best_mode=min"])
     with single_thread():
         trainer = VisemeTrainer(cfg, store, run, CPU)
         if resume:
@@ -185,7 +188,7 @@ def test_best_after_kill_and_resume_is_the_uninterrupted_runs_best(tmp_path):
     assert RunDir(tmp_path / "b").steps() == [10, 20]
     _viseme_run(store, tmp_path / "b", resume=True)
     a, b = load_checkpoint(tmp_path / "a" / "best.safetensors"), load_checkpoint(tmp_path / "b" / "best.safetensors")
-    assert b.step == a.step and b.step in (20, 40)
+    assert a.step == 20 and b.step == 20
     assert b.metrics == a.metrics
     assert all(torch.equal(a.tensors[k], b.tensors[k]) for k in a.tensors)
 
@@ -231,6 +234,19 @@ def test_a_write_that_runs_out_of_space_midway(tmp_path, monkeypatch):
     with pytest.raises(FactsError, match=r"o\.safetensors: cannot write it \(no space left"):
         make_checkpoint(tmp_path / "o.safetensors")
     assert os.listdir(tmp_path) == []
+
+
+def test_a_dataset_write_that_runs_out_of_space_midway(tmp_path, monkeypatch):
+    import facts.datasets.store as store
+
+    write_corpus(tmp_path / "corpus", standard_takes(1))
+
+    def full(path, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+    monkeypatch.setattr(store.np, "save", full)
+    with pytest.raises(FactsError, match=r"ds: cannot write it \(no space left on the device\)$"):
+        build_dataset(tmp_path / "corpus" / "manifest.csv", tmp_path / "ds", OPTS)
+    assert hidden(tmp_path) == [] and not (tmp_path / "ds").exists()
 
 
 def test_cli_output_under_a_file_and_on_a_full_disk(tmp_path, samples, monkeypatch, capsys):

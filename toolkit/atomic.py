@@ -93,13 +93,18 @@ def _reason(e: OSError) -> str:
     return _REASONS.get(e.errno or 0, e.strerror or str(e))
 
 
-def _is_ours(e: OSError, *paths: Path) -> bool:
-    """Whether ``e`` is the file system refusing one of ``paths`` (not an input's problem)."""
-    names = {str(p) for p in paths}
+def _is_ours(e: OSError, tmp: Path, dest: Path) -> bool:
+    """Whether ``e`` is the file system refusing the output (not a problem with an input)."""
+    code = e.errno or 0
     if e.filename is None:
-        return (e.errno or 0) in _FS_ERRNOS
-    return str(e.filename) in names or str(e.filename2) in names or (
-        (e.errno or 0) in _FS_ERRNOS and Path(str(e.filename)).parent in {p.parent for p in paths})
+        return code in _FS_ERRNOS
+    for name in (e.filename, e.filename2):
+        if name is None:
+            continue
+        p = Path(os.fsdecode(name))
+        if p in (tmp, dest) or p.is_relative_to(tmp) or (code in _FS_ERRNOS and p.parent == dest.parent):
+            return True
+    return False
 
 
 def _make_parent(dest: Path) -> None:
