@@ -18,7 +18,8 @@ time. :func:`write_store` finishes a directory (normally the temporary one of
 unknown schema versions (:class:`SchemaVersionError`) and damaged stores
 (:class:`FormatError` naming the file and what is wrong). By default it also checks every
 file's SHA-256 against ``meta.json`` and that every stored value is finite, so training and
-evaluation never run on a damaged store (about 2 s per GB; ``verify=False`` skips it).
+evaluation never run on a damaged store (0.23 s for an hour of a 52-control rig at 60 fps,
+about 4 s per GB: ``bench/bench_dataset_verify.py``; ``verify=False`` skips it).
 :data:`META_KEYS` is the one list of the keys ``meta.json`` must hold.
 """
 
