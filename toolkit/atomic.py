@@ -4,7 +4,7 @@
 (``.NAME.tmp-PID-XXXXXXXX``); on success it is renamed to the destination, on any exception it
 is removed. An interrupted run therefore never leaves something that looks valid, and a
 temporary that a killed run left behind (its process is gone) is removed, with a note on
-stderr, the next time the same output is written (:func:`remove_stale_temporaries`).
+stderr, the next time an output is written into its folder (:func:`remove_stale_temporaries`).
 
 Failures of the file system itself (permission denied, no space left, read-only disk) become
 one :class:`~facts.toolkit.errors.FactsError` naming the real output and the reason, never
@@ -61,31 +61,41 @@ def process_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temporaries(dest: str | os.PathLike[str], say: Callable[[str], None] = _say) -> list[Path]:
-    """Remove ``dest``'s hidden temporaries whose writing process is gone; return them.
+_TEMP = re.compile(r"^\.(?P<name>.+)\.tmp-(?P<pid>\d+)-[0-9a-f]{8}")
+# Folders already swept by this process: a batch writing thousands of files into one folder
+# lists it once, not once per file.
+_swept: set[Path] = set()
 
-    Temporaries of live processes (another writer at work) are left alone.
+
+def remove_stale_temporaries(dest: str | os.PathLike[str], say: Callable[[str], None] = _say) -> list[Path]:
+    """Remove the hidden temporaries beside ``dest`` whose writing process is gone; return them.
+
+    Runs once per folder and process (the first write there); temporaries of live processes
+    (another writer at work) are left alone.
     """
-    dest = Path(dest)
-    if not dest.parent.is_dir():
-        return []
-    pattern = re.compile(rf"^\.{re.escape(dest.name)}\.tmp-(\d+)-[0-9a-f]{{8}}")
-    removed = []
+    folder = Path(dest).parent
     try:
-        entries = list(dest.parent.iterdir())
+        key = folder.resolve()
+        if key in _swept:
+            return []
+        _swept.add(key)
+        entries = [e.name for e in os.scandir(folder) if e.name.startswith(".") and ".tmp-" in e.name]
     except OSError:
         return []
-    for p in entries:
-        m = pattern.match(p.name)
-        if not m or int(m.group(1)) == os.getpid() or process_alive(int(m.group(1))):
+    removed = []
+    for name in entries:
+        m = _TEMP.match(name)
+        pid = int(m.group("pid")) if m else 0
+        if not m or pid == os.getpid() or process_alive(pid):
             continue
+        p = folder / name
         with suppress(OSError):
             if p.is_dir() and not p.is_symlink():
                 shutil.rmtree(p)
             else:
                 p.unlink()
             removed.append(p)
-            say(f"removed {p}, left by an interrupted run (process {m.group(1)} is gone)")
+            say(f"removed {p}, left by an interrupted run (process {pid} is gone)")
     return removed
 
 
