@@ -23,9 +23,8 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_train import synthetic_store  # noqa: E402
-
-from facts.datasets.store import open_dataset  # noqa: E402
+from bench_train import synthetic_store
+from facts.datasets.store import open_dataset
 
 
 def _best(fn, repeat: int) -> float:

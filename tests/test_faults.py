@@ -24,12 +24,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-from test_dataset_corpus import standard_takes, write_corpus
-from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
-from tiny_models import make_checkpoint
-
 from facts.cli import main
 from facts.datasets.build import BuildOptions, build_dataset
 from facts.datasets.store import FRAMES, open_dataset
@@ -43,12 +37,22 @@ from facts.toolkit.atomic import atomic_dir, atomic_file, reserve_name
 from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.formats import read_clip, write_clip
-from facts.toolkit.manifest import ManifestRow, output_path, read_manifest, write_manifest
+from facts.toolkit.manifest import (
+    ManifestRow,
+    output_path,
+    read_manifest,
+    write_manifest,
+)
 from facts.train.checkpoint import load_checkpoint, read_header, save_checkpoint
 from facts.train.config import load_config
 from facts.train.networks import NetSpec, build_network
 from facts.train.run_dir import RunDir, save_state
 from facts.train.train_viseme import VisemeTrainer
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_dataset_corpus import standard_takes, write_corpus
+from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
+from tiny_models import make_checkpoint
 
 OPTS = BuildOptions(rig="arkit", val=0.25, seed=3)
 NAMES = ("jawOpen", "mouthClose", "browInnerUp")
@@ -237,7 +241,7 @@ def test_a_write_that_runs_out_of_space_midway(tmp_path, monkeypatch):
 
 
 def test_a_dataset_write_that_runs_out_of_space_midway(tmp_path, monkeypatch):
-    import facts.datasets.store as store
+    from facts.datasets import store
 
     write_corpus(tmp_path / "corpus", standard_takes(1))
 
@@ -335,9 +339,9 @@ def test_non_finite_weights_are_never_saved(tmp_path):
 # -- 6. concurrent writers --------------------------------------------------------------------------------
 
 def test_concurrent_exports_get_different_versions(tmp_path):
-    with claim_versioned_path(tmp_path / "m.onnx", False) as (first, n1):
-        with claim_versioned_path(tmp_path / "m.onnx", False) as (second, n2):
-            assert (first.name, n1, second.name, n2) == ("m.v1.onnx", 1, "m.v2.onnx", 2)
+    with (claim_versioned_path(tmp_path / "m.onnx", False) as (first, n1),
+          claim_versioned_path(tmp_path / "m.onnx", False) as (second, n2)):
+        assert (first.name, n1, second.name, n2) == ("m.v1.onnx", 1, "m.v2.onnx", 2)
     assert hidden(tmp_path) == []
 
 
@@ -354,16 +358,15 @@ def test_a_reservation_of_a_live_process_is_respected_and_a_dead_ones_removed(tm
 
 
 def test_a_dataset_folder_that_appears_meanwhile_is_not_replaced(tmp_path):
-    with pytest.raises(FactsError, match="appeared while this was being written"):
-        with atomic_dir(tmp_path / "ds") as tmp:
-            (tmp / "meta.json").write_text("{}")
-            (tmp_path / "ds").mkdir()
-            (tmp_path / "ds" / "theirs").write_text("other build")
+    with pytest.raises(FactsError, match="appeared while this was being written"), atomic_dir(tmp_path / "ds") as tmp:
+        (tmp / "meta.json").write_text("{}")
+        (tmp_path / "ds").mkdir()
+        (tmp_path / "ds" / "theirs").write_text("other build")
     assert os.listdir(tmp_path / "ds") == ["theirs"] and hidden(tmp_path) == []
 
 
 def test_a_build_racing_another_does_not_replace_it(corpus, tmp_path, monkeypatch):
-    import facts.datasets.build as build
+    from facts.datasets import build
 
     real = build.write_store
 
@@ -573,10 +576,9 @@ def test_stale_temporaries_are_removed_when_the_output_is_next_written(corpus, t
 
 
 def test_a_failed_write_leaves_no_temporary(tmp_path):
-    with pytest.raises(RuntimeError):
-        with atomic_file(tmp_path / "o.npz") as tmp:
-            tmp.write_bytes(b"x")
-            raise RuntimeError("interrupted")
+    with pytest.raises(RuntimeError), atomic_file(tmp_path / "o.npz") as tmp:
+        tmp.write_bytes(b"x")
+        raise RuntimeError("interrupted")
     assert os.listdir(tmp_path) == []
 
 
