@@ -5,8 +5,12 @@ checkpoint (``.safetensors``). ``backend="onnx"`` (the default) runs onnxruntime
 checkpoint it exports the graph in memory first, so what runs is what an engine would run.
 ``backend="torch"`` runs the checkpoint's network in PyTorch. Either way
 :meth:`Generator.run` maps raw controls ``[B, T, N]`` and style codes ``[B, C]`` to raw
-controls. Raises :class:`~facts.toolkit.errors.FactsError` for a model that is not ours, a
-non-generator model, or an ONNX file with the torch backend.
+controls. :func:`open_streaming` opens a ``--streaming`` export as a
+:class:`StreamingGenerator` whose :meth:`~StreamingGenerator.step` carries the GRU state
+between calls (what ``facts live`` runs frame by frame). Raises
+:class:`~facts.toolkit.errors.FactsError` for a model that is not ours, a non-generator model,
+an ONNX file with the torch backend, or an export without (or, for :func:`open_generator`,
+with) streaming state.
 """
 
 from __future__ import annotations
@@ -99,3 +103,54 @@ def _from_checkpoint(path: Path, backend: str, threads: int | None) -> Generator
         return _from_card(path, "torch", card, run)
     sess = _session(to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 1, 30)), threads)
     return _from_card(path, "onnx", card, lambda x, s: sess.run(["controls_out"], {"controls": x, "style": s})[0])
+
+
+@dataclass(frozen=True)
+class StreamingGenerator:
+    """A streaming generator export: its contract, and a step that carries the GRU state.
+
+    ``generator.run`` is one pass from a zero state, the same as the offline export.
+    """
+
+    generator: Generator
+    hidden: int
+    _step: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] = field(repr=False)
+
+    def zero_state(self, batch: int = 1) -> np.ndarray:
+        """The state to start from: float32 zeros ``[1, batch, hidden]``."""
+        return np.zeros((1, batch, self.hidden), np.float32)
+
+    def step(self, controls: np.ndarray, style: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Raw ``controls [B, T, N]``, style ``[B, C]``, ``state [1, B, H]`` -> (controls out, next state)."""
+        return self._step(controls, style, state)
+
+
+def open_streaming(path: str | Path, threads: int | None = None) -> StreamingGenerator:
+    """Open an ONNX export made with ``facts export-onnx --streaming``."""
+    from .model_card import card_from_metadata
+
+    path = Path(path)
+    if not path.is_file():
+        raise FactsError(f"{path}: no such model file")
+    if path.suffix.lower() != ".onnx":
+        raise FactsError(f"{path}: needs a streaming ONNX export (facts export-onnx CKPT -o stream.onnx --streaming)")
+    try:
+        sess = _session(str(path), threads)
+    except Exception as e:  # onnxruntime raises its own exception types for unreadable models
+        raise FormatError(path, f"onnxruntime cannot load it ({e.__class__.__name__})") from None
+    card = card_from_metadata(sess.get_modelmeta().custom_metadata_map, str(path))
+    if not card.get("streaming") or "state_in" not in [i.name for i in sess.get_inputs()]:
+        raise FactsError(f"{path}: an offline export without GRU state; export it again with "
+                         "facts export-onnx CKPT -o stream.onnx --streaming")
+    outputs = ["controls_out", "state_out"]
+
+    def step(x: np.ndarray, s: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        y, h2 = sess.run(outputs, {"controls": x, "style": s, "state_in": h})
+        return y, h2
+
+    hidden = int(card["hidden"])
+
+    def run(x: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return step(x, s, np.zeros((1, x.shape[0], hidden), np.float32))[0]
+
+    return StreamingGenerator(_from_card(path, "onnx", card, run), hidden, step)
