@@ -138,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         pass
     finally:
         sock.close()
-    status.message(relay.stats.line())
+    status.message(relay.stats.line(last=None))
     if recorder is not None:
         paths = recorder.write()
         print(f"wrote {len(paths)} takes to {args.record}/")

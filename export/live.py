@@ -23,7 +23,7 @@ What a network does to a stream:
   seen is forgotten first), so a flood of names cannot grow memory.
 
 Frame rates: a stream at the model's rate goes frame for frame. A stream at an integer
-fraction of it (30 Hz into a 60 Hz model) feeds, per packet, the frames between the previous
+fraction of it (30 Hz into a 60 Hz model, down to 1/:data:`MAX_FRAMES_PER_PACKET`) feeds, per packet, the frames between the previous
 packet and this one by linear interpolation, exactly the frames ``facts transfer``'s
 resampling makes, and sends the last. Any other rate goes frame for frame at the stream's own
 rate, with a warning, since the network was trained at its card's rate.
@@ -59,7 +59,7 @@ from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError
 from facts.toolkit.format_livelinkface import BASE_KEY, TIMECODES_KEY
 from facts.toolkit.formats import write_clip
-from facts.toolkit.livelink_udp import VALUE_NAMES, FacePacket, PacketError, decode, encode
+from facts.toolkit.livelink_udp import MAX_NAME_BYTES, VALUE_NAMES, FacePacket, PacketError, decode, encode
 from facts.toolkit.rigs import control_key
 from facts.toolkit.timecode import parse_timecodes, timecodes_to_frames
 
@@ -67,6 +67,8 @@ from .backends import StreamingGenerator
 from .transfer import model_columns, parse_style, style_code
 
 MAX_SUBJECTS = 64
+#: The most network frames fed per packet (a stream at 1/8 of the model's rate); slower streams go frame for frame.
+MAX_FRAMES_PER_PACKET = 8
 #: Processing times kept for the percentiles (the most recent ones).
 TIMES_KEPT = 1 << 16
 DEFAULT_LISTEN = ("127.0.0.1", 11111)
@@ -136,17 +138,25 @@ class RelayStats:
     n_times: int = 0
 
     def add_time(self, seconds: float) -> None:
-        """Record one packet's processing time."""
-        self.times[self.n_times % TIMES_KEPT] = seconds
+        """Record one packet's processing time (the oldest kept is overwritten once full)."""
+        self.times[self.n_times % len(self.times)] = seconds
         self.n_times += 1
 
-    def recent_times(self) -> np.ndarray:
-        """The kept processing times (seconds)."""
-        return self.times[: min(self.n_times, TIMES_KEPT)]
+    def recent_times(self, last: int | None = None) -> np.ndarray:
+        """The ``last`` (default: all) processing times kept, in seconds, oldest first."""
+        size = len(self.times)
+        kept = min(self.n_times, size)
+        if self.n_times <= size:
+            ordered = self.times[:kept]
+        else:
+            end = self.n_times % size
+            ordered = np.concatenate((self.times[end:], self.times[:end]))
+        return ordered[kept - min(kept, kept if last is None else last):]
 
-    def line(self) -> str:
-        """One status line: packets in/out, dropped, processing p50/p99."""
-        t = self.recent_times()
+    def line(self, last: int | None = 1000) -> str:
+        """One status line: packets in/out, dropped, processing p50/p99 over the ``last`` packets
+        (``None``: all kept)."""
+        t = self.recent_times(last)
         p50, p99 = (np.percentile(t, [50, 99]) * 1e3) if len(t) else (math.nan, math.nan)
         return (f"in {self.received}  out {self.sent}  dropped {self.malformed + self.stale} "
                 f"(malformed {self.malformed}, stale {self.stale})  resets {self.resets}  "
@@ -220,6 +230,8 @@ class Relay:
         self.source = dict(source) if source else None
         self.strength = float(strength)
         self.fader = Fader(style_code(gen.generator, self.target, self.source, self.strength), fade)
+        if subject is not None and not 0 < len(subject.encode("utf-8")) <= MAX_NAME_BYTES:
+            raise FactsError(f"--subject must be 1 to {MAX_NAME_BYTES} bytes of UTF-8")
         self.subject = subject
         self.reset_after = float(reset_after)
         self.recorder = recorder
@@ -284,7 +296,7 @@ class Relay:
         x = packet.values[self.columns].astype(np.float64)
         ratio = self.gen.generator.fps / packet.fps
         m = round(ratio)
-        if m < 1 or abs(ratio - m) > 1e-6:
+        if not 1 <= m <= MAX_FRAMES_PER_PACKET or abs(ratio - m) > 1e-6:
             if not sub.warned_rate:
                 sub.warned_rate = True
                 self._warn(f"subject {name!r} streams at {packet.fps:g} fps, the model runs at "

@@ -15,15 +15,17 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Any
-
-import onnx
+from typing import TYPE_CHECKING, Any
 
 from facts import __version__
 from facts.datasets.styles import layout
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FormatError, SchemaVersionError
-from facts.train.checkpoint import Checkpoint
+
+# Reading a card from onnxruntime's metadata (facts live, facts transfer of an .onnx) imports
+# neither torch nor onnx: both take seconds to import on a busy machine.
+if TYPE_CHECKING:
+    from facts.train.checkpoint import Checkpoint
 
 SCHEMA = "facts.model-card"
 VERSION = 1
@@ -91,6 +93,8 @@ def build_card(
 
 def embed_card(model_bytes: bytes, card: dict[str, Any]) -> bytes:
     """The ONNX model with the card in its ``metadata_props``."""
+    import onnx
+
     model = onnx.load_from_string(model_bytes)
     del model.metadata_props[:]
     flat = {
@@ -137,6 +141,8 @@ def card_from_metadata(metadata: dict[str, str], source: str) -> dict[str, Any]:
 
 def card_from_onnx(path: str | Path) -> dict[str, Any]:
     """Read the card embedded in an ONNX file."""
+    import onnx
+
     try:
         model = onnx.load(str(path), load_external_data=False)
     except Exception as e:  # onnx raises DecodeError and friends for non-ONNX files

@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 
 from facts.cli import main
 from facts.export.backends import open_streaming
-from facts.export.live import (MAX_SUBJECTS, Recorder, Relay, clip_packets, open_socket, parse_address, serve,
-                               send_take)
+from facts.export.live import (MAX_SUBJECTS, Recorder, Relay, RelayStats, clip_packets, open_socket, parse_address,
+                               send_take, serve)
 from facts.export.onnx_export import export_onnx
 from facts.toolkit.arkit import LIVE_LINK_FACE_ROTATIONS
 from facts.toolkit.clip import Clip
@@ -309,3 +309,25 @@ def test_send_take_paces_and_stops():
     assert send_take(_packets(3), receive.getsockname(), 600.0) == 3
     assert decode(receive.recv(65536)).frame == 0
     receive.close()
+
+
+def test_processing_times_keep_the_most_recent():
+    stats = RelayStats(times=np.zeros(4))
+    for k in range(3):
+        stats.add_time(k)
+    np.testing.assert_array_equal(stats.recent_times(), [0, 1, 2])
+    for k in range(3, 10):
+        stats.add_time(k)
+    np.testing.assert_array_equal(stats.recent_times(), [6, 7, 8, 9])
+    np.testing.assert_array_equal(stats.recent_times(last=2), [8, 9])
+    assert "p50 8500.00 ms p99 8990.00 ms" in stats.line(last=2)
+
+
+def test_rates_the_relay_cannot_interpolate_go_frame_for_frame(gen):
+    warnings: list[str] = []
+    relay = Relay(gen, STYLE, warn=warnings.append)
+    slow = [p.replace(rate_numerator=1, rate_denominator=2**31 - 1) for p in _packets(3)]
+    assert all(out is not None for out in _run(relay, slow))
+    assert len(warnings) == 1 and "frame for frame" in warnings[0]
+    with pytest.raises(FactsError, match="--subject"):
+        Relay(gen, STYLE, subject="")
