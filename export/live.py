@@ -157,10 +157,10 @@ class RelayStats:
         """One status line: packets in/out, dropped, processing p50/p99 over the ``last`` packets
         (``None``: all kept)."""
         t = self.recent_times(last)
-        p50, p99 = (np.percentile(t, [50, 99]) * 1e3) if len(t) else (math.nan, math.nan)
+        timing = "processing p50 {:.2f} ms p99 {:.2f} ms".format(*np.percentile(t, [50, 99]) * 1e3) if len(t) \
+            else "processing -"
         return (f"in {self.received}  out {self.sent}  dropped {self.malformed + self.stale} "
-                f"(malformed {self.malformed}, stale {self.stale})  resets {self.resets}  "
-                f"processing p50 {p50:.2f} ms p99 {p99:.2f} ms")
+                f"(malformed {self.malformed}, stale {self.stale})  resets {self.resets}  {timing}")
 
 
 @dataclass
@@ -189,9 +189,15 @@ class Recorder:
 
     def write(self) -> list[Path]:
         """Write ``<subject>-<segment>-in.csv`` and ``-out.csv`` for every take; the paths written."""
-        written = []
+        written: list[Path] = []
+        stems: set[str] = set()
         for (subject, segment), (fps, seconds, ins, outs) in sorted(self._takes.items()):
-            stem = re.sub(r"[^A-Za-z0-9_.-]", "_", subject) + f"-{segment:03d}"
+            safe = re.sub(r"[^A-Za-z0-9_.-]", "_", subject)
+            # Names that differ only in characters a file name cannot hold still get files of their own.
+            while f"{safe}-{segment:03d}" in stems:
+                safe += "_"
+            stem = f"{safe}-{segment:03d}"
+            stems.add(stem)
             codes = tuple(_timecode(s) for s in seconds)
             extras = {TIMECODES_KEY: codes, BASE_KEY: 60}
             for tag, rows in (("in", ins), ("out", outs)):

@@ -331,3 +331,12 @@ def test_rates_the_relay_cannot_interpolate_go_frame_for_frame(gen):
     assert len(warnings) == 1 and "frame for frame" in warnings[0]
     with pytest.raises(FactsError, match="--subject"):
         Relay(gen, STYLE, subject="")
+
+
+def test_recorded_subjects_keep_files_of_their_own(gen, tmp_path):
+    recorder = Recorder(tmp_path / "rec")
+    relay = Relay(gen, STYLE, recorder=recorder)
+    for name in ("a/b", "a_b"):
+        _run(relay, _packets(3, name))
+    names = sorted(p.name for p in recorder.write())
+    assert names == ["a_b-000-in.csv", "a_b-000-out.csv", "a_b_-000-in.csv", "a_b_-000-out.csv"]
