@@ -7,13 +7,18 @@ import json
 import os
 from pathlib import Path
 
+from facts.synth.styles import DEFAULT_STYLES, STYLE_SETS
+
 NAME = "synth"
 HELP = "synthesise a paired speech-animation corpus (every sentence in every actor x emotion)"
 DESCRIPTION = """\
 Speak sentences with espeak-ng and animate an ARKit face for each (actor, emotion) style:
 lip-synced articulation (coarticulated visemes; lips always close for p b m), blinks,
 glances, brow emphasis and head motion, with each emotion's expression and energy and each
-actor's habits. Every sentence is rendered in every style from shared content, so each take's
+actor's habits. The default styles (--styles expressive) depend on the content: emotions scale
+and retime articulation, the smile gives way to rounding and closure, actors have habits tied
+to phone classes, blinks and brows change timing; --styles classic gives the first version's
+mostly constant-offset styles. Every sentence is rendered in every style from shared content, so each take's
 true version in any other style exists (same pair_group) and their frames correspond through
 the stored time warps.
 
@@ -27,6 +32,7 @@ examples:
   facts synth -o corpus/ --actors 3 --emotions neutral,happy,sad --minutes 30 --seed 0
   facts synth -o tiny/ --actors 2 --emotions neutral,angry --sentences 4
   facts synth -o mine/ --text-file my_sentences.txt        one sentence per line
+  facts synth -o old/ --styles classic                     the first version's styles
 """
 
 
@@ -45,6 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sentences", type=int, default=None, help="use exactly N sentences instead of --minutes")
     p.add_argument("--text-file", type=Path, default=None, help="speak these sentences (UTF-8, one per line) instead of the built-in ones")
     p.add_argument("--seed", type=int, default=0, help="seed for sentence order, actors beyond five and motion (default: 0)")
+    p.add_argument("--styles", choices=tuple(STYLE_SETS), default=DEFAULT_STYLES,
+                   help="style set: expressive (content-dependent, default) or classic (mostly constant offsets)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: CPU count; the output is the same)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
 
@@ -69,11 +77,12 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers or os.cpu_count() or 1,
         overwrite=args.force,
         texts=texts,
+        styles=args.styles,
     )
     info = json.loads((manifest.parent / "corpus.json").read_text(encoding="utf-8"))
     print(
         f"wrote {info['takes']} takes ({info['seconds'] / 60:.1f} min) of {len(info['sentences'])} sentences "
-        f"x {len(info['actors'])} actors x {len(info['emotions'])} emotions to {manifest.parent}"
+        f"x {len(info['actors'])} actors x {len(info['emotions'])} emotions ({info['styles']} styles) to {manifest.parent}"
     )
     print(f"manifest: {manifest}")
     return 0

@@ -19,6 +19,10 @@ it ``mouthClose`` follows ``jawOpen`` (ARKit's mouthClose exactly cancels the ja
 opening), shapes that part or roll the lips fade out, the lips press and the cheeks fill
 slightly.
 
+Two helpers serve the expressive styles (:mod:`facts.synth.styles`): :func:`interval_envelope`
+(a smooth 0..1 envelope over chosen intervals, such as the open vowels or the stressed ones)
+and :func:`smooth` (zero-phase smoothing of a track, for sad speech's sluggish transitions).
+
 Raises nothing: inputs come from the synthesiser.
 """
 
@@ -105,3 +109,29 @@ def apply_closure(weights: np.ndarray, envelope: np.ndarray) -> np.ndarray:
     puff = arkit_index("cheekPuff")
     w[:, puff] = np.maximum(w[:, puff], CLOSED_PUFF * envelope)
     return w
+
+
+def interval_envelope(intervals: Sequence[tuple[float, float]], times: np.ndarray, ramp_s: float = 0.04) -> np.ndarray:
+    """``[frames]`` in [0, 1]: 1 inside each ``(start, end)`` interval, easing to 0 over ``ramp_s`` outside."""
+    env = np.zeros(len(times))
+    for start, end in intervals:
+        d = np.maximum(np.maximum(start - times, times - end), 0.0) / ramp_s
+        x = np.clip(1.0 - d, 0.0, 1.0)
+        env = np.maximum(env, x * x * (3 - 2 * x))
+    return env
+
+
+def smooth(x: np.ndarray, frames: float) -> np.ndarray:
+    """``x [T, ...]`` low-passed along time by a one-pole filter run forward then backward (no lag).
+
+    ``frames`` is the filter's time constant in frames; 0 returns a copy.
+    """
+    y = np.array(x, np.float64)
+    if frames <= 0 or len(y) < 2:
+        return y
+    a = 1.0 - np.exp(-1.0 / frames)
+    for t in range(1, len(y)):
+        y[t] = y[t - 1] + a * (y[t] - y[t - 1])
+    for t in range(len(y) - 2, -1, -1):
+        y[t] = y[t + 1] + a * (y[t] - y[t + 1])
+    return y

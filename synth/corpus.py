@@ -1,13 +1,15 @@
 """Build the synthetic paired corpus: every sentence in every (actor, emotion) style.
 
 :func:`build_corpus` ``(out_dir, actors=3, emotions=("neutral", "happy", "sad"), minutes=2,
-sentences=None, seed=0) -> Path`` writes, atomically (a temporary folder renamed at the end)::
+sentences=None, seed=0, styles="expressive") -> Path`` writes, atomically (a temporary folder renamed at the end)::
 
     out_dir/manifest.csv        one row per take (facts.manifest): take, animation, audio,
                                 textgrid, aligned (where `facts align --manifest` writes),
                                 warp, transcript, sentence, pair_group, actor, emotion
-    out_dir/corpus.json         schema facts.synth-corpus v1: options, actors, emotions,
-                                sentences and the total duration
+    out_dir/corpus.json         schema facts.synth-corpus v2: options (with the style set,
+                                ``styles``: expressive or classic, see
+                                :mod:`facts.synth.styles`), actors, emotions, sentences
+                                and the total duration
     out_dir/takes/<take>.csv    Live Link Face CSV, ARKit-52 + head/eye rotations, 60 Hz
     out_dir/takes/<take>.wav    16 kHz mono PCM16 speech (espeak-ng, resampled from 22050 Hz),
                                 with ``LEAD_S`` and ``TAIL_S`` of silence around it
@@ -57,11 +59,11 @@ from .espeak import PITCH_RANGE, RATE_RANGE, Speech, close_host, speak
 from .motion import plan_motion
 from .phonemap import default_mapper, tokens_for_phones
 from .sentences import choose_sentences
-from .styles import Actor, Emotion, get_emotion, make_actors
+from .styles import DEFAULT_STYLES, Actor, Emotion, get_emotion, make_actors
 from .timewarp import build_warp, write_warp
 
 SCHEMA = "facts.synth-corpus"
-VERSION = 1
+VERSION = 2  # v2: the style set ("styles") and the content-dependent style fields
 AUDIO_RATE = 16000
 CANONICAL_VOICE = {"voice": "en", "rate": 175, "pitch": 50}
 MANIFEST = "manifest.csv"
@@ -179,6 +181,7 @@ def build_corpus(
     workers: int = 1,
     overwrite: bool = False,
     texts: list[str] | tuple[str, ...] | None = None,
+    styles: str = DEFAULT_STYLES,
 ) -> Path:
     """Write the corpus to ``out_dir`` (see the module docstring); return the manifest path.
 
@@ -186,12 +189,12 @@ def build_corpus(
     are drawn from :mod:`facts.synth.sentences` (then ``minutes`` is ignored), else
     ``minutes`` of takes in all. ``workers`` > 1 renders sentences in that many spawned
     processes (capped by the sentence count; `facts synth` uses the CPU count); the output
-    does not depend on it.
+    does not depend on it. ``styles`` names the style set (:data:`facts.synth.styles.STYLE_SETS`).
     """
-    emotion_list = [get_emotion(e) for e in emotions]
+    emotion_list = [get_emotion(e, styles) for e in emotions]
     if not emotion_list or len({e.name for e in emotion_list}) != len(emotion_list):
         raise FactsError(f"emotions must be distinct and at least one, got {list(emotions)}")
-    cast = make_actors(actors, seed)
+    cast = make_actors(actors, seed, styles)
     if texts is not None:
         texts = [t.strip() for t in texts if t.strip()]
         if not texts:
@@ -233,6 +236,7 @@ def build_corpus(
             "schema": SCHEMA,
             "version": VERSION,
             "seed": seed,
+            "styles": styles,
             "fps": FPS,
             "audio_rate": AUDIO_RATE,
             "canonical_voice": CANONICAL_VOICE,

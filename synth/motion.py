@@ -8,11 +8,13 @@ planned blink carries a uniform draw and an emotion keeps those under its rate, 
 blinker's blinks are a subset of a faster one's.
 
 - Blinks: a Poisson process at the actor's rate (at least 0.6 s apart); each lasts about a
-  quarter second (fast close, short hold, slower open) in real time.
+  quarter second (fast close, short hold, slower open) in real time, times the emotion's
+  blink length, and comes the emotion's blink lag after the planned moment.
 - Saccades: the gaze jumps every 0.2-2.5 s to a new small target (a few degrees) over 40 ms;
   it drives the ``eyeLook*`` shapes and the eye rotation columns (radians).
-- Brows: on a share of the primary-stressed words (the actor's brow habit) the brows rise
-  (or, for an emotion with negative emphasis such as anger, lower) at the stressed vowel.
+- Brows: on a share of the primary-stressed words (the actor's brow habit times the
+  emotion's brow words) the brows rise (or, for an emotion with negative emphasis such as
+  anger, lower) at the stressed vowel, led or lagged and decaying as the emotion says.
 - Head: yaw, pitch and roll in radians as a sum of slow sinusoids in canonical time (a few
   degrees), scaled by actor and emotion energy, with the emotion's and actor's posture, plus
   nods on stressed words for actors with a nodding habit; the mouth drifts slightly toward
@@ -86,11 +88,14 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
     return x * x * (3 - 2 * x)
 
 
-def blink_curve(times: np.ndarray, centres: Sequence[float]) -> np.ndarray:
-    """Eyelid closure ``[frames]`` for blinks starting to close at ``centres`` (seconds)."""
+def blink_curve(times: np.ndarray, centres: Sequence[float], length: float = 1.0) -> np.ndarray:
+    """Eyelid closure ``[frames]`` for blinks starting to close at ``centres`` (seconds).
+
+    ``length`` stretches each blink in time (1: about a quarter second).
+    """
     out = np.zeros(len(times))
     for c in centres:
-        d = times - c
+        d = (times - c) / length
         close = _smoothstep(d / 0.07)
         open_ = 1.0 - _smoothstep((d - 0.10) / 0.15)
         out = np.maximum(out, np.where(d < 0.10, close, open_))
@@ -133,7 +138,8 @@ def render_motion(
     rot = np.zeros((f, len(ROTATIONS)))
 
     keep = plan.blink_draws < emotion.blink_rate / _MAX_BLINK_FACTOR
-    blinks = blink_curve(times, to_take_time(plan.blink_times[keep]) if keep.any() else [])
+    moments = to_take_time(plan.blink_times[keep]) + emotion.blink_lag_s if keep.any() else []
+    blinks = blink_curve(times, moments, emotion.blink_length)
     for name in ("eyeBlinkLeft", "eyeBlinkRight"):
         add[:, arkit_index(name)] += blinks
 
@@ -159,8 +165,8 @@ def render_motion(
         if np.isnan(onsets[w]):
             continue
         brow_draw, nod_draw = plan.word_draws[w]
-        if brow_draw < actor.brow_habit:
-            brow += _bump(times, onsets[w] - 0.05, 0.08, 0.3)
+        if brow_draw < actor.brow_habit * emotion.brow_words:
+            brow += _bump(times, onsets[w] - 0.05 - emotion.brow_lead_s, 0.08, 0.3 * emotion.brow_decay)
         if nod_draw < actor.nod_habit * 0.5:
             nod += _bump(times, onsets[w] - 0.08, 0.12, 0.18)
     brow = np.minimum(brow, 1.5) * 0.25 * abs(emotion.brow_emphasis)

@@ -54,6 +54,8 @@ assert TARGETS.shape == DOMINANCE.shape == (N_VISEMES, len(PARAMS))
 
 #: Visemes whose vowels open the mouth widely (the ones checked for an open lip gap).
 OPEN_VISEMES: tuple[int, ...] = (VISEMES.index("a"),)
+#: Open and half-open vowels (where an actor's open-vowel habits show).
+OPEN_VOWEL_VISEMES: tuple[int, ...] = tuple(VISEMES.index(v) for v in ("a", "E", "e", "@", "O"))
 
 _A = {name: i for i, name in enumerate(ARKIT_52)}
 
