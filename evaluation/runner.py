@@ -33,7 +33,8 @@ import numpy as np
 from facts.toolkit.errors import FactsError
 
 from .metrics import CLOSED_GAP, agreement, closure_stats, jitter_abs, lip_gap_model, mae
-from .paired import MeanShift, Pairs
+from .baselines import StyleStats
+from .paired import Pairs
 
 
 @dataclass
@@ -152,7 +153,7 @@ def evaluate(
     if max_takes:
         rows = rows[:max_takes]
     pairs = Pairs(store)
-    shift = MeanShift(store)
+    shift = StyleStats.from_store(store)
     s = _Sums()
     transfer_hits = [np.zeros((n, n)) for n in sizes]
     transfer_count = [np.zeros((n, n)) for n in sizes]
@@ -209,7 +210,7 @@ def evaluate(
                     plo = int(takes.offset[partner])
                     truth = np.asarray(store.frames[plo + idx], np.float32)
                     n_pairs += 1
-                    delta = shift.shift(src, tgt)
+                    delta = shift.mean_shift(src, tgt)
                     for what, pred_v in (("model", y), ("unchanged", x), ("mean_shift", None if delta is None else x + delta)):
                         if pred_v is None:
                             continue

@@ -12,8 +12,9 @@ import torch
 from facts.cli import main
 from facts.datasets.store import open_dataset
 from facts.evaluation.metrics import CLOSED_GAP, agreement, closure_stats, jitter_abs, lip_gap_model, mae
+from facts.evaluation.baselines import StyleStats
 from facts.evaluation.models import Classifier, open_model
-from facts.evaluation.paired import MeanShift, Pairs
+from facts.evaluation.paired import Pairs
 from facts.evaluation.report import read_metrics, summary_lines, write_metrics
 from facts.evaluation.runner import evaluate
 from facts.phonemes.visemes import BILABIAL
@@ -122,11 +123,11 @@ def test_pairs_map_frames_through_the_warps(corpus: dict[str, Path]) -> None:
 
 def test_mean_shift_is_antisymmetric(corpus: dict[str, Path]) -> None:
     store = open_dataset(corpus["data"])
-    shift = MeanShift(store)
+    shift = StyleStats.from_store(store)
     a, b = np.array([0, 0]), np.array([0, 1])
-    np.testing.assert_allclose(shift.shift(a, a), 0.0)
-    np.testing.assert_allclose(shift.shift(a, b), -shift.shift(b, a))
-    assert np.abs(shift.shift(a, b)).max() > 0
+    np.testing.assert_allclose(shift.mean_shift(a, a), 0.0)
+    np.testing.assert_allclose(shift.mean_shift(a, b), -shift.mean_shift(b, a))
+    assert np.abs(shift.mean_shift(a, b)).max() > 0
 
 
 def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path]) -> None:
