@@ -41,7 +41,8 @@ def main() -> int:
     seeds = [int(s) for s in args.seeds.split(",")]
     print(f"corpus: {args.minutes:g} min, {args.actors} actors x emotions {args.emotions}; every 4th sentence held out")
     print(f"{'styles':10s} {'seed':>4s} {'pairs':>5s} | face MAE: {'unchanged':>9s} {'mean_sh':>8s} {'moments':>8s}"
-          f" | explained: {'mean_sh':>7s} {'moments':>7s} | mouth expl.: {'mean_sh':>7s} {'moments':>7s} | {'build':>6s}")
+          f" | explained: {'mean_sh':>7s} {'moments':>7s} | mouth expl.: {'mean_sh':>7s} {'moments':>7s}"
+          f" | {'build':>6s}")
     summary = {}
     for styles in args.styles.split(","):
         rows = []
@@ -54,17 +55,20 @@ def main() -> int:
                 r = corpus_shares(manifest)
             shares = [r.explained(b, part) for part in ("face", "mouth") for b in ("mean_shift", "moment_matching")]
             rows.append(shares)
-            print(f"{styles:10s} {seed:4d} {r.pairs:5d} | face MAE: {r.face['unchanged']:9.4f} {r.face['mean_shift']:8.4f}"
+            print(f"{styles:10s} {seed:4d} {r.pairs:5d} | face MAE: {r.face['unchanged']:9.4f}"
+                  f" {r.face['mean_shift']:8.4f}"
                   f" {r.face['moment_matching']:8.4f} | explained: {shares[0]:7.3f} {shares[1]:7.3f}"
                   f" | mouth expl.: {shares[2]:7.3f} {shares[3]:7.3f} | {built:5.1f}s")
         summary[styles] = np.array(rows)
     print("mean (spread = max - min) over seeds of the share explained:")
     for styles, a in summary.items():
         cells = [f"{a[:, k].mean():.3f} ({np.ptp(a[:, k]):.3f})" for k in range(4)]
-        print(f"  {styles:10s} face: mean shift {cells[0]}, moments {cells[1]}; mouth: mean shift {cells[2]}, moments {cells[3]}")
+        print(f"  {styles:10s} face: mean shift {cells[0]}, moments {cells[1]};"
+              f" mouth: mean shift {cells[2]}, moments {cells[3]}")
     if "expressive" in summary:
         share = summary["expressive"][:, 0].mean()
-        print(f"expressive, mean shift, face: {share:.3f} explained; ratio to the aim 0.60: {share / 0.6:.2f} (<= 1 meets it)")
+        print(f"expressive, mean shift, face: {share:.3f} explained;"
+              f" ratio to the aim 0.60: {share / 0.6:.2f} (<= 1 meets it)")
     if "classic" in summary and "expressive" in summary:
         print(f"ratio expressive / classic (mean shift, face): {share / summary['classic'][:, 0].mean():.2f}")
     return 0

@@ -82,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     info = json.loads((manifest.parent / "corpus.json").read_text(encoding="utf-8"))
     print(
         f"wrote {info['takes']} takes ({info['seconds'] / 60:.1f} min) of {len(info['sentences'])} sentences "
-        f"x {len(info['actors'])} actors x {len(info['emotions'])} emotions ({info['styles']} styles) to {manifest.parent}"
+        f"x {len(info['actors'])} actors x {len(info['emotions'])} emotions ({info['styles']} styles)"
+        f" to {manifest.parent}"
     )
     print(f"manifest: {manifest}")
     return 0

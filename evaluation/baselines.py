@@ -49,7 +49,7 @@ class _Acc:
         self.s2 = np.zeros(n)
         self.n = 0
 
-    def add(self, other: "_Acc") -> None:
+    def add(self, other: _Acc) -> None:
         self.s += other.s
         self.s2 += other.s2
         self.n += other.n
@@ -92,14 +92,14 @@ class StyleStats:
                 self.axis[(ax, label)] = pooled.moments()
 
     @classmethod
-    def from_store(cls, store, split: str = "train") -> "StyleStats":  # noqa: ANN001 - a DatasetStore
+    def from_store(cls, store, split: str = "train") -> StyleStats:
         """The moments of a dataset store's ``split`` (raw control units)."""
         takes = store.takes
         rows = takes.in_split(split)
         if len(rows) == 0:
             raise FactsError(f"{store.path}: the {split} split has no takes to estimate the baselines from")
-        items = ((takes.styles[r], store.frames[int(takes.offset[r]) : int(takes.offset[r]) + int(takes.length[r])]) for r in rows)
-        return cls(items, len(store.style_axes))
+        spans = ((r, int(takes.offset[r]), int(takes.length[r])) for r in rows)
+        return cls(((takes.styles[r], store.frames[lo : lo + n]) for r, lo, n in spans), len(store.style_axes))
 
     def _pairs(self, source: Sequence[int], target: Sequence[int]) -> list[tuple[Moments, Moments]] | None:
         """(source, target) moments to map through: the combination, else one per changed axis."""
@@ -150,7 +150,7 @@ class StyleStats:
         return out
 
 
-def take_baselines(store, take: str, target: dict[str, str], stats: StyleStats | None = None) -> dict[str, np.ndarray]:  # noqa: ANN001
+def take_baselines(store, take: str, target: dict[str, str], stats: StyleStats | None = None) -> dict[str, np.ndarray]:
     """The baselines' outputs for take ``take`` of a dataset store sent to style ``target``.
 
     ``target`` maps style axis names to labels (axes left out keep the take's own label);

@@ -14,6 +14,10 @@
   lips closed (gap under :data:`CLOSED_GAP`), and of the bilabial spans (runs of such frames),
   how many close at least once.
 - :func:`agreement`: frames where two per-frame label sequences agree.
+- Content kept without audio, between an input take and its transfer: :func:`pearson`
+  (of one control, e.g. ``jawOpen``: :func:`jaw_column` finds it), :func:`mouth_correlation`
+  (mean correlation over the mouth controls that move in the input) and
+  :func:`closures_kept` (input frames with closed lips whose output lips stay closed).
 
 Raises :class:`~facts.toolkit.errors.FactsError` when a mesh cannot drive the rig's controls.
 """
@@ -106,3 +110,46 @@ def agreement(a: np.ndarray, b: np.ndarray) -> tuple[int, int]:
     if a.shape != b.shape:
         raise ValueError(f"shapes differ: {a.shape} vs {b.shape}")
     return int((a == b).sum()), int(a.size)
+
+
+#: A control whose standard deviation over a take is below this does not move in it.
+MOVING_SD = 1e-3
+
+
+def pearson(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Pearson correlation of two equal-length series; None when ``a`` does not move.
+
+    An output ``b`` that does not move while ``a`` does correlates 0: the motion was erased.
+    """
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.shape != b.shape:
+        raise ValueError(f"shapes differ: {a.shape} vs {b.shape}")
+    if a.size < 2 or a.std() < MOVING_SD:
+        return None
+    if b.std() < 1e-12:
+        return 0.0
+    return float(np.clip(np.corrcoef(a, b)[0, 1], -1.0, 1.0))
+
+
+def jaw_column(names: tuple[str, ...] | list[str]) -> int | None:
+    """Index of the jaw-opening control (``jawOpen``, or a rig's ``..._jawOpen``), None if absent."""
+    for i, name in enumerate(names):
+        low = name.lower()
+        if low == "jawopen" or low.endswith("_jawopen"):
+            return i
+    return None
+
+
+def mouth_correlation(x: np.ndarray, y: np.ndarray, columns: list[int]) -> float | None:
+    """Mean :func:`pearson` of input ``x`` and output ``y`` (``[T, N]``) over ``columns`` that move in ``x``."""
+    values = [pearson(x[:, c], y[:, c]) for c in columns]
+    kept = [v for v in values if v is not None]
+    return float(np.mean(kept)) if kept else None
+
+
+def closures_kept(gap_in: np.ndarray, gap_out: np.ndarray, closed: float = CLOSED_GAP) -> tuple[int, int]:
+    """``(frames closed in both, frames closed in the input)`` for two lip-gap series of one length."""
+    shut_in, shut_out = np.asarray(gap_in) < closed, np.asarray(gap_out) < closed
+    if shut_in.shape != shut_out.shape:
+        raise ValueError(f"shapes differ: {shut_in.shape} vs {shut_out.shape}")
+    return int((shut_in & shut_out).sum()), int(shut_in.sum())

@@ -1,10 +1,12 @@
 """The evaluation's outputs: ``metrics.json``, the on-screen table and ``report.md`` with pictures.
 
 - :func:`write_metrics` / :func:`read_metrics`: ``metrics.json``, schema ``facts.metrics``
-  version 1 (the metrics of :func:`facts.evaluation.runner.evaluate` plus the schema fields);
-  the reader refuses other schemas and versions (:class:`SchemaVersionError`).
-- :func:`summary_lines`: the table printed on screen (captured data vs transferred, and the
-  paired ground-truth errors against the baselines).
+  version 2 (the metrics of :func:`facts.evaluation.runner.evaluate` plus the schema fields;
+  v2 adds the content metrics, the ``baselines`` block and the moment-matching baseline; v1
+  files are still read); the reader refuses other schemas and versions
+  (:class:`SchemaVersionError`).
+- :func:`summary_lines`: the table printed on screen (captured data, the model's transfers
+  and the baselines', and the paired ground-truth errors of the model and the baselines).
 - :func:`write_report`: ``report.md`` beside ``metrics.json`` with its pictures: curves of
   chosen controls before and after transfer (and the true target take) over the shaded
   viseme timeline, the training curves of the run's ``metrics.jsonl``, the style confusion
@@ -27,8 +29,8 @@ from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FactsError, FormatError, MissingDependencyError, SchemaVersionError
 
 SCHEMA = "facts.metrics"
-VERSION = 1
-KNOWN_VERSIONS = (1,)
+VERSION = 2
+KNOWN_VERSIONS = (1, 2)
 METRICS_FILE = "metrics.json"
 REPORT_FILE = "report.md"
 #: Lip-sync controls always drawn in the curve plot, when the rig has them.
@@ -44,7 +46,12 @@ ROWS = (
     ("cycle_error", "cycle error (MAE)", "{:.4f}"),
     ("jitter", "jitter (mean abs. 2nd difference)", "{:.5f}"),
     ("jitter_ratio", "jitter ratio to source", "{:.3f}"),
+    ("jaw_correlation", "jawOpen correlation with the input", "{:.3f}"),
+    ("mouth_correlation", "mouth correlation with the input", "{:.3f}"),
+    ("closures_kept", "lip closures kept (< 3 mm)", "{:.3f}"),
 )
+#: The baselines' columns beside the model's: ``metrics["baselines"]`` key and short header.
+BASELINE_COLUMNS = (("unchanged", "unchanged"), ("mean_shift", "mean shift"), ("moment_matching", "moments"))
 
 
 #: The paired ground-truth comparison's rows: ``metrics["paired"]`` key and label.
@@ -52,6 +59,7 @@ PAIRED_ROWS = (
     ("model", "model"),
     ("unchanged", "baseline: unchanged input"),
     ("mean_shift", "baseline: input + mean style difference (train split)"),
+    ("moment_matching", "baseline: per-control moment matching (train split)"),
 )
 
 
@@ -99,25 +107,34 @@ def _fmt(fmt: str, v: Any) -> str:
 
 def summary_lines(metrics: dict[str, Any]) -> list[str]:
     """The table shown on screen (also the top of ``report.md``)."""
-    cap, tr = metrics["captured"], metrics["transferred"]
-    w = max(len(label) for _, label, _ in ROWS)
+    cols = _columns(metrics)
+    w = max(len(label) for label in [r[1] for r in ROWS] + [r[1] for r in PAIRED_ROWS])
     lines = [
         f"{metrics['takes']} {metrics['split']} takes, {metrics['frames']} frames, {metrics['transfers']} transfers",
-        f"{'metric':<{w}}  {'captured':>10}  {'transferred':>11}",
+        f"{'metric':<{w}}" + "".join(f"  {head:>11}" for head, _ in cols),
     ]
     for key, label, fmt in ROWS:
-        lines.append(f"{label:<{w}}  {_fmt(fmt, cap.get(key)):>10}  {_fmt(fmt, tr.get(key)):>11}")
-    for axis, acc in (tr.get("style_acc_per_axis") or {}).items():
-        lines.append(f"{'  style accuracy, ' + axis:<{w}}  {'':>10}  {_fmt('{:.3f}', acc):>11}")
+        lines.append(f"{label:<{w}}" + "".join(f"  {_fmt(fmt, block.get(key)):>11}" for _, block in cols))
+    for axis in (metrics["transferred"].get("style_acc_per_axis") or {}):
+        cells = [(block.get("style_acc_per_axis") or {}).get(axis) for _, block in cols]
+        lines.append(f"{'  style accuracy, ' + axis:<{w}}" + "".join(f"  {_fmt('{:.3f}', v):>11}" for v in cells))
     paired = metrics.get("paired")
     if paired:
         lines.append("")
         lines.append(f"error to the true target-style take (MAE, {paired['pairs']} pairs):")
         lines.append(f"{'':<{w}}  {'face':>10}  {'mouth':>11}")
         for what, label in PAIRED_ROWS:
-            e = paired[what]
-            lines.append(f"{label:<{w}}  {_fmt('{:.4f}', e['face']):>10}  {_fmt('{:.4f}', e['mouth']):>11}")
+            e = paired.get(what) or {}
+            lines.append(f"{label:<{w}}  {_fmt('{:.4f}', e.get('face')):>10}  {_fmt('{:.4f}', e.get('mouth')):>11}")
     return lines
+
+
+def _columns(metrics: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    """(header, metrics block) of each column: captured, the model's transfers, each baseline present."""
+    base = metrics.get("baselines") or {}
+    return [("captured", metrics["captured"]), ("transferred", metrics["transferred"])] + [
+        (head, base[key]) for key, head in BASELINE_COLUMNS if key in base
+    ]
 
 
 def headline_lines(metrics: dict[str, Any]) -> list[str]:
@@ -133,9 +150,15 @@ def headline_lines(metrics: dict[str, Any]) -> list[str]:
     ]
     paired = metrics.get("paired")
     if paired:
+        face = {k: (paired.get(k) or {}).get("face") for k in ("model", "unchanged", "mean_shift", "moment_matching")}
         lines.append("error to the true target take (face MAE): model "
-                     f"{_fmt('{:.4f}', paired['model']['face'])}, unchanged input {_fmt('{:.4f}', paired['unchanged']['face'])}, "
-                     f"input + mean style difference {_fmt('{:.4f}', paired['mean_shift']['face'])}")
+                     f"{_fmt('{:.4f}', face['model'])}, unchanged input {_fmt('{:.4f}', face['unchanged'])}, "
+                     f"input + mean style difference {_fmt('{:.4f}', face['mean_shift'])}, "
+                     f"moment matching {_fmt('{:.4f}', face['moment_matching'])}")
+    tr = metrics["transferred"]
+    if tr.get("jaw_correlation") is not None or tr.get("closures_kept") is not None:
+        lines.append(f"content kept: jawOpen correlation {f3(tr.get('jaw_correlation'))}, mouth correlation "
+                     f"{f3(tr.get('mouth_correlation'))}, lip closures kept {f3(tr.get('closures_kept'))}")
     return lines
 
 
@@ -148,19 +171,21 @@ def _curve_controls(ex: Any) -> list[str]:
 
 
 def _markdown_table(metrics: dict[str, Any]) -> list[str]:
-    cap, tr = metrics["captured"], metrics["transferred"]
-    out = ["| metric | captured data | transferred |", "| --- | ---: | ---: |"]
+    cols = _columns(metrics)
+    heads = ["captured data", "transferred"] + [f"baseline: {h}" for h, _ in cols[2:]]
+    out = ["| metric | " + " | ".join(heads) + " |", "| --- |" + " ---: |" * len(cols)]
     for key, label, fmt in ROWS:
-        out.append(f"| {label} | {_fmt(fmt, cap.get(key))} | {_fmt(fmt, tr.get(key))} |")
-    for axis, acc in (tr.get("style_acc_per_axis") or {}).items():
-        out.append(f"| style accuracy, {axis} axis | | {_fmt('{:.3f}', acc)} |")
+        out.append(f"| {label} | " + " | ".join(_fmt(fmt, block.get(key)) for _, block in cols) + " |")
+    for axis in (metrics["transferred"].get("style_acc_per_axis") or {}):
+        cells = [(block.get("style_acc_per_axis") or {}).get(axis) for _, block in cols]
+        out.append(f"| style accuracy, {axis} axis | " + " | ".join(_fmt("{:.3f}", v) for v in cells) + " |")
     paired = metrics.get("paired")
     if paired:
         out += ["", f"Error to the true take in the target style (mean absolute, raw units, {paired['pairs']} pairs):", "",
                 "| | whole face | mouth |", "| --- | ---: | ---: |"]
         for what, label in PAIRED_ROWS:
-            e = paired[what]
-            out.append(f"| {label} | {_fmt('{:.4f}', e['face'])} | {_fmt('{:.4f}', e['mouth'])} |")
+            e = paired.get(what) or {}
+            out.append(f"| {label} | {_fmt('{:.4f}', e.get('face'))} | {_fmt('{:.4f}', e.get('mouth'))} |")
     return out
 
 
@@ -268,7 +293,11 @@ def write_report(out: str | os.PathLike[str], metrics: dict[str, Any], evaluatio
            "changed axis; viseme agreement compares top visemes frame by frame; bilabial closure is the share of "
            f"frames (or p b m spans) the aligned audio calls bilabial whose midline lip gap is under "
            f"{metrics['lip_gap']['closed_below'] * 1000:g} mm on `{metrics['lip_gap']['mesh']}`; jitter is the mean "
-           "absolute second difference over time.", ""]
+           "absolute second difference over time; the correlations are Pearson's between input and output "
+           "(jawOpen, and the mean over the mouth controls that move in the input); lip closures kept is the share "
+           "of the input's closed-lip frames that stay closed. Baselines: the unchanged input, the input plus the "
+           "training split's mean style difference, and per-control moment matching "
+           "((x - mean_s) / sd_s * sd_t + mean_t, clipped to the training range).", ""]
     path = out / REPORT_FILE
     with atomic_file(path) as tmp:
         tmp.write_text("\n".join(md), encoding="utf-8")

@@ -13,9 +13,16 @@ back to its own style for the cycle. Measured, over all (take, target) pairs:
   :func:`facts.evaluation.metrics.lip_gap_model`); the mouth group's mean absolute change;
 - content: cycle error (mean absolute G(G(x, s'), s) - x) and jitter (mean absolute second
   difference) of the transferred takes, and its ratio to the sources';
+- content kept without audio, between input and output: correlation of ``jawOpen``, mean
+  correlation of the mouth group's moving controls, and lip closures kept (input frames with
+  the lips closed on the mesh that stay closed);
 - with paired ground truth (:mod:`facts.evaluation.paired`): the mean absolute error to the
-  true take in the target style, whole face and mouth, and the same for the two baselines
-  (the unchanged input; the input plus the training split's mean style difference).
+  true take in the target style, whole face and mouth.
+
+The unpaired baselines of :mod:`facts.evaluation.baselines` (the unchanged input, the input
+plus the training split's mean style difference, per-control moment matching) are measured
+the same way (style accuracy, lip-sync, content, paired error), so the model is always shown
+beside them.
 
 The real takes themselves are measured the same way as the ``captured`` reference. All
 errors are in the rig's raw units (ARKit: 0..1). Returns an :class:`Evaluation` (metrics as
@@ -32,8 +39,19 @@ import numpy as np
 
 from facts.toolkit.errors import FactsError
 
-from .metrics import CLOSED_GAP, agreement, closure_stats, jitter_abs, lip_gap_model, mae
-from .baselines import StyleStats
+from .baselines import BASELINES, StyleStats
+from .metrics import (
+    CLOSED_GAP,
+    agreement,
+    closure_stats,
+    closures_kept,
+    jaw_column,
+    jitter_abs,
+    lip_gap_model,
+    mae,
+    mouth_correlation,
+    pearson,
+)
 from .paired import Pairs
 
 
@@ -102,16 +120,234 @@ def _style_names(axes: list, idx: np.ndarray) -> dict[str, str]:
     return {name: labels[int(i)] for (name, labels), i in zip(axes, idx)}
 
 
+@dataclass
+class _Context:
+    """What every take's measurement needs: the model, data, classifiers and baselines."""
+
+    model: Any
+    store: Any
+    axes: list[tuple[str, tuple[str, ...]]]
+    sizes: list[int]
+    names: tuple[str, ...]
+    mouth: list[int]
+    jaw: int | None
+    gap_model: Any  # a facts.evaluation.metrics.LipGap
+    viseme: Any
+    style: Any
+    pairs: Pairs
+    stats: StyleStats | None
+
+    def G(self, x: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        from facts.datasets.styles import one_hot
+
+        return self.model.run(x[None], one_hot(idx[None], self.axes))[0]
+
+
+@dataclass
+class _Take:
+    """One source take of the split: its table row, values, style, audio visemes and V's visemes."""
+
+    row: int
+    x: np.ndarray
+    src: np.ndarray
+    audio: np.ndarray | None
+    vx: np.ndarray | None
+    gap: np.ndarray
+
+
+@dataclass
+class _Tables:
+    """Per-axis style tables of the model: hits and counts by (source, target), predictions by target."""
+
+    hits: list[np.ndarray]
+    count: list[np.ndarray]
+    predicted: list[np.ndarray]
+
+    @classmethod
+    def empty(cls, sizes: list[int]) -> "_Tables":
+        return cls(*([np.zeros((n, n)) for n in sizes] for _ in range(3)))
+
+
 def _lip_sync(s: _Sums, prefix: str, values: np.ndarray, v_ids: np.ndarray | None, audio: np.ndarray | None,
-              gap_model) -> None:  # noqa: ANN001 - a facts.evaluation.metrics.LipGap
-    """Viseme-vs-audio agreement and bilabial closure of one take's ``values``."""
+              gap: np.ndarray) -> None:
+    """Viseme-vs-audio agreement and bilabial closure of one take's ``values`` (lip gap ``gap``)."""
     if audio is None:
         return
     if v_ids is not None and len(v_ids):
         s.add(f"{prefix}viseme_audio_agreement", *agreement(v_ids, audio[: len(v_ids)]))
-    c = closure_stats(gap_model.gap(values), audio)
+    c = closure_stats(gap, audio)
     s.add(f"{prefix}bilabial_closure", c["closed_frames"], c["frames"])
     s.add(f"{prefix}bilabial_closure_spans", c["closed_spans"], c["spans"])
+
+
+def _check_fit(model: Any, store: Any, style: Any) -> list[tuple[str, tuple[str, ...]]]:
+    """The dataset's style axes, after checking that the model and classifier fit them."""
+    names = tuple(store.control_names)
+    if tuple(model.controls) != names:
+        raise FactsError(f"{model.source}: the model's controls differ from dataset {store.path}'s")
+    axes = [(n, tuple(labels)) for n, labels in store.style_axes]
+    if [(n, tuple(labels)) for n, labels in model.style_axes] != axes:
+        raise FactsError(f"{model.source}: style axes {model.style_axes} differ from dataset {store.path}'s {axes}")
+    if style is not None and style.axes != axes:
+        raise FactsError(f"{style.path}: style axes {style.axes} differ from dataset {store.path}'s {axes}")
+    return axes
+
+
+def _load_take(ctx: _Context, row: int) -> _Take:
+    takes = ctx.store.takes
+    lo, n = int(takes.offset[row]), int(takes.length[row])
+    x = np.array(ctx.store.frames[lo : lo + n], np.float32)  # a writable copy of the mapped rows
+    audio = np.asarray(ctx.store.visemes[lo : lo + n]).argmax(-1) if takes.has_visemes[row] else None
+    vx = ctx.viseme.viseme_ids(x) if ctx.viseme is not None else None
+    return _Take(row, x, np.asarray(takes.styles[row], np.int64), audio, vx, ctx.gap_model.gap(x))
+
+
+def _measure_captured(ctx: _Context, s: _Sums, t: _Take, tables: _Tables) -> None:
+    """The real take itself (the reference column), and the model sending it to its own style."""
+    if ctx.style is not None:
+        pred = ctx.style.style_predictions(t.x)
+        for a in range(len(ctx.axes)):
+            s.add("captured_style_acc", (pred[:, a] == t.src[a]).sum(), len(pred))
+            s.add(f"captured_style_acc_{ctx.axes[a][0]}", (pred[:, a] == t.src[a]).sum(), len(pred))
+        same = ctx.style.style_predictions(ctx.G(t.x, t.src))
+        for a in range(len(ctx.axes)):
+            tables.hits[a][t.src[a], t.src[a]] += (same[:, a] == t.src[a]).sum()
+            tables.count[a][t.src[a], t.src[a]] += len(same)
+    _lip_sync(s, "captured_", t.x, t.vx, t.audio, t.gap)
+    s.add("captured_jitter", jitter_abs(t.x) * len(t.x), len(t.x))
+
+
+def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarray, axis: int,
+                    tgt: np.ndarray) -> np.ndarray | None:
+    """Style, lip-sync and content metrics of one output ``y`` of take ``t``; E's predictions on ``axis``."""
+    n = len(t.x)
+    pred = None
+    if ctx.style is not None:
+        pred = ctx.style.style_predictions(y)[:, axis]
+        hits = int((pred == tgt[axis]).sum())
+        s.add(f"{prefix}style_acc", hits, len(pred))
+        s.add(f"{prefix}style_acc_{ctx.axes[axis][0]}", hits, len(pred))
+    vy = ctx.viseme.viseme_ids(y) if ctx.viseme is not None else None
+    if vy is not None and len(vy):
+        s.add(f"{prefix}viseme_agreement", *agreement(vy, t.vx))
+    gap = ctx.gap_model.gap(y)
+    _lip_sync(s, prefix, y, vy, t.audio, gap)
+    s.add(f"{prefix}mouth_error", mae(y[:, ctx.mouth], t.x[:, ctx.mouth]) * n, n)
+    s.add(f"{prefix}jitter", jitter_abs(y) * n, n)
+    jaw = pearson(t.x[:, ctx.jaw], y[:, ctx.jaw]) if ctx.jaw is not None else None
+    if jaw is not None:
+        s.add(f"{prefix}jaw_correlation", jaw * n, n)
+    mouth = mouth_correlation(t.x, y, ctx.mouth)
+    if mouth is not None:
+        s.add(f"{prefix}mouth_correlation", mouth * n, n)
+    s.add(f"{prefix}closures_kept", *closures_kept(t.gap, gap))
+    return pred
+
+
+def _measure_paired(ctx: _Context, s: _Sums, t: _Take, tgt: np.ndarray,
+                    outputs: dict[str, np.ndarray]) -> np.ndarray | None:
+    """Errors of each output to the true take in style ``tgt`` (None: no ground truth for it)."""
+    if not ctx.pairs.available:
+        return None
+    partner = ctx.pairs.partner(t.row, tgt)
+    idx = ctx.pairs.frames(t.row, partner) if partner is not None else None
+    if idx is None:
+        return None
+    plo = int(ctx.store.takes.offset[partner])
+    truth = np.asarray(ctx.store.frames[plo + idx], np.float32)
+    n = len(t.x)
+    for what, pred_v in outputs.items():
+        s.add(f"paired_{what}_face", mae(pred_v, truth) * n, n)
+        s.add(f"paired_{what}_mouth", mae(pred_v[:, ctx.mouth], truth[:, ctx.mouth]) * n, n)
+    s.add("paired_pairs", 1, 1)
+    return truth
+
+
+def _measure_transfer(ctx: _Context, s: _Sums, t: _Take, axis: int, tgt: np.ndarray,
+                      tables: _Tables) -> tuple[np.ndarray, np.ndarray | None]:
+    """The model's transfer of take ``t`` to ``tgt`` and the baselines beside it; (output, truth)."""
+    n = len(t.x)
+    y = ctx.G(t.x, tgt)
+    back = ctx.G(y, t.src)
+    pred = _measure_output(ctx, s, "", t, y, axis, tgt)
+    if pred is not None:
+        tables.hits[axis][t.src[axis], tgt[axis]] += int((pred == tgt[axis]).sum())
+        tables.count[axis][t.src[axis], tgt[axis]] += len(pred)
+        np.add.at(tables.predicted[axis], (np.full(len(pred), tgt[axis]), pred), 1)
+    s.add("cycle_error", mae(back, t.x) * n, n)
+    s.add("jitter_source", jitter_abs(t.x) * n, n)
+    outputs = {"model": y}
+    if ctx.stats is not None:
+        for name, out in ctx.stats.outputs(t.x, t.src, tgt).items():
+            _measure_output(ctx, s, f"{name}_", t, out, axis, tgt)
+            outputs[name] = out
+    else:
+        outputs["unchanged"] = t.x
+    return y, _measure_paired(ctx, s, t, tgt, outputs)
+
+
+def _output_block(s: _Sums, prefix: str, axes: list, cycle: bool) -> dict[str, Any]:
+    """The metrics of one kind of output (the model's, or a baseline's) from the running sums."""
+    m = s.mean
+    jit, jit_src = m(f"{prefix}jitter"), m("jitter_source")
+    return {
+        "style_acc": m(f"{prefix}style_acc"),
+        "style_acc_per_axis": {name: m(f"{prefix}style_acc_{name}") for name, _ in axes},
+        "viseme_agreement": m(f"{prefix}viseme_agreement"),
+        "viseme_audio_agreement": m(f"{prefix}viseme_audio_agreement"),
+        "bilabial_closure": m(f"{prefix}bilabial_closure"),
+        "bilabial_closure_spans": m(f"{prefix}bilabial_closure_spans"),
+        "mouth_error": m(f"{prefix}mouth_error"),
+        "cycle_error": m("cycle_error") if cycle else None,
+        "jitter": jit,
+        "jitter_ratio": (jit / jit_src) if jit is not None and jit_src else None,
+        "jaw_correlation": m(f"{prefix}jaw_correlation"),
+        "mouth_correlation": m(f"{prefix}mouth_correlation"),
+        "closures_kept": m(f"{prefix}closures_kept"),
+    }
+
+
+def _captured_block(s: _Sums, axes: list, has_viseme: bool, has_jaw: bool) -> dict[str, Any]:
+    m = s.mean
+    return {
+        "style_acc": m("captured_style_acc"),
+        "style_acc_per_axis": {name: m(f"captured_style_acc_{name}") for name, _ in axes},
+        "viseme_agreement": 1.0 if has_viseme else None,
+        "viseme_audio_agreement": m("captured_viseme_audio_agreement"),
+        "bilabial_closure": m("captured_bilabial_closure"),
+        "bilabial_closure_spans": m("captured_bilabial_closure_spans"),
+        "mouth_error": 0.0,
+        "cycle_error": 0.0,
+        "jitter": m("captured_jitter"),
+        "jitter_ratio": 1.0,
+        "jaw_correlation": 1.0 if has_jaw else None,
+        "mouth_correlation": 1.0,
+        "closures_kept": 1.0 if s.count.get("closures_kept") else None,
+    }
+
+
+def _confusion(tables: _Tables, axes: list) -> dict[str, Any]:
+    out = {}
+    for a, (name, labels) in enumerate(axes):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            acc = np.where(tables.count[a] > 0, tables.hits[a] / np.maximum(tables.count[a], 1), np.nan)
+        out[name] = {
+            "labels": list(labels),
+            "transfer_accuracy": [[None if np.isnan(v) else float(v) for v in r] for r in acc],
+            "predicted_counts": tables.predicted[a].astype(int).tolist(),
+        }
+    return out
+
+
+def _paired_block(s: _Sums) -> dict[str, Any] | None:
+    pairs = int(s.total.get("paired_pairs", 0))
+    if not pairs:
+        return None
+    out: dict[str, Any] = {"pairs": pairs}
+    for what in ("model", *BASELINES):
+        if f"paired_{what}_face" in s.total:
+            out[what] = {"face": s.mean(f"paired_{what}_face"), "mouth": s.mean(f"paired_{what}_mouth")}
+    return out
 
 
 def evaluate(
@@ -129,140 +365,42 @@ def evaluate(
     metrics are left out); ``mesh`` a :class:`~facts.render.blendshape_mesh.BlendshapeMesh`
     for the lip gap (default: the bundled ARKit face); ``max_takes`` caps the takes measured.
     """
-    from facts.datasets.styles import one_hot
     from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
     from facts.toolkit.progress import Progress
     from facts.toolkit.rigs import mouth_indices
 
+    axes = _check_fit(model, store, style)
     names = tuple(store.control_names)
-    if tuple(model.controls) != names:
-        raise FactsError(f"{model.source}: the model's controls differ from dataset {store.path}'s")
-    axes = [(n, tuple(labels)) for n, labels in store.style_axes]
-    if [(n, tuple(labels)) for n, labels in model.style_axes] != axes:
-        raise FactsError(f"{model.source}: style axes {model.style_axes} differ from dataset {store.path}'s {axes}")
-    if style is not None and style.axes != axes:
-        raise FactsError(f"{style.path}: style axes {style.axes} differ from dataset {store.path}'s {axes}")
-    sizes = [len(labels) for _, labels in axes]
-    mesh = mesh or BlendshapeMesh.load(default_mesh_dir())
-    gap_model = lip_gap_model(mesh, names)
-    mouth = mouth_indices(store.rig, names)
-    takes = store.takes
-    rows = takes.in_split(split)
+    rows = store.takes.in_split(split)
     if len(rows) == 0:
         raise FactsError(f"{store.path}: the {split} split has no takes")
     if max_takes:
         rows = rows[:max_takes]
-    pairs = Pairs(store)
-    shift = StyleStats.from_store(store)
+    notes = []
+    try:
+        stats = StyleStats.from_store(store)
+    except FactsError as e:
+        stats = None
+        notes.append(f"no baselines but the unchanged input: {e}")
+    gap_model = lip_gap_model(mesh or BlendshapeMesh.load(default_mesh_dir()), names)
+    ctx = _Context(model, store, axes, [len(labels) for _, labels in axes], names, mouth_indices(store.rig, names),
+                   jaw_column(names), gap_model, viseme, style, Pairs(store), stats)
     s = _Sums()
-    transfer_hits = [np.zeros((n, n)) for n in sizes]
-    transfer_count = [np.zeros((n, n)) for n in sizes]
-    predicted = [np.zeros((n, n)) for n in sizes]
+    tables = _Tables.empty(ctx.sizes)
     example: Example | None = None
-    n_pairs = n_frames = 0
-
-    def G(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        return model.run(x[None], one_hot(idx[None], axes))[0]
-
+    n_frames = 0
     with Progress(len(rows), "evaluate", "takes") as bar:
         for row in rows:
-            lo, n = int(takes.offset[row]), int(takes.length[row])
-            x = np.array(store.frames[lo : lo + n], np.float32)  # a writable copy of the mapped rows
-            src = np.asarray(takes.styles[row], np.int64)
-            audio = np.asarray(store.visemes[lo : lo + n]).argmax(-1) if takes.has_visemes[row] else None
-            n_frames += n
-            vx = viseme.viseme_ids(x) if viseme is not None else None
-            # the captured data itself: the reference row
-            if style is not None:
-                pred = style.style_predictions(x)
-                for a in range(len(axes)):
-                    s.add("captured_style_acc", (pred[:, a] == src[a]).sum(), len(pred))
-                    s.add(f"captured_style_acc_{axes[a][0]}", (pred[:, a] == src[a]).sum(), len(pred))
-                same = style.style_predictions(G(x, src))
-                for a in range(len(axes)):
-                    transfer_hits[a][src[a], src[a]] += (same[:, a] == src[a]).sum()
-                    transfer_count[a][src[a], src[a]] += len(same)
-            _lip_sync(s, "captured_", x, vx, audio, gap_model)
-            s.add("captured_jitter", jitter_abs(x) * n, n)
-            for a, tgt in _targets(src, sizes):
-                y = G(x, tgt)
-                back = G(y, src)
-                if style is not None:
-                    pred = style.style_predictions(y)[:, a]
-                    hits = int((pred == tgt[a]).sum())
-                    s.add("style_acc", hits, len(pred))
-                    s.add(f"style_acc_{axes[a][0]}", hits, len(pred))
-                    transfer_hits[a][src[a], tgt[a]] += hits
-                    transfer_count[a][src[a], tgt[a]] += len(pred)
-                    np.add.at(predicted[a], (np.full(len(pred), tgt[a]), pred), 1)
-                vy = viseme.viseme_ids(y) if viseme is not None else None
-                if vy is not None and len(vy):
-                    s.add("viseme_agreement", *agreement(vy, vx))
-                _lip_sync(s, "", y, vy, audio, gap_model)
-                s.add("mouth_error", mae(y[:, mouth], x[:, mouth]) * n, n)
-                s.add("cycle_error", mae(back, x) * n, n)
-                s.add("jitter", jitter_abs(y) * n, n)
-                s.add("jitter_source", jitter_abs(x) * n, n)
-                partner = pairs.partner(row, tgt) if pairs.available else None
-                idx = pairs.frames(row, partner) if partner is not None else None
-                truth = None
-                if idx is not None:
-                    plo = int(takes.offset[partner])
-                    truth = np.asarray(store.frames[plo + idx], np.float32)
-                    n_pairs += 1
-                    delta = shift.mean_shift(src, tgt)
-                    for what, pred_v in (("model", y), ("unchanged", x), ("mean_shift", None if delta is None else x + delta)):
-                        if pred_v is None:
-                            continue
-                        s.add(f"paired_{what}_face", mae(pred_v, truth) * n, n)
-                        s.add(f"paired_{what}_mouth", mae(pred_v[:, mouth], truth[:, mouth]) * n, n)
+            t = _load_take(ctx, row)
+            n_frames += len(t.x)
+            _measure_captured(ctx, s, t, tables)
+            for a, tgt in _targets(t.src, ctx.sizes):
+                y, truth = _measure_transfer(ctx, s, t, a, tgt, tables)
                 if _better_example(example, truth, axes[a][0]):
-                    example = Example(takes.take[row], names, store.fps, x, y, truth, audio,
-                                      _style_names(axes, src), _style_names(axes, tgt))
+                    example = Example(store.takes.take[row], names, store.fps, t.x, y, truth, t.audio,
+                                      _style_names(axes, t.src), _style_names(axes, tgt))
             bar.update()
 
-    def m(name: str) -> float | None:
-        return s.mean(name)
-
-    jit, jit_src = m("jitter"), m("jitter_source")
-    transferred = {
-        "style_acc": m("style_acc"),
-        "style_acc_per_axis": {name: m(f"style_acc_{name}") for name, _ in axes},
-        "viseme_agreement": m("viseme_agreement"),
-        "viseme_audio_agreement": m("viseme_audio_agreement"),
-        "bilabial_closure": m("bilabial_closure"),
-        "bilabial_closure_spans": m("bilabial_closure_spans"),
-        "mouth_error": m("mouth_error"),
-        "cycle_error": m("cycle_error"),
-        "jitter": jit,
-        "jitter_ratio": (jit / jit_src) if jit is not None and jit_src else None,
-    }
-    captured = {
-        "style_acc": m("captured_style_acc"),
-        "style_acc_per_axis": {name: m(f"captured_style_acc_{name}") for name, _ in axes},
-        "viseme_agreement": 1.0 if viseme is not None else None,
-        "viseme_audio_agreement": m("captured_viseme_audio_agreement"),
-        "bilabial_closure": m("captured_bilabial_closure"),
-        "bilabial_closure_spans": m("captured_bilabial_closure_spans"),
-        "mouth_error": 0.0,
-        "cycle_error": 0.0,
-        "jitter": m("captured_jitter"),
-        "jitter_ratio": 1.0,
-    }
-    confusion = {}
-    for a, (name, labels) in enumerate(axes):
-        with np.errstate(invalid="ignore", divide="ignore"):
-            acc = np.where(transfer_count[a] > 0, transfer_hits[a] / np.maximum(transfer_count[a], 1), np.nan)
-        confusion[name] = {
-            "labels": list(labels),
-            "transfer_accuracy": [[None if np.isnan(v) else float(v) for v in r] for r in acc],
-            "predicted_counts": predicted[a].astype(int).tolist(),
-        }
-    paired = None
-    if n_pairs:
-        paired = {"pairs": n_pairs}
-        for what in ("model", "unchanged", "mean_shift"):
-            paired[what] = {"face": m(f"paired_{what}_face"), "mouth": m(f"paired_{what}_mouth")}
     metrics = {
         "model": str(model.source),
         "backend": model.backend,
@@ -271,20 +409,20 @@ def evaluate(
         "split": split,
         "takes": int(len(rows)),
         "frames": int(n_frames),
-        "transfers": int(sum(len(_targets(np.asarray(takes.styles[r]), sizes)) for r in rows)),
+        "transfers": int(sum(len(_targets(np.asarray(store.takes.styles[r]), ctx.sizes)) for r in rows)),
         "viseme_classifier": str(viseme.path) if viseme is not None else None,
         "style_classifier": str(style.path) if style is not None else None,
         "lip_gap": {"mesh": gap_model.source, "closed_below": CLOSED_GAP, "units": "mesh units (m)"},
-        "captured": captured,
-        "transferred": transferred,
-        "confusion": confusion if style is not None else None,
-        "paired": paired,
+        "captured": _captured_block(s, axes, viseme is not None, ctx.jaw is not None),
+        "transferred": _output_block(s, "", axes, cycle=True),
+        "baselines": {b: _output_block(s, f"{b}_", axes, cycle=False) for b in BASELINES if f"{b}_jitter" in s.total},
+        "confusion": _confusion(tables, axes) if style is not None else None,
+        "paired": _paired_block(s),
     }
-    notes = []
     if viseme is None:
         notes.append("no viseme classifier: viseme agreement left out (give --viseme)")
     if style is None:
         notes.append("no style classifier: style accuracy left out (give --style-classifier)")
-    if not pairs.available:
+    if not ctx.pairs.available:
         notes.append("no paired ground truth in this dataset (pair groups and warps come from facts synth)")
     return Evaluation(metrics, example, notes)

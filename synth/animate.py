@@ -62,7 +62,11 @@ def viseme_spans(spans: Sequence[TokenSpan], mapper: PhoneMapper) -> list[tuple[
 
 
 def phone_class_habits(
-    vspans: Sequence[tuple[float, float, int]], phones: Sequence[Phone], times: np.ndarray, actor: Actor, emotion: Emotion
+    vspans: Sequence[tuple[float, float, int]],
+    phones: Sequence[Phone],
+    times: np.ndarray,
+    actor: Actor,
+    emotion: Emotion,
 ) -> np.ndarray:
     """ARKit additions ``[frames, 52]`` of an actor's phone-class habits (zero for classic actors)."""
     add = np.zeros((len(times), len(ARKIT_52)))

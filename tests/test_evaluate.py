@@ -12,7 +12,7 @@ import torch
 from facts.cli import main
 from facts.datasets.store import open_dataset
 from facts.evaluation.metrics import CLOSED_GAP, agreement, closure_stats, jitter_abs, lip_gap_model, mae
-from facts.evaluation.baselines import StyleStats
+from facts.evaluation.baselines import StyleStats, take_baselines
 from facts.evaluation.models import Classifier, open_model
 from facts.evaluation.paired import Pairs
 from facts.evaluation.report import read_metrics, summary_lines, write_metrics
@@ -130,6 +130,25 @@ def test_mean_shift_is_antisymmetric(corpus: dict[str, Path]) -> None:
     assert np.abs(shift.mean_shift(a, b)).max() > 0
 
 
+def test_take_baselines_by_name(corpus: dict[str, Path]) -> None:
+    store = open_dataset(corpus["data"])
+    row = int(store.takes.in_split("val")[0])
+    take, n = store.takes.take[row], int(store.takes.length[row])
+    axis, labels = store.style_axes[1]
+    here = labels[int(store.takes.styles[row][1])]
+    there = next(label for label in labels if label != here)
+    out = take_baselines(store, take, {axis: there})
+    assert set(out) == {"unchanged", "mean_shift", "moment_matching"} and all(v.shape[0] == n for v in out.values())
+    target = store.takes.styles[row].copy()
+    target[1] = list(labels).index(there)
+    shift = StyleStats.from_store(store).mean_shift(store.takes.styles[row], target)
+    np.testing.assert_allclose(out["mean_shift"] - out["unchanged"], np.broadcast_to(shift, (n, len(shift))), atol=1e-5)
+    with pytest.raises(FactsError, match="no label 'bored'"):
+        take_baselines(store, take, {axis: "bored"})
+    with pytest.raises(FactsError, match="no take"):
+        take_baselines(store, "nope", {})
+
+
 def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path]) -> None:
     store = open_dataset(corpus["data"])
     mut = open_model(corpus["identity"])
@@ -151,6 +170,19 @@ def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path
     assert paired["pairs"] == 8
     assert paired["model"]["face"] == pytest.approx(paired["unchanged"]["face"], abs=1e-3)
     assert paired["mean_shift"]["face"] != pytest.approx(paired["unchanged"]["face"])
+    assert paired["moment_matching"]["face"] != pytest.approx(paired["unchanged"]["face"])
+    # content kept: the identity keeps it all, as does the unchanged-input baseline
+    assert tr["jaw_correlation"] == pytest.approx(1.0, abs=1e-3) and tr["mouth_correlation"] == pytest.approx(1.0, abs=1e-3)
+    assert tr["closures_kept"] == pytest.approx(1.0, abs=0.05)
+    base = m["baselines"]
+    assert set(base) == {"unchanged", "mean_shift", "moment_matching"}
+    assert base["unchanged"]["jaw_correlation"] == pytest.approx(1.0) and base["unchanged"]["closures_kept"] == 1.0
+    assert base["unchanged"]["style_acc"] == pytest.approx(1.0 - cap["style_acc"])
+    assert base["unchanged"]["cycle_error"] is None and base["unchanged"]["mouth_error"] == 0.0
+    # the mean shift moves every frame alike, so it keeps correlations exactly
+    assert base["mean_shift"]["mouth_correlation"] == pytest.approx(1.0)
+    assert 0 < base["moment_matching"]["jaw_correlation"] <= 1.0 + 1e-9
+    assert all(base[b]["style_acc_per_axis"].keys() == {"actor", "emotion"} for b in base)
     acc = m["confusion"]["emotion"]["transfer_accuracy"]
     assert len(acc) == 2 and all(v is not None for r in acc for v in r)
     assert res.example is not None and res.example.truth is not None
@@ -162,7 +194,7 @@ def test_cli_writes_metrics_and_report(corpus: dict[str, Path], tmp_path: Path, 
     printed = capsys.readouterr().out
     assert "style accuracy (E)" in printed and "baseline: unchanged input" in printed
     m = read_metrics(out / "metrics.json")
-    assert m["schema"] == "facts.metrics" and m["version"] == 1
+    assert m["schema"] == "facts.metrics" and m["version"] == 2
     assert m["viseme_classifier"] == str(corpus["v"])  # found through the run's configuration
     assert m["transferred"]["cycle_error"] > 0
     assert (out / "report.md").read_text(encoding="utf-8").startswith("# facts evaluate")
@@ -172,7 +204,10 @@ def test_metrics_file_refuses_unknown_versions(tmp_path: Path) -> None:
     p = write_metrics(tmp_path / "metrics.json", {"x": float("nan"), "takes": np.int64(3)})
     doc = json.loads(p.read_text())
     assert doc["x"] is None and doc["takes"] == 3
-    doc["version"] = 2
+    doc["version"] = 1
+    p.write_text(json.dumps(doc))
+    assert read_metrics(p)["takes"] == 3  # version 1 files are still read
+    doc["version"] = 3
     p.write_text(json.dumps(doc))
     with pytest.raises(SchemaVersionError):
         read_metrics(p)
