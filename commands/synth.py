@@ -15,12 +15,12 @@ DESCRIPTION = """\
 Speak sentences with espeak-ng and animate an ARKit face for each (actor, emotion) style:
 lip-synced articulation (coarticulated visemes; lips always close for p b m), blinks,
 glances, brow emphasis and head motion, with each emotion's expression and energy and each
-actor's habits. The default styles (--styles expressive) depend on the content: emotions scale
-and retime articulation, the smile gives way to rounding and closure, actors have habits tied
-to phone classes, blinks and brows change timing; --styles classic gives the first version's
-mostly constant-offset styles. Every sentence is rendered in every style from shared content, so each take's
-true version in any other style exists (same pair_group) and their frames correspond through
-the stored time warps.
+actor's habits. The default styles (--styles expressive) depend on the content: emotions
+scale and retime articulation, the smile gives way to rounding and closure, actors have
+habits tied to phone classes, blinks and brows change timing; --styles classic gives the
+first version's mostly constant-offset styles. Every sentence is rendered in every style from
+shared content, so each take's true version in any other style exists (same pair_group) and
+their frames correspond through the stored time warps.
 
 Per take it writes a Live Link Face CSV (60 Hz), a 16 kHz WAV, a TextGrid with the true
 phones (recogniser inventory tokens) and words, and a warp file; plus manifest.csv (which

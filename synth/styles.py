@@ -11,7 +11,8 @@ Two style sets exist (``STYLE_SETS``; ``DEFAULT_STYLES`` first):
 
 - ``expressive`` (the default): styles that depend on the content, so that no constant
   offset reproduces them. Emotions scale articulation (sad jaw and lips x0.7, angry x1.3) and
-  change its timing (anger sharper onsets; sadness lagged and smoothed transitions); the smile
+  change its timing (anger sharper onsets; sadness lagged and smoothed transitions, kept
+  small, 20 ms, because lips lagging the audio make speech harder to read); the smile
   gives way fully to rounding and to bilabial closures; blinks and brow emphasis change timing
   and length with the emotion (sad blinks late and slow, angry brows lead the stressed
   vowel). Actors add habits tied to phone classes: a lower lip that drops only on open vowels
@@ -146,12 +147,12 @@ EMOTIONS: dict[str, Emotion] = {
         blink_length=0.85, brow_lead_s=0.06, brow_decay=0.8, brow_words=1.8,
     ),
     "sad": replace(
-        _C["sad"], jaw=0.7, lips=0.7, crispness=0.55, lag_s=0.05, smoothing_s=0.035, smile_yield=1.0,
+        _C["sad"], jaw=0.7, lips=0.7, crispness=0.7, lag_s=0.02, smoothing_s=0.015, smile_yield=1.0,
         smile_closure_yield=1.0, blink_lag_s=0.15, blink_length=1.9, brow_emphasis=0.8, brow_lead_s=-0.12,
         brow_decay=2.2, brow_words=1.5,
     ),
     "angry": replace(
-        _C["angry"], jaw=1.3, lips=1.3, crispness=1.8, lag_s=-0.015, smile_yield=1.0, smile_closure_yield=1.0,
+        _C["angry"], jaw=1.3, lips=1.3, crispness=1.8, lag_s=-0.01, smile_yield=1.0, smile_closure_yield=1.0,
         blink_lag_s=-0.05, blink_length=0.7, brow_emphasis=-1.4, brow_lead_s=0.1, brow_decay=0.6, brow_words=1.8,
     ),
 }
