@@ -45,10 +45,11 @@ from facts.phonemes.aligned import read_aligned
 from facts.phonemes.visemes import N_VISEMES, VISEMES
 from facts.toolkit.atomic import atomic_dir
 from facts.toolkit.clip import Clip
-from facts.toolkit.curve_resample import resample_clip, resample_curves
+from facts.toolkit.curve_resample import resample_clip, resample_values, rows_uniform
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.formats import read_clip
 from facts.toolkit.hashing import file_sha256
+from facts.toolkit.lost import DEFAULT_POLICY, LOST_KEY, lost_spans
 from facts.toolkit.progress import Progress
 from facts.toolkit.rigs import RigProfile, detect_rig, get_rig
 
@@ -60,6 +61,8 @@ from .styles import build_axes, n_codes
 from .window_index import window_starts
 
 RIG_CHOICES = ("auto", "arkit", "metahuman")
+# Lost frames (tracking loss) are left out of the dataset, or refuse the build.
+LOST_CHOICES = ("leave-out", "error")
 # Frame rates closer than this are the same rate (timecode-derived rates carry float noise).
 FPS_TOLERANCE = 1e-3
 
@@ -79,6 +82,7 @@ class BuildOptions:
     seed: int = 0
     holdout_sentences: float | None = None
     fill_missing: bool = False
+    lost: str = "leave-out"
 
     def check(self) -> None:
         """Raise :class:`FactsError` for options that cannot build anything."""
@@ -88,6 +92,8 @@ class BuildOptions:
             raise FactsError(f"--window ({self.window}) and --stride ({self.stride}) must be at least 1 frame")
         if self.rig not in RIG_CHOICES:
             raise FactsError(f"--rig must be one of {', '.join(RIG_CHOICES)}, got {self.rig!r}")
+        if self.lost not in LOST_CHOICES:
+            raise FactsError(f"--lost must be one of {', '.join(LOST_CHOICES)}, got {self.lost!r}")
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready form (tuples as lists)."""
@@ -131,6 +137,10 @@ class BuildReport:
             c = m["splits"][split]
             if c["takes"]:
                 lines.append(f"{split}: {c['takes']} takes, {c['seconds']:.1f} s, {c['windows']} windows")
+        lost = m.get("lost") or {}
+        if lost.get("takes"):
+            lines.append(f"lost tracking: left out {lost['frames_left_out']} frames in {len(lost['takes'])} take(s); "
+                         "no window overlaps a lost span")
         if self.skipped:
             lines.append(
                 f"left out {len(self.skipped)} take(s) shorter than {m['window']} frames: "
@@ -160,6 +170,7 @@ class LoadedTake:
     values: np.ndarray  # float32 [frames, N]
     visemes: np.ndarray | None  # float32 [frames, 16], None without an aligned file
     sources: tuple[dict[str, str], ...]
+    lost: np.ndarray | None = None  # bool [frames]: frames drawn from lost rows, None without any
 
 
 def _read_animation(
@@ -171,13 +182,14 @@ def _read_animation(
     (``auto``: detected from this take's control names).
     """
     try:
-        clip = read_clip(row.animation)
+        clip = read_clip(row.animation, lost="error" if options.lost == "error" else DEFAULT_POLICY)
         if profile is None:
             profile = detect_rig(clip.names).profile if options.rig == "auto" else get_rig(options.rig)
         native = profile.select(clip, fill_missing=options.fill_missing)
     except FactsError as e:
         raise _at(manifest, row, "animation", str(e)) from None
-    resampled = native if abs(native.fps - options.fps) < FPS_TOLERANCE else resample_clip(native, options.fps)
+    same = abs(native.fps - options.fps) < FPS_TOLERANCE and rows_uniform(native)
+    resampled = native if same else resample_clip(native, options.fps)
     return profile, native, resampled
 
 
@@ -207,7 +219,7 @@ def _read_visemes(manifest: Path, row: ManifestRow, native: Clip, clip: Clip) ->
         )
     probs = aligned.viseme_probs
     if clip is not native:
-        probs = resample_curves(probs, native.fps, clip.fps, n_out=clip.n_frames)
+        probs = resample_values(probs, native, clip.fps, n_out=clip.n_frames)
         probs = probs / np.maximum(probs.sum(axis=1, keepdims=True), 1e-12)
     return np.ascontiguousarray(probs, np.float32)
 
@@ -228,7 +240,8 @@ def load_take(manifest: Path, row: ManifestRow, profile: RigProfile | None, opti
     sources = [_source_entry(manifest, row, "animation")]
     if row.aligned is not None:
         sources.append(_source_entry(manifest, row, "aligned"))
-    return LoadedTake(profile, clip.values, visemes, tuple(sources))
+    lost = clip.extras.get(LOST_KEY)
+    return LoadedTake(profile, clip.values, visemes, tuple(sources), None if lost is None else np.asarray(lost, bool))
 
 
 def _loaded_takes(manifest: Manifest, options: BuildOptions, jobs: int) -> Iterator[tuple[ManifestRow, LoadedTake]]:
@@ -299,8 +312,9 @@ def build_dataset(
     splits = assign_splits(
         items, val=options.val, test=options.test, seed=options.seed, holdout_sentences=options.holdout_sentences
     )
+    every_row_split = all(row.split for row in manifest.rows)  # then the fractions are not used
     for name, fraction in (("val", options.val), ("test", options.test)):
-        if fraction > 0 and name not in splits:
+        if fraction > 0 and name not in splits and not every_row_split:
             warn(
                 f"--{name} {fraction:g} of {len(items)} takes gives no {name} take; "
                 "pass a larger fraction or a split column"
@@ -310,6 +324,103 @@ def build_dataset(
         meta, takes, windows, skipped = _write_takes(manifest, axes, splits, options, tmp, warn, jobs)
         meta = write_store(tmp, meta, takes, windows)
     return BuildReport(out_dir, meta, tuple(skipped), tuple(warnings))
+
+
+@dataclass(frozen=True)
+class StoredTake:
+    """One stretch of a take stored in the dataset: a whole take, or one tracked segment of a
+    take with lost frames (its id then ``take@first-frame``)."""
+
+    row: ManifestRow
+    take: str
+    split: str
+    frames: int
+    has_visemes: bool
+
+
+@dataclass
+class _Streams:
+    """The arrays a build appends to, opened at the first take (its rig decides the width)."""
+
+    tmp: Path
+    visemes: NpyAppender
+    frames: NpyAppender | None = None
+    stats: RunningStats | None = None
+    profile: RigProfile | None = None
+
+    def open_for(self, profile: RigProfile) -> None:
+        if self.frames is None:
+            self.profile = profile
+            self.frames = NpyAppender(self.tmp / FRAMES, len(profile.controls))
+            self.stats = RunningStats(len(profile.controls))
+
+    def append(self, take: LoadedTake, rows: slice, train: bool) -> None:
+        assert self.frames is not None and self.stats is not None
+        values = take.values[rows]
+        self.frames.append(values)
+        n = len(values)
+        self.visemes.append(np.zeros((n, N_VISEMES), np.float32) if take.visemes is None else take.visemes[rows])
+        if train:
+            self.stats.update(values)
+
+    def close(self) -> None:
+        self.visemes.close()
+        if self.frames is not None:
+            self.frames.close()
+
+
+def _segments(take: LoadedTake, window: int) -> tuple[list[tuple[int, int]], int]:
+    """Tracked ``(start, stop)`` runs of at least ``window`` frames, and how many frames
+    (lost, or in shorter runs) are left out. A take without lost frames is one run."""
+    n = len(take.values)
+    if take.lost is None or not take.lost.any():
+        return [(0, n)], 0
+    runs = lost_spans(~take.lost)
+    kept = [(a, b) for a, b in runs if b - a >= window]
+    return kept, n - sum(b - a for a, b in kept)
+
+
+def _store_take(row: ManifestRow, take: LoadedTake, split: str, options: BuildOptions, streams: _Streams,
+                lost_record: dict[str, Any]) -> list[StoredTake]:
+    """Append a take's usable stretches; record its lost spans; return what was stored."""
+    n = len(take.values)
+    if n < options.window:
+        return []
+    segments, left_out = _segments(take, options.window)
+    if take.lost is not None and take.lost.any():
+        lost_record["takes"][row.take] = [list(span) for span in lost_spans(take.lost)]
+        lost_record["frames_left_out"] += left_out
+    whole = segments == [(0, n)]
+    stored = []
+    for a, b in segments:
+        streams.append(take, slice(a, b), split == "train")
+        stored.append(StoredTake(row, row.take if whole else f"{row.take}@{a}", split, b - a, take.visemes is not None))
+    return stored
+
+
+def _skip(manifest: Manifest, row: ManifestRow, n: int, options: BuildOptions,
+          warn: Callable[[str], None]) -> SkippedTake:
+    skipped = SkippedTake(row.take, row.line, n,
+                          f"{n} frames at {options.fps:g} fps, shorter than the {options.window}-frame window")
+    warn(f"{manifest.path}: line {row.line}: take {row.take!r} left out: {skipped.reason}")
+    return skipped
+
+
+def _take_table(stored: Sequence[StoredTake], axes: list[tuple[str, tuple[str, ...]]]) -> TakeTable:
+    lengths = np.array([t.frames for t in stored], np.int64)
+    label_of = {a: {label: i for i, label in enumerate(labels)} for a, labels in axes}
+    return TakeTable(
+        take=tuple(t.take for t in stored),
+        offset=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64),
+        length=lengths,
+        styles=np.array([[label_of[a][t.row.styles[a]] for a, _ in axes] for t in stored], np.int64).reshape(
+            len(stored), len(axes)
+        ),
+        split=tuple(t.split for t in stored),
+        sentence=tuple(t.row.sentence for t in stored),
+        pair_group=tuple(t.row.pair_group for t in stored),
+        has_visemes=np.array([t.has_visemes for t in stored], bool),
+    )
 
 
 def _write_takes(
@@ -322,70 +433,53 @@ def _write_takes(
     jobs: int,
 ) -> tuple[dict[str, Any], TakeTable, dict[str, np.ndarray], list[SkippedTake]]:
     """Stream every take into ``tmp``; return the meta, take table, windows and skipped takes."""
-    frames_out: NpyAppender | None = None
-    visemes_out = NpyAppender(tmp / VISEME_FILE, N_VISEMES)
-    stats: RunningStats | None = None
-    profile: RigProfile | None = None
-    kept: list[tuple[ManifestRow, str, int, bool]] = []
+    streams = _Streams(tmp, NpyAppender(tmp / VISEME_FILE, N_VISEMES))
+    stored: list[StoredTake] = []
     skipped: list[SkippedTake] = []
     sources: list[dict[str, str]] = []
+    lost_record: dict[str, Any] = {"frames_left_out": 0, "takes": {}}
     split_of = dict(zip((r.take for r in manifest.rows), splits))
     try:
         with Progress(len(manifest.rows), "build-dataset", "take") as bar:
             for row, take in _loaded_takes(manifest, options, jobs):
-                if frames_out is None:
-                    profile = take.profile
-                    frames_out = NpyAppender(tmp / FRAMES, len(profile.controls))
-                    stats = RunningStats(len(profile.controls))
-                assert stats is not None
+                streams.open_for(take.profile)
                 sources.extend(take.sources)
-                n = len(take.values)
                 bar.update(postfix=row.take)
-                if n < options.window:
-                    skipped.append(
-                        SkippedTake(
-                            row.take,
-                            row.line,
-                            n,
-                            f"{n} frames at {options.fps:g} fps, shorter than the {options.window}-frame window",
-                        )
-                    )
-                    warn(f"{manifest.path}: line {row.line}: take {row.take!r} left out: {skipped[-1].reason}")
+                if len(take.values) < options.window:
+                    skipped.append(_skip(manifest, row, len(take.values), options, warn))
                     continue
-                frames_out.append(take.values)
-                visemes_out.append(np.zeros((n, N_VISEMES), np.float32) if take.visemes is None else take.visemes)
-                if split_of[row.take] == "train":
-                    stats.update(take.values)
-                kept.append((row, split_of[row.take], n, take.visemes is not None))
+                stored += _store_take(row, take, split_of[row.take], options, streams, lost_record)
     finally:
-        visemes_out.close()
-        if frames_out is not None:
-            frames_out.close()
+        streams.close()
+    profile, stats = streams.profile, streams.stats
     assert profile is not None and stats is not None
-    if not kept:
+    if lost_record["takes"]:
+        warn(f"{manifest.path}: left out {lost_record['frames_left_out']} frames at {options.fps:g} fps around lost "
+             f"tracking in {len(lost_record['takes'])} take(s) (no window overlaps a lost span)")
+    if not stored:
         raise FactsError(
             f"{manifest.path}: every take is shorter than the {options.window}-frame window; nothing to build"
         )
     if stats.count == 0:
         raise FactsError(f"{manifest.path}: no take of the training split is at least {options.window} frames long")
-    lengths = np.array([n for _, _, n, _ in kept], np.int64)
-    label_of = {a: {label: i for i, label in enumerate(labels)} for a, labels in axes}
-    takes = TakeTable(
-        take=tuple(r.take for r, _, _, _ in kept),
-        offset=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64),
-        length=lengths,
-        styles=np.array([[label_of[a][r.styles[a]] for a, _ in axes] for r, _, _, _ in kept], np.int64).reshape(
-            len(kept), len(axes)
-        ),
-        split=tuple(s for _, s, _, _ in kept),
-        sentence=tuple(r.sentence for r, _, _, _ in kept),
-        pair_group=tuple(r.pair_group for r, _, _, _ in kept),
-        has_visemes=np.array([h for _, _, _, h in kept], bool),
-    )
+    takes = _take_table(stored, axes)
+    windows = _windows(takes, options)
+    meta = _meta(manifest, options, axes, profile, stats, takes, windows, skipped, lost_record, sources)
+    return meta, takes, windows, skipped
+
+
+def _windows(takes: TakeTable, options: BuildOptions) -> dict[str, np.ndarray]:
     windows = {}
     for split in SPLITS:
         rows = takes.in_split(split)
         windows[split] = window_starts(takes.offset[rows], takes.length[rows], options.window, options.stride)[0]
+    return windows
+
+
+def _meta(manifest: Manifest, options: BuildOptions, axes: list[tuple[str, tuple[str, ...]]], profile: RigProfile,
+          stats: RunningStats, takes: TakeTable, windows: dict[str, np.ndarray], skipped: list[SkippedTake],
+          lost_record: dict[str, Any], sources: list[dict[str, str]]) -> dict[str, Any]:
+    """``meta.json``'s content (without the schema, file hashes and fingerprint)."""
     norm = stats.normaliser()
     meta = {
         "facts_version": __version__,
@@ -394,7 +488,7 @@ def _write_takes(
         "fps": float(options.fps),
         "window": int(options.window),
         "stride": int(options.stride),
-        "frames": int(lengths.sum()),
+        "frames": int(takes.length.sum()),
         "visemes": list(VISEMES),
         "style_axes": [{"name": a, "labels": list(labels)} for a, labels in axes],
         "n_style_codes": n_codes(axes),
@@ -408,8 +502,9 @@ def _write_takes(
         },
         "splits": split_counts(takes, windows, options.fps),
         "skipped": [asdict(s) for s in skipped],
+        "lost": lost_record,
         "build": options.to_json(),
         "manifest": {"path": str(manifest.path.resolve()), "sha256": file_sha256(manifest.path)},
         "sources": sources,
     }
-    return meta, takes, windows, skipped
+    return meta

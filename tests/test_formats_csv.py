@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -122,7 +124,8 @@ def test_bad_input_names_file_line_and_column(tmp_path, body, line, column, mess
     with pytest.raises(FormatError, match=message) as e:
         read_clip(p, fps=30)
     assert e.value.line == line and e.value.column == column
-    assert str(e.value).startswith(f"{p}: line {line}, column ")
+    # Value problems also name the frame (0-based) beside the file line.
+    assert re.match(rf"{re.escape(str(p))}: line {line}, (frame \d+, )?column ", str(e.value))
 
 
 def test_zero_frames_and_empty_file(tmp_path):

@@ -145,7 +145,7 @@ def _write(tmp_path, header, rows):
     (lambda r: r.__setitem__(1, r[1].replace("0.5", "inf", 1)), 3, "EyeBlinkLeft", "infinite"),
     (lambda r: r.__setitem__(2, r[2].replace("0.5", "abc", 1)), 4, "EyeBlinkLeft", "not a number"),
     (lambda r: r.__setitem__(0, r[0].rsplit(",", 1)[0]), 2, "RightEyeRoll", "ragged row"),
-    (lambda r: r.__setitem__(2, r[2].replace("00:00:00:04", "00:00:00:01")), 4, "Timecode", "time must increase"),
+    (lambda r: r.__setitem__(2, r[2].replace("00:00:00:04", "00:00:00:01")), 4, "Timecode", "time must not go back"),
     (lambda r: r.__setitem__(1, "12:xx" + r[1][5:]), 3, "Timecode", "not HH:MM:SS"),
 ])
 def test_bad_rows_name_file_line_and_column(tmp_path, mutate, line, column, message):

@@ -6,7 +6,9 @@ optional start timecode and the file it came from. Readers build clips through
 :class:`~facts.toolkit.errors.FormatError` naming the file, frame and column of the first
 problem: NaN or infinity, duplicate or empty names, zero frames, a bad frame rate.
 Format-specific details a writer needs for an exact round trip (Live Link Face per-row
-timecodes, for instance) travel in ``extras``.
+timecodes, for instance) travel in ``extras``; so do each row's real time
+(:data:`ROW_TIMES_KEY`, seconds from the first row, when the file gives times) and the mask of
+frames where tracking was lost (:mod:`facts.toolkit.lost`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ from typing import Any
 import numpy as np
 
 from .errors import FormatError
+
+#: ``extras`` key of float64 ``[frames]`` row times in seconds from the first row, from the file.
+ROW_TIMES_KEY = "row_times"
 
 
 def validate(values: np.ndarray, names: tuple[str, ...], fps: float, source: Path | None) -> None:
@@ -60,7 +65,8 @@ class Clip:
     extras: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        values = np.ascontiguousarray(self.values, dtype=np.float32)
+        with np.errstate(over="ignore"):  # too large for float32: validate() names the frame
+            values = np.ascontiguousarray(self.values, dtype=np.float32)
         names = tuple(self.names)
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "names", names)
@@ -87,6 +93,14 @@ class Clip:
     def frame_times(self) -> np.ndarray:
         """Time of each frame in seconds from the first frame: ``i / fps`` (float64)."""
         return np.arange(self.n_frames, dtype=np.float64) / self.fps
+
+    def row_times(self) -> np.ndarray:
+        """Each row's time in seconds from the first: the file's own times when it gave them
+        (timecodes, a time column), else :meth:`frame_times`."""
+        times = self.extras.get(ROW_TIMES_KEY)
+        if times is None or len(times) != self.n_frames:
+            return self.frame_times()
+        return np.asarray(times, np.float64)
 
     def index(self, name: str) -> int:
         """Column index of control ``name``; :class:`KeyError` if absent."""

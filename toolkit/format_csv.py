@@ -31,19 +31,21 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_file
-from .clip import Clip
+from .clip import ROW_TIMES_KEY, Clip
 from .errors import FactsError, FormatError
+from .lost import DEFAULT_POLICY, LOST_KEY, POLICY_KEY, check_policy, fill_lost, lost_mask
+from .number_text import encode_rows
+from .source_text import SOURCE_KEY, SourceText, rewrite, source_of
 from .timecode import snap_rate
 
 NAME = "csv"
 INDEX_COLUMNS = ("time", "frame")
 _DELIMITERS = (",", ";", "\t")
-_FIXED_LIMIT = 1e5  # |x| below this: fixed decimals stay exact in int64 and float64
 _TIME_DECIMALS = 9
 
 
-def read_text(path: str | os.PathLike[str]) -> str:
-    """A text file's contents, UTF-8 with or without a byte-order mark."""
+def read_text_bom(path: str | os.PathLike[str]) -> tuple[str, bool]:
+    """A text file's contents (UTF-8 with or without a byte-order mark) and whether it had one."""
     try:
         data = Path(path).read_bytes()
     except FileNotFoundError:
@@ -51,10 +53,15 @@ def read_text(path: str | os.PathLike[str]) -> str:
     except OSError as e:
         raise FormatError(path, f"cannot read ({e.strerror})") from None
     try:
-        return data.decode("utf-8-sig")
+        return data.decode("utf-8-sig"), data.startswith(b"\xef\xbb\xbf")
     except UnicodeDecodeError as e:
         line = data[: e.start].count(b"\n") + 1
         raise FormatError(path, f"not UTF-8 text (byte {e.start})", line=line) from None
+
+
+def read_text(path: str | os.PathLike[str]) -> str:
+    """A text file's contents, UTF-8 with or without a byte-order mark."""
+    return read_text_bom(path)[0]
 
 
 def data_lines(text: str) -> tuple[str, int, list[str], list[int]]:
@@ -146,103 +153,76 @@ def parse_numeric_rows(
             raise ValueError("shape")
     except ValueError:
         table = _parse_slow(path, lines, line_numbers, delimiter, columns, skip)
-    bad = ~np.isfinite(table)
-    if bad.any():
-        r, c = (int(v) for v in np.argwhere(bad)[0])
-        kind = "NaN" if np.isnan(table[r, c]) else "infinite value"
-        raise FormatError(path, f"{kind} ({int(bad.sum())} bad cells in all)", line=line_numbers[r],
-                          column=columns[c + skip])
+    _check_cells(path, table, line_numbers, columns, skip)
     return table
 
 
-def _digit_tables() -> tuple[np.ndarray, np.ndarray]:
-    """ASCII of 0..99999: five zero-padded digits, and the same with leading zeros as 0 bytes."""
-    k = np.arange(100000)
-    full = np.stack([48 + (k // 10**p) % 10 for p in (4, 3, 2, 1, 0)], axis=1).astype(np.uint8)
-    lead = full.copy()
-    for j, p in enumerate((4, 3, 2, 1)):
-        lead[k < 10**p, j] = 0
-    return full, lead
+def _check_cells(path: str | os.PathLike[str] | None, table: np.ndarray, line_numbers: Sequence[int],
+                 columns: Sequence[str], skip: int) -> None:
+    """Refuse NaN, infinities and values float32 cannot hold, naming line, frame and column."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad = ~np.isfinite(table.astype(np.float32))  # float32 rounds 1e40 to infinity
+    if bad.any():
+        r, c = (int(v) for v in np.argwhere(bad)[0])
+        x = table[r, c]
+        kind = "NaN" if np.isnan(x) else "infinite value" if np.isinf(x) else f"{x:g} is too large for float32"
+        raise FormatError(path, f"{kind} ({int(bad.sum())} bad cells in all)", line=line_numbers[r], frame=r,
+                          column=columns[c + skip])
 
 
-_FULL5, _LEAD5 = _digit_tables()
+def _is_lost(line: str, delimiter: str, n_fields: int, keep: Sequence[int]) -> bool:
+    """Whether a row is empty apart from the fields in ``keep`` (time, timecode, count)."""
+    cells = next(csv.reader([line], delimiter=delimiter)) if '"' in line else line.split(delimiter)
+    if len(cells) > n_fields:
+        return False
+    return all(not cell.strip() for i, cell in enumerate(cells) if i not in keep)
 
 
-def _fixed_cells(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ten-decimal text of float32 cells as ``[..., 17]`` bytes (0 = nothing), and a mask of
-    the cells where that text reads back as exactly the same float32."""
-    with np.errstate(all="ignore"):
-        x64 = np.where(np.abs(x) < _FIXED_LIMIT, x.astype(np.float64), 0.0)
-        y = x64 * 1e10
-        r = np.rint(y)
-        # y carries one rounding (relative 2^-53); a cell that close to a .5 tie may round
-        # differently from exact decimal formatting, so it goes to the exact %.9g path.
-        near_tie = np.abs(np.abs(y - np.floor(y)) - 0.5) <= np.abs(y) * 2.0**-51
-        ok = (np.abs(x) < _FIXED_LIMIT) & ~near_tie & ((r / 1e10).astype(np.float32) == x)
-    a = np.where(ok, np.abs(r), 0.0).astype(np.int64)
-    ip, fp = np.divmod(a, 10**10)
-    hi, lo = np.divmod(fp, 10**5)
-    out = np.empty(x.shape + (17,), dtype=np.uint8)
-    out[..., 0] = np.where(np.signbit(x), ord("-"), 0)
-    out[..., 1:6] = np.take(_LEAD5, ip, axis=0)  # np.take: faster than fancy indexing here
-    out[..., 6] = ord(".")
-    out[..., 7:12] = np.take(_FULL5, hi, axis=0)
-    out[..., 12:17] = np.take(_FULL5, lo, axis=0)
-    out[~ok] = 0
-    return out, ok
-
-
-def _as_bytes(strings: Sequence[str], width: int | None = None) -> np.ndarray:
-    """ASCII strings as a zero-padded ``[n, width]`` uint8 matrix."""
-    arr = np.array([s.encode("ascii") for s in strings], dtype=f"S{width}" if width else None)
-    w = arr.dtype.itemsize
-    return arr.view(np.uint8).reshape(len(strings), w)
-
-
-def encode_rows(
-    values: np.ndarray,
-    prefix: Sequence[str] | None = None,
-    *,
-    sep: str = ",",
-    row_start: str = "",
-    row_end: str = "\n",
-    chunk: int = 16384,
-) -> bytes:
-    """Delimited text for float32 ``values[rows, cols]``, exact on reading back as float32.
-
-    Each cell is written with ten fixed decimals (as Epic writes Live Link Face) when
-    that text parses back to the identical float32, else as ``%.9g`` (nine significant digits
-    always do). ``prefix[i]`` (ASCII), when given, starts row ``i`` followed by ``sep``.
-    Vectorised with numpy: 100k rows of 61 columns take a second or two.
-    """
-    values = np.ascontiguousarray(values, dtype=np.float32)
-    n_rows, n_cols = values.shape
-    parts: list[bytes] = []
-    seps = np.frombuffer(sep.encode("ascii"), dtype=np.uint8)
-    end = np.frombuffer(row_end.encode("ascii"), dtype=np.uint8)
-    start = np.frombuffer(row_start.encode("ascii"), dtype=np.uint8)
-    for a in range(0, n_rows, chunk):
-        block = values[a : a + chunk]
-        n = block.shape[0]
-        cells, ok = _fixed_cells(block)
-        width = cells.shape[-1]
-        if not ok.all():
-            rr, cc = np.nonzero(~ok)
-            texts = ["%.9g" % v for v in block[rr, cc].astype(np.float64).tolist()]
-            cells[rr, cc] = _as_bytes(texts, width)
-        pieces = [np.broadcast_to(start, (n, start.size))]
-        if prefix is not None:
-            pieces += [_as_bytes(prefix[a : a + n]), np.broadcast_to(seps, (n, seps.size))]
-        if n_cols:
-            with_sep = np.concatenate([cells, np.broadcast_to(seps, (n, n_cols, seps.size))], axis=2)
-            body = with_sep.reshape(n, -1)[:, : -seps.size] if seps.size else with_sep.reshape(n, -1)
-            pieces.append(body)
-        elif prefix is not None:
-            pieces.pop()  # no cells: no separator after the prefix
-        pieces.append(np.broadcast_to(end, (n, end.size)))
-        flat = np.concatenate(pieces, axis=1).ravel()
-        parts.append(flat[flat != 0].tobytes())
-    return b"".join(parts)
+def parse_rows_with_lost(
+    path: str | os.PathLike[str] | None,
+    lines: Sequence[str],
+    line_numbers: Sequence[int],
+    delimiter: str,
+    columns: Sequence[str],
+    keep: Sequence[int],
+    skip: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`parse_numeric_rows` that also accepts lost rows: rows empty apart from the
+    fields ``keep`` (indices into ``columns``). Returns the table (lost rows NaN outside the
+    ``keep`` fields) and a bool ``[rows]`` mask of the lost rows."""
+    try:
+        return parse_numeric_rows(path, lines, line_numbers, delimiter, columns, skip), np.zeros(len(lines), bool)
+    except FormatError:
+        # Only a file that does not parse as a plain table is searched for lost rows.
+        lost = np.array([_is_lost(line, delimiter, len(columns), keep) for line in lines], bool)
+        if not lost.any():
+            raise
+    if lost.all():
+        raise FormatError(path, f"every frame is lost (the capture never tracked a face; {len(lines)} rows)",
+                          line=line_numbers[0])
+    numbers = np.asarray(line_numbers)
+    table = np.full((len(lines), len(columns) - skip), np.nan)
+    good = np.flatnonzero(~lost)
+    try:
+        table[good] = parse_numeric_rows(path, [lines[i] for i in good], numbers[good].tolist(), delimiter, columns,
+                                         skip)
+    except FormatError as e:
+        if e.frame is None:
+            raise
+        raise FormatError(path, e.reason, line=e.line, frame=int(good[e.frame]), column=e.column) from None
+    kept = [k for k in keep if k >= skip]
+    for i in np.flatnonzero(lost).tolist():
+        cells = next(csv.reader([lines[i]], delimiter=delimiter))
+        for k in kept:
+            cell = cells[k] if k < len(cells) else ""
+            try:
+                table[i, k - skip] = float(cell)
+            except ValueError:
+                what = "empty cell" if not cell.strip() else f"not a number: {cell.strip()!r}"
+                raise FormatError(path, f"{what} in a lost row (a row of only the time)", line=int(numbers[i]),
+                                  column=columns[k]) from None
+    _check_cells(path, table[:, [k - skip for k in kept]], numbers[:].tolist(), [columns[k] for k in kept], 0)
+    return table, lost
 
 
 def _rate_from_times(times: np.ndarray, first: str, last: str) -> float:
@@ -260,18 +240,20 @@ def _rate_from_times(times: np.ndarray, first: str, last: str) -> float:
     return snap_rate(measured, decimal_tol=max(2 * quantum / span, 1e-12))
 
 
-def read(path: str | os.PathLike[str], fps: float | None = None) -> Clip:
-    """Read a generic CSV clip; ``fps`` gives (or overrides) the rate of the ``time`` column."""
-    text = read_text(path)
+def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEFAULT_POLICY) -> Clip:
+    """Read a generic CSV clip; ``fps`` gives (or overrides) the rate of the ``time`` column;
+    ``lost`` fills rows empty apart from the time (see :mod:`facts.toolkit.lost`)."""
+    check_policy(lost)
+    text, bom = read_text_bom(path)
     header, header_line, lines, numbers = data_lines(text)
     if not header:
         raise FormatError(path, "empty file (no header, zero frames)")
     delim = sniff_delimiter(header)
     fields = split_header(header, delim)
     check_names(path, fields, header_line)
-    table = parse_numeric_rows(path, lines, numbers, delim, fields)
     lower = [f.lower() for f in fields]
     index = {name: lower.index(name) for name in INDEX_COLUMNS if name in lower}
+    table, lost_rows = parse_rows_with_lost(path, lines, numbers, delim, fields, tuple(index.values()))
     for name, col in index.items():
         d = np.diff(table[:, col])
         if (d <= 0).any():
@@ -288,16 +270,41 @@ def read(path: str | os.PathLike[str], fps: float | None = None) -> Clip:
         first, last = (row[tcol] for row in csv.reader([lines[0], lines[-1]], delimiter=delim))
         fps = _rate_from_times(table[:, tcol], first, last)
     if "time" in index:
-        extras["csv_time_offset"] = float(table[0, index["time"]])
+        times = table[:, index["time"]]
+        extras["csv_time_offset"] = float(times[0])
+        extras[ROW_TIMES_KEY] = times - times[0]
     keep = [i for i in range(len(fields)) if i not in index.values()]
     if not keep:
         raise FormatError(path, "no control columns besides time/frame", line=header_line)
-    return Clip(table[:, keep], tuple(fields[i] for i in keep), float(fps), None, Path(path), extras)
+    values = table[:, keep]
+    if lost_rows.any():
+        values = fill_lost(values, lost_rows, lost, path, numbers)
+        extras[LOST_KEY] = lost_rows
+        extras[POLICY_KEY] = lost
+    names = tuple(fields[i] for i in keep)
+    clip = Clip(values, names, float(fps), None, Path(path), extras)
+    clip.extras[SOURCE_KEY] = SourceText(NAME, tuple(text.split("\n")), bom, np.asarray(numbers, np.int64) - 1,
+                                         delim, tuple(keep), names, clip.values.copy(), lost_rows)
+    return clip
 
 
 def write(clip: Clip, path: str | os.PathLike[str]) -> Path:
-    """Write ``clip`` as CSV (``time`` then controls; tab-delimited for ``.tsv``)."""
+    """Write ``clip`` as CSV (``time`` then controls; tab-delimited for ``.tsv``); a clip read
+    from a CSV with the same controls and frames is written back as that file with only the
+    changed cells re-encoded (:mod:`facts.toolkit.source_text`)."""
     path = Path(path)
+    source = source_of(clip.extras, NAME)
+    data = rewrite(source, clip.names, clip.values) if source is not None else None
+    if data is None:
+        data = _layout_bytes(clip, path)
+    with atomic_file(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+    return path
+
+
+def _layout_bytes(clip: Clip, path: Path) -> bytes:
+    """The file in our own layout; lost frames become rows of only the time."""
     clash = [n for n in clip.names if n.strip().lower() in INDEX_COLUMNS]
     if clash:
         raise FactsError(f"{path}: control {clash[0]!r} would be read back as the CSV time/frame column; rename it")
@@ -308,11 +315,13 @@ def write(clip: Clip, path: str | os.PathLike[str]) -> Path:
     head = io.StringIO()
     csv.writer(head, delimiter=delim, lineterminator="\n").writerow(("time",) + clip.names)
     offset = float(clip.extras.get("csv_time_offset", 0.0))
-    times = offset + np.arange(clip.n_frames, dtype=np.float64) / clip.fps
+    times = offset + clip.row_times()
     prefix = [f"{t:.{_TIME_DECIMALS}f}" for t in times.tolist()]
+    lost = lost_mask(clip.extras, clip.n_frames)
     body = encode_rows(clip.values, prefix, sep=delim)
-    with atomic_file(path) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(head.getvalue().encode("utf-8"))
-            f.write(body)
-    return path
+    if lost.any():
+        rows = body.split(b"\n")
+        for i in np.flatnonzero(lost).tolist():
+            rows[i] = (prefix[i] + delim * clip.n_controls).encode("ascii")
+        body = b"\n".join(rows)
+    return head.getvalue().encode("utf-8") + body

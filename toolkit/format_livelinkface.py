@@ -4,15 +4,23 @@ Each row is stamped ``HH:MM:SS:FF.fff`` on a 60 fps timecode base (see
 :mod:`facts.toolkit.timecode`). The row rate comes from the timecodes' spacing (over the
 whole take when rows are evenly spaced, the median spacing when some were dropped), snapped
 to a standard rate: Epic's 30 Hz takes advance about two base frames a row. A single row
-reads at the base rate unless ``fps`` is given. The clip keeps the file's own column names
-and order, its first timecode as ``start_timecode`` and every row's timecode in
-``extras["llf_timecodes"]``, so writing what was read gives the same file content back.
+reads at the base rate unless ``fps`` is given. Both header spellings exist in the wild
+(``BlendShapeCount``, ``BlendshapeCount``) and both read. The clip keeps the file's own column
+names and order, its first timecode as ``start_timecode``, every row's timecode in
+``extras["llf_timecodes"]``, each row's real time (``row_times``), the take's
+:class:`~facts.toolkit.timecode.FrameTiming` (nominal and measured rate, dropped, repeated
+and jumped frames) and the source text, so writing what was read gives the same bytes back.
 
-Writing accepts any clip whose controls are the ARKit-52 shapes under any common spelling
-(``mouthSmileLeft``, ``MouthSmileLeft``, ``mouthSmile_L``), optionally with the rotation
-columns (written as 0 when absent). It writes Epic's header and column order, the kept
-timecodes or new ones from the clip's rate and start timecode, and values with ten decimals
-where exact (see :func:`facts.toolkit.format_csv.encode_rows`).
+A row of only the timecode and ``0`` is a frame where the phone lost the face: it is marked
+lost and filled by the ``lost`` policy (:mod:`facts.toolkit.lost`).
+
+Writing a clip read from such a file with the same columns changes only the cells of
+controls whose values changed; lost rows, timecodes, header spelling, formatting and line
+endings stay the bytes read. Any other clip whose controls are the ARKit-52 shapes under any
+common spelling (``mouthSmileLeft``, ``MouthSmileLeft``, ``mouthSmile_L``), optionally with
+the rotation columns (written as 0 when absent), is written in Epic's header and column
+order with the kept timecodes or new ones from the clip's rate and start timecode, and
+values with ten decimals where exact (see :func:`facts.toolkit.number_text.encode_rows`).
 
 Offers :func:`read`, :func:`write`, :func:`sniff`. Raises
 :class:`~facts.toolkit.errors.FormatError` naming file, line and column.
@@ -28,15 +36,20 @@ import numpy as np
 from . import rigs
 from .arkit import LIVE_LINK_FACE_ORDER, LIVE_LINK_FACE_ROTATIONS
 from .atomic import atomic_file
-from .clip import Clip
+from .clip import ROW_TIMES_KEY, Clip
 from .errors import FactsError, FormatError
-from .format_csv import check_names, data_lines, encode_rows, parse_numeric_rows, read_text, split_header
-from .timecode import (TimecodeError, format_timecodes, infer_base_rate, parse_timecodes, snap_rate,
-                       timecodes_to_frames)
+from .format_csv import check_names, data_lines, parse_rows_with_lost, read_text_bom, split_header
+from .lost import DEFAULT_POLICY, LOST_KEY, POLICY_KEY, check_policy, fill_lost, lost_mask
+from .number_text import encode_rows
+from .source_text import SOURCE_KEY, SourceText, rewrite, source_of
+from .timecode import (FrameTiming, TimecodeError, format_timecodes, frame_timing, infer_base_rate,
+                       parse_timecodes, snap_rate, timecodes_to_frames)
 
 NAME = "livelinkface"
 TIMECODES_KEY = "llf_timecodes"
 BASE_KEY = "llf_timecode_base"
+COUNT_KEY = "llf_count_column"  # the header's spelling: BlendShapeCount or BlendshapeCount
+TIMING_KEY = "frame_timing"
 _LEAD = ("Timecode", "BlendShapeCount")
 
 
@@ -46,8 +59,9 @@ def sniff(header: str) -> bool:
     return fields == [f.lower() for f in _LEAD]
 
 
-def _row_rate(path: str | os.PathLike[str], codes: list[str], numbers: list[int]) -> tuple[float | None, int]:
-    """(row rate, timecode base) from the timecodes; the rate is None for a single row."""
+def _row_timing(path: str | os.PathLike[str], codes: list[str], numbers: list[int]) -> tuple[float | None, np.ndarray,
+                                                                                          FrameTiming]:
+    """(row rate, row positions in base frames, timing) from the timecodes; the rate is None for one row."""
     try:
         parts = parse_timecodes(codes)
         base = infer_base_rate(parts)
@@ -57,24 +71,27 @@ def _row_rate(path: str | os.PathLike[str], codes: list[str], numbers: list[int]
     except ValueError as e:
         raise FormatError(path, str(e), column="Timecode") from None
     d = np.diff(frames)
-    if (d <= 0).any():
-        r = int(np.argmax(d <= 0)) + 1
-        raise FormatError(path, f"timecode {codes[r]} is not after the row before ({codes[r - 1]}): "
-                          "time must increase", line=numbers[r], column="Timecode")
-    if len(codes) < 2:
-        return None, base
+    if (d < 0).any():
+        r = int(np.argmax(d < 0)) + 1
+        raise FormatError(path, f"timecode {codes[r]} is before the row before ({codes[r - 1]}): "
+                          "time must not go back", line=numbers[r], frame=r, column="Timecode")
+    timing = frame_timing(frames, base)
+    if len(codes) < 2 or timing.measured_rate is None:
+        return None, frames, timing
     median = float(np.median(d))
     if np.all(np.abs(d - median) <= 0.0015):
         # Evenly spaced (to the .fff rounding): the whole span measures the rate precisely.
         span = float(frames[-1] - frames[0])
-        return snap_rate(base * (len(codes) - 1) / span, decimal_tol=2e-3 / span + 1e-12), base
+        return snap_rate(base * (len(codes) - 1) / span, decimal_tol=2e-3 / span + 1e-12), frames, timing
     # Dropped or doubled rows: the typical spacing is the rate.
-    return snap_rate(base / median), base
+    return snap_rate(base / timing.step), frames, timing
 
 
-def read(path: str | os.PathLike[str], fps: float | None = None) -> Clip:
-    """Read a Live Link Face CSV; ``fps`` overrides the row rate inferred from timecodes."""
-    text = read_text(path)
+def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEFAULT_POLICY) -> Clip:
+    """Read a Live Link Face CSV; ``fps`` overrides the row rate inferred from timecodes;
+    ``lost`` fills rows of only a timecode and count (see :mod:`facts.toolkit.lost`)."""
+    check_policy(lost)
+    text, bom = read_text_bom(path)
     header, header_line, lines, numbers = data_lines(text)
     if not sniff(header):
         raise FormatError(path, "not a Live Link Face CSV (the header must start Timecode,BlendShapeCount)",
@@ -86,19 +103,28 @@ def read(path: str | os.PathLike[str], fps: float | None = None) -> Clip:
         raise FormatError(path, "no value columns after Timecode,BlendShapeCount", line=header_line)
     if not lines:
         raise FormatError(path, "no data rows after the header (zero frames)")
-    codes = [line[: line.find(",")].strip() for line in lines]
-    table = parse_numeric_rows(path, lines, numbers, ",", fields, skip=1)
+    codes = [line[: line.find(",")].strip() if "," in line else line.strip() for line in lines]
+    table, lost_rows = parse_rows_with_lost(path, lines, numbers, ",", fields, keep=(0, 1), skip=1)
     counts = table[:, 0]
-    if (counts != np.floor(counts)).any() or (counts < 0).any():
-        r = int(np.argmax((counts != np.floor(counts)) | (counts < 0)))
-        raise FormatError(path, f"BlendShapeCount is not a whole number: {counts[r]:g}", line=numbers[r],
-                          column="BlendShapeCount")
+    wrong = (counts != np.floor(counts)) | (counts < 0)
+    if wrong.any():
+        r = int(np.argmax(wrong))
+        raise FormatError(path, f"{fields[1]} is not a whole number: {counts[r]:g}", line=numbers[r], frame=r,
+                          column=fields[1])
     values = table[:, 1:]
-    rate, base = _row_rate(path, codes, numbers)
+    rate, frames, timing = _row_timing(path, codes, numbers)
     if fps is None:
-        fps = rate if rate is not None else float(base)
-    extras = {TIMECODES_KEY: tuple(codes), BASE_KEY: base}
-    return Clip(values, tuple(names), float(fps), codes[0], Path(path), extras)
+        fps = rate if rate is not None else float(timing.base)
+    extras = {TIMECODES_KEY: tuple(codes), BASE_KEY: timing.base, COUNT_KEY: fields[1], TIMING_KEY: timing,
+              ROW_TIMES_KEY: (frames - frames[0]) / timing.base}
+    if lost_rows.any():
+        values = fill_lost(values, lost_rows, lost, path, numbers)
+        extras[LOST_KEY] = lost_rows
+        extras[POLICY_KEY] = lost
+    clip = Clip(values, tuple(names), float(fps), codes[0], Path(path), extras)
+    clip.extras[SOURCE_KEY] = SourceText(NAME, tuple(text.split("\n")), bom, np.asarray(numbers, np.int64) - 1,
+                                         ",", tuple(range(2, len(fields))), clip.names, clip.values.copy(), lost_rows)
+    return clip
 
 
 def _layout(clip: Clip, path: Path) -> list[int | None]:
@@ -121,8 +147,25 @@ def _layout(clip: Clip, path: Path) -> list[int | None]:
 
 
 def write(clip: Clip, path: str | os.PathLike[str]) -> Path:
-    """Write ``clip`` as a Live Link Face CSV that Epic's importers read."""
+    """Write ``clip`` as a Live Link Face CSV that Epic's importers read.
+
+    A clip read from a Live Link Face file with the same columns and frames is written back
+    as that file with only the changed cells re-encoded (:mod:`facts.toolkit.source_text`);
+    any other in Epic's layout, lost frames as rows of only the timecode and ``0``.
+    """
     path = Path(path)
+    source = source_of(clip.extras, NAME)
+    data = rewrite(source, clip.names, clip.values) if source is not None else None
+    if data is None:
+        data = _layout_bytes(clip, path)
+    with atomic_file(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+    return path
+
+
+def _layout_bytes(clip: Clip, path: Path) -> bytes:
+    """The clip in Epic's header and column order (the source's count-column spelling kept)."""
     cols = _layout(clip, path)
     values = np.zeros((clip.n_frames, len(cols)), dtype=np.float32)
     for j, c in enumerate(cols):
@@ -136,10 +179,13 @@ def write(clip: Clip, path: str | os.PathLike[str]) -> Path:
             raise FactsError(f"{path}: cannot make timecodes from the clip's start timecode: {e}") from None
     count = len(cols)
     prefix = [f"{tc},{count}" for tc in codes]
-    header = ",".join(_LEAD + LIVE_LINK_FACE_ORDER + LIVE_LINK_FACE_ROTATIONS) + "\n"
+    lead = (_LEAD[0], str(clip.extras.get(COUNT_KEY, _LEAD[1])))
+    header = ",".join(lead + LIVE_LINK_FACE_ORDER + LIVE_LINK_FACE_ROTATIONS) + "\n"
     body = encode_rows(values, prefix)
-    with atomic_file(path) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(header.encode("ascii"))
-            f.write(body)
-    return path
+    lost = lost_mask(clip.extras, clip.n_frames)
+    if lost.any():
+        rows = body.split(b"\n")
+        for i in np.flatnonzero(lost).tolist():
+            rows[i] = f"{codes[i]},0".encode("ascii")
+        body = b"\n".join(rows)
+    return header.encode("ascii") + body

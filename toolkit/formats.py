@@ -12,7 +12,10 @@ Face when the clip is a complete ARKit-52 set (rotations allowed), generic CSV o
 
 Format details that writers need for exact rewriting travel in ``Clip.extras``:
 ``llf_timecodes``/``llf_timecode_base`` (Live Link Face rows, also kept by ``.npz``),
-``csv_time_offset`` (the first ``time`` of a CSV) and ``a2f`` (Audio2Face's other keys).
+``csv_time_offset`` (the first ``time`` of a CSV), ``a2f`` (Audio2Face's other keys) and
+``source_text`` (the text read, :mod:`facts.toolkit.source_text`). Live Link Face and CSV
+files may hold lost rows (tracking loss): ``read_clip(lost=...)`` picks how they are filled
+(:mod:`facts.toolkit.lost`).
 
 Offers :func:`read_clip`, :func:`write_clip`, :func:`detect_format`,
 :func:`format_for_writing`, :func:`canonical_format`, :class:`ClipFormat`, :data:`FORMATS`.
@@ -30,6 +33,7 @@ from pathlib import Path
 from . import format_a2f, format_csv, format_livelinkface, format_npz
 from .clip import Clip
 from .errors import FactsError, FormatError
+from .lost import DEFAULT_POLICY, check_policy
 from .rigs import get_rig
 from .versioned_npz import schema_of
 
@@ -59,6 +63,8 @@ FORMATS: dict[str, ClipFormat] = {
                    format_npz.write),
     )
 }
+# Formats whose files can hold lost rows (tracking loss), read with a fill policy.
+_WITH_LOST_ROWS = (format_livelinkface.NAME, format_csv.NAME)
 _ALIASES = {"llf": "livelinkface", "live-link-face": "livelinkface", "audio2face": "a2f", "json": "a2f",
             "tsv": "csv"}
 
@@ -106,12 +112,17 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     return "csv"
 
 
-def read_clip(path: str | os.PathLike[str], format: str | None = None, fps: float | None = None) -> Clip:
-    """Read a clip; ``format`` overrides detection, ``fps`` the rate the file gives."""
+def read_clip(path: str | os.PathLike[str], format: str | None = None, fps: float | None = None,
+              lost: str = DEFAULT_POLICY) -> Clip:
+    """Read a clip; ``format`` overrides detection, ``fps`` the rate the file gives, ``lost``
+    (``interpolate``, ``hold``, ``error``) fills frames where tracking was lost."""
+    check_policy(lost)
     name = canonical_format(format) if format else detect_format(path)
     if name == ALIGNED:
         raise FormatError(path, "a facts aligned take (phoneme/viseme probabilities), not an animation clip; "
                           "'facts info' describes it")
+    if name in _WITH_LOST_ROWS:
+        return FORMATS[name].read(path, fps=fps, lost=lost)
     return FORMATS[name].read(path, fps=fps)
 
 

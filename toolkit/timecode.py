@@ -6,8 +6,10 @@ rate) and a sub-frame fraction ``.fff``. A row's position is therefore
 ``(HH*3600 + MM*60 + SS) * base + FF + 0.fff`` base frames. Timecodes count labels, not
 wall-clock time (non-drop-frame), and wrap at 24 hours; both are handled here.
 
-Offers :func:`parse_timecode`, :func:`parse_timecodes`, :func:`timecodes_to_frames`, :func:`infer_base_rate`,
-:func:`format_timecodes`, :func:`snap_rate` and :data:`STANDARD_RATES`. Parsing problems raise
+Offers :func:`parse_timecode`, :func:`parse_timecodes` (vectorised), :func:`timecodes_to_frames`,
+:func:`infer_base_rate`, :func:`frame_timing` (nominal and measured rate, dropped, repeated and
+jumped frames: :class:`FrameTiming`), :func:`format_timecodes`, :func:`snap_rate` and
+:data:`STANDARD_RATES`. Parsing problems raise
 :class:`ValueError` (:class:`TimecodeError`, carrying the row index, for sequences); callers
 turn it into a :class:`~facts.toolkit.errors.FormatError` with the file and line, which only
 they know.
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -58,42 +61,65 @@ class TimecodeError(ValueError):
         self.row = row
 
 
-def _parse_loop(codes: Sequence[str]) -> np.ndarray:
-    out = np.empty((len(codes), 4), dtype=np.float64)
-    for i, code in enumerate(codes):
+def _parse_rows(codes: Sequence[str], rows: np.ndarray, out: np.ndarray) -> None:
+    """Parse ``codes[rows]`` one by one into ``out`` (the layouts the vectorised path does not know)."""
+    for i in rows.tolist():
         try:
-            out[i] = parse_timecode(code)
+            out[i] = parse_timecode(codes[i])
         except ValueError as e:
             raise TimecodeError(i, str(e)) from None
-    return out
-
-
-_DIGITS = np.array([0, 1, 3, 4, 6, 7, 9, 10, 12, 13, 14])
 
 
 def parse_timecodes(codes: Sequence[str]) -> np.ndarray:
     """``[n, 4]`` float64 of (hours, minutes, seconds, frames with sub-frame).
 
-    Epic's fixed layout ``HH:MM:SS:FF.fff`` is parsed vectorised; anything else, and any
-    error, goes through :func:`parse_timecode` row by row. Raises :class:`TimecodeError`.
+    The layout ``HH:MM:SS:FF`` with an optional ``.`` and sub-frame digits of any length
+    (Epic writes ``HH:MM:SS:FF.fff``) is parsed vectorised over the byte matrix of all codes;
+    only rows in another layout go through :func:`parse_timecode`, which also words the
+    errors. Results equal :func:`parse_timecode`'s bit for bit. Raises :class:`TimecodeError`.
     """
+    n = len(codes)
+    out = np.empty((n, 4), dtype=np.float64)
     try:
-        raw = np.array(codes, dtype="S") if len(codes) else None
+        raw = np.array(codes, dtype="S") if n else None
     except (UnicodeEncodeError, ValueError):
         raw = None
-    if raw is None or raw.dtype.itemsize != 15:
-        return _parse_loop(codes)
-    b = raw.view(np.uint8).reshape(len(codes), 15).astype(np.int64)
-    d = b[:, _DIGITS] - 48
+    if raw is None or raw.dtype.itemsize < 11:
+        _parse_rows(codes, np.arange(n), out)
+        return out
+    w = raw.dtype.itemsize
+    b = raw.view(np.uint8).reshape(n, w)
+    head = b[:, :11].astype(np.int64)
+    d = head[:, [0, 1, 3, 4, 6, 7, 9, 10]] - 48
     ok = ((d >= 0) & (d <= 9)).all(axis=1)
-    ok &= (b[:, 2] == 58) & (b[:, 5] == 58) & ((b[:, 8] == 58) | (b[:, 8] == 59)) & (b[:, 11] == 46)
-    parts = np.stack([d[:, 0] * 10 + d[:, 1], d[:, 2] * 10 + d[:, 3], d[:, 4] * 10 + d[:, 5],
-                      d[:, 6] * 10 + d[:, 7]], axis=1).astype(np.float64)
-    parts[:, 3] += (d[:, 8] * 100 + d[:, 9] * 10 + d[:, 10]) / 1000.0
-    ok &= (parts[:, 1] <= 59) & (parts[:, 2] <= 59)
-    if not ok.all():
-        return _parse_loop(codes)
-    return parts
+    ok &= (head[:, 2] == 58) & (head[:, 5] == 58) & ((head[:, 8] == 58) | (head[:, 8] == 59))
+    out[:, 0] = d[:, 0] * 10 + d[:, 1]
+    out[:, 1] = d[:, 2] * 10 + d[:, 3]
+    out[:, 2] = d[:, 4] * 10 + d[:, 5]
+    out[:, 3] = d[:, 6] * 10 + d[:, 7]
+    ok &= (out[:, 1] <= 59) & (out[:, 2] <= 59)
+    if w > 11:
+        dot = b[:, 11]
+        tail = b[:, 12:]
+        digit = (tail >= 48) & (tail <= 57)
+        pad = tail == 0
+        # Sub-frame digits then padding only; a '.' needs at least one digit (as the regex does).
+        ok &= (digit | pad).all(axis=1) & ~(np.maximum.accumulate(pad, axis=1) & digit).any(axis=1)
+        ndig = digit.sum(axis=1)
+        ok &= ((dot == 46) & (ndig > 0)) | ((dot == 0) & (ndig == 0))
+        if tail.shape[1] > 15:  # integers beyond 10**15 would not divide exactly
+            ok &= ndig <= 15
+            tail, digit = tail[:, :15], digit[:, :15]
+        weights = 10 ** np.arange(tail.shape[1] - 1, -1, -1, dtype=np.int64)
+        numer = (np.where(digit, tail.astype(np.int64) - 48, 0) * weights).sum(axis=1)
+        # numerator / 10**digits in one correctly rounded division: exactly float("0." + digits).
+        scale = 10.0 ** (tail.shape[1] - np.where(ndig > 0, ndig, tail.shape[1]))
+        frac = np.where(ndig > 0, (numer / scale) / 10.0 ** ndig, 0.0)
+        out[:, 3] += frac
+    bad = np.flatnonzero(~ok)
+    if bad.size:
+        _parse_rows(codes, bad, out)
+    return out
 
 
 def _as_parts(codes: Sequence[str] | np.ndarray) -> np.ndarray:
@@ -141,6 +167,81 @@ def timecodes_to_frames(codes: Sequence[str] | np.ndarray, base: int) -> np.ndar
     if back.any():
         frames[1:] += np.cumsum(back) * day
     return frames
+
+
+@dataclass(frozen=True)
+class FrameTiming:
+    """How a take's rows are spaced in time, from their timecodes.
+
+    ``base`` is the timecode base (frames per timecode second) and ``step`` the base frames
+    one row normally advances (1 at 60 rows/s on Live Link Face's 60 base, 2 at 30), so the
+    ``nominal_rate`` is ``base / step``. ``measured_rate`` is rows over the take's span
+    (``None`` for one row). ``dropped`` lists ``(row, frames missing before it)``,
+    ``repeated`` the rows whose timecode equals the row before, ``jumps`` ``(row, seconds)``
+    for gaps over :data:`JUMP_SECONDS` (rows 0-based).
+    """
+
+    base: int
+    step: float
+    nominal_rate: float
+    measured_rate: float | None
+    dropped: tuple[tuple[int, int], ...] = ()
+    repeated: tuple[int, ...] = ()
+    jumps: tuple[tuple[int, float], ...] = ()
+
+    @property
+    def regular(self) -> bool:
+        """No dropped, repeated or jumped rows."""
+        return not (self.dropped or self.repeated or self.jumps)
+
+    def summary(self) -> str:
+        """One line: ``nominal 60 fps (base 60, 1 frame a row), measured 59.88 fps``."""
+        step = f"{self.step:g} frame{'s' if self.step != 1 else ''} a row"
+        measured = "" if self.measured_rate is None else f", measured {self.measured_rate:.2f} fps"
+        return f"nominal {self.nominal_rate:g} fps (timecode base {self.base}, {step}){measured}"
+
+    def problems(self, limit: int = 6) -> list[str]:
+        """Lines naming dropped and repeated frames and timecode jumps with their frames."""
+        out = []
+        if self.dropped:
+            shown = ", ".join(f"{k} before frame {r}" for r, k in self.dropped[:limit])
+            more = f" ... ({len(self.dropped)} gaps in all)" if len(self.dropped) > limit else ""
+            out.append(f"dropped frames: {sum(k for _, k in self.dropped)} ({shown}{more})")
+        if self.repeated:
+            shown = ", ".join(str(r) for r in self.repeated[:limit])
+            more = f" ... ({len(self.repeated)} in all)" if len(self.repeated) > limit else ""
+            out.append(f"repeated frames (same timecode as the frame before): {len(self.repeated)} (frames {shown}"
+                       f"{more})")
+        if self.jumps:
+            shown = ", ".join(f"{s:.2f} s before frame {r}" for r, s in self.jumps[:limit])
+            more = f" ... ({len(self.jumps)} in all)" if len(self.jumps) > limit else ""
+            out.append(f"timecode jumps: {len(self.jumps)} ({shown}{more})")
+        return out
+
+
+#: A gap between rows longer than this is a timecode jump rather than dropped frames.
+JUMP_SECONDS = 1.0
+
+
+def frame_timing(frames: np.ndarray, base: int) -> FrameTiming:
+    """The :class:`FrameTiming` of rows at ``frames`` (base frames, increasing or equal)."""
+    frames = np.asarray(frames, np.float64)
+    d = np.diff(frames)
+    moving = d[d > 1e-9]
+    if not moving.size:
+        return FrameTiming(int(base), 1.0, float(base), None)
+    median = float(np.median(moving))
+    step = float(round(median)) if round(median) >= 1 and abs(median - round(median)) < 0.1 else median
+    nominal = snap_rate(base / step)
+    span = float(frames[-1] - frames[0])
+    measured = base * (len(frames) - 1) / span
+    gaps = d / step
+    repeated = tuple(int(r) + 1 for r in np.flatnonzero(d <= 1e-9))
+    jump = d > JUMP_SECONDS * base
+    late = np.flatnonzero((np.rint(gaps) >= 2) & ~jump)
+    dropped = tuple((int(r) + 1, int(np.rint(gaps[r])) - 1) for r in late)
+    jumps = tuple((int(r) + 1, float(d[r] / base)) for r in np.flatnonzero(jump))
+    return FrameTiming(int(base), step, nominal, measured, dropped, repeated, jumps)
 
 
 def format_timecodes(n: int, fps: float, start: str | None = None, base: int = LLF_BASE_RATE) -> list[str]:
