@@ -74,7 +74,9 @@ def test_convert_resamples_retargets_and_round_trips(samples, tmp_path, capsys):
     src = samples / "livelinkface" / "S07-001.csv"
     npz = tmp_path / "take60.npz"
     assert main(["convert", str(src), str(npz), "--fps", "60"]) == 0
-    assert "npz, 4056 frames at 60 fps (67.600 s), 61 controls" in capsys.readouterr().out
+    # The sample drops two frames (before rows 526 and 2005): resampled at the rows' real times,
+    # the take covers 2030 rows' worth of time, 67.650 s, not 2028 rows' (67.600 s).
+    assert "npz, 4059 frames at 60 fps (67.650 s), 61 controls" in capsys.readouterr().out
     clip = read_clip(npz)
     assert clip.fps == 60.0 and clip.start_timecode == "12:27:47:47.169"
     llf = tmp_path / "take60.csv"
