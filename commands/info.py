@@ -29,7 +29,9 @@ facts .npz) its format, frames, frame rate, duration and start timecode; which r
 its control names match (arkit, metahuman, or a custom rig of its own names) with missing
 and unknown names; each control's min and max; and problems worth knowing before training:
 constant columns, values outside the rig's usual range (0..1 for ARKit and MetaHuman),
-uneven Live Link Face timing. For an aligned take (facts .npz of phoneme/viseme
+frames where tracking was lost (count and frame spans), and from Live Link Face timecodes the
+nominal rate (timecode base and step) beside the measured one, dropped and repeated frames
+and timecode jumps with their frame numbers. For an aligned take (facts .npz of phoneme/viseme
 probabilities) its frames, rate, phone source and viseme histogram. For a training
 checkpoint (.safetensors) its kind, step, rig, style axes, networks and metrics. For an ONNX
 export its model card (what, version, controls, style code layout, inputs and outputs,
@@ -73,22 +75,24 @@ def _describe_checkpoint(path: Path, args: argparse.Namespace) -> list[str] | No
     return describe(path)
 
 
-def _timing_problems(clip: Clip) -> list[str]:
-    """Uneven Live Link Face row spacing: rows further apart than 1.5 frames."""
-    from facts.toolkit.format_livelinkface import BASE_KEY, TIMECODES_KEY
-    from facts.toolkit.timecode import timecodes_to_frames
+def _timing_lines(clip: Clip) -> tuple[str, list[str]]:
+    """(the rate line's timing note, problem lines) from the file's timecodes, if it had any."""
+    from facts.toolkit.format_livelinkface import TIMING_KEY
 
-    codes = clip.extras.get(TIMECODES_KEY)
-    if not codes or len(codes) < 3:
+    timing = clip.extras.get(TIMING_KEY)
+    if timing is None:
+        return "", []
+    return f" ({timing.summary()})", timing.problems()
+
+
+def _lost_problems(clip: Clip) -> list[str]:
+    from facts.toolkit.lost import LOST_KEY, POLICY_KEY, describe_spans, lost_mask
+
+    if LOST_KEY not in clip.extras:
         return []
-    base = clip.extras.get(BASE_KEY, 60)
-    gaps = np.diff(timecodes_to_frames(codes, base)) / base * clip.fps
-    late = np.flatnonzero(gaps > 1.5)
-    if not late.size:
-        return []
-    worst = int(late[np.argmax(gaps[late])])
-    return [f"uneven timing: {late.size} rows follow a gap over 1.5 frames (dropped frames?); largest "
-            f"{gaps[worst]:.1f} frames before row {worst + 1} ({codes[worst + 1]})"]
+    mask = lost_mask(clip.extras, clip.n_frames)
+    return [f"tracking lost: {describe_spans(mask, clip.fps)}; commands fill them by --lost "
+            f"(here: {clip.extras.get(POLICY_KEY)}), build-dataset leaves them out"]
 
 
 def _range_problems(clip: Clip, match: RigMatch) -> list[str]:
@@ -119,10 +123,13 @@ def describe_clip(clip: Clip, format_name: str, brief: bool = False) -> list[str
     from facts.toolkit.formats import FORMATS
     from facts.toolkit.rigs import detect_rig
 
+    from facts.toolkit.lost import lost_mask
+
     match = detect_rig(clip.names)
+    timing_note, timing_problems = _timing_lines(clip)
     lines = [
         f"format: {format_name} ({FORMATS[format_name].description})",
-        f"frames: {clip.n_frames}  fps: {clip.fps:g}  duration: {clip.duration:.3f} s"
+        f"frames: {clip.n_frames}  fps: {clip.fps:g}{timing_note}  duration: {clip.duration:.3f} s"
         + (f"  start timecode: {clip.start_timecode}" if clip.start_timecode else ""),
         f"controls: {clip.n_controls}  rig: {match.profile.name} ({len(match.mapping)}/{len(match.profile.controls)} "
         f"matched)",
@@ -134,13 +141,15 @@ def describe_clip(clip: Clip, format_name: str, brief: bool = False) -> list[str
             lines.append(f"  extra known columns: {_names(match.extra)}")
     mouth = [c for c in match.profile.groups.get("mouth", ()) if c in match.mapping]
     lines.append(f"  mouth group (lips + jaw + tongue): {len(mouth)} controls")
-    mins, maxs = clip.values.min(axis=0), clip.values.max(axis=0)
+    tracked = clip.values[~lost_mask(clip.extras, clip.n_frames)]  # filled lost frames are not data
+    mins, maxs = tracked.min(axis=0), tracked.max(axis=0)
     constant = tuple(n for n, a, b in zip(clip.names, mins, maxs) if a == b)
     problems = []
     if constant:
         problems.append(f"constant columns ({len(constant)}): {_names(constant, 8)}")
     problems += _range_problems(clip, match)
-    problems += _timing_problems(clip)
+    problems += _lost_problems(clip)
+    problems += timing_problems
     if match.missing and match.profile.name != "custom":
         problems.append(f"{len(match.missing)} {match.profile.name} controls missing")
     lines.append("problems:" + ("" if problems else " none"))

@@ -1,0 +1,246 @@
+"""Captures as users have them: lost rows, both header spellings, CRLF, dropped frames, exact rewriting.
+
+Every file here is generated (or a bundled sample): rows of only a timecode and ``0`` where the
+phone lost the face, ``BlendshapeCount`` headers, CRLF line endings, dropped and repeated rows.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from facts.toolkit import format_livelinkface as llf
+from facts.toolkit.arkit import LIVE_LINK_FACE_ORDER, LIVE_LINK_FACE_ROTATIONS
+from facts.toolkit.curve_resample import resample_clip
+from facts.toolkit.errors import FormatError
+from facts.toolkit.formats import read_clip, write_clip
+from facts.toolkit.lost import LOST_KEY, POLICY_KEY, fill_lost, lost_spans
+from facts.toolkit.timecode import format_timecodes
+
+NAMES = LIVE_LINK_FACE_ORDER + LIVE_LINK_FACE_ROTATIONS
+
+
+def llf_text(n: int = 120, *, fps: float = 60.0, lost: tuple[tuple[int, int], ...] = (), count: str = "BlendShapeCount",
+             newline: str = "\n", drop: tuple[int, ...] = (), seed: int = 0) -> tuple[str, np.ndarray]:
+    """A Live Link Face take as Epic writes it (and its values), with lost and dropped rows."""
+    rng = np.random.default_rng(seed)
+    values = rng.random((n + len(drop), len(NAMES))).astype(np.float32)
+    codes = format_timecodes(n + len(drop), fps, "10:00:00:00.000")
+    keep = [i for i in range(n + len(drop)) if i not in drop]
+    rows = []
+    lost_rows = {i for a, b in lost for i in range(a, b)}
+    for k, i in enumerate(keep):
+        if k in lost_rows:
+            rows.append(f"{codes[i]},0")
+        else:
+            rows.append(f"{codes[i]},61," + ",".join(f"{v:.10f}" for v in values[i].tolist()))
+    header = ",".join(("Timecode", count) + NAMES)
+    return newline.join([header] + rows) + newline, values[keep]
+
+
+def write_take(tmp_path, name="take.csv", **kw) -> tuple:
+    text, values = llf_text(**kw)
+    path = tmp_path / name
+    path.write_bytes(text.encode("ascii"))
+    return path, values
+
+
+def test_lost_rows_read_as_lost_frames_and_interpolate(tmp_path):
+    path, values = write_take(tmp_path, lost=((20, 30), (100, 104)))
+    clip = read_clip(path)
+    mask = clip.extras[LOST_KEY]
+    assert lost_spans(mask) == [(20, 30), (100, 104)]
+    assert clip.extras[POLICY_KEY] == "interpolate"
+    # Linear across the gap from frames 19 and 30.
+    expected = values[19] + (values[30] - values[19]) * (5 + 1) / 11
+    assert np.allclose(clip.values[25], expected, atol=1e-6)
+    assert np.allclose(clip.values[~mask], values[~mask], atol=1e-9, rtol=0)
+
+
+def test_hold_and_error_policies(tmp_path):
+    path, values = write_take(tmp_path, lost=((0, 3), (50, 60)))
+    hold = read_clip(path, lost="hold")
+    assert np.array_equal(hold.values[55], values[49]) and np.array_equal(hold.values[1], values[3])
+    with pytest.raises(FormatError, match="lost frame .*13 lost frames in 2 spans") as e:
+        read_clip(path, lost="error")
+    assert e.value.line == 2  # the first lost row, right after the header
+
+
+def test_all_frames_lost_is_an_error(tmp_path):
+    with pytest.raises(FormatError, match="every frame is lost"):
+        read_clip(write_take(tmp_path, n=5, lost=((0, 5),))[0])
+
+
+def test_a_row_with_some_values_missing_is_still_ragged(tmp_path):
+    text, _ = llf_text(20)
+    lines = text.split("\n")
+    lines[5] = lines[5].rsplit(",", 3)[0]
+    (tmp_path / "r.csv").write_text("\n".join(lines))
+    with pytest.raises(FormatError, match="ragged row") as e:
+        read_clip(tmp_path / "r.csv")
+    assert e.value.line == 6
+
+
+@pytest.mark.parametrize("count", ["BlendShapeCount", "BlendshapeCount"])
+@pytest.mark.parametrize("newline", ["\n", "\r\n"])
+def test_rewriting_gives_the_same_bytes(tmp_path, count, newline):
+    path, _ = write_take(tmp_path, lost=((10, 14),), count=count, newline=newline, drop=(40,))
+    out = write_clip(read_clip(path), tmp_path / "again.csv")
+    assert out.read_bytes() == path.read_bytes()
+
+
+@pytest.mark.parametrize("newline", ["\n", "\r\n"])
+def test_changing_some_controls_changes_only_their_cells(tmp_path, newline):
+    path, _ = write_take(tmp_path, lost=((10, 14),), count="BlendshapeCount", newline=newline)
+    clip = read_clip(path)
+    changed = [clip.index("JawOpen"), clip.index("MouthClose")]
+    values = clip.values.copy()
+    values[:, changed] = np.clip(values[:, changed] * 0.5 + 0.1, 0, 1)
+    out = write_clip(clip.replace(values=values), tmp_path / "out.csv")
+    a = path.read_bytes().split(b"\n")
+    b = out.read_bytes().split(b"\n")
+    assert len(a) == len(b) and a[0] == b[0]
+    fields = [2 + j for j in changed]
+    for i, (ra, rb) in enumerate(zip(a[1:], b[1:])):
+        if ra.startswith(b"10:") and ra.rstrip(b"\r").endswith(b",0"):
+            assert ra == rb  # a lost row, written back exactly as it came in
+            continue
+        ca, cb = ra.split(b","), rb.split(b",")
+        assert [c for k, c in enumerate(ca) if k not in fields] == [c for k, c in enumerate(cb) if k not in fields]
+    back = read_clip(out)
+    live = ~back.extras[LOST_KEY]
+    assert np.array_equal(back.values[live][:, changed], values[live][:, changed])
+
+
+@pytest.mark.parametrize("name", ["S07-001.csv", "alex_rom_3.csv"])
+def test_samples_keep_every_untouched_byte(samples, tmp_path, name):
+    src = samples / "livelinkface" / name
+    clip = read_clip(src)
+    values = clip.values.copy()
+    j = clip.index("JawOpen")
+    values[:, j] = 1.0 - values[:, j]
+    out = write_clip(clip.replace(values=values), tmp_path / name)
+    for ra, rb in zip(src.read_bytes().split(b"\n"), out.read_bytes().split(b"\n"), strict=True):
+        ca, cb = ra.split(b","), rb.split(b",")
+        assert ca[: 2 + j] == cb[: 2 + j] and ca[3 + j:] == cb[3 + j:]
+
+
+def test_canonical_writer_keeps_lost_rows_and_the_count_spelling(tmp_path):
+    path, _ = write_take(tmp_path, lost=((5, 8),), count="BlendshapeCount")
+    clip = read_clip(path)
+    # Renamed controls: the source text no longer lines up, so Epic's layout is written.
+    renamed = clip.replace(names=tuple(n[0].lower() + n[1:] if n in LIVE_LINK_FACE_ORDER else n for n in clip.names))
+    out = write_clip(renamed, tmp_path / "canon.csv", format="livelinkface")
+    lines = out.read_text().split("\n")
+    assert lines[0].startswith("Timecode,BlendshapeCount,EyeBlinkLeft")
+    assert lines[6] == f"{clip.extras[llf.TIMECODES_KEY][5]},0"
+    back = read_clip(out)
+    assert lost_spans(back.extras[LOST_KEY]) == [(5, 8)]
+
+
+def test_timing_reports_nominal_measured_dropped_and_repeated(tmp_path):
+    path, _ = write_take(tmp_path, n=200, fps=30.0, drop=(50, 51, 120))
+    timing = read_clip(path).extras[llf.TIMING_KEY]
+    assert timing.base == 60 and timing.step == 2 and timing.nominal_rate == 30
+    assert timing.dropped == ((50, 2), (118, 1))
+    assert timing.measured_rate == pytest.approx(199 * 30 / 202)
+    text = path.read_text().split("\n")
+    text[31] = text[30].split(",", 1)[0] + "," + text[31].split(",", 1)[1]  # row 30 repeats row 29's timecode
+    path.write_text("\n".join(text))
+    assert read_clip(path).extras[llf.TIMING_KEY].repeated == (30,)
+
+
+def test_drifting_clock_reads_at_the_nominal_rate_and_resamples_at_real_times(tmp_path):
+    # Rows about 1.002 base frames apart with a millisecond of jitter, as real 60 fps takes are.
+    n = 600
+    rng = np.random.default_rng(1)
+    milli = np.rint(np.arange(n) * 1002 + rng.integers(0, 3, n)).astype(int) + 3600 * 60 * 1000
+    codes = [f"{m // 216000000:02d}:{m // 3600000 % 60:02d}:{m // 60000 % 60:02d}:{m // 1000 % 60:02d}.{m % 1000:03d}"
+             for m in milli.tolist()]
+    values = rng.random((n, len(NAMES))).astype(np.float32)
+    rows = [f"{c},61," + ",".join(f"{v:.10f}" for v in row) for c, row in zip(codes, values.tolist())]
+    path = tmp_path / "drift.csv"
+    path.write_text("\n".join([",".join(("Timecode", "BlendShapeCount") + NAMES)] + rows) + "\n")
+    clip = read_clip(path)
+    timing = clip.extras[llf.TIMING_KEY]
+    assert clip.fps == 60.0 and timing.nominal_rate == 60 and timing.measured_rate == pytest.approx(59.88, abs=0.01)
+    out = resample_clip(clip, 60.0)
+    assert out.n_frames == round((clip.row_times()[-1] + 1 / 60) * 60)
+    # Output frame j sits at j/60 s: between the rows either side of it in real time.
+    t = clip.row_times()
+    j = 500
+    i = int(np.searchsorted(t, j / 60, side="right") - 1)
+    w = (j / 60 - t[i]) / (t[i + 1] - t[i])
+    assert np.allclose(out.values[j], values[i] * (1 - w) + values[i + 1] * w, atol=1e-5)
+
+
+def test_dropped_frame_is_a_gap_not_a_shift(tmp_path):
+    path, values = write_take(tmp_path, n=100, fps=30.0, drop=(40,))
+    out = resample_clip(read_clip(path), 60.0)
+    # Row 40 of the file is source frame 41: at 41/30 s, output frame 82.
+    assert out.n_frames == 202
+    assert np.allclose(out.values[82], values[40], atol=1e-6)
+    assert np.allclose(out.values[20], values[10], atol=1e-6)
+
+
+def test_generic_csv_rows_of_only_the_time_are_lost(tmp_path):
+    p = tmp_path / "g.csv"
+    p.write_bytes(b"time,a,b\r\n0.0,0.1,0.2\r\n0.1,,\r\n0.2\r\n0.3,0.4,0.8\r\n")
+    clip = read_clip(p)
+    assert lost_spans(clip.extras[LOST_KEY]) == [(1, 3)]
+    assert np.allclose(clip.values[1], [0.2, 0.4]) and np.allclose(clip.values[2], [0.3, 0.6])
+    assert write_clip(clip, tmp_path / "same.csv").read_bytes() == p.read_bytes()
+    changed = clip.replace(values=clip.values * np.float32(0.5))
+    text = write_clip(changed, tmp_path / "half.csv").read_bytes()
+    assert text == b"time,a,b\r\n0.0,0.0500000007,0.1000000015\r\n0.1,,\r\n0.2\r\n0.3,0.2000000030,0.4000000060\r\n"
+
+
+def test_a_huge_cell_names_line_and_frame_without_a_warning(tmp_path):
+    p = tmp_path / "big.csv"
+    rows = [f"{i / 30:.6f},{'1e40' if i == 10 else '0.5'}" for i in range(20)]
+    p.write_text("time,jawOpen\n" + "\n".join(rows) + "\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning before the error
+        with pytest.raises(FormatError, match="too large for float32") as e:
+            read_clip(p)
+    assert e.value.line == 12 and e.value.frame == 10
+    assert "line 12, frame 10, column 'jawOpen'" in str(e.value)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.booleans(), min_size=3, max_size=40), st.sampled_from(["interpolate", "hold"]))
+def test_fill_lost_keeps_tracked_frames_and_stays_in_their_range(mask, policy):
+    mask = np.array(mask)
+    if mask.all():
+        mask[0] = False
+    rng = np.random.default_rng(len(mask))
+    values = rng.random((len(mask), 3))
+    out = fill_lost(values, mask, policy)
+    assert np.array_equal(out[~mask], values[~mask])
+    lo, hi = values[~mask].min(axis=0), values[~mask].max(axis=0)
+    assert (out >= lo - 1e-12).all() and (out <= hi + 1e-12).all()
+
+
+def test_info_lists_lost_spans_and_timing(tmp_path, capsys):
+    from facts.cli import main
+
+    path, _ = write_take(tmp_path, n=300, fps=30.0, lost=((100, 130),), drop=(200,), count="BlendshapeCount")
+    assert main(["info", str(path), "--brief"]) == 0
+    out = capsys.readouterr().out
+    assert "fps: 30 (nominal 30 fps (timecode base 60, 2 frames a row), measured " in out
+    assert "tracking lost: 30 lost frames in 1 span: frames 100-129 (1.00 s)" in out
+    assert "dropped frames: 1 (1 before frame 200)" in out
+
+
+def test_info_ranges_leave_out_filled_lost_frames(tmp_path, capsys):
+    from facts.cli import main
+
+    (tmp_path / "t.csv").write_text("time,jawOpen,b\n0,0.2,0\n0.1,,\n0.2,0.4,1\n")
+    assert main(["info", str(tmp_path / "t.csv"), "--brief"]) == 0
+    assert "tracking lost: 1 lost frames in 1 span: frames 1-1" in capsys.readouterr().out
+    clip = read_clip(tmp_path / "t.csv", lost="hold")
+    assert clip.values[1].tolist() == pytest.approx([0.2, 0.0])
