@@ -17,7 +17,10 @@ labels and normalisation statistics from the training split only.
 Splits are by take (windows of one take never land in two splits), stratified over the style
 labels and reproducible for a --seed; a manifest `split` column overrides, and
 --holdout-sentences keeps whole sentences out of training. Takes shorter than --window are
-reported and left out. The directory appears only when complete (an interrupted build leaves
+reported and left out. Frames where tracking was lost (Live Link Face rows of only a
+timecode and 0) never reach a window: each take is stored as its tracked stretches, and the
+frames left out are reported and recorded in meta.json (--lost error refuses such takes
+instead). Takes whose timecodes show dropped frames are resampled at their rows' real times. The directory appears only when complete (an interrupted build leaves
 nothing that looks valid); --force replaces an existing one.
 
 examples:
@@ -84,6 +87,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--jobs", type=int, default=1, help="worker processes reading takes (default: 1; the result is the same)"
     )
+    p.add_argument("--lost", choices=("leave-out", "error"), default="leave-out",
+                   help="frames where tracking was lost: leave them out of every window (default) or refuse")
     p.add_argument("--force", action="store_true", help="replace an existing output directory")
 
 
@@ -106,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         holdout_sentences=args.holdout_sentences,
         fill_missing=args.fill_missing,
+        lost=args.lost,
     )
     report = build_dataset(
         args.manifest,

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from facts.toolkit.lost import DEFAULT_POLICY, POLICIES
+
 NAME = "convert"
 HELP = "convert an animation clip between formats, frame rates and rigs"
 DESCRIPTION = """\
@@ -16,12 +18,21 @@ and write OUT in the format its extension implies: .npz (facts clip), .json (Aud
 --to-rig metahuman retargets ARKit shapes to MetaHuman CTRL_expressions_* controls with
 Epic's pose weights; --to-rig arkit keeps exactly the 52 ARKit shapes (--fill-missing puts
 neutral values in absent ones). --fps resamples to a new rate by linear interpolation,
-keeping the duration. Live Link Face row timecodes are kept unless the rate changes.
+keeping the duration, at each row's real time when the file's timecodes or time column show
+dropped frames or a drifting clock. Live Link Face row timecodes are kept unless the rate
+changes.
+
+Frames where tracking was lost (Live Link Face rows of only a timecode and 0, CSV rows of
+only the time) are filled by --lost: interpolate (default, linear across the gap), hold
+(repeat the last tracked frame) or error. Live Link Face and CSV outputs write them back as
+lost rows; a .npz records the lost frames and the policy. Converting a take to its own
+format without changing it gives the same bytes back.
 
 examples:
   facts convert samples/livelinkface/S07-001.csv take.npz --fps 60
   facts convert take.npz take_mh.csv --to-rig metahuman
   facts convert capture.csv capture.json --in-fps 30
+  facts convert take_with_lost_tracking.csv take.npz --lost hold
 """
 
 
@@ -34,6 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", help="input format instead of detecting it (livelinkface, csv, a2f, npz)")
     p.add_argument("--to-format", help="output format instead of the one OUT's extension implies")
     p.add_argument("--in-fps", type=float, help="frame rate of an input that does not give one (CSV without time)")
+    p.add_argument("--lost", choices=POLICIES, default=DEFAULT_POLICY,
+                   help="fill frames where tracking was lost: interpolate (default), hold or error")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,7 +54,9 @@ def run(args: argparse.Namespace) -> int:
     from facts.toolkit.formats import canonical_format, format_for_writing, read_clip, write_clip
     from facts.toolkit.retarget import to_rig
 
-    clip = read_clip(args.input, format=args.format, fps=args.in_fps)
+    from facts.toolkit.lost import LOST_KEY, count_spans
+
+    clip = read_clip(args.input, format=args.format, fps=args.in_fps, lost=args.lost)
     if args.to_rig:
         clip = to_rig(clip, args.to_rig, fill_missing=args.fill_missing)
     if args.fps is not None:
@@ -50,4 +65,7 @@ def run(args: argparse.Namespace) -> int:
     out = write_clip(clip, args.output, format=fmt)
     print(f"wrote {out}: {fmt}, {clip.n_frames} frames at {clip.fps:g} fps ({clip.duration:.3f} s), "
           f"{clip.n_controls} controls")
+    if LOST_KEY in clip.extras:
+        kept = "written as lost rows" if fmt in ("livelinkface", "csv") else f"filled by --lost {args.lost}"
+        print(f"tracking lost: {count_spans(clip.extras[LOST_KEY])}, {kept}")
     return 0

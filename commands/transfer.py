@@ -5,12 +5,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from facts.toolkit.lost import DEFAULT_POLICY, POLICIES
+
 NAME = "transfer"
 HELP = "transfer takes to another style (emotion, actor) keeping lip-sync"
 DESCRIPTION = """\
 Transfer a take (any readable format) to a target style and write it in the same format,
 with the same frame times. Only the model's controls change: other columns (head and eye
-rotations, timecodes, controls the model does not know) pass through untouched.
+rotations, timecodes, controls the model does not know) pass through untouched, byte for
+byte in Live Link Face and CSV files (header spelling, formatting, line endings too).
+
+Frames where tracking was lost (Live Link Face rows of only a timecode and 0) are filled for
+the network by --lost (interpolate, the default; hold; or error) and written back as the lost
+rows they were.
 
 --style names the target labels (axis=label, comma separated). Axes not named keep the
 source label from --from. --strength 0..1 blends source and target codes (0 = the source
@@ -37,6 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("onnx", "torch"), default="onnx", help="runtime (default onnx)")
     p.add_argument("--threads", type=int, default=None, help="onnxruntime threads (default: all cores)")
     p.add_argument("--format", default=None, help="output format (default: the input's)")
+    p.add_argument("--lost", choices=POLICIES, default=DEFAULT_POLICY,
+                   help="fill frames where tracking was lost for the network: interpolate (default), hold or error")
     p.add_argument("-o", "--out", type=Path, required=True, help="output file (one take) or folder (batch)")
 
 
@@ -77,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
             row_source.update(source or {})
             jobs.append((row.animation, args.out / f"{row.take}{row.animation.suffix}", row_source or None))
     elif args.input.is_file():
-        transfer_file(args.input, args.out, gen, target, source, args.strength, args.format)
+        transfer_file(args.input, args.out, gen, target, source, args.strength, args.format, args.lost)
         print(f"wrote {args.out} ({args.backend}, style {args.style}, strength {args.strength:g})")
         return 0
     else:
@@ -85,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
 
     with Progress(len(jobs), "transfer", "takes") as bar:
         for src, dst, src_style in jobs:
-            transfer_file(src, dst, gen, target, src_style, args.strength, args.format)
+            transfer_file(src, dst, gen, target, src_style, args.strength, args.format, args.lost)
             bar.update()
     print(f"wrote {len(jobs)} takes to {args.out}/ ({args.backend}, style {args.style})")
     return 0

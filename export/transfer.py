@@ -5,8 +5,12 @@ then the rig's spelling-independent match, so a Live Link Face ``JawOpen`` feeds
 ``jawOpen``), runs the generator over the whole take in one pass (the GRU takes any length),
 and writes the result back into those columns only: every other column (head rotation, eye
 rotation, controls the model does not know) and the format's extras (timecodes) pass
-through untouched. A take at another frame rate than the model's is resampled to the model's
-rate for the network and back to its own frame times afterwards.
+through untouched. A take at another frame rate than the model's, or whose rows are not
+evenly spaced (dropped frames, a drifting clock), is resampled at its rows' real times to the
+model's rate for the network and back to those times afterwards. Frames where tracking was
+lost are filled by the ``lost`` policy for the network's input (:mod:`facts.toolkit.lost`)
+and written back as lost rows by the Live Link Face and CSV writers, which also keep every
+byte of the columns the model does not change.
 
 :func:`style_code` builds the code: axes named in the target take the target label, the
 others keep the source label; ``strength`` blends ``(1 - s) * source + s * target``, so 0 is
@@ -25,9 +29,10 @@ import numpy as np
 
 from facts.datasets.styles import encode
 from facts.toolkit.clip import Clip
-from facts.toolkit.curve_resample import resample_curves
+from facts.toolkit.curve_resample import resample_curves, resample_values, rows_uniform, sample_at
 from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import detect_format, read_clip, write_clip
+from facts.toolkit.lost import DEFAULT_POLICY
 from facts.toolkit.rigs import control_key
 
 from .backends import Generator
@@ -100,12 +105,14 @@ def transfer_clip(clip: Clip, gen: Generator, code: np.ndarray) -> Clip:
     """The clip with the model's controls replaced by their transferred values."""
     cols = model_columns(clip, gen)
     x = clip.values[:, cols]
-    same_rate = abs(clip.fps - gen.fps) < 1e-9
+    uniform = rows_uniform(clip)
+    same_rate = abs(clip.fps - gen.fps) < 1e-9 and uniform
     if not same_rate:
-        x = resample_curves(x, clip.fps, gen.fps)
+        x = resample_values(x, clip, gen.fps)
     y = gen.run(x[None], code[None].astype(np.float32))[0]
     if not same_rate:
-        y = resample_curves(y, gen.fps, clip.fps, n_out=clip.n_frames)
+        y = resample_curves(y, gen.fps, clip.fps, n_out=clip.n_frames) if uniform else \
+            sample_at(y, gen.fps, clip.row_times())
     values = clip.values.copy()
     values[:, cols] = y
     return clip.replace(values=values)
@@ -119,10 +126,11 @@ def transfer_file(
     source: Mapping[str, str] | None = None,
     strength: float = 1.0,
     format: str | None = None,
+    lost: str = DEFAULT_POLICY,
 ) -> Path:
-    """Read ``src`` (format detected), transfer it, and write ``dst`` in ``src``'s format or,
-    when given, in the output ``format``."""
-    clip = read_clip(src)
+    """Read ``src`` (format detected; lost frames filled by ``lost``), transfer it, and write
+    ``dst`` in ``src``'s format or, when given, in the output ``format``."""
+    clip = read_clip(src, lost=lost)
     out = transfer_clip(clip, gen, style_code(gen, target, source, strength))
     if Path(dst).resolve() == Path(src).resolve():
         raise FactsError(f"{dst}: refusing to overwrite the input take")

@@ -244,3 +244,34 @@ def test_info_ranges_leave_out_filled_lost_frames(tmp_path, capsys):
     assert "tracking lost: 1 lost frames in 1 span: frames 1-1" in capsys.readouterr().out
     clip = read_clip(tmp_path / "t.csv", lost="hold")
     assert clip.values[1].tolist() == pytest.approx([0.2, 0.0])
+
+
+def test_build_dataset_never_windows_a_lost_span(tmp_path):
+    from facts.datasets.build import BuildOptions, build_dataset
+    from facts.datasets.store import open_dataset
+    from facts.toolkit.manifest import write_manifest
+
+    rows = []
+    for k, lost in enumerate((((100, 130), (200, 210)), (), ((0, 20),))):
+        path, _ = write_take(tmp_path, f"t{k}.csv", n=300, lost=lost, seed=k)
+        rows.append({"take": f"t{k}", "animation": path.name, "emotion": ("a", "b", "a")[k],
+                     "split": ("train", "train", "val")[k]})
+    manifest = write_manifest(tmp_path / "m.csv", rows)
+    warnings_seen: list[str] = []
+    report = build_dataset(manifest, tmp_path / "ds", BuildOptions(window=30, val=0.5), on_warning=warnings_seen.append)
+    store = open_dataset(tmp_path / "ds")
+    # t0: tracked 0-100, 130-200 (70), 210-300 (90); t1 whole; t2: 20-300.
+    assert store.takes.take == ("t0@0", "t0@130", "t0@210", "t1", "t2@20")
+    assert store.takes.length.tolist() == [100, 70, 90, 300, 280]
+    lost = report.meta["lost"]
+    assert lost["frames_left_out"] == 60 and lost["takes"] == {"t0": [[100, 130], [200, 210]], "t2": [[0, 20]]}
+    assert report.meta["build"]["lost"] == "leave-out"
+    assert any("left out 60 frames" in w for w in warnings_seen)
+    assert not any("--val" in w for w in warnings_seen)  # every row has a split: the fraction is unused
+    for split in ("train", "val"):
+        starts = store.window_starts(split)
+        take = store.window_takes(split)
+        assert np.all(starts + 30 <= store.takes.offset[take] + store.takes.length[take])
+    assert any("lost tracking: left out 60 frames" in line for line in report.summary_lines())
+    with pytest.raises(FormatError, match="lost frame"):
+        build_dataset(manifest, tmp_path / "ds2", BuildOptions(window=30, lost="error"))

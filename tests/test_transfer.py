@@ -111,3 +111,26 @@ def test_batch_over_manifest_uses_row_styles(models, tmp_path):
                  "--strength", "0.5", "-o", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["t0.npz", "t1.npz"]
     assert read_clip(out / "t1.npz").n_frames == 40
+
+
+def test_lost_rows_and_untouched_bytes_survive_a_transfer(models, tmp_path):
+    from test_real_captures import write_take
+
+    from facts.toolkit.lost import LOST_KEY, lost_spans
+
+    _, onnx_path = models
+    src, _ = write_take(tmp_path, n=240, lost=((50, 80),), count="BlendshapeCount", newline="\r\n", drop=(150,))
+    out = tmp_path / "happy.csv"
+    assert main(["transfer", str(src), "--model", str(onnx_path), "--style", "emotion=happy,actor=A",
+                 "-o", str(out)]) == 0
+    a, b = src.read_bytes().split(b"\n"), out.read_bytes().split(b"\n")
+    assert a[0] == b[0] and b[0].startswith(b"Timecode,BlendshapeCount,") and len(a) == len(b)
+    rot = slice(2 + 52, None)  # the rotations: not the model's, so the same text
+    for ra, rb in zip(a[1:], b[1:]):
+        assert ra.split(b",")[:2] == rb.split(b",")[:2] and ra.split(b",")[rot] == rb.split(b",")[rot]
+        assert rb.endswith(b"\r") == ra.endswith(b"\r")
+    assert all(a[1 + i] == b[1 + i] for i in range(50, 80))  # lost rows exactly as they came in
+    back = read_clip(out)
+    assert lost_spans(back.extras[LOST_KEY]) == [(50, 80)]
+    assert main(["transfer", str(src), "--model", str(onnx_path), "--style", "emotion=happy,actor=A",
+                 "--lost", "error", "-o", str(tmp_path / "no.csv")]) == 1

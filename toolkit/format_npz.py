@@ -3,7 +3,9 @@
 Arrays: ``schema`` and ``version``; ``values`` float32 [frames, controls]; ``names``
 (unicode); ``fps`` float64; ``start_timecode`` (empty string with ``has_start_timecode``
 false when there is none); and, when the clip carries Live Link Face row timecodes,
-``llf_timecodes`` and ``llf_timecode_base``, so a take converted through ``.npz`` keeps them.
+``llf_timecodes`` and ``llf_timecode_base``, so a take converted through ``.npz`` keeps them;
+when some frames were lost (tracking loss), ``lost_frames`` (bool) and ``lost_policy`` (how
+their values were filled, :mod:`facts.toolkit.lost`).
 Everything is stored exactly. Readers refuse other schema versions
 (:class:`~facts.toolkit.errors.SchemaVersionError`) and other ``.npz`` files, naming the
 aligned-take schema ``facts.aligned`` when that is what the file is.
@@ -21,6 +23,7 @@ import numpy as np
 from .clip import Clip
 from .errors import FactsError, FormatError
 from .format_livelinkface import BASE_KEY, TIMECODES_KEY
+from .lost import LOST_KEY, POLICY_KEY
 from .versioned_npz import open_versioned_npz, require, write_versioned_npz
 
 NAME = "npz"
@@ -46,6 +49,10 @@ def write(clip: Clip, path: str | os.PathLike[str]) -> Path:
     if codes is not None and len(codes) == clip.n_frames:
         arrays[TIMECODES_KEY] = np.array(codes, dtype=np.str_)
         arrays[BASE_KEY] = np.array(int(clip.extras.get(BASE_KEY, 60)))
+    lost = clip.extras.get(LOST_KEY)
+    if lost is not None and len(lost) == clip.n_frames:
+        arrays[LOST_KEY] = np.asarray(lost, bool)
+        arrays[POLICY_KEY] = np.array(str(clip.extras.get(POLICY_KEY)))
     return write_versioned_npz(path, SCHEMA, VERSION, arrays)
 
 
@@ -63,5 +70,8 @@ def read(path: str | os.PathLike[str], fps: float | None = None) -> Clip:
         if TIMECODES_KEY in z.files:
             extras[TIMECODES_KEY] = tuple(str(c) for c in z[TIMECODES_KEY])
             extras[BASE_KEY] = int(z[BASE_KEY])
+        if LOST_KEY in z.files:
+            extras[LOST_KEY] = np.asarray(z[LOST_KEY], bool)
+            extras[POLICY_KEY] = str(z[POLICY_KEY])
         rate = float(z["fps"]) if fps is None else float(fps)
     return Clip(values, names, rate, start, Path(path), extras)
