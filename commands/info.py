@@ -76,13 +76,13 @@ def _describe_checkpoint(path: Path, args: argparse.Namespace) -> list[str] | No
 
 
 def _timing_lines(clip: Clip) -> tuple[str, list[str]]:
-    """(the rate line's timing note, problem lines) from the file's timecodes, if it had any."""
+    """(a timing line, problem lines) from the file's timecodes; empty without timecodes."""
     from facts.toolkit.format_livelinkface import TIMING_KEY
 
     timing = clip.extras.get(TIMING_KEY)
     if timing is None:
         return "", []
-    return f" ({timing.summary()})", timing.problems()
+    return f"  timing: {timing.summary()}", timing.problems()
 
 
 def _lost_problems(clip: Clip) -> list[str]:
@@ -129,8 +129,9 @@ def describe_clip(clip: Clip, format_name: str, brief: bool = False) -> list[str
     timing_note, timing_problems = _timing_lines(clip)
     lines = [
         f"format: {format_name} ({FORMATS[format_name].description})",
-        f"frames: {clip.n_frames}  fps: {clip.fps:g}{timing_note}  duration: {clip.duration:.3f} s"
+        f"frames: {clip.n_frames}  fps: {clip.fps:g}  duration: {clip.duration:.3f} s"
         + (f"  start timecode: {clip.start_timecode}" if clip.start_timecode else ""),
+        *([timing_note] if timing_note else []),
         f"controls: {clip.n_controls}  rig: {match.profile.name} ({len(match.mapping)}/{len(match.profile.controls)} "
         f"matched)",
     ]

@@ -231,7 +231,8 @@ def test_info_lists_lost_spans_and_timing(tmp_path, capsys):
     path, _ = write_take(tmp_path, n=300, fps=30.0, lost=((100, 130),), drop=(200,), count="BlendshapeCount")
     assert main(["info", str(path), "--brief"]) == 0
     out = capsys.readouterr().out
-    assert "fps: 30 (nominal 30 fps (timecode base 60, 2 frames a row), measured " in out
+    assert "frames: 300  fps: 30  duration: 10.000 s" in out
+    assert "timing: nominal 30 fps (timecode base 60, 2 frames a row), measured 29.90 fps" in out
     assert "tracking lost: 30 lost frames in 1 span: frames 100-129 (1.00 s)" in out
     assert "dropped frames: 1 (1 before frame 200)" in out
 
