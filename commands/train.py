@@ -103,4 +103,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"final checkpoint: {run_dir.final}")
         if run_dir.best.is_file() and trainer.best is not None:
             print(f"best checkpoint: {run_dir.best} ({trainer.best_key()[0]} {trainer.best:.4g})")
+        elif run_dir.best.is_file():
+            print(f"best checkpoint: {run_dir.best} (no validation metric: a copy of the final checkpoint)")
     return 0

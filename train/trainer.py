@@ -15,7 +15,7 @@ validation pass. The machinery:
   and ETA;
 - checkpoints every ``ckpt.every`` steps, at the end and on Ctrl-C (the step in flight is
   finished first; a second Ctrl-C stops at once, without saving), the last ``ckpt.keep_last`` kept plus
-  ``best.safetensors`` by the validation metric;
+  ``best.safetensors`` by the validation metric (a copy of the final one when there is no validation);
 - resume from a run's latest (or a named) checkpoint: networks, optimisers, EMA, step, RNG
   states and data order, so ``N`` steps, resume, ``N`` steps equals ``2N`` steps; metric rows
   logged after that checkpoint (by a run that crashed later) are dropped, so none repeat;
@@ -378,6 +378,8 @@ class Trainer:
                 self.run.copy_to(ckpt, self.run.best)
         if final:
             self.run.copy_to(ckpt, self.run.final)
+            if self.best is None:  # no validation metric: best is the final one, so pipelines find it
+                self.run.copy_to(ckpt, self.run.best)
         return ckpt
 
     def resume(self, ckpt_path: str | Path | None = None) -> Path:
