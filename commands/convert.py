@@ -22,6 +22,10 @@ keeping the duration, at each row's real time when the file's timecodes or time 
 dropped frames or a drifting clock. Live Link Face row timecodes are kept unless the rate
 changes.
 
+A bare array (.npy, or a CSV whose first row is numbers) has no names: give its column
+order with --names (arkit, livelinkface, alphabetical, mediapipe; 51, 52 or 61 columns) or a
+file of names, and its rate with --in-fps. MediaPipe's _neutral column is dropped.
+
 Frames where tracking was lost (Live Link Face rows of only a timecode and 0, CSV rows of
 only the time) are filled by --lost: interpolate (default, linear across the gap), hold
 (repeat the last tracked frame) or error. Live Link Face and CSV outputs write them back as
@@ -33,6 +37,7 @@ examples:
   facts convert take.npz take_mh.csv --to-rig metahuman
   facts convert capture.csv capture.json --in-fps 30
   facts convert take_with_lost_tracking.csv take.npz --lost hold
+  facts convert webcam_weights.npy take.csv --names mediapipe --in-fps 30
 """
 
 
@@ -45,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", help="input format instead of detecting it (livelinkface, csv, a2f, npz)")
     p.add_argument("--to-format", help="output format instead of the one OUT's extension implies")
     p.add_argument("--in-fps", type=float, help="frame rate of an input that does not give one (CSV without time)")
+    p.add_argument("--names", metavar="ORDER|FILE",
+                   help="column names of a bare array (.npy, headerless CSV): arkit, livelinkface, alphabetical, "
+                        "mediapipe, or a file of names")
     p.add_argument("--lost", choices=POLICIES, default=DEFAULT_POLICY,
                    help="fill frames where tracking was lost: interpolate (default), hold or error")
 
@@ -56,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
     from facts.toolkit.lost import LOST_KEY, count_spans
 
-    clip = read_clip(args.input, format=args.format, fps=args.in_fps, lost=args.lost)
+    clip = read_clip(args.input, format=args.format, fps=args.in_fps, lost=args.lost, names=args.names)
     if args.to_rig:
         clip = to_rig(clip, args.to_rig, fill_missing=args.fill_missing)
     if args.fps is not None:

@@ -37,11 +37,14 @@ checkpoint (.safetensors) its kind, step, rig, style axes, networks and metrics.
 export its model card (what, version, controls, style code layout, inputs and outputs,
 checkpoint, parity). Praat TextGrids and `facts synth` time warps are summarised too.
 
-A generic CSV without a time column needs its rate: --fps.
+A generic CSV without a time column needs its rate: --fps. A bare array (.npy, or a CSV
+whose first row is numbers) needs --names too: info says which known column orders (arkit,
+livelinkface, alphabetical, mediapipe) its column count fits, and never guesses.
 
 examples:
   facts info samples/livelinkface/S07-001.csv
   facts info take.csv --fps 30 --brief
+  facts info weights.npy --names mediapipe --fps 30
   facts info corpus/aligned/*.npz runs/g/best.safetensors exports/stargan.v1.onnx
 """
 
@@ -167,7 +170,7 @@ def _describe_any_clip(path: Path, args: argparse.Namespace) -> list[str]:
     from facts.toolkit.formats import canonical_format, detect_format, read_clip
 
     fmt = canonical_format(args.format) if args.format else detect_format(path)
-    clip = read_clip(path, format=fmt, fps=args.fps)
+    clip = read_clip(path, format=fmt, fps=args.fps, names=args.names)
     return describe_clip(clip, fmt, brief=args.brief)
 
 
@@ -231,6 +234,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", help="read clips as this format (livelinkface, csv, a2f, npz) instead of detecting it")
     p.add_argument("--fps", type=float, help="frame rate of a clip whose file does not give one (overrides the file)")
     p.add_argument("--brief", action="store_true", help="leave out the per-control min/max table")
+    p.add_argument("--names", metavar="ORDER|FILE",
+                   help="column names of a bare array (.npy, headerless CSV): arkit, livelinkface, alphabetical, "
+                        "mediapipe, or a file of names")
 
 
 def describe_file(path: Path, args: argparse.Namespace) -> list[str]:

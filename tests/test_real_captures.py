@@ -276,3 +276,49 @@ def test_build_dataset_never_windows_a_lost_span(tmp_path):
     assert any("lost tracking: left out 60 frames" in line for line in report.summary_lines())
     with pytest.raises(FormatError, match="lost frame"):
         build_dataset(manifest, tmp_path / "ds2", BuildOptions(window=30, lost="error"))
+
+
+def test_bare_arrays_need_names_and_info_says_which_fit(tmp_path, capsys):
+    from facts.cli import main
+    from facts.toolkit.arkit import ARKIT_52
+    from facts.toolkit.name_orders import ORDERS
+
+    rng = np.random.default_rng(3)
+    weights = rng.random((40, 52)).astype(np.float32)
+    np.save(tmp_path / "w.npy", weights)
+    assert main(["info", str(tmp_path / "w.npy"), "--fps", "30"]) == 1
+    err = capsys.readouterr().err
+    assert "52 columns fit the orders arkit, livelinkface, alphabetical, mediapipe; pass --names" in err
+    mp = read_clip(tmp_path / "w.npy", fps=30, names="mediapipe")
+    assert "_neutral" not in mp.names and mp.n_controls == 51
+    assert np.array_equal(mp.column("jawOpen"), weights[:, ORDERS["mediapipe"][52].index("jawOpen")])
+    ark = read_clip(tmp_path / "w.npy", fps=30, names="arkit")
+    assert ark.names == ARKIT_52 and np.array_equal(ark.values, weights)
+    with pytest.raises(FormatError, match="--names livelinkface has 52/61 columns but the array has 51"):
+        np.save(tmp_path / "w51.npy", weights[:, :51])
+        read_clip(tmp_path / "w51.npy", fps=30, names="livelinkface")
+    (tmp_path / "names.txt").write_text("\n".join(f"c{i}" for i in range(52)))
+    assert read_clip(tmp_path / "w.npy", fps=30, names=str(tmp_path / "names.txt")).names[3] == "c3"
+    # Headerless CSV: the first row is numbers.
+    text = "\n".join(",".join(f"{v:.6f}" for v in row) for row in weights[:, :51].tolist())
+    (tmp_path / "h.csv").write_text(text + "\n")
+    assert main(["info", str(tmp_path / "h.csv"), "--fps", "30"]) == 1
+    assert "51 columns fit the orders arkit, alphabetical" in capsys.readouterr().err
+    assert main(["info", str(tmp_path / "h.csv"), "--fps", "30", "--names", "alphabetical", "--brief"]) == 0
+    assert "rig: arkit (51/52 matched)" in capsys.readouterr().out
+    assert main(["convert", str(tmp_path / "w.npy"), str(tmp_path / "w.csv"), "--names", "livelinkface",
+                 "--in-fps", "30"]) == 0
+    assert read_clip(tmp_path / "w.csv").fps == 30
+
+
+def test_mediapipe_csv_reads_as_arkit(tmp_path):
+    from facts.toolkit.name_orders import ORDERS
+    from facts.toolkit.rigs import detect_rig
+
+    names = ORDERS["mediapipe"][52]
+    rows = [",".join(["0.0"] + [f"{0.01 * (i + k) % 1:.4f}" for i in range(51)]) for k in range(10)]
+    (tmp_path / "mp.csv").write_text("time," + ",".join(names) + "\n"
+                                     + "\n".join(f"{k / 30:.5f}," + r for k, r in enumerate(rows)) + "\n")
+    clip = read_clip(tmp_path / "mp.csv")
+    assert "_neutral" not in clip.names and clip.n_controls == 51
+    assert detect_rig(clip.names).profile.name == "arkit"

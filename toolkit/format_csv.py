@@ -2,7 +2,9 @@
 
 A generic CSV has one header row of control names and one row per frame. An optional
 ``time`` column (seconds) gives the frame rate, measured over the whole take; an optional
-``frame`` column (frame numbers) is checked and dropped. Both must increase. Without a
+``frame`` column (frame numbers) is checked and dropped, and so is MediaPipe's ``_neutral``
+column, so MediaPipe Face Landmarker blendshape CSVs (category names as the header) read as
+ARKit. Both must increase. Without a
 ``time`` column the rate must be passed as ``fps``. Commas, semicolons and tabs are
 recognised from the header; UTF-8 with or without a byte-order mark.
 
@@ -34,6 +36,7 @@ from .atomic import atomic_file
 from .clip import ROW_TIMES_KEY, Clip
 from .errors import FactsError, FormatError
 from .lost import DEFAULT_POLICY, LOST_KEY, POLICY_KEY, check_policy, fill_lost, lost_mask
+from .name_orders import DROPPED
 from .number_text import encode_rows
 from .source_text import SOURCE_KEY, SourceText, rewrite, source_of
 from .timecode import snap_rate
@@ -273,7 +276,8 @@ def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEF
         times = table[:, index["time"]]
         extras["csv_time_offset"] = float(times[0])
         extras[ROW_TIMES_KEY] = times - times[0]
-    keep = [i for i in range(len(fields)) if i not in index.values()]
+    # MediaPipe's "_neutral" score is not a rig control: its blendshape CSVs read as ARKit.
+    keep = [i for i in range(len(fields)) if i not in index.values() and fields[i] not in DROPPED]
     if not keep:
         raise FormatError(path, "no control columns besides time/frame", line=header_line)
     values = table[:, keep]

@@ -1,11 +1,12 @@
 """Reading and writing clips in any supported format, chosen by content, extension or name.
 
 Formats (:data:`FORMATS`): ``livelinkface`` (Epic Live Link Face CSV), ``csv`` (generic
-CSV), ``a2f`` (NVIDIA Audio2Face blendshape JSON) and ``npz`` (the toolkit's own
-``facts.clip`` file). :func:`detect_format` reads a file's first bytes: a zip archive is an
+CSV; MediaPipe blendshape CSVs read as ARKit), ``a2f`` (NVIDIA Audio2Face blendshape JSON),
+``npz`` (the toolkit's own ``facts.clip`` file) and ``array`` (a ``.npy`` or headerless CSV
+without names, read only with ``names=``, :mod:`facts.toolkit.format_array`). :func:`detect_format` reads a file's first bytes: a zip archive is an
 ``.npz`` (``aligned`` when it declares the aligned-take schema, which is not a clip), a JSON
-object is Audio2Face, a header starting ``Timecode,BlendShapeCount`` is Live Link Face, any
-other text is CSV; an ``.npz`` or ``.json`` name on other content is an error. For writing,
+object is Audio2Face, a header starting ``Timecode,BlendShapeCount`` is Live Link Face, a
+``.npy`` or a first row of numbers is a bare array, any other text is CSV; an ``.npz`` or ``.json`` name on other content is an error. For writing,
 the extension decides: ``.npz``, ``.json``, and for ``.csv`` (``.tsv``, ``.txt``) Live Link
 Face when the clip is a complete ARKit-52 set (rotations allowed), generic CSV otherwise.
 ``format=`` always overrides.
@@ -30,7 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import format_a2f, format_csv, format_livelinkface, format_npz
+from . import format_a2f, format_array, format_csv, format_livelinkface, format_npz
 from .clip import Clip
 from .errors import FactsError, FormatError
 from .lost import DEFAULT_POLICY, check_policy
@@ -61,6 +62,8 @@ FORMATS: dict[str, ClipFormat] = {
         ClipFormat(format_a2f.NAME, "NVIDIA Audio2Face blendshape JSON", (".json",), format_a2f.read, format_a2f.write),
         ClipFormat(format_npz.NAME, "facts clip .npz (schema facts.clip)", (".npz",), format_npz.read,
                    format_npz.write),
+        ClipFormat(format_array.NAME, "bare array without names (.npy or headerless CSV; needs --names)",
+                   (".npy",), format_array.read, format_array.write),
     )
 }
 # Formats whose files can hold lost rows (tracking loss), read with a fill policy.
@@ -91,6 +94,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         raise FormatError(path, f"cannot read ({e.strerror})") from None
     if head.startswith(b"PK"):
         return ALIGNED if schema_of(path) == "facts.aligned" else "npz"
+    if head.startswith(format_array.NPY_MAGIC):
+        return format_array.NAME
     suffix = path.suffix.lower()
     if suffix == ".npz":
         raise FormatError(path, "not an .npz (zip) file, whatever its name says")
@@ -107,20 +112,28 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     first = next(line for line in text.splitlines() if line.strip())
     if format_livelinkface.sniff(first):
         return "livelinkface"
+    if format_array.sniff_headerless(first):
+        return format_array.NAME
     if text.lstrip().startswith(("{", "[")):
         return "a2f"  # JSON, but not one we recognise: the a2f reader says what is missing
     return "csv"
 
 
 def read_clip(path: str | os.PathLike[str], format: str | None = None, fps: float | None = None,
-              lost: str = DEFAULT_POLICY) -> Clip:
+              lost: str = DEFAULT_POLICY, names: str | None = None) -> Clip:
     """Read a clip; ``format`` overrides detection, ``fps`` the rate the file gives, ``lost``
-    (``interpolate``, ``hold``, ``error``) fills frames where tracking was lost."""
+    (``interpolate``, ``hold``, ``error``) fills frames where tracking was lost, ``names``
+    (an order such as ``arkit`` or ``mediapipe``, or a names file) names a bare array's columns."""
     check_policy(lost)
     name = canonical_format(format) if format else detect_format(path)
     if name == ALIGNED:
         raise FormatError(path, "a facts aligned take (phoneme/viseme probabilities), not an animation clip; "
                           "'facts info' describes it")
+    if name == format_array.NAME:
+        return format_array.read(path, fps=fps, names=names)
+    if names is not None:
+        raise FactsError(f"{path}: --names is for arrays without names (.npy, headerless CSV); this file is "
+                         f"{name} and names its columns")
     if name in _WITH_LOST_ROWS:
         return FORMATS[name].read(path, fps=fps, lost=lost)
     return FORMATS[name].read(path, fps=fps)
