@@ -148,8 +148,10 @@ def parse_numeric_rows(
     if not lines:
         raise FormatError(path, "no data rows after the header (zero frames)")
     try:
-        if skip and any(line.count(delimiter) != len(columns) - 1 for line in lines):
-            raise ValueError("ragged")  # usecols would ignore extra fields: let the slow path say where
+        # usecols would ignore extra fields: let the slow path say where. A row with too few
+        # fields makes loadtxt fail, so the total count shows any row with too many.
+        if skip and "\n".join(lines).count(delimiter) != len(lines) * (len(columns) - 1):
+            raise ValueError("ragged")
         table = np.loadtxt(lines, delimiter=delimiter, dtype=np.float64, comments=None, ndmin=2, quotechar='"',
                            usecols=range(skip, len(columns)) if skip else None)
         if table.shape != (len(lines), len(columns) - skip):
@@ -287,7 +289,7 @@ def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEF
         extras[POLICY_KEY] = lost
     names = tuple(fields[i] for i in keep)
     clip = Clip(values, names, float(fps), None, Path(path), extras)
-    clip.extras[SOURCE_KEY] = SourceText(NAME, tuple(text.split("\n")), bom, np.asarray(numbers, np.int64) - 1,
+    clip.extras[SOURCE_KEY] = SourceText(NAME, text, bom, np.asarray(numbers, np.int64) - 1,
                                          delim, tuple(keep), names, clip.values.copy(), lost_rows)
     return clip
 

@@ -122,7 +122,7 @@ def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEF
         extras[LOST_KEY] = lost_rows
         extras[POLICY_KEY] = lost
     clip = Clip(values, tuple(names), float(fps), codes[0], Path(path), extras)
-    clip.extras[SOURCE_KEY] = SourceText(NAME, tuple(text.split("\n")), bom, np.asarray(numbers, np.int64) - 1,
+    clip.extras[SOURCE_KEY] = SourceText(NAME, text, bom, np.asarray(numbers, np.int64) - 1,
                                          ",", tuple(range(2, len(fields))), clip.names, clip.values.copy(), lost_rows)
     return clip
 

@@ -1,7 +1,7 @@
 """The text a clip was read from, kept so that writing it back changes only what changed.
 
 Text readers (Live Link Face, generic CSV) attach a :class:`SourceText` to the clip's extras
-under :data:`SOURCE_KEY`: the file's physical lines, its byte-order mark, which line holds
+under :data:`SOURCE_KEY`: the file's text, its byte-order mark, which line holds
 each frame, which field holds each control, and the values as read. :func:`rewrite` gives
 the file's bytes back with only the cells of controls whose values changed re-encoded (by
 :func:`facts.toolkit.number_text.encode_cells`): header spelling and order, timecodes, the
@@ -29,13 +29,13 @@ _BOM = "\ufeff"
 
 @dataclass(frozen=True, eq=False)
 class SourceText:
-    """A text clip file as read: ``format`` (``livelinkface``/``csv``), ``lines`` (the text
-    split on ``\\n``, each keeping any ``\\r``), ``bom``, ``rows`` (int64 ``[F]``: the line of
-    each frame), ``delimiter``, ``columns`` (the field of each control), ``names`` and
-    ``values`` (float32 ``[F, N]``, lost rows as filled) as read, ``lost`` (bool ``[F]``)."""
+    """A text clip file as read: ``format`` (``livelinkface``/``csv``), ``text`` (decoded),
+    ``bom``, ``rows`` (int64 ``[F]``: the 0-based line of each frame), ``delimiter``,
+    ``columns`` (the field of each control), ``names`` and ``values`` (float32 ``[F, N]``, lost
+    rows as filled) as read, ``lost`` (bool ``[F]``)."""
 
     format: str
-    lines: tuple[str, ...]
+    text: str
     bom: bool
     rows: np.ndarray
     delimiter: str
@@ -58,19 +58,21 @@ def rewrite(source: SourceText, names: tuple[str, ...], values: np.ndarray) -> b
         return None
     changed = [j for j in range(len(names))
                if not np.array_equal(values[:, j].view(np.uint32), source.values[:, j].view(np.uint32))]
-    lines = list(source.lines)
-    if changed:
-        live = np.flatnonzero(~source.lost)
-        text_rows = [lines[source.rows[r]] for r in live]
-        if any('"' in t for t in text_rows):
-            return None  # quoted cells: splitting on the delimiter would not find the fields
-        cells = encode_cells(np.ascontiguousarray(values[np.ix_(live, changed)]))
-        fields = [source.columns[j] for j in changed]
-        d = source.delimiter
-        for r, text, new in zip(live.tolist(), text_rows, cells):
-            cr = text.endswith("\r")
-            parts = (text[:-1] if cr else text).split(d)
-            for f, cell in zip(fields, new):
-                parts[f] = cell
-            lines[source.rows[r]] = d.join(parts) + ("\r" if cr else "")
-    return ((_BOM if source.bom else "") + "\n".join(lines)).encode("utf-8")
+    prefix = _BOM if source.bom else ""
+    if not changed:
+        return (prefix + source.text).encode("utf-8")
+    lines = source.text.split("\n")  # each line keeps any "\r": joining gives the text back
+    live = np.flatnonzero(~source.lost)
+    text_rows = [lines[source.rows[r]] for r in live]
+    if any('"' in t for t in text_rows):
+        return None  # quoted cells: splitting on the delimiter would not find the fields
+    cells = encode_cells(np.ascontiguousarray(values[np.ix_(live, changed)]))
+    fields = [source.columns[j] for j in changed]
+    d = source.delimiter
+    for r, text, new in zip(live.tolist(), text_rows, cells):
+        cr = text.endswith("\r")
+        parts = (text[:-1] if cr else text).split(d)
+        for f, cell in zip(fields, new):
+            parts[f] = cell
+        lines[source.rows[r]] = d.join(parts) + ("\r" if cr else "")
+    return (prefix + "\n".join(lines)).encode("utf-8")
