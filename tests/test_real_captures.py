@@ -322,3 +322,31 @@ def test_mediapipe_csv_reads_as_arkit(tmp_path):
     clip = read_clip(tmp_path / "mp.csv")
     assert "_neutral" not in clip.names and clip.n_controls == 51
     assert detect_rig(clip.names).profile.name == "arkit"
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 23), st.integers(0, 59), st.integers(0, 59), st.integers(0, 59),
+                          st.one_of(st.none(), st.text("0123456789", min_size=1, max_size=7)),
+                          st.sampled_from([":", ";"])), min_size=1, max_size=30))
+def test_vectorised_timecodes_equal_the_row_parser(rows):
+    from facts.toolkit.timecode import parse_timecode, parse_timecodes
+
+    codes = [f"{h:02d}:{m:02d}:{s:02d}{sep}{f:02d}" + (f".{sub}" if sub is not None else "")
+             for h, m, s, f, sub, sep in rows]
+    expected = np.array([parse_timecode(c) for c in codes], dtype=np.float64)
+    assert np.array_equal(parse_timecodes(codes), expected)
+
+
+def test_bad_timecode_is_named_by_its_row(tmp_path):
+    from facts.toolkit.timecode import TimecodeError, parse_timecodes
+
+    codes = ["00:00:00:01.000", "00:00:00:02.", "00:00:00:03.000"]
+    with pytest.raises(TimecodeError) as e:
+        parse_timecodes(codes)
+    assert e.value.row == 1
+
+
+def test_generic_csv_sample_rewrites_to_the_same_bytes(samples, tmp_path):
+    src = samples / "facegood" / "facegood_1114_2_01.csv"
+    clip = read_clip(src)
+    assert write_clip(clip, tmp_path / "fg.csv").read_bytes() == src.read_bytes()
