@@ -350,3 +350,21 @@ def test_generic_csv_sample_rewrites_to_the_same_bytes(samples, tmp_path):
     src = samples / "facegood" / "facegood_1114_2_01.csv"
     clip = read_clip(src)
     assert write_clip(clip, tmp_path / "fg.csv").read_bytes() == src.read_bytes()
+
+
+def test_without_validation_best_is_the_final_checkpoint(tmp_path, capsys):
+    from facts.cli import main
+    from facts.toolkit.manifest import write_manifest
+
+    rows = []
+    for k in range(4):
+        path, _ = write_take(tmp_path, f"t{k}.csv", n=120, seed=k)
+        rows.append({"take": f"t{k}", "animation": path.name, "emotion": "ab"[k % 2], "split": "train"})
+    manifest = write_manifest(tmp_path / "m.csv", rows)
+    assert main(["build-dataset", str(manifest), "-o", str(tmp_path / "ds")]) == 0
+    run = tmp_path / "run"
+    assert main(["train", "style-classifier", "--data", str(tmp_path / "ds"), "--run", str(run), "steps=2",
+                 "net.hidden=8", "net.enc_blocks=1", "batch_size=4", "device=cpu"]) == 0
+    out = capsys.readouterr().out
+    assert (run / "best.safetensors").read_bytes() == (run / "final.safetensors").read_bytes()
+    assert "no validation metric: a copy of the final checkpoint" in out
