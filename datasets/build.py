@@ -14,9 +14,15 @@ processes, never the corpus):
    dataset rate by the same linear interpolation (:mod:`facts.toolkit.curve_resample`),
    the visemes to exactly the animation's resampled frame count, so they stay frame-aligned
    at any rate; viseme rows are renormalised to sum to 1 afterwards;
+   A take whose rows are not evenly spaced in real time (dropped frames in its timecodes, a
+   drifting clock) is resampled at each row's real time (:func:`resample_values`);
 3. takes shorter than the window T are reported and left out; the others are appended to
    ``frames.npy`` / ``visemes.npy`` and, for the training split, folded into the streaming
-   normalisation statistics.
+   normalisation statistics. A take with lost frames (tracking loss,
+   :mod:`facts.toolkit.lost`) is stored as its tracked stretches of at least T frames, each
+   its own take-table entry ``take@first-frame``, so no window overlaps a lost span; the
+   frames left out and each take's lost spans are recorded in ``meta.json`` (``lost``), and
+   ``BuildOptions.lost == "error"`` refuses such takes instead.
 
 Splits (:mod:`facts.datasets.split`) and style vocabularies (:mod:`facts.datasets.styles`)
 are decided from the manifest before any take is read, and every referenced file is checked
