@@ -15,8 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 if TYPE_CHECKING:
     from facts.toolkit.clip import Clip
     from facts.toolkit.rigs import RigMatch
@@ -73,7 +71,9 @@ def _describe_aligned(path: Path, args: argparse.Namespace) -> list[str]:
 
 
 def _describe_checkpoint(path: Path, args: argparse.Namespace) -> list[str] | None:
-    from facts.train.checkpoint import describe  # imports torch: only for .safetensors files
+    from facts.train.checkpoint import (
+        describe,  # imports torch: only for .safetensors files
+    )
 
     return describe(path)
 
@@ -124,9 +124,8 @@ def _names(names: tuple[str, ...], limit: int = 12) -> str:
 def describe_clip(clip: Clip, format_name: str, brief: bool = False) -> list[str]:
     """The report's lines for an animation clip read as ``format_name``."""
     from facts.toolkit.formats import FORMATS
-    from facts.toolkit.rigs import detect_rig
-
     from facts.toolkit.lost import lost_mask
+    from facts.toolkit.rigs import detect_rig
 
     match = detect_rig(clip.names)
     timing_note, timing_problems = _timing_lines(clip)

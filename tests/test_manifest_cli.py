@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-
 from facts.cli import main
 from facts.toolkit.errors import FactsError
 from facts.toolkit.manifest import read_manifest

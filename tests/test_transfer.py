@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from facts.cli import main
-from facts.toolkit.manifest import write_manifest
 from facts.export.backends import open_generator
 from facts.export.onnx_export import export_onnx
 from facts.export.transfer import parse_style, style_code, transfer_clip
@@ -14,6 +12,7 @@ from facts.toolkit.arkit import LIVE_LINK_FACE_ROTATIONS
 from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import read_clip
+from facts.toolkit.manifest import write_manifest
 from tiny_models import make_checkpoint
 
 
@@ -114,9 +113,8 @@ def test_batch_over_manifest_uses_row_styles(models, tmp_path):
 
 
 def test_lost_rows_and_untouched_bytes_survive_a_transfer(models, tmp_path):
-    from test_real_captures import write_take
-
     from facts.toolkit.lost import LOST_KEY, lost_spans
+    from test_real_captures import write_take
 
     _, onnx_path = models
     src, _ = write_take(tmp_path, n=240, lost=((50, 80),), count="BlendshapeCount", newline="\r\n", drop=(150,))

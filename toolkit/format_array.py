@@ -24,7 +24,13 @@ import numpy as np
 from .atomic import atomic_file
 from .clip import Clip
 from .errors import FormatError
-from .format_csv import data_lines, parse_numeric_rows, read_text, sniff_delimiter, split_header
+from .format_csv import (
+    data_lines,
+    parse_numeric_rows,
+    read_text,
+    sniff_delimiter,
+    split_header,
+)
 from .name_orders import DROPPED, orders_hint, resolve_names
 from .number_text import encode_rows
 
