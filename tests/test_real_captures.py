@@ -367,3 +367,10 @@ def test_without_validation_best_is_the_final_checkpoint(tmp_path, capsys):
     out = capsys.readouterr().out
     assert (run / "best.safetensors").read_bytes() == (run / "final.safetensors").read_bytes()
     assert "no validation metric: a copy of the final checkpoint" in out
+
+
+def test_a_gap_over_a_second_is_a_timecode_jump(tmp_path):
+    path, _ = write_take(tmp_path, n=200, fps=60.0, drop=tuple(range(100, 190)))
+    timing = read_clip(path).extras[llf.TIMING_KEY]
+    assert timing.jumps == ((100, pytest.approx(91 / 60)),) and not timing.dropped
+    assert timing.problems() == ["timecode jumps: 1 (1.52 s before frame 100)"]
