@@ -388,10 +388,9 @@ def _segments(take: LoadedTake, window: int) -> tuple[list[tuple[int, int]], int
 
 def _store_take(row: ManifestRow, take: LoadedTake, split: str, options: BuildOptions, streams: _Streams,
                 lost_record: dict[str, Any]) -> list[StoredTake]:
-    """Append a take's usable stretches; record its lost spans; return what was stored."""
+    """Append a take's usable stretches (it is at least a window long); record its lost
+    spans; return what was stored."""
     n = len(take.values)
-    if n < options.window:
-        return []
     segments, left_out = _segments(take, options.window)
     if take.lost is not None and take.lost.any():
         lost_record["takes"][row.take] = [list(span) for span in lost_spans(take.lost)]
