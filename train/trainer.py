@@ -15,7 +15,8 @@ validation pass. The machinery:
   and ETA;
 - checkpoints every ``ckpt.every`` steps, at the end and on Ctrl-C (the step in flight is
   finished first; a second Ctrl-C stops at once, without saving), the last ``ckpt.keep_last`` kept plus
-  ``best.safetensors`` by the validation metric (written from the validated weights);
+  ``best.safetensors`` by the validation metric (written from the validated weights;
+  a copy of the final one when there is no validation);
 - a non-finite training loss or weight stops the run with a :class:`FactsError` naming the
   step, writing nothing more (earlier checkpoints stay);
 - resume from a run's latest (or a named) checkpoint: networks, optimisers, EMA, step, RNG
@@ -374,6 +375,8 @@ class Trainer:
         self.run.prune(self.cfg.ckpt.keep_last)
         if final:
             self.run.copy_to(ckpt, self.run.final)
+            if self.best is None:  # no validation metric: best is the final one, so pipelines find it
+                self.run.copy_to(ckpt, self.run.best)
         return ckpt
 
     def _update_best(self, metrics: dict[str, float]) -> None:
