@@ -51,12 +51,12 @@ print(json.dumps({"seconds": seconds, "cpu": cpu, "frames": report.meta["frames"
 
 def synthesise(folder: Path, minutes: float, fmt: str, seed: int = 0) -> Path:
     """Write ``minutes`` of 60 fps takes (10 s each) with aligned files; return the manifest."""
-    from facts.toolkit.manifest import write_manifest
     from facts.phonemes.aligned import AlignedTake, write_aligned
     from facts.phonemes.visemes import N_VISEMES
     from facts.toolkit.arkit import ARKIT_52
     from facts.toolkit.clip import Clip
     from facts.toolkit.formats import write_clip
+    from facts.toolkit.manifest import write_manifest
 
     rng = np.random.default_rng(seed)
     fps, take_s = 60.0, 10.0

@@ -24,6 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_train import synthetic_store
+
 from facts.datasets.store import open_dataset
 
 

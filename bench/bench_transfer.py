@@ -22,11 +22,11 @@ import onnxruntime as ort
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from tiny_models import make_checkpoint  # noqa: E402
+from tiny_models import make_checkpoint
 
-from facts.export.graph import graph_for  # noqa: E402
-from facts.export.onnx_export import example_inputs, export_onnx  # noqa: E402
-from facts.train.checkpoint import load_checkpoint  # noqa: E402
+from facts.export.graph import graph_for
+from facts.export.onnx_export import example_inputs, export_onnx
+from facts.train.checkpoint import load_checkpoint
 
 
 def _best(fn, repeats: int) -> float:

@@ -102,8 +102,8 @@ def _source_kind(args: argparse.Namespace) -> str:
 
 
 def _make_source(kind: str, args: argparse.Namespace):
-    from facts.phonemes.sources.align_job import OnnxSource, PocketsphinxSource, TextGridSource
     from facts.phonemes.inventory import inventory_for_model, load_inventory
+    from facts.phonemes.sources.align_job import OnnxSource, PocketsphinxSource, TextGridSource
     from facts.toolkit.errors import FactsError
 
     if kind == "onnx":
@@ -144,8 +144,8 @@ def _warn(take: str, message: str) -> None:
 
 
 def _run_single(args: argparse.Namespace) -> int:
-    from facts.phonemes.sources.align_job import AlignOptions, TakeInputs, align_take
     from facts.phonemes.aligned import write_aligned
+    from facts.phonemes.sources.align_job import AlignOptions, TakeInputs, align_take
     from facts.toolkit.errors import FactsError
 
     kind = _source_kind(args)

@@ -61,9 +61,8 @@ def run(args: argparse.Namespace) -> int:
     from facts.toolkit.curve_resample import resample_clip
     from facts.toolkit.formats import canonical_format, format_for_writing, read_clip, write_clip
     from facts.toolkit.limits import check_fps
-    from facts.toolkit.retarget import to_rig
-
     from facts.toolkit.lost import LOST_KEY, count_spans
+    from facts.toolkit.retarget import to_rig
 
     check_fps(args.fps, "--fps")
     check_fps(args.in_fps, "--in-fps")

@@ -32,7 +32,7 @@ def _duration(seconds: float) -> str:
     return f"{int(m)}:{s:04.1f}"
 
 
-def describe(store) -> list[str]:  # noqa: ANN001 - a facts.datasets.store.DatasetStore
+def describe(store) -> list[str]:
     """The report's lines."""
     from facts.datasets.split import SPLITS
     from facts.datasets.styles import describe_layout

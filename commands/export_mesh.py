@@ -42,11 +42,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Export the animation; return 0."""
     from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
+    from facts.render.gltf import write_glb
+    from facts.render.obj_sequence import write_obj_sequence
     from facts.toolkit.curve_resample import resample_clip
     from facts.toolkit.errors import FactsError
     from facts.toolkit.formats import read_clip
-    from facts.render.gltf import write_glb
-    from facts.render.obj_sequence import write_obj_sequence
 
     fmt = args.format or ("glb" if args.output.suffix.lower() == ".glb" else "obj")
     if fmt == "obj" and args.output.suffix.lower() in (".glb", ".gltf", ".obj"):

@@ -63,10 +63,10 @@ def _is_manifest(path: Path) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from facts.toolkit.manifest import output_path, read_manifest
     from facts.export.backends import open_generator
     from facts.export.transfer import CLIP_SUFFIXES, parse_style, transfer_file
     from facts.toolkit.errors import FactsError
+    from facts.toolkit.manifest import output_path, read_manifest
     from facts.toolkit.progress import Progress
 
     gen = open_generator(args.model, args.backend, args.threads)

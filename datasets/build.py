@@ -58,10 +58,10 @@ from facts.toolkit.formats import read_clip
 from facts.toolkit.hashing import file_sha256
 from facts.toolkit.limits import check_fps
 from facts.toolkit.lost import DEFAULT_POLICY, LOST_KEY, lost_spans
+from facts.toolkit.manifest import Manifest, ManifestRow, read_manifest
 from facts.toolkit.progress import Progress
 from facts.toolkit.rigs import RigProfile, detect_rig, get_rig
 
-from facts.toolkit.manifest import Manifest, ManifestRow, read_manifest
 from .normalise import STD_FLOOR, RunningStats
 from .split import SPLITS, SplitItem, assign_splits
 from .store import FRAMES, META, SCHEMA, VISEME_FILE, NpyAppender, TakeTable, split_counts, write_store

@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 
 from facts.toolkit.errors import FactsError
-
 from facts.toolkit.manifest import Manifest
 
 StyleAxes = list[tuple[str, tuple[str, ...]]]

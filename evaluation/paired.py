@@ -38,7 +38,7 @@ from .baselines import BASELINES, StyleStats
 class Pairs:
     """Paired takes of a dataset store (see the module doc)."""
 
-    def __init__(self, store) -> None:  # noqa: ANN001 - a facts.datasets.store.DatasetStore
+    def __init__(self, store) -> None:
         self.store = store
         self.fps = store.fps
         self._warps: dict[str, Path] = {}

@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 
 from facts.phonemes.visemes import VISEMES
-
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError, FormatError, MissingDependencyError

@@ -44,12 +44,12 @@ from pathlib import Path
 
 import numpy as np
 
-from facts.toolkit.manifest import write_manifest
 from facts.phonemes.textgrid import Interval, TextGrid, write_textgrid
 from facts.toolkit.atomic import atomic_dir, atomic_file
 from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import write_clip
+from facts.toolkit.manifest import write_manifest
 from facts.toolkit.progress import Progress
 from facts.toolkit.resample import resample_audio
 from facts.toolkit.wav import write_wav

@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 
 from facts.cli import main
-from facts.toolkit.manifest import write_manifest
 from facts.phonemes.aligned import read_aligned
 from facts.phonemes.inventory import load_inventory
 from facts.phonemes.phone_intervals import aligned_from_intervals, token_lookup
 from facts.phonemes.sources.pocketsphinx_aligner import align_transcript
-from facts.phonemes.textgrid import Interval, TextGrid, write_textgrid
 from facts.phonemes.sources.textgrid_source import ipa_token
+from facts.phonemes.textgrid import Interval, TextGrid, write_textgrid
 from facts.phonemes.viseme_map import token_visemes
 from facts.phonemes.visemes import VISEMES
 from facts.toolkit.clip import Clip
 from facts.toolkit.formats import write_clip
+from facts.toolkit.manifest import write_manifest
 from facts.toolkit.wav import read_audio, write_wav
 
 FPS = 30.0

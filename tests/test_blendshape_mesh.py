@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from facts.toolkit.arkit import ARKIT_52
 from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
+from facts.toolkit.arkit import ARKIT_52
 from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError, FormatError
 

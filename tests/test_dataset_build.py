@@ -10,11 +10,11 @@ import pytest
 from test_dataset_corpus import rig_controls, standard_takes, write_corpus
 
 from facts.datasets.build import BuildOptions, build_dataset
-from facts.toolkit.manifest import read_manifest
 from facts.datasets.store import open_dataset
 from facts.phonemes.aligned import read_aligned
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.formats import read_clip
+from facts.toolkit.manifest import read_manifest
 
 OPTS = BuildOptions(rig="arkit", val=0.25, seed=3)
 

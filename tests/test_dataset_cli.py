@@ -9,8 +9,8 @@ import pytest
 from test_dataset_corpus import standard_takes, write_corpus
 
 from facts.cli import main
-from facts.toolkit.manifest import read_manifest
 from facts.datasets.store import open_dataset
+from facts.toolkit.manifest import read_manifest
 
 
 def test_build_then_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

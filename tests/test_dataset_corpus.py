@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from facts.toolkit.manifest import read_manifest, write_manifest
 from facts.phonemes.aligned import AlignedTake, write_aligned
 from facts.phonemes.visemes import N_VISEMES
 from facts.toolkit.clip import Clip
 from facts.toolkit.formats import write_clip
+from facts.toolkit.manifest import read_manifest, write_manifest
 from facts.toolkit.rigs import get_rig
 
 TOKENS = ("<pad>", "a", "b", "m")

@@ -11,8 +11,8 @@ import torch
 
 from facts.cli import main
 from facts.datasets.store import open_dataset
-from facts.evaluation.metrics import CLOSED_GAP, agreement, closure_stats, jitter_abs, lip_gap_model, mae
 from facts.evaluation.baselines import StyleStats, take_baselines
+from facts.evaluation.metrics import CLOSED_GAP, agreement, closure_stats, jitter_abs, lip_gap_model, mae
 from facts.evaluation.models import Classifier, open_model
 from facts.evaluation.paired import Pairs
 from facts.evaluation.report import read_metrics, summary_lines, write_metrics

@@ -9,6 +9,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from tiny_models import make_checkpoint
 
 from facts.cli import main
 from facts.export.graph import graph_for
@@ -16,7 +17,6 @@ from facts.export.model_card import card_from_onnx
 from facts.export.onnx_export import PARITY_CASES, example_inputs, export_onnx
 from facts.toolkit.errors import FactsError, FormatError
 from facts.train.checkpoint import load_checkpoint
-from tiny_models import make_checkpoint
 
 
 @pytest.fixture(scope="module")

@@ -24,6 +24,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_dataset_corpus import standard_takes, write_corpus
+from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
+from tiny_models import make_checkpoint
+
 from facts.cli import main
 from facts.datasets.build import BuildOptions, build_dataset
 from facts.datasets.store import FRAMES, open_dataset
@@ -48,11 +54,6 @@ from facts.train.config import load_config
 from facts.train.networks import NetSpec, build_network
 from facts.train.run_dir import RunDir, save_state
 from facts.train.train_viseme import VisemeTrainer
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-from test_dataset_corpus import standard_takes, write_corpus
-from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
-from tiny_models import make_checkpoint
 
 OPTS = BuildOptions(rig="arkit", val=0.25, seed=3)
 NAMES = ("jawOpen", "mouthClose", "browInnerUp")

@@ -16,7 +16,6 @@ from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 from facts.toolkit.format_livelinkface import TIMECODES_KEY
 from facts.toolkit.formats import detect_format, read_clip, write_clip
 
-
 NO_NUL = st.characters(exclude_characters="\x00")
 
 

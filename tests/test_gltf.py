@@ -11,9 +11,9 @@ import pytest
 import trimesh
 
 from facts.render.blendshape_mesh import BlendshapeMesh
-from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 from facts.render.gltf import SCHEMA, accessor_array, read_glb, write_glb
 from facts.render.obj_sequence import frame_name, write_obj_sequence
+from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 
 
 @pytest.fixture(scope="module")

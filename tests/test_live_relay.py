@@ -11,11 +11,21 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from tiny_models import data_info, make_checkpoint
 
 from facts.cli import main
 from facts.export.backends import open_streaming
-from facts.export.live import (MAX_SUBJECTS, Recorder, Relay, RelayStats, clip_packets, open_socket, parse_address,
-                               send_take, serve)
+from facts.export.live import (
+    MAX_SUBJECTS,
+    Recorder,
+    Relay,
+    RelayStats,
+    clip_packets,
+    open_socket,
+    parse_address,
+    send_take,
+    serve,
+)
 from facts.export.onnx_export import export_onnx
 from facts.toolkit.arkit import LIVE_LINK_FACE_ROTATIONS
 from facts.toolkit.clip import Clip
@@ -25,7 +35,6 @@ from facts.toolkit.formats import read_clip, write_clip
 from facts.toolkit.livelink_udp import VALUE_NAMES, decode, encode
 from facts.train.checkpoint import save_checkpoint
 from facts.train.networks import NetSpec, build_network
-from tiny_models import data_info, make_checkpoint
 
 STYLE = {"emotion": "happy", "actor": "A"}
 ROT = [VALUE_NAMES.index(n) for n in LIVE_LINK_FACE_ROTATIONS]

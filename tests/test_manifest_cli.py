@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import pytest
+from test_real_captures import write_take
+
 from facts.cli import main
 from facts.toolkit.errors import FactsError
 from facts.toolkit.manifest import read_manifest
 from facts.toolkit.manifest_scan import compile_pattern, scan_folder
-from test_real_captures import write_take
 
 
 def _folder(tmp_path):

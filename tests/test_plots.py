@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from facts.phonemes.visemes import VISEMES
+from facts.render.plots import plot_confusion, plot_curves, plot_training_curves, read_training_log
 from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError, FormatError, MissingDependencyError
-from facts.render.plots import plot_confusion, plot_curves, plot_training_curves, read_training_log
 
 pytest.importorskip("matplotlib")
 Image = pytest.importorskip("PIL.Image")

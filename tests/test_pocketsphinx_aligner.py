@@ -18,16 +18,16 @@ import pytest
 pytest.importorskip("pocketsphinx")
 pytest.importorskip("espeakng_loader")
 
-from facts.phonemes.inventory import load_inventory  # noqa: E402
-from facts.phonemes.phone_intervals import PhoneInterval, token_lookup  # noqa: E402
-from facts.phonemes.sources.pocketsphinx_aligner import align_transcript, normalise_transcript  # noqa: E402
-from facts.phonemes.sources.textgrid_source import ipa_token  # noqa: E402
-from facts.phonemes.viseme_map import token_visemes  # noqa: E402
-from facts.phonemes.visemes import VISEMES  # noqa: E402
-from facts.synth.espeak import Speech, speak  # noqa: E402
-from facts.toolkit.errors import FactsError, MissingDependencyError  # noqa: E402
-from facts.toolkit.resample import resample_audio  # noqa: E402
-from facts.toolkit.wav import Audio  # noqa: E402
+from facts.phonemes.inventory import load_inventory
+from facts.phonemes.phone_intervals import PhoneInterval, token_lookup
+from facts.phonemes.sources.pocketsphinx_aligner import align_transcript, normalise_transcript
+from facts.phonemes.sources.textgrid_source import ipa_token
+from facts.phonemes.viseme_map import token_visemes
+from facts.phonemes.visemes import VISEMES
+from facts.synth.espeak import Speech, speak
+from facts.toolkit.errors import FactsError, MissingDependencyError
+from facts.toolkit.resample import resample_audio
+from facts.toolkit.wav import Audio
 
 INV = load_inventory()
 IDX = token_lookup(INV)

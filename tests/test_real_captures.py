@@ -10,6 +10,9 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from facts.toolkit import format_livelinkface as llf
 from facts.toolkit.arkit import LIVE_LINK_FACE_ORDER, LIVE_LINK_FACE_ROTATIONS
 from facts.toolkit.curve_resample import resample_clip
@@ -17,8 +20,6 @@ from facts.toolkit.errors import FormatError
 from facts.toolkit.formats import read_clip, write_clip
 from facts.toolkit.lost import LOST_KEY, POLICY_KEY, fill_lost, lost_spans
 from facts.toolkit.timecode import format_timecodes
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 NAMES = LIVE_LINK_FACE_ORDER + LIVE_LINK_FACE_ROTATIONS
 

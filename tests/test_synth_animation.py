@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from facts.phonemes.visemes import VISEMES
+from facts.render.blendshape_mesh import BlendshapeMesh
 from facts.synth.animate import CONTROL_NAMES, FPS, render_take
 from facts.synth.coarticulation import apply_closure, articulate, closure_envelope, interval_envelope, smooth
 from facts.synth.espeak import Phone
@@ -18,7 +19,6 @@ from facts.synth.phonemap import default_mapper, tokens_for_phones
 from facts.synth.styles import ACTORS, CLASSIC_ACTORS, EMOTIONS, get_emotion, make_actors
 from facts.synth.timewarp import build_warp, corresponding_frames, read_warp, write_warp
 from facts.synth.visemes_pose import PARAMS, TARGETS, to_arkit
-from facts.render.blendshape_mesh import BlendshapeMesh
 from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"

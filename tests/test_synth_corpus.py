@@ -11,11 +11,10 @@ import pytest
 from test_synth_animation import arkit_mesh
 
 from facts.cli import main as cli_main
-from facts.toolkit.manifest import read_manifest
 from facts.phonemes.inventory import load_inventory
 from facts.phonemes.phone_intervals import aligned_from_intervals
-from facts.phonemes.textgrid import read_textgrid
 from facts.phonemes.sources.textgrid_source import intervals_from_textgrid
+from facts.phonemes.textgrid import read_textgrid
 from facts.phonemes.viseme_map import token_visemes
 from facts.phonemes.visemes import BILABIAL, VISEMES
 from facts.synth.corpus import build_corpus
@@ -24,6 +23,7 @@ from facts.synth.timewarp import corresponding_frames, read_warp
 from facts.synth.visemes_pose import OPEN_VISEMES
 from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import read_clip
+from facts.toolkit.manifest import read_manifest
 from facts.toolkit.wav import read_audio
 
 TEXTS = ("Bob bought a map of Bombay for his mum.", "Five blue boots moved past my father.")

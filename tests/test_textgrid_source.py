@@ -6,8 +6,8 @@ import pytest
 
 from facts.phonemes.inventory import load_inventory
 from facts.phonemes.phone_intervals import token_lookup
-from facts.phonemes.textgrid import Interval, TextGrid, write_textgrid
 from facts.phonemes.sources.textgrid_source import intervals_from_textgrid, ipa_token
+from facts.phonemes.textgrid import Interval, TextGrid, write_textgrid
 from facts.toolkit.errors import FormatError
 
 INV = load_inventory()

@@ -20,8 +20,8 @@ import torch
 from facts.datasets.store import FRAMES, VISEME_FILE, NpyAppender, TakeTable, open_dataset, split_counts, write_store
 from facts.datasets.window_index import window_starts
 from facts.phonemes.visemes import N_VISEMES, VISEMES
-from facts.toolkit.errors import FactsError
 from facts.render.plots import read_training_log
+from facts.toolkit.errors import FactsError
 from facts.train.checkpoint import build_model, load_checkpoint
 from facts.train.config import load_config
 from facts.train.run_dir import RunDir

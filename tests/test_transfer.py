@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from tiny_models import make_checkpoint
+
 from facts.cli import main
 from facts.export.backends import open_generator
 from facts.export.onnx_export import export_onnx
@@ -13,7 +15,6 @@ from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import read_clip
 from facts.toolkit.manifest import write_manifest
-from tiny_models import make_checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -113,8 +114,9 @@ def test_batch_over_manifest_uses_row_styles(models, tmp_path):
 
 
 def test_lost_rows_and_untouched_bytes_survive_a_transfer(models, tmp_path):
-    from facts.toolkit.lost import LOST_KEY, lost_spans
     from test_real_captures import write_take
+
+    from facts.toolkit.lost import LOST_KEY, lost_spans
 
     _, onnx_path = models
     src, _ = write_take(tmp_path, n=240, lost=((50, 80),), count="BlendshapeCount", newline="\r\n", drop=(150,))

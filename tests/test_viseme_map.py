@@ -11,8 +11,8 @@ import pytest
 from facts.phonemes import viseme_map
 from facts.phonemes.features import BACKNESS, CONSONANTS, HEIGHTS, MANNERS, PLACES, VOWELS, parse_token
 from facts.phonemes.inventory import load_inventory
-from facts.phonemes.visemes import N_VISEMES, VISEMES, viseme_index
 from facts.phonemes.viseme_map import explain, token_viseme, token_visemes, viseme_matrix
+from facts.phonemes.visemes import N_VISEMES, VISEMES, viseme_index
 from facts.toolkit.errors import FactsError
 
 POLLY = Path(viseme_map.__file__).resolve().parent / "data" / "polly_en_gb.tsv"

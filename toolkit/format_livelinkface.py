@@ -42,8 +42,16 @@ from .format_csv import check_names, data_lines, parse_rows_with_lost, read_text
 from .lost import DEFAULT_POLICY, LOST_KEY, POLICY_KEY, check_policy, fill_lost, lost_mask
 from .number_text import encode_rows
 from .source_text import SOURCE_KEY, SourceText, rewrite, source_of
-from .timecode import (FrameTiming, TimecodeError, format_timecodes, frame_timing, infer_base_rate,
-                       parse_timecodes, snap_rate, timecodes_to_frames)
+from .timecode import (
+    FrameTiming,
+    TimecodeError,
+    format_timecodes,
+    frame_timing,
+    infer_base_rate,
+    parse_timecodes,
+    snap_rate,
+    timecodes_to_frames,
+)
 
 NAME = "livelinkface"
 TIMECODES_KEY = "llf_timecodes"
