@@ -121,7 +121,8 @@ def worker(mode: str, model: Path, minutes: float, threads: int, chunk_s: float,
     model_seconds = float("nan")
     if mode == "bare":
         mean, var = utterance_stats(x)
-        chunks = [((x[c.start : c.stop] - mean) / np.sqrt(var + EPS)).astype(np.float32)[None] for c in rec.plan(len(x))]
+        chunks = [((x[c.start : c.stop] - mean) / np.sqrt(var + EPS)).astype(np.float32)[None]
+                  for c in rec.plan(len(x))]
         t = time.perf_counter()
         for inp in chunks:
             rec.session.run([OUTPUT], {INPUT: inp})
@@ -140,7 +141,8 @@ def worker(mode: str, model: Path, minutes: float, threads: int, chunk_s: float,
         model_seconds = timed.seconds
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     run_peak = _vm_hwm_mib() if reset else float("nan")
-    return {"mode": mode, "minutes": minutes, "seconds": seconds, "model_seconds": model_seconds, "peak_mib": peak / 1024, "run_peak_mib": run_peak,
+    return {"mode": mode, "minutes": minutes, "seconds": seconds, "model_seconds": model_seconds,
+            "peak_mib": peak / 1024, "run_peak_mib": run_peak,
             "loaded_mib": rss_loaded / 1024, "audio_mib": x.nbytes / 2**20, "outputs_mib": out_bytes / 2**20,
             "chunks": len(rec.plan(len(x)))}
 
@@ -164,7 +166,8 @@ def main() -> int:
         for mode in ("bare", "toolkit"):
             cmd = [sys.executable, __file__, "--worker", mode, "--model", str(model), "--minutes", str(minutes),
                    "--threads", str(args.threads), "--chunk", str(args.chunk), "--context", str(args.context)]
-            r = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
+            proc = subprocess.run(cmd, check=True, capture_output=True, text=True)
+            r = json.loads(proc.stdout.strip().splitlines()[-1])
             results[(minutes, mode)] = r
             print(f"{mode:8s} {minutes:5.1f} min: {r['seconds']:8.1f} s  peak RSS {r['peak_mib']:7.0f} MiB "
                   f"(load {r['loaded_mib']:.0f}; run {r['run_peak_mib']:.0f}; audio {r['audio_mib']:.0f}, "

@@ -122,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
             stops = [stopband(method, rate_in, rate_out, f) for f in usable]
             print(
                 f"{name:<18} {times[name]:8.3f} {args.minutes * 60 / times[name]:10.0f} "
-                f"{times['facts'] / times[name]:10.2f} {min(stops):7.1f}dB {stopband(method, rate_in, rate_out, 1.1):9.1f}dB "
+                f"{times['facts'] / times[name]:10.2f} {min(stops):7.1f}dB "
+                f"{stopband(method, rate_in, rate_out, 1.1):9.1f}dB "
                 f"{passband_deviation(method, rate_in, rate_out):7.4f}dB"
             )
         if "scipy same filter" in found:

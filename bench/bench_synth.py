@@ -49,7 +49,8 @@ def _stages() -> dict[str, float]:
     t = time.perf_counter()
     warp = build_warp(sp.phones, sp.duration, canon.phones, canon.duration, FPS, "s0")
     plan = plan_motion(canon.duration, len(canon.words), actor, np.random.default_rng(0))
-    values = render_take(tokens_for_phones(sp.phones, mapper), sp.phones, len(sp.words), mapper, warp, plan, actor, emotion)
+    values = render_take(tokens_for_phones(sp.phones, mapper), sp.phones, len(sp.words), mapper, warp, plan, actor,
+                         emotion)
     out["animation"] = time.perf_counter() - t
     with tempfile.TemporaryDirectory() as d:
         t = time.perf_counter()
@@ -89,7 +90,8 @@ def main() -> int:
     print(f"speed: {info['seconds'] / wall:.1f}x real time")
     print(f"CPU time (this process and its workers): {cpu:.1f} s, i.e. {cpu / 2:.1f} s on 2 idle cores")
     budget = 120.0 * minutes / 30.0
-    print(f"target ratio (wall / {budget:.0f} s budget for {minutes:.1f} min): {wall / budget:.2f} (below 1 meets the goal)")
+    print(f"target ratio (wall / {budget:.0f} s budget for {minutes:.1f} min): {wall / budget:.2f} "
+          "(below 1 meets the goal)")
     stages = _stages()
     secs = stages.pop("take seconds")
     print(f"one {secs:.1f} s take, per stage:")

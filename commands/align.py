@@ -44,29 +44,36 @@ examples:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("paths", nargs="*", metavar="AUDIO ANIMATION", help="audio then animation (animation alone with --textgrid)")
-    p.add_argument("-o", "--output", type=Path, help="aligned .npz to write (batch mode: folder for rows without 'aligned')")
+    p.add_argument("paths", nargs="*", metavar="AUDIO ANIMATION",
+                   help="audio then animation (animation alone with --textgrid)")
+    p.add_argument("-o", "--output", type=Path,
+                   help="aligned .npz to write (batch mode: folder for rows without 'aligned')")
     p.add_argument("--fps", type=float, help="animation frame rate, for files that do not give one")
-    p.add_argument("--offset", type=float, default=None, help="seconds after the animation's start at which the audio starts")
-    p.add_argument("--tolerance", type=float, default=0.1, help="length mismatch (s) beyond which to warn (default 0.1)")
+    p.add_argument("--offset", type=float, default=None,
+                   help="seconds after the animation's start at which the audio starts")
+    p.add_argument("--tolerance", type=float, default=0.1,
+                   help="length mismatch (s) beyond which to warn (default 0.1)")
     g = p.add_argument_group("recogniser")
     g.add_argument("--model", type=Path, help="ONNX phoneme recogniser (vocab.json beside it is used)")
     g.add_argument("--vocab", type=Path, help="vocabulary JSON, instead of the one beside the model")
     g.add_argument("--policy", choices=("hold", "renorm"), default="hold", help="blank-frame policy (default hold)")
-    g.add_argument("--hold", type=float, default=0.25, help="hold a phone through blank frames this long (s, default 0.25)")
+    g.add_argument("--hold", type=float, default=0.25,
+                   help="hold a phone through blank frames this long (s, default 0.25)")
     g.add_argument("--silence-db", type=float, default=-60.0, help="dBFS below which held frames are sil (default -60)")
     g.add_argument("--no-silence-floor", action="store_true", help="hold phones whatever the audio level")
     g.add_argument("--chunk", type=float, default=20.0, help="seconds of audio per model run (default 20)")
     g.add_argument("--context", type=float, default=1.0, help="seconds of context either side of a chunk (default 1)")
     g.add_argument("--threads", type=int, help="onnxruntime threads (default: all cores)")
-    g.add_argument("--provider", choices=("auto", "cpu", "cuda"), default="auto", help="execution provider (default auto)")
+    g.add_argument("--provider", choices=("auto", "cpu", "cuda"), default="auto",
+                   help="execution provider (default auto)")
     g = p.add_argument_group("other phone sources")
     g.add_argument("--textgrid", type=Path, help="phones from this TextGrid")
     g.add_argument("--tier", default="phones", help="TextGrid tier holding phones (default 'phones')")
     g.add_argument("--aligner", choices=("pocketsphinx",), help="forced alignment of a transcript")
     g.add_argument("--transcript", help="what is said")
     g.add_argument("--transcript-file", type=Path, help="file holding what is said")
-    g.add_argument("--pronounce", action="append", default=[], metavar='WORD="K AE T"', help="ARPAbet pronunciation (repeatable)")
+    g.add_argument("--pronounce", action="append", default=[], metavar='WORD="K AE T"',
+                   help="ARPAbet pronunciation (repeatable)")
     g = p.add_argument_group("batch")
     g.add_argument("--manifest", type=Path, help="align every take of this manifest")
     g.add_argument("--source", choices=SOURCES, help="phone source in batch mode")
@@ -200,7 +207,8 @@ def _run_batch(args: argparse.Namespace) -> int:
         _warn(take, w)
     for take, message in summary.failed:
         print(f"facts align: error: {take}: {message}", file=sys.stderr)
-    print(f"aligned {len(summary.written)} takes, {len(summary.skipped)} already up to date, {len(summary.failed)} failed")
+    print(f"aligned {len(summary.written)} takes, {len(summary.skipped)} already up to date, "
+          f"{len(summary.failed)} failed")
     return 1 if summary.failed else 0
 
 

@@ -90,7 +90,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--lost", choices=("leave-out", "error"), default="leave-out",
                    help="frames where tracking was lost: leave them out of every window (default) or refuse")
-    p.add_argument("--force", action="store_true", help="replace an existing dataset directory (only one that is a facts dataset)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing dataset directory (only one that is a facts dataset)")
 
 
 def run(args: argparse.Namespace) -> int:

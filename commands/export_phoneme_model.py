@@ -35,5 +35,6 @@ def run(args: argparse.Namespace) -> int:
     report = export_wav2vec2_ctc(args.hf_dir, args.output, overwrite=args.force)
     lengths = ", ".join(str(n) for n in report.checked_samples)
     print(f"wrote {report.model} and {report.vocab} ({report.vocab_size} tokens)")
-    print(f"parity with PyTorch at {lengths} samples: max |diff| {report.max_abs_diff:.2e} (allowed {report.tolerance:.1e})")
+    print(f"parity with PyTorch at {lengths} samples: max |diff| {report.max_abs_diff:.2e} "
+          f"(allowed {report.tolerance:.1e})")
     return 0

@@ -45,15 +45,20 @@ def _emotions(text: str) -> tuple[str, ...]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", type=Path, required=True, help="corpus folder to write")
-    p.add_argument("--actors", type=int, default=3, help="number of actors (default: 3; five are hand-made, more are drawn from --seed)")
-    p.add_argument("--emotions", type=_emotions, default=("neutral", "happy", "sad"), help="comma-separated: neutral, happy, sad, angry (default: neutral,happy,sad)")
+    p.add_argument("--actors", type=int, default=3,
+                   help="number of actors (default: 3; five are hand-made, more are drawn from --seed)")
+    p.add_argument("--emotions", type=_emotions, default=("neutral", "happy", "sad"),
+                   help="comma-separated: neutral, happy, sad, angry (default: neutral,happy,sad)")
     p.add_argument("--minutes", type=float, default=2.0, help="total length of all takes, in minutes (default: 2)")
     p.add_argument("--sentences", type=int, default=None, help="use exactly N sentences instead of --minutes")
-    p.add_argument("--text-file", type=Path, default=None, help="speak these sentences (UTF-8, one per line) instead of the built-in ones")
-    p.add_argument("--seed", type=int, default=0, help="seed for sentence order, actors beyond five and motion (default: 0)")
+    p.add_argument("--text-file", type=Path, default=None,
+                   help="speak these sentences (UTF-8, one per line) instead of the built-in ones")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed for sentence order, actors beyond five and motion (default: 0)")
     p.add_argument("--styles", choices=tuple(STYLE_SETS), default=DEFAULT_STYLES,
                    help="style set: expressive (content-dependent, default) or classic (mostly constant offsets)")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: CPU count; the output is the same)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: CPU count; the output is the same)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
 
 

@@ -36,7 +36,8 @@ examples:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("input", type=Path, help="a take, a folder of takes, or a manifest (.csv/.jsonl with take,animation)")
+    p.add_argument("input", type=Path,
+                   help="a take, a folder of takes, or a manifest (.csv/.jsonl with take,animation)")
     p.add_argument("--model", type=Path, required=True, help="exported .onnx or checkpoint .safetensors")
     p.add_argument("--style", required=True, help="target style, e.g. emotion=happy[,actor=B]")
     p.add_argument("--from", dest="source", default=None, help="source style, e.g. emotion=neutral,actor=A")

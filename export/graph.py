@@ -99,7 +99,8 @@ def graph_for(ckpt: Checkpoint, what: str, streaming: bool = False) -> tuple[nn.
     state = ("state_in",) if streaming else ()
     state_out = ("state_out",) if streaming else ()
     if what == "generator":
-        return GeneratorGraph(net, ckpt, streaming), GraphIO(("controls", "style") + state, ("controls_out",) + state_out)
+        return GeneratorGraph(net, ckpt, streaming), GraphIO(("controls", "style") + state,
+                                                            ("controls_out",) + state_out)
     if what == "viseme":
         return VisemeGraph(net, ckpt, streaming), GraphIO(("controls",) + state, ("viseme_logits",) + state_out)
     if streaming:

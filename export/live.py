@@ -25,8 +25,9 @@ What a network does to a stream:
 Frame rates: a stream at the model's rate goes frame for frame. A stream at an integer
 fraction of it (30 Hz into a 60 Hz model, down to 1/:data:`MAX_FRAMES_PER_PACKET`) feeds,
 per packet, the frames between the previous packet and this one by linear interpolation,
-exactly the frames ``facts transfer``'s resampling makes, and sends the last. Any other rate goes frame for frame at the stream's own
-rate, with a warning, since the network was trained at its card's rate.
+exactly the frames ``facts transfer``'s resampling makes, and sends the last. Any other rate
+goes frame for frame at the stream's own rate, with a warning, since the network was trained
+at its card's rate.
 
 Runtime control (:meth:`Relay.command`): ``style axis=label[,...]``, ``from axis=label[,...]``,
 ``strength S``, ``status``. A new code is cross-faded from the current one over ``fade``

@@ -252,7 +252,8 @@ def parse_token(token: str) -> ParsedToken:
         if feats is not None:
             seg = Segment(ASCII_ALIASES.get(ch, ch), feats)
             if prev is not None and not prev.is_vowel and not seg.is_vowel:
-                if tie_pending or (prev.features.manner == "plosive" and feats.manner in ("fricative", "lateral-fricative")):
+                if tie_pending or (prev.features.manner == "plosive"
+                                   and feats.manner in ("fricative", "lateral-fricative")):
                     prev.affricate_with_next = True
             tie_pending = False
             segments.append(seg)

@@ -93,7 +93,8 @@ def logprobs_at(log_probs: np.ndarray, dst_times: np.ndarray, blank: int) -> np.
         out = np.full((len(dst_times), log_probs.shape[1]), LOG_FLOOR, dtype=np.float32)
         out[:, blank] = 0.0
         return out
-    return log_softmax_floor(interpolate_rows(log_probs, recogniser_frame_times(log_probs.shape[0]), dst_times), in_place=True)
+    return log_softmax_floor(interpolate_rows(log_probs, recogniser_frame_times(log_probs.shape[0]), dst_times),
+                             in_place=True)
 
 
 def visemes_at(viseme_probs: np.ndarray, dst_times: np.ndarray) -> np.ndarray:

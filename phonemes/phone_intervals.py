@@ -78,7 +78,8 @@ def _checked(intervals: Iterable[PhoneInterval], n_tokens: int) -> list[PhoneInt
             )
     for iv in ordered:
         if iv.token is not None and not 0 <= iv.token < n_tokens:
-            raise FactsError(f"phone {iv.label!r} at {iv.start:.3f} s has token {iv.token}, outside the {n_tokens}-token inventory")
+            raise FactsError(f"phone {iv.label!r} at {iv.start:.3f} s has token {iv.token}, "
+                             f"outside the {n_tokens}-token inventory")
     return ordered
 
 

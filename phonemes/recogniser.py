@@ -185,14 +185,17 @@ class Recogniser:
         ins, outs = self.session.get_inputs(), self.session.get_outputs()
         names = [i.name for i in ins]
         if names != [INPUT]:
-            raise FactsError(f"{self.path}: model inputs are {names}, the recogniser contract needs exactly ['{INPUT}']")
+            raise FactsError(f"{self.path}: model inputs are {names}, "
+                             f"the recogniser contract needs exactly ['{INPUT}']")
         if len(ins[0].shape) != 2 or ins[0].type != "tensor(float)":
-            raise FactsError(f"{self.path}: input '{INPUT}' is {ins[0].type} of rank {len(ins[0].shape)}, expected float32 [batch, samples]")
+            raise FactsError(f"{self.path}: input '{INPUT}' is {ins[0].type} of rank {len(ins[0].shape)}, "
+                             "expected float32 [batch, samples]")
         out = next((o for o in outs if o.name == OUTPUT), None)
         if out is None:
             raise FactsError(f"{self.path}: model has no output '{OUTPUT}' (outputs: {[o.name for o in outs]})")
         if len(out.shape) != 3:
-            raise FactsError(f"{self.path}: output '{OUTPUT}' has rank {len(out.shape)}, expected [batch, frames, vocabulary]")
+            raise FactsError(f"{self.path}: output '{OUTPUT}' has rank {len(out.shape)}, "
+                             "expected [batch, frames, vocabulary]")
         probe = self._run(np.zeros((1, 720), np.float32))
         width = len(self.inventory)
         if probe.shape[2] != width:
@@ -201,7 +204,8 @@ class Recogniser:
                 f"({self.inventory.source or 'built in'}) has {width} tokens"
             )
         if probe.shape[1] != 2:
-            raise FactsError(f"{self.path}: 720 samples gave {probe.shape[1]} frames, not 2: not a 20 ms/25 ms wav2vec2 front end")
+            raise FactsError(f"{self.path}: 720 samples gave {probe.shape[1]} frames, "
+                             "not 2: not a 20 ms/25 ms wav2vec2 front end")
 
     def _run(self, x: np.ndarray) -> np.ndarray:
         try:
@@ -248,7 +252,8 @@ class Recogniser:
             logits = self._run(inp)
             expected = n_recogniser_frames(c.stop - c.start)
             if logits.shape != (1, expected, width):
-                raise FactsError(f"{self.path}: {c.stop - c.start} samples gave logits {logits.shape}, expected (1, {expected}, {width})")
+                raise FactsError(f"{self.path}: {c.stop - c.start} samples gave logits {logits.shape}, "
+                                 f"expected (1, {expected}, {width})")
             n = c.keep_to - c.keep_from
             out[c.frame_from : c.frame_from + n] = _log_softmax(logits[0, c.keep_from : c.keep_to])
             if bar is not None:

@@ -194,7 +194,7 @@ class _Parser:
             if not self.text.strip():
                 raise FormatError(self.path, "empty file: not a TextGrid")
             lines = self.text.splitlines()
-            line = next(i for i, l in enumerate(lines, start=1) if l.strip())
+            line = next(i for i, text_line in enumerate(lines, start=1) if text_line.strip())
             shown = lines[line - 1].strip()[:40]
             raise FormatError(self.path, f"not a TextGrid: no 'File type = \"ooTextFile\"' header, found {shown!r}",
                               line=line)
@@ -233,7 +233,8 @@ class _Parser:
                 end, _ = self.num(("xmax",), "an interval's xmax")
                 label, _ = self.string(("text",), "an interval's text")
                 if end < start:
-                    raise FormatError(self.path, f"tier {name!r}: interval ends ({end}) before it starts ({start})", line=line)
+                    raise FormatError(self.path, f"tier {name!r}: interval ends ({end}) before it starts ({start})",
+                                      line=line)
                 if intervals and start < intervals[-1].end - _EPS:
                     raise FormatError(
                         self.path,
@@ -249,7 +250,8 @@ class _Parser:
                 time, line = self.num(("number", "time"), "a point's time")
                 mark, _ = self.string(("mark",), "a point's mark")
                 if points and time < points[-1].time - _EPS:
-                    raise FormatError(self.path, f"tier {name!r}: point at {time} is before the previous one", line=line)
+                    raise FormatError(self.path, f"tier {name!r}: point at {time} is before the previous one",
+                                      line=line)
                 points.append(Point(time, mark))
             tg.point_tiers[name] = points
         else:

@@ -118,7 +118,8 @@ def encode_gif(frames: Sequence[np.ndarray] | np.ndarray, fps: float, loop: bool
         images.append(im)
     buf = io.BytesIO()
     options = {"loop": 0} if loop else {}
-    images[0].save(buf, "GIF", save_all=True, append_images=images[1:], duration=[10 * d for d in _delays(len(fs), fps)],
+    images[0].save(buf, "GIF", save_all=True, append_images=images[1:],
+                   duration=[10 * d for d in _delays(len(fs), fps)],
                    disposal=1, optimize=False, comment=_TAG, **options)
     return buf.getvalue()
 

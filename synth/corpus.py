@@ -116,7 +116,8 @@ def _render_sentence(task: _Task) -> list[dict[str, object]]:
     folder = Path(task.folder)
     rows: list[dict[str, object]] = []
     for a, actor in enumerate(task.actors):
-        plan = plan_motion(canonical.duration, len(canonical.words), actor, np.random.default_rng([task.seed, task.index, a]))
+        plan = plan_motion(canonical.duration, len(canonical.words), actor,
+                           np.random.default_rng([task.seed, task.index, a]))
         for emotion in task.emotions:
             speech = speak(task.text, **style_voice(actor, emotion)).padded(LEAD_S, TAIL_S)  # type: ignore[arg-type]
             warp = build_warp(speech.phones, speech.duration, canonical.phones, canonical.duration, FPS, group)

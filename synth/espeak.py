@@ -106,7 +106,13 @@ class _Host:
             raise MissingDependencyError("espeakng-loader", "speech synthesis", extra="speech") from None
         self.pid = os.getpid()
         self.proc = subprocess.Popen(
-            [sys.executable, "-I", str(_HOST_SCRIPT), espeakng_loader.get_library_path(), espeakng_loader.get_data_path()],
+            [
+                sys.executable,
+                "-I",
+                str(_HOST_SCRIPT),
+                espeakng_loader.get_library_path(),
+                espeakng_loader.get_data_path(),
+            ],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
         )
@@ -200,7 +206,9 @@ def _word_text(text: str, pos: int) -> str:
     return word.strip(punctuation)
 
 
-def timeline(events: list[list[object]], n_samples: int, rate: int, text: str) -> tuple[tuple[Phone, ...], tuple[Word, ...]]:
+def timeline(
+    events: list[list[object]], n_samples: int, rate: int, text: str
+) -> tuple[tuple[Phone, ...], tuple[Word, ...]]:
     """Phones and words from espeak's event list (type, text position, length, sample, payload).
 
     A phone ends where the next phoneme event (phone or pause) starts, the last at the end of

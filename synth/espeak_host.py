@@ -145,7 +145,8 @@ class Engine:
         status = self.lib.espeak_SetVoiceByName(voice.encode())
         if status != EE_OK:
             raise EspeakFailure(f"espeak voice {voice!r} not found (status {status})")
-        for name, value in (("rate", rate), ("pitch", pitch), ("range", range), ("volume", volume), ("word_gap", word_gap)):
+        for name, value in (("rate", rate), ("pitch", pitch), ("range", range), ("volume", volume),
+                            ("word_gap", word_gap)):
             status = self.lib.espeak_SetParameter(PARAMETERS[name], int(value), 0)
             if status != EE_OK:
                 raise EspeakFailure(f"espeak refused {name}={value} (status {status})")

@@ -183,7 +183,8 @@ def render_motion(
 
     energy = actor.head_energy * emotion.head_energy
     u = canonical_times[None, None, :]
-    sway = (plan.head_amp[..., None] * np.sin(2 * np.pi * plan.head_freq[..., None] * u + plan.head_phase[..., None])).sum(axis=1)
+    sway = (plan.head_amp[..., None]
+            * np.sin(2 * np.pi * plan.head_freq[..., None] * u + plan.head_phase[..., None])).sum(axis=1)
     rot[:, 0] = energy * sway[0]
     rot[:, 1] = energy * sway[1] + emotion.head_pitch + 0.06 * energy * nod
     rot[:, 2] = energy * sway[2] + actor.head_roll

@@ -82,7 +82,9 @@ class PhoneMapper:
             found = self._split(plain) or (self._split(short) if short else None)
         if not found:
             cps = " ".join(f"U+{ord(c):04X}" for c in ipa)
-            raise FactsError(f"espeak phone {ipa!r} ({cps}) has no token in the inventory {self.inventory.source or ''}".rstrip())
+            raise FactsError(
+                f"espeak phone {ipa!r} ({cps}) has no token in the inventory {self.inventory.source or ''}".rstrip()
+            )
         self._cache[ipa] = found
         return found
 

@@ -19,11 +19,13 @@ import numpy as np
 from facts.toolkit.errors import FactsError
 
 PANGRAMS: tuple[str, ...] = (
-    "The beige hue on the waters of the loch impressed all, including the French queen, before she heard that symphony again, just as young Arthur wanted.",
+    ("The beige hue on the waters of the loch impressed all, including the French queen, "
+     "before she heard that symphony again, just as young Arthur wanted."),
     "With tenure, Suzie would have all the more leisure for yachting, but her publications are no good.",
     "Shaw, those twelve beige hooks are joined if I patch a young, gooey mouth.",
     "Are those shy Eurasian footwear, cowboy chaps, or jolly earthmoving headgear?",
-    "That quick beige fox jumped in the air over each thin dog; look out, I shout, for he has foiled you again, creating chaos.",
+    ("That quick beige fox jumped in the air over each thin dog; look out, I shout, "
+     "for he has foiled you again, creating chaos."),
     "The measure of a good choir is how few voices you hear when the young thin boy sings.",
     "Joy thought the vision of a huge brown mouse was a pure treasure, though nobody else agreed.",
 )

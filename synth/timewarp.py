@@ -131,7 +131,8 @@ def read_warp(path: str | os.PathLike[str]) -> Warp:
         try:
             x = np.asarray(z["knots_take"], np.float64)
             y = np.asarray(z["knots_canonical"], np.float64)
-            warp = Warp(x, y, float(z["fps"]), float(z["duration"]), float(z["canonical_duration"]), str(z["pair_group"]))
+            warp = Warp(x, y, float(z["fps"]), float(z["duration"]), float(z["canonical_duration"]),
+                        str(z["pair_group"]))
         except KeyError as e:
             raise FormatError(path, f"missing array {e}") from None
     if x.shape != y.shape or x.ndim != 1 or len(x) < 2 or (np.diff(x) <= 0).any() or (np.diff(y) < 0).any():

@@ -176,11 +176,14 @@ def _bad_cases(tiny_onnx, tmp_path):
     return {
         "missing model": ([str(wav), str(csv), "--model", str(tmp_path / "nope.onnx")], "no such model file"),
         "unreadable model": ([str(wav), str(csv), "--model", str(garbage)], "not a loadable ONNX model"),
-        "wrong input name": ([str(wav), str(csv), "--model", str(_graph_model(tmp_path / "name.onnx", "audio", ["b", "n"]))],
+        "wrong input name": ([str(wav), str(csv), "--model",
+                              str(_graph_model(tmp_path / "name.onnx", "audio", ["b", "n"]))],
                              "needs exactly ['input_values']"),
-        "wrong rank": ([str(wav), str(csv), "--model", str(_graph_model(tmp_path / "rank.onnx", "input_values", ["b", "n", 1]))],
+        "wrong rank": ([str(wav), str(csv), "--model",
+                        str(_graph_model(tmp_path / "rank.onnx", "input_values", ["b", "n", 1]))],
                        "rank 3, expected float32 [batch, samples]"),
-        "vocabulary mismatch": ([str(wav), str(csv), "--model", str(mismatch)], "gives 392 logits per frame but the vocabulary"),
+        "vocabulary mismatch": ([str(wav), str(csv), "--model", str(mismatch)],
+                                "gives 392 logits per frame but the vocabulary"),
         "empty audio": ([str(empty), str(csv), "--model", m], "the audio is empty"),
         "NaN in audio": ([str(nan_wav), str(csv), "--model", m], "frame 1234: NaN"),  # the WAV reader names the sample
         "animation without frames": ([str(wav), str(no_frames), "--model", m], "zero frames"),

@@ -208,7 +208,8 @@ def test_aligned_frame_count_mismatch(tmp_path: Path) -> None:
     row = read_manifest(manifest).rows[2]
     with pytest.raises(
         FormatError,
-        match=rf"line {row.line}, column 'aligned'.*{takes[2]['frames'] - 1} frames but the animation {takes[2]['frames']}",
+        match=rf"line {row.line}, column 'aligned'.*{takes[2]['frames'] - 1} frames "
+        rf"but the animation {takes[2]['frames']}",
     ):
         build_dataset(manifest, tmp_path / "ds", OPTS)
     assert leftovers(tmp_path) == []
@@ -238,7 +239,8 @@ def test_case_typo_in_a_style_label(tmp_path: Path) -> None:
     row = read_manifest(manifest).rows[5]
     with pytest.raises(
         FormatError,
-        match=rf"line {row.line}, column 'emotion': emotion label 'Happy' differs from 'happy'.*known labels: Happy, happy, neutral, sad",
+        match=rf"line {row.line}, column 'emotion': emotion label 'Happy' differs from 'happy'"
+        r".*known labels: Happy, happy, neutral, sad",
     ):
         build_dataset(manifest, tmp_path / "ds", OPTS)
 
@@ -251,7 +253,8 @@ def test_label_vocabulary_from_the_command_line(tmp_path: Path) -> None:
     labels = {"emotion": ("happy", "neutral", "sad", "angry")}
     with pytest.raises(
         FormatError,
-        match=rf"line {row.line}, column 'emotion': emotion label 'hapy' is not in --labels \(angry, happy, neutral, sad\)",
+        match=rf"line {row.line}, column 'emotion': emotion label 'hapy' "
+        r"is not in --labels \(angry, happy, neutral, sad\)",
     ):
         build_dataset(manifest, tmp_path / "ds", BuildOptions(rig="arkit", labels=labels))
 
@@ -291,7 +294,9 @@ def test_worker_processes_give_the_same_dataset(tmp_path: Path) -> None:
     row = read_manifest(manifest).rows[6]
     row.aligned.write_bytes(b"not an npz")
     with pytest.raises(
-        FormatError, match=rf"line {row.line}, column 'aligned': take '{row.take}'.*not an .npz .zip. file, so not a facts aligned .npz"
+        FormatError,
+        match=rf"line {row.line}, column 'aligned': take '{row.take}'"
+        r".*not an .npz .zip. file, so not a facts aligned .npz",
     ):
         build_dataset(manifest, tmp_path / "ds-bad", OPTS, jobs=2)
     assert not (tmp_path / "ds-bad").exists()

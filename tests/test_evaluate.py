@@ -172,7 +172,8 @@ def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path
     assert paired["mean_shift"]["face"] != pytest.approx(paired["unchanged"]["face"])
     assert paired["moment_matching"]["face"] != pytest.approx(paired["unchanged"]["face"])
     # content kept: the identity keeps it all, as does the unchanged-input baseline
-    assert tr["jaw_correlation"] == pytest.approx(1.0, abs=1e-3) and tr["mouth_correlation"] == pytest.approx(1.0, abs=1e-3)
+    assert (tr["jaw_correlation"] == pytest.approx(1.0, abs=1e-3)
+            and tr["mouth_correlation"] == pytest.approx(1.0, abs=1e-3))
     assert tr["closures_kept"] == pytest.approx(1.0, abs=0.05)
     base = m["baselines"]
     assert set(base) == {"unchanged", "mean_shift", "moment_matching"}

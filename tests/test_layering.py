@@ -60,5 +60,5 @@ def test_imports_only_go_down(path: Path) -> None:
 def test_checker_sees_backward_imports() -> None:
     text = "import facts.train.checkpoint\nfrom ..phonemes import visemes\nfrom . import clip\n"
     assert _imported_packages(ROOT / "toolkit" / "probe.py", text) == {"train", "phonemes", "toolkit"}
-    assert _imported_packages(ROOT / "toolkit" / "probe.py", "def f():\n    from facts.evaluation import metrics\n") == {
-        "evaluation"}
+    inner = "def f():\n    from facts.evaluation import metrics\n"
+    assert _imported_packages(ROOT / "toolkit" / "probe.py", inner) == {"evaluation"}

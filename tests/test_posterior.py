@@ -11,7 +11,7 @@ from facts.toolkit.errors import FactsError
 
 # A toy inventory: 0 blank, 1 <s> (sil), 2 "p" -> p, 3 "a" -> a, 4 "i" -> i, 5 "m" -> p.
 IDS = np.array([0, 0, viseme_index("p"), viseme_index("a"), viseme_index("i"), viseme_index("p")])
-P, A, I = viseme_index("p"), viseme_index("a"), viseme_index("i")
+P, A, IY = viseme_index("p"), viseme_index("a"), viseme_index("i")
 
 
 def peaky(frames: int, spikes: dict[int, int], floor: float = -12.0) -> np.ndarray:
@@ -31,7 +31,7 @@ def test_naive_argmax_is_mostly_blank_but_hold_fills_it():
     am = out.argmax(axis=1)
     assert list(am[:2]) == [0, 0]  # before the first spike: sil
     assert list(am[2:8]) == [A] * 6  # the spike and 5 held frames (0.1 s at 50 Hz)
-    assert list(am[8:14]) == [I] * 6
+    assert list(am[8:14]) == [IY] * 6
     assert list(am[14:]) == [0] * 6  # beyond the gap limit: sil
     np.testing.assert_allclose(out.sum(axis=1), 1.0, atol=1e-6)
 
@@ -57,9 +57,9 @@ def test_renorm_drops_blank_mass_everywhere():
     lp[1, 5] = -2.0  # some "m" mass on a blank-argmax frame
     out = viseme_posterior(lp, IDS, 0, PosteriorOptions("renorm"))
     assert out[1].argmax() == P and out[1, P] > 0.99
-    assert out[3].argmax() == I
+    assert out[3].argmax() == IY
     # frames with equal small phone mass spread it evenly over the phone visemes
-    np.testing.assert_allclose(out[0, [P, A, I]], [2 / 5, 1 / 5, 1 / 5], atol=1e-6)
+    np.testing.assert_allclose(out[0, [P, A, IY]], [2 / 5, 1 / 5, 1 / 5], atol=1e-6)
     np.testing.assert_allclose(out[0, 0], 1 / 5, atol=1e-6)  # <s> is sil
 
 

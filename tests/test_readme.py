@@ -19,5 +19,5 @@ def test_readme_opens_with_two_commands() -> None:
 
 
 def test_ci_runs_the_readme_test_command() -> None:
-    ci_lines = [l.strip() for l in (ROOT / ".ci" / "run").read_text().splitlines()]
+    ci_lines = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     assert _readme_commands()[1] in ci_lines

@@ -33,7 +33,8 @@ def direct(rec: Recogniser, x: np.ndarray) -> np.ndarray:
     xd = x.astype(np.float64)
     z = ((xd - xd.mean()) / np.sqrt(xd.var() + EPS)).astype(np.float32)[None]
     logits = rec.session.run([OUTPUT], {INPUT: z})[0][0].astype(np.float64)
-    return logits - np.log(np.exp(logits - logits.max(1, keepdims=True)).sum(1, keepdims=True)) - logits.max(1, keepdims=True)
+    top = logits.max(1, keepdims=True)
+    return logits - np.log(np.exp(logits - top).sum(1, keepdims=True)) - top
 
 
 def test_loads_and_matches_contract(tiny_onnx):

@@ -56,7 +56,8 @@ def test_manifest_lists_every_style_of_every_sentence(corpus, takes):
     assert audio.rate == 16000 and clip.fps == 60.0 and clip.n_frames == warp.n_frames
     assert clip.n_frames / 60 == pytest.approx(len(audio.samples) / 16000, abs=1 / 60)
     assert tg.xmax == pytest.approx(len(audio.samples) / 16000, abs=1e-3)
-    assert [iv.label for iv in tg.tiers["words"] if iv.label] == ["Five", "blue", "boots", "moved", "past", "my", "father"]
+    assert [iv.label for iv in tg.tiers["words"] if iv.label] == [
+        "Five", "blue", "boots", "moved", "past", "my", "father"]
 
 
 def test_csvs_are_arkit_52_for_facts_info(takes):
@@ -163,7 +164,8 @@ def test_textgrid_visemes_are_the_ones_the_face_speaks(takes):
     """The TextGrid path of `facts align` gives back the visemes the animation was made from."""
     inv = load_inventory()
     r, clip, tg, _ = takes["s0001_ava_angry"]
-    aligned = aligned_from_intervals(intervals_from_textgrid(r.textgrid), clip.frame_times(), clip.fps, inv, "textgrid", {})
+    aligned = aligned_from_intervals(intervals_from_textgrid(r.textgrid), clip.frame_times(), clip.fps, inv,
+                                     "textgrid", {})
     ids = aligned.viseme_ids()
     # re-speak the take's audio with its style: its phones, through the viseme map, per frame
     from facts.synth.corpus import LEAD_S, TAIL_S, style_voice
@@ -204,7 +206,8 @@ def test_existing_folder_is_refused_and_cli_writes_a_corpus(corpus, tmp_path):
     lines.write_text("\ufeffPut the map back.\n\n", encoding="utf-8")
     out = io.StringIO()
     with redirect_stdout(out):
-        code = cli_main(["synth", "-o", str(tmp_path / "c"), "--actors", "1", "--emotions", "happy", "--text-file", str(lines)])
+        code = cli_main(["synth", "-o", str(tmp_path / "c"), "--actors", "1", "--emotions", "happy",
+                         "--text-file", str(lines)])
     assert code == 0 and "wrote 1 takes" in out.getvalue()
     assert [r.take for r in read_manifest(tmp_path / "c" / "manifest.csv").rows] == ["s0000_ava_happy"]
     assert cli_main(["synth", "-o", str(tmp_path / "d"), "--emotions", "bored", "--sentences", "1"]) == 1

@@ -30,7 +30,8 @@ def test_phones_tile_the_audio_they_came_from(speech):
     ends = np.array([p.end_s for p in speech.phones])
     assert (ends > starts).all() and (starts[1:] >= ends[:-1] - 1e-12).all()
     assert ends[-1] <= speech.duration + 1e-9
-    assert [w.text for w in speech.words] == ["Bob", "paid", "for", "five", "blue", "boots", "Then", "he", "went", "home"]
+    assert [w.text for w in speech.words] == [
+        "Bob", "paid", "for", "five", "blue", "boots", "Then", "he", "went", "home"]
     assert {p.word for p in speech.phones} == set(range(10))
     # stress marks were moved off the IPA
     assert any(p.stress == 1 for p in speech.phones) and not any("ˈ" in p.ipa or "ˌ" in p.ipa for p in speech.phones)
@@ -81,7 +82,8 @@ def test_bad_requests_are_clear_errors(kwargs, words):
 
 def test_timeline_from_events():
     # two phones, a pause, one phone; a word event at each text position
-    events = [[1, 1, 2, 0, 1], [7, 1, 0, 10, "ˈa"], [7, 1, 0, 30, "b"], [7, 1, 0, 50, ""], [1, 4, 1, 60, 2], [7, 4, 0, 60, "ˌc"]]
+    events = [[1, 1, 2, 0, 1], [7, 1, 0, 10, "ˈa"], [7, 1, 0, 30, "b"], [7, 1, 0, 50, ""], [1, 4, 1, 60, 2],
+              [7, 4, 0, 60, "ˌc"]]
     phones, words = timeline(events, 100, 10, "ab c")
     assert phones == (Phone(1.0, 3.0, "a", 1, 0), Phone(3.0, 5.0, "b", 0, 0), Phone(6.0, 10.0, "c", 2, 1))
     assert [(w.start_s, w.end_s, w.text) for w in words] == [(1.0, 5.0, "ab"), (6.0, 10.0, "c")]

@@ -122,11 +122,13 @@ def test_multiline_label_counts_lines():
     "change, line, words",
     [
         (('xmax = 0.25 ', 'xmax = -0.1 '), 16, "before it starts"),
-        (('        intervals [2]:\n            xmin = 0.25 ', '        intervals [2]:\n            xmin = 0.2 '), 20, "overlaps"),
+        (('        intervals [2]:\n            xmin = 0.25 ',
+          '        intervals [2]:\n            xmin = 0.2 '), 20, "overlaps"),
         (('class = "IntervalTier"', 'class = "Bogus"'), 10, "neither IntervalTier"),
         (('name = "beats"', 'name = "phones"'), 29, "duplicate tier name"),
         (('text = "" ', 'text = 3 '), 18, "expected an interval's text"),
-        (('            xmin = 0.25 \n            xmax = 0.7 ', '            xmax = 0.25 \n            xmin = 0.7 '), 20, "xmin = ..."),
+        (('            xmin = 0.25 \n            xmax = 0.7 ',
+          '            xmax = 0.25 \n            xmin = 0.7 '), 20, "xmin = ..."),
     ],
 )
 def test_malformed_input_names_the_line(change, line, words):

@@ -27,7 +27,8 @@ def _grid(tiers: dict[str, list[tuple[str, float, float]]], xmax: float = 1.0) -
 @pytest.mark.parametrize("encoding", ["utf-8", "utf-16"])
 def test_arpabet_tier_in_every_text_form(tmp_path, short, encoding):
     words = [("", 0.0, 0.12), ("the", 0.12, 0.2), ("cat", 0.2, 0.45), ("sat", 0.5, 0.8)]
-    path = write_textgrid(tmp_path / "take.TextGrid", _grid({"words": words, "phones": ARPA}), short=short, encoding=encoding)
+    path = write_textgrid(tmp_path / "take.TextGrid", _grid({"words": words, "phones": ARPA}), short=short,
+                          encoding=encoding)
     ivs = intervals_from_textgrid(path, inventory=INV)
     assert [(iv.start, iv.end, iv.label) for iv in ivs] == [(a, b, lab) for lab, a, b in ARPA]
     assert [iv.token for iv in ivs] == [None if t is None else IDX[t] for t in ARPA_IPA]
@@ -123,5 +124,6 @@ def test_lower_case_arpabet_and_unknown_ipa(tmp_path):
     lower = write_textgrid(tmp_path / "l.TextGrid", _grid({"phones": [("dh", 0, 0.5), ("ah0", 0.5, 1)]}))
     assert [iv.token for iv in intervals_from_textgrid(lower)] == [IDX["ð"], IDX["ə"]]
     bad = write_textgrid(tmp_path / "b.TextGrid", _grid({"phones": [("ə", 0, 0.3), ("ʘ", 0.3, 0.6), ("ǂ", 0.6, 1)]}))
-    with pytest.raises(FormatError, match=r"\(read as IPA\): unknown phone labels, with their counts: 'ǂ' \(1\), 'ʘ' \(1\);"):
+    with pytest.raises(FormatError,
+                       match=r"\(read as IPA\): unknown phone labels, with their counts: 'ǂ' \(1\), 'ʘ' \(1\);"):
         intervals_from_textgrid(bad)

@@ -22,7 +22,7 @@ POLLY_QUIRKS = {"\u0398": "θ", ":": "ː", "g": "ɡ"}
 
 
 def polly_rows():
-    lines = [l for l in POLLY.read_text(encoding="utf-8").splitlines() if not l.startswith("#")]
+    lines = [line for line in POLLY.read_text(encoding="utf-8").splitlines() if not line.startswith("#")]
     rows = list(csv.DictReader(lines, delimiter="\t"))
     return [r for r in rows if r["section"] in ("Consonants", "Vowels")]
 

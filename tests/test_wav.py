@@ -34,7 +34,8 @@ def fmt_body(code: int, channels: int, rate: int, width: int, bits: int | None =
 
 
 def extensible_body(sub: int, channels: int, rate: int, width: int, valid: int) -> bytes:
-    return fmt_body(0xFFFE, channels, rate, width) + struct.pack("<HHI", 22, valid, 0) + struct.pack("<H", sub) + GUID_TAIL
+    return (fmt_body(0xFFFE, channels, rate, width) + struct.pack("<HHI", 22, valid, 0) + struct.pack("<H", sub)
+            + GUID_TAIL)
 
 
 def put(tmp_path: Path, data: bytes, name: str = "x.wav") -> Path:
@@ -124,7 +125,8 @@ def test_hand_built_8bit_unsigned(tmp_path_factory, frames, channels, seed) -> N
 @given(frames=st.integers(1, 200), channels=st.integers(1, 6), seed=st.integers(0, 2**32 - 1))
 def test_hand_built_float64(tmp_path_factory, frames, channels, seed) -> None:
     values = np.random.default_rng(seed).uniform(-1, 1, (frames, channels))
-    data = riff(chunk(b"fmt ", fmt_body(3, channels, 48000, 8) + b"\x00\x00"), chunk(b"fact", struct.pack("<I", frames)),
+    data = riff(chunk(b"fmt ", fmt_body(3, channels, 48000, 8) + b"\x00\x00"),
+                chunk(b"fact", struct.pack("<I", frames)),
                 chunk(b"data", values.astype("<f8").tobytes()))
     audio = read_audio(put(tmp_path_factory.mktemp("f64"), data), mono=False)
     np.testing.assert_array_equal(audio.samples, values.astype(np.float32))

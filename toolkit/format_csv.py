@@ -271,7 +271,8 @@ def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEF
             raise FormatError(path, "no 'time' column to give the frame rate: pass the rate "
                               "(facts convert --in-fps N, facts info --fps N)")
         if len(lines) < 2:
-            raise FormatError(path, "one row cannot give a frame rate: pass the rate (facts convert --in-fps N, facts info --fps N)")
+            raise FormatError(path, "one row cannot give a frame rate: pass the rate "
+                              "(facts convert --in-fps N, facts info --fps N)")
         tcol = index["time"]
         first, last = (row[tcol] for row in csv.reader([lines[0], lines[-1]], delimiter=delim))
         fps = _rate_from_times(table[:, tcol], first, last)

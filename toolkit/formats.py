@@ -3,12 +3,14 @@
 Formats (:data:`FORMATS`): ``livelinkface`` (Epic Live Link Face CSV), ``csv`` (generic
 CSV; MediaPipe blendshape CSVs read as ARKit), ``a2f`` (NVIDIA Audio2Face blendshape JSON),
 ``npz`` (the toolkit's own ``facts.clip`` file) and ``array`` (a ``.npy`` or headerless CSV
-without names, read only with ``names=``, :mod:`facts.toolkit.format_array`). :func:`detect_format` reads a file's first bytes: a zip archive is an
+without names, read only with ``names=``, :mod:`facts.toolkit.format_array`).
+:func:`detect_format` reads a file's first bytes: a zip archive is an
 ``.npz`` (``aligned`` when it declares the aligned-take schema, which is not a clip), a JSON
 object is Audio2Face, a header starting ``Timecode,BlendShapeCount`` is Live Link Face, a
-``.npy`` or a first row of numbers is a bare array, any other text is CSV; an ``.npz`` or ``.json`` name on other content is an error. For writing,
-the extension decides: ``.npz``, ``.json``, and for ``.csv`` (``.tsv``, ``.txt``) Live Link
-Face when the clip is a complete ARKit-52 set (rotations allowed), generic CSV otherwise.
+``.npy`` or a first row of numbers is a bare array, any other text is CSV; an ``.npz`` or
+``.json`` name on other content is an error. For writing, the extension decides: ``.npz``,
+``.json``, and for ``.csv`` (``.tsv``, ``.txt``) Live Link Face when the clip is a complete
+ARKit-52 set (rotations allowed), generic CSV otherwise.
 ``format=`` always overrides.
 
 Format details that writers need for exact rewriting travel in ``Clip.extras``:

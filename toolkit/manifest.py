@@ -106,7 +106,7 @@ def output_path(out_dir: str | os.PathLike[str], take: str, suffix: str) -> Path
 def _records(path: Path, text: str) -> tuple[list[tuple[int, dict[str, str]]], list[str]]:
     """(line, record) pairs and the column names in file order."""
     lines = text.splitlines()
-    first = next((i for i, l in enumerate(lines) if l.strip()), None)
+    first = next((i for i, line in enumerate(lines) if line.strip()), None)
     if first is None:
         raise FormatError(path, "the manifest is empty")
     if path.suffix.lower() in (".jsonl", ".json", ".ndjson"):
@@ -193,7 +193,8 @@ def read_manifest(path: str | os.PathLike[str]) -> Manifest:
         if problem is not None:
             raise FormatError(path, problem, line=line, column="take")
         if take in seen:
-            raise FormatError(path, f"duplicate take id {take!r} (first on line {seen[take]})", line=line, column="take")
+            raise FormatError(path, f"duplicate take id {take!r} (first on line {seen[take]})", line=line,
+                              column="take")
         seen[take] = line
         paths: dict[str, Path | None] = {}
         for col in PATH_COLUMNS:
@@ -208,7 +209,8 @@ def read_manifest(path: str | os.PathLike[str]) -> Manifest:
         try:
             offset = float(offset_s)
         except ValueError:
-            raise FormatError(path, f"offset {offset_s!r} is not a number of seconds", line=line, column="offset") from None
+            raise FormatError(path, f"offset {offset_s!r} is not a number of seconds", line=line,
+                              column="offset") from None
         styles = {}
         for axis in axes:
             value = rec.get(axis, "")

@@ -12,7 +12,8 @@ Before any array is loaded, :func:`check_members` reads every member's ``.npy`` 
 (a few bytes, decompressing nothing else): a member holding Python objects (which only
 pickle could load; facts never loads pickle) or declaring more bytes than the zip entry
 holds or than :data:`facts.toolkit.limits.MAX_NPZ_BYTES` is refused, naming the member, so
-loading never takes unbounded memory. A member of the wrong kind (a string where a number belongs) raises ``ValueError``/``TypeError`` in the reader, which
+loading never takes unbounded memory. A member of the wrong kind (a string where a number
+belongs) raises ``ValueError``/``TypeError`` in the reader, which
 :func:`open_versioned_npz` turns into a :class:`FormatError` naming the member read last.
 """
 
@@ -35,7 +36,9 @@ _UNREADABLE = (OSError, ValueError, zipfile.BadZipFile, EOFError)
 _MALFORMED = (ValueError, TypeError, IndexError, KeyError, OverflowError)
 
 
-def write_versioned_npz(path: str | os.PathLike[str], schema: str, version: int, arrays: Mapping[str, np.ndarray]) -> Path:
+def write_versioned_npz(
+    path: str | os.PathLike[str], schema: str, version: int, arrays: Mapping[str, np.ndarray]
+) -> Path:
     """Write ``arrays`` plus ``schema`` and ``version`` to ``path`` atomically (uncompressed)."""
     path = Path(path)
     with atomic_file(path) as tmp:

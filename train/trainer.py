@@ -4,9 +4,9 @@
 ``train_stargan``) builds its networks and optimisers and defines one training step and one
 validation pass. The machinery:
 
-- seeding (``seed + rank``), the CPU thread count (``threads``), device choice (:func:`resolve_device`: CUDA, then MPS, then CPU,
-  or the config's ``device``), bf16 autocast on CUDA (``precision``), optional
-  ``torch.compile``;
+- seeding (``seed + rank``), the CPU thread count (``threads``), device choice
+  (:func:`resolve_device`: CUDA, then MPS, then CPU, or the config's ``device``), bf16
+  autocast on CUDA (``precision``), optional ``torch.compile``;
 - the learning rate as a pure function of the step (:mod:`facts.train.schedule`), gradient
   clipping (:meth:`Trainer.backward_and_step`);
 - validation every ``val.every`` steps and at the end, run with the global RNG saved and

@@ -260,7 +260,8 @@ def _check_inputs(inputs: TakeInputs, source: PhoneSource) -> None:
         if getattr(inputs, need) in (None, ""):
             raise FactsError(f"take {inputs.take!r}: the {source.name} source needs {need}, and none was given")
     if not math.isfinite(inputs.offset_s):
-        raise FactsError(f"take {inputs.take!r}: the audio offset must be a finite number of seconds, got {inputs.offset_s}")
+        raise FactsError(f"take {inputs.take!r}: the audio offset must be a finite number of seconds, "
+                         f"got {inputs.offset_s}")
     for name in ("animation", "audio", "textgrid"):
         p = getattr(inputs, name)
         if p is not None and (name == "animation" or name in source.needs) and not Path(p).is_file():

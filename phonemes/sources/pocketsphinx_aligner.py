@@ -103,7 +103,8 @@ def _pocketsphinx() -> Any:
     try:
         import pocketsphinx
     except ImportError:
-        raise MissingDependencyError("pocketsphinx", "aligning a transcript (--aligner pocketsphinx)", extra="speech") from None
+        raise MissingDependencyError("pocketsphinx", "aligning a transcript (--aligner pocketsphinx)",
+                                     extra="speech") from None
     return pocketsphinx
 
 
@@ -148,7 +149,8 @@ def _add_pronunciations(decoder: Any, words: list[str], pronounce: Mapping[str, 
         else:
             checked.append((keys[0], arpa))
     if bad:
-        raise FactsError(f"bad pronunciations ({'; '.join(bad)}): give one word = ARPAbet phones from {' '.join(CORE_PHONES)}")
+        raise FactsError(f"bad pronunciations ({'; '.join(bad)}): "
+                         f"give one word = ARPAbet phones from {' '.join(CORE_PHONES)}")
     renamed: dict[str, str] = {}
     for i, (word, arpa) in enumerate(checked):
         renamed[word] = f"facts-user-word-{i}"
@@ -215,7 +217,8 @@ def align_transcript(
     missing = sorted({w for w in words if decoder.lookup_word(w) is None})
     if missing:
         raise FactsError(
-            f"not in pocketsphinx's English dictionary: {', '.join(repr(w) for w in missing)}; give their pronunciations in ARPAbet "
+            f"not in pocketsphinx's English dictionary: {', '.join(repr(w) for w in missing)}; "
+            "give their pronunciations in ARPAbet "
             f'with --pronounce WORD="PHONES" (as cat="K AE T")'
         )
     pcm, duration = _pcm16(audio)

@@ -57,7 +57,9 @@ _LENGTH = re.compile("[ːˑ]")
 
 
 def _strip_combining(s: str) -> str:
-    return unicodedata.normalize("NFC", "".join(c for c in unicodedata.normalize("NFD", s) if not unicodedata.combining(c)))
+    return unicodedata.normalize(
+        "NFC", "".join(c for c in unicodedata.normalize("NFD", s) if not unicodedata.combining(c))
+    )
 
 
 def _ipa_candidates(label: str) -> list[str]:
