@@ -129,7 +129,7 @@ def test_output_named_for_another_format_is_refused(
     takes: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert main(["preview", str(takes[0]), "-o", str(tmp_path / "x.png")]) == 1
-    assert "-o writes an animated GIF, so name it .gif" in capsys.readouterr().err
+    assert "-o writes a video or an animated GIF, so name it .mp4, .webm, .gif" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
 
 
