@@ -147,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
     print("\nheadline metrics (held-out takes):")
     print("\n".join("  " + line for line in headline_lines(metrics)))
     print(f"  (all figures: {report / 'report.md'})")
+    print(f"\nopen {args.out / 'report' / 'report.html'}")
     return 0
 
 

@@ -25,8 +25,10 @@ measure the result, beside the same measurements of the real takes ("captured"):
 
 MODEL is a StarGAN checkpoint (run in PyTorch) or an exported generator .onnx (run in
 onnxruntime). V and E default to the checkpoints the StarGAN was trained with. Writes
-REPORT_DIR/metrics.json (schema facts.metrics v1) and REPORT_DIR/report.md with curve,
-training, confusion and face-preview pictures.
+REPORT_DIR/metrics.json (schema facts.metrics v1), REPORT_DIR/report.md with curve,
+training, confusion and face-preview pictures, and REPORT_DIR/report.html, the same page
+for a browser with videos of a few held-out takes (source | transferred | true target,
+with their audio; needs the `video` extra) that works offline from the folder.
 
 examples:
   facts evaluate runs/g/best.safetensors data/corpus -o reports/g
@@ -71,5 +73,5 @@ def run(args: argparse.Namespace) -> int:
     print("\n".join(summary_lines(result.metrics)))
     for note in result.notes:
         print(f"note: {note}")
-    print(f"\nwrote {args.out / METRICS_FILE}\n      {report}")
+    print(f"\nwrote {args.out / METRICS_FILE}\n      {report}\n      {report.with_name('report.html')}")
     return 0

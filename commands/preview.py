@@ -163,7 +163,8 @@ def _write_pictures(args: argparse.Namespace, mesh, clips: list, labels: list[st
     gif = None if _is_video(args.output) else args.output or (None if args.png_strip else Path("preview.gif"))
     if gif:
         write_gif(gif, [hstack(list(frame)) for frame in panels], fps)
-        print(f"wrote {gif}: {n} frames ({n / fps:.2f} s at {fps:g} fps), {len(clips)} panel(s) of {args.size}x{args.size}")
+        print(f"wrote {gif}: {n} frames ({n / fps:.2f} s at {fps:g} fps), "
+              f"{len(clips)} panel(s) of {args.size}x{args.size}")
     if args.png_strip:
         picked = np.unique(np.linspace(0, n - 1, min(args.strip_frames, n)).round().astype(int))
         write_png(args.png_strip, vstack([hstack(list(panels[picked, k])) for k in range(len(clips))]))

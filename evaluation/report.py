@@ -10,7 +10,8 @@
   viseme timeline, the training curves of the run's ``metrics.jsonl``, the style confusion
   tables, and a source / transferred face preview (GIF and PNG strip, ``facts preview`` on
   the bundled ARKit mesh). Pictures need matplotlib (the ``plots`` extra); without it the
-  report says so and keeps the tables.
+  report says so and keeps the tables. Beside it ``report.html``, the same page for a browser
+  with face videos with sound (:mod:`facts.evaluation.html_report`; the ``video`` extra).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ import numpy as np
 
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FactsError, FormatError, MissingDependencyError, SchemaVersionError
+
+from .html_report import HTML_FILE, write_html_report, write_videos
 
 SCHEMA = "facts.metrics"
 VERSION = 1
@@ -246,7 +249,7 @@ def _pictures(out: Path, metrics: dict[str, Any], evaluation: Any, run_dir: Path
 
 def write_report(out: str | os.PathLike[str], metrics: dict[str, Any], evaluation: Any,
                  run_dir: Path | None = None, pictures: bool = True) -> Path:
-    """Write ``metrics.json`` and ``report.md`` (with pictures) into folder ``out``; return the report path."""
+    """Write ``metrics.json``, ``report.md`` and ``report.html`` into folder ``out``; return report.md's path."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_metrics(out / METRICS_FILE, metrics)
@@ -262,6 +265,9 @@ def write_report(out: str | os.PathLike[str], metrics: dict[str, Any], evaluatio
             notes += more
         except MissingDependencyError as e:
             notes.append(f"no pictures: {e}")
+        videos, more = write_videos(out, evaluation, metrics)
+        md += videos
+        notes += more
     if notes:
         md += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
     md += ["Definitions: style accuracy is the independent style classifier's recognition of the target label on the "
@@ -272,4 +278,5 @@ def write_report(out: str | os.PathLike[str], metrics: dict[str, Any], evaluatio
     path = out / REPORT_FILE
     with atomic_file(path) as tmp:
         tmp.write_text("\n".join(md), encoding="utf-8")
+    write_html_report(out / HTML_FILE, md)
     return path

@@ -51,13 +51,18 @@ class Example:
     target_style: dict[str, str]
 
 
+#: How many takes keep an example each for the report's videos (the first of the split).
+EXAMPLE_TAKES = 2
+
+
 @dataclass
 class Evaluation:
-    """What :func:`evaluate` measured (``metrics``: JSON-ready) and an example take."""
+    """What :func:`evaluate` measured (``metrics``: JSON-ready), an example take and one per take for videos."""
 
     metrics: dict[str, Any]
     example: Example | None = None
     notes: list[str] = field(default_factory=list)
+    examples: list[Example] = field(default_factory=list)
 
 
 class _Sums:
@@ -158,6 +163,7 @@ def evaluate(
     transfer_count = [np.zeros((n, n)) for n in sizes]
     predicted = [np.zeros((n, n)) for n in sizes]
     example: Example | None = None
+    per_take: dict[int, Example] = {}
     n_pairs = n_frames = 0
 
     def G(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -215,9 +221,13 @@ def evaluate(
                             continue
                         s.add(f"paired_{what}_face", mae(pred_v, truth) * n, n)
                         s.add(f"paired_{what}_mouth", mae(pred_v[:, mouth], truth[:, mouth]) * n, n)
+                candidate = Example(takes.take[row], names, store.fps, x, y, truth, audio,
+                                    _style_names(axes, src), _style_names(axes, tgt))
                 if _better_example(example, truth, axes[a][0]):
-                    example = Example(takes.take[row], names, store.fps, x, y, truth, audio,
-                                      _style_names(axes, src), _style_names(axes, tgt))
+                    example = candidate
+                if (row in per_take or len(per_take) < EXAMPLE_TAKES) and _better_example(per_take.get(row), truth,
+                                                                                           axes[a][0]):
+                    per_take[row] = candidate
             bar.update()
 
     def m(name: str) -> float | None:
@@ -286,4 +296,4 @@ def evaluate(
         notes.append("no style classifier: style accuracy left out (give --style-classifier)")
     if not pairs.available:
         notes.append("no paired ground truth in this dataset (pair groups and warps come from facts synth)")
-    return Evaluation(metrics, example, notes)
+    return Evaluation(metrics, example, notes, list(per_take.values()))

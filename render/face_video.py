@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from os import PathLike
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from facts.phonemes.visemes import VISEMES
 from facts.toolkit.clip import Clip
 
 from .blendshape_mesh import BlendshapeMesh
-from .image_io import hstack, label, vstack
+from .image_io import label
 
 #: Each viseme as the sounds it covers (Polly en-GB's table), in the caption font's letters.
 VISEME_WORDS: dict[str, str] = {
@@ -39,6 +40,8 @@ VISEME_WORDS: dict[str, str] = {
 _INK = (235, 235, 235)
 _BAR = (0, 0, 0)
 _VISEME_PREFIX = "VISEME "
+#: Pixels between panels.
+GAP = 4
 #: Rendered pixels held at once (frames x panels x size x size x 3 bytes), about 96 MB.
 _CHUNK_BYTES = 96 << 20
 
@@ -77,28 +80,38 @@ def _fit(text: str, width: int, scale: int) -> str:
     return text[: max(1, (width - 6) // (6 * scale))]
 
 
-def compose(panels: np.ndarray, captions: Sequence[str], clock: str, viseme: str | None) -> np.ndarray:
-    """One frame: ``panels`` [P, S, S, 3] side by side, each under its caption; a bar below with ``clock`` and ``viseme``.
-
-    The viseme goes beside the clock when the longest of :data:`VISEME_WORDS` fits there,
-    else on a second line, so every frame of a video has the same size.
-    """
-    size = panels.shape[1]
+@lru_cache(maxsize=64)
+def _head(caption: str, size: int) -> np.ndarray:
+    """The caption bar over a panel (the same on every frame of a video, so drawn once)."""
     scale = _scale(size)
-    columns = []
-    for panel, caption in zip(panels, captions):
-        head = label(_bar(size, scale), _fit(caption, size, scale), (3, 3), _INK, scale)
-        columns.append(vstack([head, panel], gap=0))
-    faces = hstack(columns)
-    width = faces.shape[1]
-    if viseme is None:
-        return vstack([faces, label(_bar(width, scale), _fit(clock, width, scale), (3, 3), _INK, scale)], gap=0)
+    return label(_bar(size, scale), _fit(caption, size, scale), (3, 3), _INK, scale)
+
+
+def compose(panels: np.ndarray, captions: Sequence[str], clock: str, viseme: str | None) -> np.ndarray:
+    """One frame: ``panels`` [P, S, S, 3] side by side under their captions, ``clock`` and ``viseme`` below.
+
+    Panels are :data:`GAP` pixels apart. The viseme goes beside the clock when the longest of
+    :data:`VISEME_WORDS` fits there, else on a second line, so every frame of a video has the
+    same size.
+    """
+    n, size = panels.shape[0], panels.shape[1]
+    scale = _scale(size)
+    width = n * size + (n - 1) * GAP
     longest = len(_VISEME_PREFIX) + max(len(w) for w in VISEME_WORDS.values())
-    one_line = 6 * scale * (len(clock) + 2 + longest) + 6 <= width
+    one_line = viseme is None or 6 * scale * (len(clock) + 2 + longest) + 6 <= width
     foot = label(_bar(width, scale, 1 if one_line else 2), _fit(clock, width, scale), (3, 3), _INK, scale)
-    text = _VISEME_PREFIX + VISEME_WORDS.get(viseme, viseme)
-    at = (width - 3 - 6 * scale * len(text), 3) if one_line else (3, 3 + 7 * scale + 3)
-    return vstack([faces, label(foot, _fit(text, width, scale), at, _INK, scale)], gap=0)
+    if viseme is not None:
+        text = _VISEME_PREFIX + VISEME_WORDS.get(viseme, viseme)
+        at = (width - 3 - 6 * scale * len(text), 3) if one_line else (3, 3 + 7 * scale + 3)
+        foot = label(foot, _fit(text, width, scale), at, _INK, scale)
+    top = 7 * scale + 6
+    out = np.zeros((top + size + foot.shape[0], width, 3), np.uint8)
+    for k, (panel, caption) in enumerate(zip(panels, captions)):
+        x = k * (size + GAP)
+        out[:top, x : x + size] = _head(caption, size)
+        out[top : top + size, x : x + size] = panel
+    out[top + size :] = foot
+    return out
 
 
 def face_frames(
@@ -126,7 +139,8 @@ def face_frames(
                               size=size, smooth=smooth, captions=False)
         for i, frame in enumerate(panels):
             k = first + done + i
-            yield compose(frame, captions, f"{time_code(k, fps)}  F {k:{digits}d}", visemes.at(k / fps) if visemes else None)
+            clock = f"{time_code(k, fps)}  F {k:{digits}d}"
+            yield compose(frame, captions, clock, visemes.at(k / fps) if visemes else None)
         if len(panels) < n:  # the shortest clip ended
             return
         done += n

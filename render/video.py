@@ -149,7 +149,8 @@ def write_video(
                     shape = rgb.shape
                     stream.width, stream.height = shape[1], shape[0]
                 elif rgb.shape != shape:
-                    raise FactsError(f"{path}: frame {n} is {rgb.shape[1]}x{rgb.shape[0]}, the first {shape[1]}x{shape[0]}")
+                    raise FactsError(f"{path}: frame {n} is {rgb.shape[1]}x{rgb.shape[0]}, "
+                                     f"the first {shape[1]}x{shape[0]}")
                 picture = av.VideoFrame.from_ndarray(rgb, format="rgb24")
                 picture.pts = n
                 picture.time_base = 1 / rate

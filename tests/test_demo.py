@@ -63,3 +63,9 @@ def test_a_foreign_folder_is_not_replaced_without_force(tmp_path: Path) -> None:
     keep.write_text("precious")
     assert main(["demo", "--quick", "-o", str(keep.parent)]) == 1
     assert keep.read_text() == "precious"
+
+
+def test_demo_ends_by_pointing_at_the_html_report(demo: tuple[Path, str]) -> None:
+    out, printed = demo
+    assert (out / "report" / "report.html").is_file()
+    assert printed.rstrip().splitlines()[-1] == f"open {out / 'report' / 'report.html'}"
