@@ -7,6 +7,7 @@ download) and skips, saying why, where either is missing.
 from __future__ import annotations
 
 import re
+import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -18,14 +19,16 @@ from hypothesis import strategies as st
 
 from facts.cli import main
 from facts.datasets.store import open_dataset
-from facts.evaluation.html_report import markdown_to_html
+from facts.evaluation.html_report import markdown_to_html, write_videos
+from facts.evaluation.runner import Evaluation, Example
 from facts.train.checkpoint import save_checkpoint
 from facts.train.networks import NetSpec, build_network
 from facts.train.trainer import data_info
 
 CHROMIUM = Path("/usr/bin/chromium")
 BROWSER_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                "--disable-component-update", "--disable-sync", "--no-first-run"]
+                "--disable-component-update", "--disable-sync", "--no-first-run",
+                "--enable-blink-features=AudioVideoTracks"]  # exposes video.audioTracks, to count them
 _TAGS = re.compile(r"</?(p|h[1-6]|ul|li|table|thead|tbody|tr|th|td|code|strong|figure|figcaption|img|video|source|a)"
                    r"(\s+[a-z]+=\"[^\"<>]*\")*\s*>")
 
@@ -55,6 +58,30 @@ def test_markdown_never_passes_markup_through(lines: list[str]) -> None:
     assert "<" not in _TAGS.sub("", page) and ">" not in _TAGS.sub("", page)
     words = {w for line in lines for w in re.findall(r"[A-Za-z0-9]{3,}", line)}
     assert all(w in page for w in words)
+
+
+def _example(n: int = 12) -> Example:
+    jaw = np.linspace(0, 1, n, dtype=np.float32)[:, None]
+    return Example("t1", ("jawOpen",), 60.0, jaw, jaw * 0.5, jaw, np.zeros(n, np.int64),
+                   {"emotion": "neutral"}, {"emotion": "happy"})
+
+
+def test_videos_without_pyav_leave_a_note(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "av", None)
+    md, notes = write_videos(tmp_path, Evaluation({}, _example(), [], [_example()]), {})
+    assert md == [] and len(notes) == 1 and "pip install 'facts[video]'" in notes[0]
+    assert not (tmp_path / "videos").exists()
+
+
+def test_a_take_without_audio_gets_a_silent_video_and_a_note(tmp_path: Path) -> None:
+    pytest.importorskip("av", reason="PyAV is not installed (pip install 'facts[video]')")
+    md, notes = write_videos(tmp_path, Evaluation({}, None, [], [_example()]), {})
+    assert notes == ["take t1: the manifest gives no audio, so its video is silent"]
+    line = next(m for m in md if m.startswith("[!["))
+    assert line == ("[![take t1: source neutral | transferred happy | true happy (0.2 s, no audio in the manifest)]"
+                    "(videos/t1-to-happy.png)](videos/t1-to-happy.mp4)")
+    assert (tmp_path / "videos" / "t1-to-happy.mp4").stat().st_size > 0
+    assert (tmp_path / "videos" / "t1-to-happy.png").stat().st_size > 0
 
 
 # --- a report written by facts evaluate, on a tiny paired corpus ---------------------------------
@@ -154,11 +181,11 @@ def test_report_opens_in_chromium(report: Path, tmp_path: Path) -> None:
                 await v.play();
                 const t0 = v.currentTime;
                 await new Promise(r => setTimeout(r, 700));
-                return [t0, v.currentTime, v.webkitAudioDecodedByteCount, v.paused];
+                return [t0, v.currentTime, v.audioTracks.length, v.webkitAudioDecodedByteCount, v.paused];
             }""")
-            t0, t1, audio_bytes, paused = played
+            t0, t1, tracks, audio_bytes, paused = played
             assert not paused and t1 > t0 + 0.2, played  # the current time advances
-            assert audio_bytes > 0, played  # the audio track is there and decoded
+            assert tracks == 1 and audio_bytes > 0, played  # the audio track is there and decoded
             shot = tmp_path / "report.png"
             page.screenshot(path=str(shot), full_page=True)
         finally:
