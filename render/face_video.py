@@ -17,6 +17,7 @@ differ only by case: ``S`` and ``s``, ``T`` and ``t``, ``E`` and ``e``). Raises 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -72,39 +73,65 @@ def _scale(size: int) -> int:
     return max(1, size // 160)
 
 
-def _bar(width: int, scale: int, lines: int = 1) -> np.ndarray:
-    return np.full((lines * (7 * scale + 3) + 3, width, 3), _BAR, np.uint8)
+@lru_cache(maxsize=512)
+def _text_box(text: str, scale: int) -> tuple[int, int]:
+    """(width, height) of the ink :func:`label` puts down for ``text`` from (0, 0), measured, so any font fits."""
+    canvas = np.zeros((32 * scale, 16 * scale * max(1, len(text)) + 8, 3), np.uint8)
+    ink = label(canvas, text, (0, 0), (255, 255, 255), scale).max(-1) > 0
+    rows, cols = np.flatnonzero(ink.any(1)), np.flatnonzero(ink.any(0))
+    return (int(cols[-1]) + 1 if cols.size else 0, int(rows[-1]) + 1 if rows.size else 0)
+
+
+def bar_height(size: int, lines: int = 1) -> int:
+    """Pixel height of a caption bar of ``lines`` lines over (or under) panels ``size`` pixels wide."""
+    line = _text_box("MgjyHQ|", _scale(size))[1]
+    return lines * (line + 3) + 3
+
+
+def _bar(width: int, size: int, lines: int = 1) -> np.ndarray:
+    return np.full((bar_height(size, lines), width, 3), _BAR, np.uint8)
 
 
 def _fit(text: str, width: int, scale: int) -> str:
-    return text[: max(1, (width - 6) // (6 * scale))]
+    """``text`` cut to what fits in ``width`` pixels with a 3-pixel margin each side."""
+    while len(text) > 1 and _text_box(text, scale)[0] > width - 6:
+        text = text[:-1]
+    return text
 
 
 @lru_cache(maxsize=64)
 def _head(caption: str, size: int) -> np.ndarray:
     """The caption bar over a panel (the same on every frame of a video, so drawn once)."""
     scale = _scale(size)
-    return label(_bar(size, scale), _fit(caption, size, scale), (3, 3), _INK, scale)
+    return label(_bar(size, size), _fit(caption, size, scale), (3, 3), _INK, scale)
+
+
+@lru_cache(maxsize=64)
+def _one_line(template: str, width: int, scale: int) -> bool:
+    """Whether a clock shaped like ``template`` and the widest viseme fit side by side in ``width``."""
+    widest_digit = max("0123456789", key=lambda d: _text_box(d, scale)[0])
+    clock = re.sub(r"[0-9]", widest_digit, template)
+    longest = max(_text_box(_VISEME_PREFIX + w, scale)[0] for w in VISEME_WORDS.values())
+    return _text_box(clock, scale)[0] + 12 * scale + longest + 6 <= width
 
 
 def compose(panels: np.ndarray, captions: Sequence[str], clock: str, viseme: str | None) -> np.ndarray:
     """One frame: ``panels`` [P, S, S, 3] side by side under their captions, ``clock`` and ``viseme`` below.
 
     Panels are :data:`GAP` pixels apart. The viseme goes beside the clock when the longest of
-    :data:`VISEME_WORDS` fits there, else on a second line, so every frame of a video has the
-    same size.
+    :data:`VISEME_WORDS` fits there with a clock of that many digits, else on a second line,
+    so every frame of a video has the same size.
     """
     n, size = panels.shape[0], panels.shape[1]
     scale = _scale(size)
     width = n * size + (n - 1) * GAP
-    longest = len(_VISEME_PREFIX) + max(len(w) for w in VISEME_WORDS.values())
-    one_line = viseme is None or 6 * scale * (len(clock) + 2 + longest) + 6 <= width
-    foot = label(_bar(width, scale, 1 if one_line else 2), _fit(clock, width, scale), (3, 3), _INK, scale)
+    one_line = viseme is None or _one_line(re.sub(r"[0-9]", "0", clock), width, scale)
+    foot = label(_bar(width, size, 1 if one_line else 2), _fit(clock, width, scale), (3, 3), _INK, scale)
     if viseme is not None:
-        text = _VISEME_PREFIX + VISEME_WORDS.get(viseme, viseme)
-        at = (width - 3 - 6 * scale * len(text), 3) if one_line else (3, 3 + 7 * scale + 3)
-        foot = label(foot, _fit(text, width, scale), at, _INK, scale)
-    top = 7 * scale + 6
+        text = _fit(_VISEME_PREFIX + VISEME_WORDS.get(viseme, viseme), width, scale)
+        at = (width - 3 - _text_box(text, scale)[0], 3) if one_line else (3, bar_height(size))
+        foot = label(foot, text, at, _INK, scale)
+    top = bar_height(size)
     out = np.zeros((top + size + foot.shape[0], width, 3), np.uint8)
     for k, (panel, caption) in enumerate(zip(panels, captions)):
         x = k * (size + GAP)
@@ -130,7 +157,7 @@ def face_frames(
     from .takes import render_takes
 
     chunk = max(1, _CHUNK_BYTES // (len(clips) * size * size * 3))
-    digits = len(str(first + count - 1))  # a clock of one length keeps the layout still
+    digits = len(str(first + count - 1))  # zero-padded: a clock of one shape keeps the layout still
     done = 0
     while done < count:
         n = min(chunk, count - done)
@@ -139,7 +166,7 @@ def face_frames(
                               size=size, smooth=smooth, captions=False)
         for i, frame in enumerate(panels):
             k = first + done + i
-            clock = f"{time_code(k, fps)}  F {k:{digits}d}"
+            clock = f"{time_code(k, fps)}  F {k:0{digits}d}"
             yield compose(frame, captions, clock, visemes.at(k / fps) if visemes else None)
         if len(panels) < n:  # the shortest clip ended
             return

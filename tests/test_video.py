@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from facts.cli import main
 from facts.phonemes.aligned import AlignedTake, write_aligned
 from facts.phonemes.visemes import BILABIAL, N_VISEMES, VISEMES
-from facts.render.face_video import VISEME_WORDS, VisemeTrack, compose, time_code
+from facts.render.face_video import VISEME_WORDS, VisemeTrack, bar_height, compose, time_code
 from facts.render.video import audio_span
 from facts.toolkit.clip import Clip
 from facts.toolkit.formats import write_clip
@@ -84,7 +84,8 @@ def _onsets(active: np.ndarray, times: np.ndarray) -> np.ndarray:
 def _offsets(path: Path) -> tuple[np.ndarray, np.ndarray, dict, list[np.ndarray]]:
     """(times the mouth is seen opening, times clicks are heard, stream facts, frames)."""
     times, frames, t_audio, x, info = _decode(path)
-    faces = np.stack(frames)[:, 13 : 13 + 32].astype(np.int16)  # under its 13-pixel caption, a 32 px face
+    top = bar_height(32)
+    faces = np.stack(frames)[:, top : top + 32].astype(np.int16)  # the 32 px face under its caption
     change = np.abs(faces - faces[0]).mean(axis=(1, 2, 3))
     opened = _onsets(change > 0.5 * change.max(), np.asarray(times))
     loud = np.abs(x) > 0.3 * np.abs(x).max()
@@ -137,7 +138,7 @@ def test_webm_is_in_sync_too(tmp_path: Path) -> None:
 def test_video_layout_captions_time_code_and_viseme(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Three panels under their captions; the bar below shows the time code and, from --aligned, the viseme."""
     pytest.importorskip("av", reason="PyAV is not installed (pip install 'facts[video]')")
-    n = 30
+    n, size = 30, 32
     ramp = Clip(np.linspace(0, 1, n, dtype=np.float32)[:, None], ("jawOpen",), FPS)
     takes = [write_clip(ramp, tmp_path / f"{k}.npz") for k in ("a", "b", "c")]
     probs = np.zeros((n, N_VISEMES), np.float32)
@@ -146,33 +147,35 @@ def test_video_layout_captions_time_code_and_viseme(tmp_path: Path, capsys: pyte
     aligned = write_aligned(tmp_path / "a.aligned.npz",
                             AlignedTake(np.zeros((n, 1), np.float32), probs, np.arange(n) / FPS, FPS, ("x",), "test"))
     out = tmp_path / "three.mp4"
-    argv = ["preview", *map(str, takes), "-o", str(out), "--size", "48", "--aligned", str(aligned),
+    argv = ["preview", *map(str, takes), "-o", str(out), "--size", str(size), "--aligned", str(aligned),
             "--label", "source", "--label", "happy", "--label", "true happy"]
     assert main(argv) == 0
-    assert "30 frames (0.50 s at 60 fps), 3 panel(s) of 48x48, no sound" in capsys.readouterr().out
+    assert "30 frames (0.50 s at 60 fps), 3 panel(s) of 32x32, no sound" in capsys.readouterr().out
     import av
 
     with av.open(str(out)) as container:
         frames = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
-    assert len(frames) == n and frames[0].shape == (13 + 48 + 23, 3 * 48 + 2 * 4, 3)  # two lines below
-    # the footer changes when the viseme does (sil -> p b m), beyond the time code's digits
-    foot = [f[-10:].astype(int) for f in frames]  # the viseme's line
-    assert np.abs(foot[n // 2 - 2] - foot[n // 2 - 3]).mean() < np.abs(foot[n // 2] - foot[n // 2 - 1]).mean()
+    # too narrow for the clock and the viseme side by side: they take two lines
+    assert len(frames) == n and frames[0].shape == (bar_height(size) + size + bar_height(size, 2), 3 * size + 8, 3)
+    # the viseme's line changes when the viseme does (sil -> p b m), and only then (lossy coding: a tolerance)
+    second = bar_height(size, 2) - bar_height(size)
+    foot = [f[-second:].astype(int) for f in frames]
+    change = [np.abs(foot[i] - foot[i - 1]).mean() for i in range(1, n)]
+    assert change[n // 2 - 1] > 10 * max(change[: n // 2 - 1] + change[n // 2 :])
 
 
-@pytest.mark.parametrize(("size", "lines"), [(40, 2), (200, 1)])
+@pytest.mark.parametrize(("size", "lines"), [(32, 2), (200, 1)])
 def test_compose_places_captions_and_bar(size: int, lines: int) -> None:
     panels = np.full((2, size, size, 3), 90, np.uint8)
-    scale = max(1, size // 160)
-    head, foot = 7 * scale + 6, lines * (7 * scale + 3) + 3
+    head, foot = bar_height(size), bar_height(size, lines)
     frame = compose(panels, ["left", "right"], "00:00:01:14  F 74", "p")
     assert frame.shape == (head + size + foot, 2 * size + 4, 3)
-    ink = (frame == 235).all(-1)
+    ink = frame.max(-1) > 120  # captions are light on black; the panels are grey 90
     assert ink[:head, :size].any() and ink[:head, size + 4 :].any()  # a caption over each panel
     assert not ink[head : head + size].any()  # nothing drawn on the faces
-    assert ink[head + size :, :size].any()  # the time code
+    assert ink[head + size :, : size // 2].any()  # the time code
     plain = compose(panels, ["left", "right"], "00:00:01:14  F 74", None)
-    assert plain.shape == (head + size + 7 * scale + 6, 2 * size + 4, 3)
+    assert plain.shape == (head + size + bar_height(size), 2 * size + 4, 3)
     other = compose(panels, ["left", "right"], "00:00:01:14  F 74", "sil")
     assert other.shape == frame.shape and (other != frame).any()  # the viseme is written
 
