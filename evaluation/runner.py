@@ -70,13 +70,18 @@ class Example:
     target_style: dict[str, str]
 
 
+#: How many takes keep an example each for the report's videos (the first of the split).
+EXAMPLE_TAKES = 2
+
+
 @dataclass
 class Evaluation:
-    """What :func:`evaluate` measured (``metrics``: JSON-ready) and an example take."""
+    """What :func:`evaluate` measured (``metrics``: JSON-ready), an example take and one per take for videos."""
 
     metrics: dict[str, Any]
     example: Example | None = None
     notes: list[str] = field(default_factory=list)
+    examples: list[Example] = field(default_factory=list)
 
 
 class _Sums:
@@ -388,6 +393,7 @@ def evaluate(
     s = _Sums()
     tables = _Tables.empty(ctx.sizes)
     example: Example | None = None
+    per_take: dict[int, Example] = {}
     n_frames = 0
     with Progress(len(rows), "evaluate", "takes") as bar:
         for row in rows:
@@ -396,9 +402,13 @@ def evaluate(
             _measure_captured(ctx, s, t, tables)
             for a, tgt in _targets(t.src, ctx.sizes):
                 y, truth = _measure_transfer(ctx, s, t, a, tgt, tables)
+                candidate = Example(store.takes.take[row], names, store.fps, t.x, y, truth, t.audio,
+                                    _style_names(axes, t.src), _style_names(axes, tgt))
                 if _better_example(example, truth, axes[a][0]):
-                    example = Example(store.takes.take[row], names, store.fps, t.x, y, truth, t.audio,
-                                      _style_names(axes, t.src), _style_names(axes, tgt))
+                    example = candidate
+                if (row in per_take or len(per_take) < EXAMPLE_TAKES) and _better_example(per_take.get(row), truth,
+                                                                                           axes[a][0]):
+                    per_take[row] = candidate
             bar.update()
 
     metrics = {
@@ -425,4 +435,4 @@ def evaluate(
         notes.append("no style classifier: style accuracy left out (give --style-classifier)")
     if not ctx.pairs.available:
         notes.append("no paired ground truth in this dataset (pair groups and warps come from facts synth)")
-    return Evaluation(metrics, example, notes)
+    return Evaluation(metrics, example, notes, list(per_take.values()))
