@@ -6,7 +6,7 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -94,6 +94,7 @@ def test_property_round_trip(tmp_path_factory, names, data, fps, tsv):
 @settings(max_examples=60, deadline=None)
 @given(arrays(np.float32, st.tuples(st.integers(1, 5), st.integers(1, 5)),
               elements=st.floats(width=32, allow_nan=False, allow_infinity=False)))
+@example(np.array([[512.9839, 0.5]], np.float32))  # x * 1e10 ends in exactly .5: a decimal tie
 def test_encode_rows_is_exact_and_fixed_where_it_can_be(values):
     text = format_csv.encode_rows(values).decode("ascii")
     cells = [row.split(",") for row in text.splitlines()]

@@ -53,6 +53,15 @@ def _fixed_cells(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out, ok
 
 
+def _exact_text(v: float) -> str:
+    """One cell the vectorised path left out (a near-tie, or too large): ten decimals when
+    Python's correctly rounded text of them reads back as the same float32, else ``%.9g``."""
+    fixed = "%.10f" % v
+    if abs(v) < _FIXED_LIMIT and np.float32(float(fixed)) == np.float32(v):
+        return fixed
+    return "%.9g" % v
+
+
 def _as_bytes(strings: Sequence[str], width: int | None = None) -> np.ndarray:
     """ASCII strings as a zero-padded ``[n, width]`` uint8 matrix."""
     arr = np.array([s.encode("ascii") for s in strings], dtype=f"S{width}" if width else None)
@@ -89,7 +98,7 @@ def encode_rows(
         width = cells.shape[-1]
         if not ok.all():
             rr, cc = np.nonzero(~ok)
-            texts = ["%.9g" % v for v in block[rr, cc].astype(np.float64).tolist()]
+            texts = [_exact_text(v) for v in block[rr, cc].astype(np.float64).tolist()]
             cells[rr, cc] = _as_bytes(texts, width)
         pieces = [np.broadcast_to(start, (n, start.size))]
         if prefix is not None:
