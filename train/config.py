@@ -76,7 +76,12 @@ class GanConfig:
     """StarGAN-specific settings."""
 
     n_critic: int = 5
-    """D steps per G step; one training step is one D step."""
+    """D steps per G step; one training step is one D step. Fewer (e.g. 2) changes the
+    objective's balance but makes each G step cheaper (see the README's Benchmarks)."""
+    gp_every: int = 1
+    """Lazy regularisation: the gradient penalty on every k-th D step only, weighted by k so its
+    expected gradient is unchanged (1: every step, the paper). The penalty is about half a D
+    step's cost; see bench/bench_vs_naive.py."""
     gp_gru: str = "auto"
     """GRU kernel in the penalty pass: auto, native, unrolled, cudnn_off (see gru.py)."""
     target_axes: list[str] = field(default_factory=list)
@@ -186,6 +191,7 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "loss.lambda_gp": _AT_LEAST_0,
     "loss.lambda_mouth": _AT_LEAST_0,
     "gan.n_critic": _AT_LEAST_1,
+    "gan.gp_every": _AT_LEAST_1,
     "gan.ema_decay": _FRACTION,
     "val.every": _AT_LEAST_0,
     "val.max_windows": _AT_LEAST_0,

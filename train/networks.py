@@ -30,6 +30,7 @@ from torch import nn
 
 from facts.phonemes.visemes import N_VISEMES
 
+from .layers import Dropout, LeakyReLU
 from .gru import GRU
 
 NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
@@ -80,8 +81,8 @@ class ResidualBlock(nn.Module):
         super().__init__()
         self.fc1 = nn.Linear(width, width)
         self.fc2 = nn.Linear(width, width)
-        self.drop = nn.Dropout(dropout)
-        self.act = nn.LeakyReLU(slope)
+        self.drop = Dropout(dropout)
+        self.act = LeakyReLU(slope)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
         z = self.drop(self.act(self.fc1(h)))
@@ -99,7 +100,7 @@ class Trunk(nn.Module):
         if not 0.0 <= spec.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {spec.dropout}")
         h, p, a = spec.hidden, spec.dropout, spec.leaky_slope
-        self.inp = nn.Sequential(nn.Linear(in_features, h), nn.LeakyReLU(a), nn.Dropout(p))
+        self.inp = nn.Sequential(nn.Linear(in_features, h), LeakyReLU(a), Dropout(p))
         self.encoder = nn.Sequential(*[ResidualBlock(h, p, a) for _ in range(spec.enc_blocks)])
         self.gru = GRU(h, h)
         self.decoder = nn.Sequential(*[ResidualBlock(h, p, a) for _ in range(spec.dec_blocks)])

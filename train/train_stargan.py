@@ -1,7 +1,8 @@
 """``facts train stargan``: the FACTS generator G and discriminator D (paper Section 2).
 
 One training step is one D step (Wasserstein critic with gradient penalty, plus style
-cross-entropy on real windows); every ``gan.n_critic``-th step is followed by one G step
+cross-entropy on real windows; with ``gan.gp_every = k`` the penalty only on every k-th step,
+weighted by k); every ``gan.n_critic``-th step is followed by one G step
 (adversarial term, D's classifier on the target style, L2 cycle consistency and the mouth
 term: ``viseme`` through a frozen viseme classifier V from ``viseme_checkpoint``, NSPVD's
 ``cosine`` loss on the rig's mouth controls, or ``none``). Target styles are drawn per window
@@ -24,6 +25,7 @@ unknown style axes, or a rig without a mouth group (``cosine``).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import torch
@@ -136,6 +138,7 @@ class StarGANTrainer(Trainer):
         self.mean = torch.as_tensor(self.store.mean, device=self.device)
         self.std = torch.as_tensor(self.store.std, device=self.device)
         self._g_metrics: dict[str, torch.Tensor] = {}
+        self._last_gp = torch.zeros((), device=self.device)
 
     def checkpoint_parts(self) -> dict[str, nn.Module]:
         parts = dict(self.nets)
@@ -160,9 +163,16 @@ class StarGANTrainer(Trainer):
                 x_fake, _ = G(x, c_trg)
             critic, logits = D(torch.cat([x, x_fake]))
         b = x.shape[0]
-        penalty = gradient_penalty(lambda z: d_raw(z, self.gp_mode)[0], x, x_fake, self.gp_gen)
+        lazy = self.cfg.gan.gp_every
+        if step % lazy == 0:
+            penalty = gradient_penalty(lambda z: d_raw(z, self.gp_mode)[0], x, x_fake, self.gp_gen)
+            self._last_gp = penalty.detach()
+        else:
+            penalty = critic.new_zeros(())
+        d_weights = replace(self.weights, gp=self.weights.gp * lazy)
         loss_d, metrics = discriminator_loss((critic[:b], logits[:b]), critic[b:], s, self.axis_sizes,
-                                             penalty, self.weights)
+                                             penalty, d_weights)
+        metrics["d_gp"] = self._last_gp
         self.backward_and_step(loss_d, "discriminator")
 
         if (step + 1) % self.cfg.gan.n_critic == 0:

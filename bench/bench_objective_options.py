@@ -1,0 +1,107 @@
+"""What the objective-changing speed options do to a short run: time and validation metrics.
+
+Builds the ablation's synthetic corpus and dataset (``facts synth``, ``align``,
+``build-dataset``), trains the viseme and style classifiers once, then one StarGAN per arm and
+seed with the same data, sizes and number of G steps (``--g-steps``; D steps = G steps x
+n_critic): the paper's schedule (``gan.n_critic=5``, penalty every step) against lazy
+regularisation (``gan.gp_every=4``) and fewer critic steps (``gan.n_critic=2``). Prints, per
+arm, the median wall time of the StarGAN run and the final validation metrics (mean over
+seeds): ``style_acc`` (E's accuracy on the target style), ``viseme_agreement``, ``score``,
+``cycle``, ``jitter_ratio``; and the unchanged input as the baseline row (its style accuracy
+is E's rate of calling the source the target, its viseme agreement 1 by definition).
+
+    .venv/bin/python bench/bench_objective_options.py [-o out/options] [--g-steps 120] [--seeds 0 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from facts.commands._pipeline import ABLATION, _net, _schedule, cli, make_dataset, train_classifiers
+
+ARMS: dict[str, list[str]] = {
+    "paper (n_critic 5, penalty every step)": ["gan.n_critic=5", "gan.gp_every=1"],
+    "gan.gp_every=4": ["gan.n_critic=5", "gan.gp_every=4"],
+    "gan.n_critic=2": ["gan.n_critic=2", "gan.gp_every=1"],
+}
+COLUMNS = ("style_acc", "viseme_agreement", "score", "cycle", "jitter_ratio")
+
+
+def last_val(run: Path) -> dict[str, float]:
+    """The final validation row of a run's ``metrics.jsonl``."""
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text(encoding="utf-8").splitlines() if line]
+    return [r for r in rows if r["phase"] == "val"][-1]
+
+
+def identity_row(data: Path, style: Path, viseme: Path, seed: int) -> dict[str, float]:
+    """Validation metrics of G = identity (the unchanged input), same targets as training's validation."""
+    import torch
+
+    from facts.datasets.store import open_dataset
+    from facts.train.config import load_config
+    from facts.train.train_stargan import StarGANTrainer
+    from facts.train.trainer import Env
+
+    cfg = load_config(None, [*_net(ABLATION, seed, ABLATION.gan_hidden), f"viseme_checkpoint={viseme}",
+                             f"style_checkpoint={style}", "precision=fp32"])
+    trainer = StarGANTrainer(cfg, open_dataset(data), data.parent / "identity-run", Env(device=torch.device("cpu")))
+
+    class Identity(torch.nn.Module):
+        def forward(self, x: torch.Tensor, style: torch.Tensor, h0: object = None) -> tuple[torch.Tensor, None]:
+            return x, None
+
+    trainer.deployed_generator = lambda: Identity()  # type: ignore[method-assign]
+    with torch.no_grad():
+        return trainer.validate()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--out", type=Path, default=Path("out/options"), help="work folder (replaced)")
+    ap.add_argument("--g-steps", type=int, default=120, help="G steps per run (D steps = G steps x n_critic)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    args = ap.parse_args()
+    if args.out.exists():
+        shutil.rmtree(args.out)
+    root = args.out.resolve()
+    root.mkdir(parents=True)
+    sizes = replace(ABLATION)
+    _, data = make_dataset(root, sizes, 0)
+    viseme, style = train_classifiers(root, data, sizes, 0)
+    results: dict[str, list[tuple[float, dict[str, float]]]] = {}
+    for name, keys in ARMS.items():
+        n_critic = int(keys[0].split("=")[1])
+        steps = args.g_steps * n_critic
+        for seed in args.seeds:
+            run = root / "runs" / f"stargan-{len(results)}-{seed}"
+            t = time.perf_counter()
+            cli(["train", "stargan", "--data", str(data), "--run", str(run), *_net(sizes, seed, sizes.gan_hidden),
+                 *_schedule(steps), *keys, "loss.mouth=viseme", f"loss.lambda_cyc={sizes.lambda_cyc}",
+                 f"loss.lambda_cls={sizes.lambda_cls}", f"viseme_checkpoint={viseme.resolve()}",
+                 f"style_checkpoint={style.resolve()}", "threads=1"])
+            results.setdefault(name, []).append((time.perf_counter() - t, last_val(run)))
+    base = identity_row(data, style.resolve(), viseme.resolve(), args.seeds[0])
+    lines = [f"StarGAN hidden {sizes.gan_hidden}, batch {sizes.batch}, {args.g_steps} G steps per run, "
+             f"seeds {' '.join(map(str, args.seeds))}, 1 thread; metrics: final validation, mean over seeds", "",
+             "| arm | D steps | wall s (median) | " + " | ".join(COLUMNS) + " |",
+             "| --- | ---: | ---: | " + " | ".join("---:" for _ in COLUMNS) + " |"]
+    lines.append("| unchanged input | | | " + " | ".join(f"{base.get(c, float('nan')):.3f}" for c in COLUMNS) + " |")
+    for name, runs in results.items():
+        n_critic = int(ARMS[name][0].split("=")[1])
+        means = {c: statistics.mean(v[c] for _, v in runs) for c in COLUMNS}
+        lines.append(f"| {name} | {args.g_steps * n_critic} | {statistics.median(w for w, _ in runs):.0f} | "
+                     + " | ".join(f"{means[c]:.3f}" for c in COLUMNS) + " |")
+    print("\n" + "\n".join(lines))
+    (root / "options.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
