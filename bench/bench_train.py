@@ -10,6 +10,7 @@ kernel that the device supports: ``native`` (CPU only) and ``unrolled`` everywhe
 
     python bench/bench_train.py                    # CPU, 2 threads, batches 8 32 128
     python bench/bench_train.py --device cuda --batches 32 128 512
+    python bench/bench_train.py --set gan.gp_every=4     # an objective-changing option
 """
 
 from __future__ import annotations
@@ -72,11 +73,12 @@ def _sync(device: torch.device) -> None:
 
 
 def bench_steps(
-    store, viseme_path: Path, run: Path, device: torch.device, batch: int, steps: int, hidden: int
+    store, viseme_path: Path, run: Path, device: torch.device, batch: int, steps: int, hidden: int,
+    overrides: tuple[str, ...] = (),
 ) -> tuple[float, float]:
     """D steps per wall-clock second of the full training step, and process CPU seconds per step."""
     cfg = load_config(None, [f"batch_size={batch}", f"net.hidden={hidden}", f"viseme_checkpoint={viseme_path}",
-                             "precision=fp32" if device.type != "cuda" else "precision=auto"])
+                             "precision=fp32" if device.type != "cuda" else "precision=auto", *overrides])
     trainer = StarGANTrainer(cfg, store, run, Env(device=device, amp=device.type == "cuda"))
     for net in trainer.nets.values():
         net.train()
@@ -118,13 +120,14 @@ def main() -> None:
     ap.add_argument("--hidden", type=int, default=256)
     ap.add_argument("--batches", type=int, nargs="+", default=[8, 32, 128])
     ap.add_argument("--steps", type=int, default=10, help="timed D steps per batch size")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="training config overrides")
     args = ap.parse_args()
     os.environ.setdefault("FACTS_NO_PROGRESS", "1")
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     load = f", load average {os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else ""
     print(f"device {device}, torch {torch.__version__}, {torch.get_num_threads()} threads{load}, "
-          f"{args.controls} controls, hidden {args.hidden}, T 30, n_critic 5", flush=True)
+          f"{args.controls} controls, hidden {args.hidden}, T 30, {' '.join(args.set) or 'defaults'}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         store = open_dataset(synthetic_store(Path(tmp) / "ds", args.controls))
         spec = NetSpec("viseme", args.controls, (3,), hidden=args.hidden)
@@ -132,7 +135,8 @@ def main() -> None:
                                  data_info(store), {}, 0)
         print("batch  D steps/s  windows/s  CPU s/step")
         for b in args.batches:
-            rate, cpu = bench_steps(store, viseme, Path(tmp) / f"run{b}", device, b, args.steps, args.hidden)
+            rate, cpu = bench_steps(store, viseme, Path(tmp) / f"run{b}", device, b, args.steps, args.hidden,
+                                    tuple(args.set))
             print(f"{b:5d}  {rate:9.2f}  {rate * b:9.1f}  {cpu:10.3f}", flush=True)
     modes = ["native", "unrolled"] if device.type == "cpu" else ["unrolled", "cudnn_off"]
     print(f"penalty pass, batch 32 (default for {device.type}: {resolve_gp_mode('auto', device)})")

@@ -1,0 +1,77 @@
+"""The CUDA training paths (skipped without a CUDA device; ``bench/gpu_check.sh`` runs them).
+
+- The critic's penalty with the ``unrolled`` and ``cudnn_off`` GRU kernels on CUDA gives the
+  CPU kernel's gradients (the penalty differentiates twice, which cuDNN's RNN cannot).
+- The fast layers fall back to ``torch.nn`` on CUDA and keep their gradients.
+- A StarGAN trains a few steps on CUDA with bf16 autocast (``precision=auto``) to finite losses.
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+import torch
+
+from facts.train import layers
+from facts.train.config import load_config
+from facts.train.losses import gradient_penalty
+from facts.train.networks import Discriminator, NetSpec
+from facts.train.train_stargan import StarGANTrainer
+from facts.train.train_viseme import VisemeTrainer
+from facts.train.trainer import Env
+from test_train_trainer import TINY, write_synthetic_store
+
+os.environ.setdefault("FACTS_NO_PROGRESS", "1")
+pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+CUDA = torch.device("cuda")
+
+
+def _penalty_grads(d: Discriminator, mode: str, device: torch.device) -> dict[str, torch.Tensor]:
+    """Penalty gradients at fixed windows (real == fake, so the random interpolation weight drops out)."""
+    d = d.to(device)
+    d.zero_grad(set_to_none=True)
+    x = torch.linspace(-2, 2, 6 * 30 * 12).reshape(6, 30, 12).sin().to(device)
+    gradient_penalty(lambda z: d(z, mode)[0], x, x).backward()
+    return {n: (p.grad if p.grad is not None else torch.zeros_like(p)).cpu() for n, p in d.named_parameters()}
+
+
+@pytest.mark.parametrize("mode", ["unrolled", "cudnn_off"])
+def test_cuda_penalty_matches_cpu_kernel(mode):
+    torch.backends.cuda.matmul.allow_tf32 = False
+    torch.manual_seed(0)
+    d = Discriminator(NetSpec("discriminator", 12, (3,), hidden=64, dropout=0.0)).train()
+    ref = _penalty_grads(d, "native", torch.device("cpu"))
+    got = _penalty_grads(d, mode, CUDA)
+    assert ref.keys() == got.keys()
+    for k in ref:
+        torch.testing.assert_close(got[k], ref[k], rtol=1e-3, atol=1e-5, msg=k)
+
+
+def test_fast_layers_on_cuda():
+    torch.manual_seed(0)
+    x = torch.randn(400_000, device=CUDA, requires_grad=True)
+    y = layers.Dropout(0.4).train()(x)
+    kept = (y != 0).float().mean().item()
+    assert abs(kept - 0.6) < 0.005
+    z = layers.LeakyReLU(0.2).train()(x)
+    z.sum().backward()
+    torch.testing.assert_close(x.grad, torch.where(x > 0, 1.0, 0.2).to(x.dtype))
+
+
+def test_stargan_trains_on_cuda_with_bf16_autocast(tmp_path):
+    from facts.datasets.store import open_dataset
+
+    store = open_dataset(write_synthetic_store(tmp_path / "ds"))
+    env = Env(device=CUDA, amp=True)
+    VisemeTrainer(load_config(None, TINY + ["steps=3", "device=cuda"]), store, tmp_path / "v", env).fit()
+    cfg = load_config(None, TINY + ["steps=6", "device=cuda", "gan.n_critic=2", "gan.gp_every=2",
+                                    f"viseme_checkpoint={tmp_path / 'v' / 'final.safetensors'}"])
+    trainer = StarGANTrainer(cfg, store, tmp_path / "g", env)
+    assert trainer.gp_mode == "unrolled"
+    metrics = [trainer.train_step(s) for s in range(4)]
+    for m in metrics:
+        for k, v in m.items():
+            assert torch.isfinite(v).all(), k
+    val = trainer.validate()
+    assert val and all(v == v for v in val.values())
