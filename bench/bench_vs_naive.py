@@ -7,8 +7,9 @@ style, L2 cycle and viseme terms. It is timed against
 :meth:`facts.train.train_stargan.StarGANTrainer.train_step` on ``bench_train.py``'s synthetic
 store at the paper's configuration (hidden 256, batch 32, T 30, n_critic 5, viseme loss). The
 two loops alternate in blocks of ``--steps`` D steps, ``--repeats`` times, so both see the same
-machine load; it prints the median D steps/s of each, the median of the per-repeat ratios and
-the load average before and after. ``--set`` passes config overrides to facts only (e.g. the
+machine load; it prints the median D steps/s of each, the median of the per-repeat ratios of
+wall-clock rates and of CPU-time rates (this process's CPU seconds, steadier than the wall clock
+on a loaded machine) and the load average before and after. ``--set`` passes config overrides to facts only (e.g. the
 objective-changing options ``gan.gp_every=4`` or ``gan.n_critic=2``); the G steps/s column
 shows what such an option does to generator updates.
 
@@ -119,15 +120,17 @@ def _load() -> str:
     return f"{os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else "?"
 
 
-def _time(fn: Callable[[int], None], start: int, steps: int) -> float:
-    t = time.perf_counter()
+def _time(fn: Callable[[int], None], start: int, steps: int) -> tuple[float, float]:
+    """(D steps per wall-clock second, D steps per CPU second of this process) over ``steps`` steps."""
+    t, c = time.perf_counter(), time.process_time()
     for i in range(start, start + steps):
         fn(i)
-    return steps / (time.perf_counter() - t)
+    return steps / (time.perf_counter() - t), steps / (time.process_time() - c)
 
 
-def compare(trainer: StarGANTrainer, naive: Callable[[int], None], steps: int, repeats: int) -> list[tuple[float, float]]:
-    """``repeats`` pairs of (facts, naive) D steps/s, each from a block of ``steps`` D steps."""
+def compare(trainer: StarGANTrainer, naive: Callable[[int], None], steps: int,
+            repeats: int) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    """``repeats`` pairs of (facts, naive) rates (wall, CPU), each from a block of ``steps`` D steps."""
     rates = []
     k = 0
     for _ in range(repeats):
@@ -158,8 +161,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--hidden", type=int, default=256)
-    ap.add_argument("--steps", type=int, default=10, help="D steps per timed block (a multiple of n_critic)")
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=5, help="D steps per timed block (a multiple of n_critic)")
+    ap.add_argument("--repeats", type=int, default=8)
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides for facts only")
     ap.add_argument("--profile", action="store_true", help="profile facts' step instead of timing")
     args = ap.parse_args()
@@ -188,16 +191,16 @@ def main() -> None:
             before = _load()
             rates = compare(trainer, naive, args.steps, args.repeats)
             after = _load()
-            rf = statistics.median(r[0] for r in rates)
-            rn = statistics.median(r[1] for r in rates)
-            ratio = statistics.median(r[0] / r[1] for r in rates)
-            g = rf / cfg.gan.n_critic
+            med = statistics.median
+            rf, rn = med(f[0] for f, _ in rates), med(n[0] for _, n in rates)
+            wall = [f[0] / n[0] for f, n in rates]
+            cpu = [f[1] / n[1] for f, n in rates]
             print(f"threads {threads} batch {args.batch} hidden {args.hidden} facts[{' '.join(args.set) or 'defaults'}]: "
-                  f"facts {rf:.2f} D steps/s ({g:.2f} G steps/s, {rf * args.batch:.0f} windows/s), "
-                  f"naive {rn:.2f} D steps/s ({rn / 5:.2f} G steps/s), facts/naive {ratio:.2f} "
-                  f"(median of {args.repeats} x {args.steps} steps; ratios "
-                  f"{' '.join(f'{a / b:.2f}' for a, b in rates)}; load {before} -> {after})", flush=True)
-
+                  f"facts {rf:.2f} D steps/s ({rf / cfg.gan.n_critic:.2f} G steps/s, {rf * args.batch:.0f} windows/s), "
+                  f"naive {rn:.2f} D steps/s ({rn / 5:.2f} G steps/s); facts/naive wall {med(wall):.2f} "
+                  f"(per repeat {' '.join(f'{r:.2f}' for r in wall)}), CPU time {med(cpu):.2f} "
+                  f"(per repeat {' '.join(f'{r:.2f}' for r in cpu)}); medians of {args.repeats} x {args.steps} "
+                  f"steps, load {before} -> {after}", flush=True)
 
 if __name__ == "__main__":
     main()
