@@ -24,7 +24,14 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from facts.commands._pipeline import ABLATION, _net, _schedule, cli, make_dataset, train_classifiers
+from facts.commands._pipeline import (
+    ABLATION,
+    _net,
+    _schedule,
+    cli,
+    make_dataset,
+    train_classifiers,
+)
 
 ARMS: dict[str, list[str]] = {
     "paper (n_critic 5, penalty every step)": ["gan.n_critic=5", "gan.gp_every=1"],
@@ -43,7 +50,6 @@ def last_val(run: Path) -> dict[str, float]:
 def identity_row(data: Path, style: Path, viseme: Path, seed: int) -> dict[str, float]:
     """Validation metrics of G = identity (the unchanged input), same targets as training's validation."""
     import torch
-
     from facts.datasets.store import open_dataset
     from facts.train.config import load_config
     from facts.train.train_stargan import StarGANTrainer
@@ -76,11 +82,11 @@ def main() -> int:
     _, data = make_dataset(root, sizes, 0)
     viseme, style = train_classifiers(root, data, sizes, 0)
     results: dict[str, list[tuple[float, dict[str, float]]]] = {}
-    for name, keys in ARMS.items():
+    for arm, (name, keys) in enumerate(ARMS.items()):
         n_critic = int(keys[0].split("=")[1])
         steps = args.g_steps * n_critic
         for seed in args.seeds:
-            run = root / "runs" / f"stargan-{len(results)}-{seed}"
+            run = root / "runs" / f"stargan-{arm}-{seed}"
             t = time.perf_counter()
             cli(["train", "stargan", "--data", str(data), "--run", str(run), *_net(sizes, seed, sizes.gan_hidden),
                  *_schedule(steps), *keys, "loss.mouth=viseme", f"loss.lambda_cyc={sizes.lambda_cyc}",
@@ -88,8 +94,9 @@ def main() -> int:
                  f"style_checkpoint={style.resolve()}", "threads=1"])
             results.setdefault(name, []).append((time.perf_counter() - t, last_val(run)))
     base = identity_row(data, style.resolve(), viseme.resolve(), args.seeds[0])
-    lines = [f"StarGAN hidden {sizes.gan_hidden}, batch {sizes.batch}, {args.g_steps} G steps per run, "
-             f"seeds {' '.join(map(str, args.seeds))}, 1 thread; metrics: final validation, mean over seeds", "",
+    title = (f"StarGAN hidden {sizes.gan_hidden}, batch {sizes.batch}, {args.g_steps} G steps per run, "
+             f"seeds {' '.join(map(str, args.seeds))}, 1 thread; metrics: final validation, mean over seeds")
+    lines = [title, "",
              "| arm | D steps | wall s (median) | " + " | ".join(COLUMNS) + " |",
              "| --- | ---: | ---: | " + " | ".join("---:" for _ in COLUMNS) + " |"]
     lines.append("| unchanged input | | | " + " | ".join(f"{base.get(c, float('nan')):.3f}" for c in COLUMNS) + " |")

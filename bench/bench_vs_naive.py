@@ -35,14 +35,13 @@ from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_train import synthetic_store  # noqa: E402
-
-from facts.datasets.store import open_dataset  # noqa: E402
-from facts.train.checkpoint import save_checkpoint  # noqa: E402
-from facts.train.config import load_config  # noqa: E402
-from facts.train.networks import NetSpec, VisemeClassifier  # noqa: E402
-from facts.train.train_stargan import StarGANTrainer  # noqa: E402
-from facts.train.trainer import Env, data_info  # noqa: E402
+from bench_train import synthetic_store
+from facts.datasets.store import open_dataset
+from facts.train.checkpoint import save_checkpoint
+from facts.train.config import load_config
+from facts.train.networks import NetSpec, VisemeClassifier
+from facts.train.train_stargan import StarGANTrainer
+from facts.train.trainer import Env, data_info
 
 
 class _Res(nn.Module):

@@ -8,11 +8,11 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 import pytest
 import torch
-
 from facts.train import layers
 from facts.train.config import load_config
 from facts.train.losses import gradient_penalty
@@ -74,4 +74,4 @@ def test_stargan_trains_on_cuda_with_bf16_autocast(tmp_path):
         for k, v in m.items():
             assert torch.isfinite(v).all(), k
     val = trainer.validate()
-    assert val and all(v == v for v in val.values())
+    assert val and all(math.isfinite(v) for v in val.values())

@@ -16,8 +16,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from torch import nn
-
 from facts.train import layers
 from facts.train.config import ConfigError, load_config
 from facts.train.losses import gradient_penalty
@@ -26,6 +24,7 @@ from facts.train.train_stargan import StarGANTrainer
 from facts.train.train_viseme import VisemeTrainer
 from facts.train.trainer import Env
 from test_train_trainer import TINY, write_synthetic_store
+from torch import nn
 
 os.environ.setdefault("FACTS_NO_PROGRESS", "1")
 
@@ -105,7 +104,7 @@ def test_penalty_gradients_match_the_plain_layers(mode):
         net.zero_grad(set_to_none=True)
         critic, logits = net(torch.cat([real, fake]))
         loss = critic[4:].mean() - critic[:4].mean() + logits.square().mean()
-        (loss + 10 * gradient_penalty(lambda z: net(z, mode)[0], real, fake, gen)).backward()
+        (loss + 10 * gradient_penalty(lambda z, net=net: net(z, mode)[0], real, fake, gen)).backward()
     a, b = _grads(d), _grads(ref)
     assert a.keys() == b.keys()
     for k in a:
