@@ -30,8 +30,8 @@ from torch import nn
 
 from facts.phonemes.visemes import N_VISEMES
 
-from .layers import Dropout, LeakyReLU
 from .gru import GRU
+from .layers import Dropout, LeakyReLU
 
 NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
 
