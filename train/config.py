@@ -39,6 +39,10 @@ class NetConfig:
     dec_blocks: int = 2
     dropout: float = 0.4
     leaky_slope: float = 0.2
+    style_to_output: bool = False
+    """The generator's style also reaches its output layer: a learned shift per style label,
+    ``B (s' - q(x))`` with ``q`` G's own per-frame recognition of the source style (see
+    networks.py); the paper feeds the code at the input only (false)."""
 
 
 @dataclass
@@ -64,6 +68,15 @@ class LossConfig:
     lambda_cyc: float = 10.0
     lambda_gp: float = 10.0
     lambda_mouth: float = 1.0
+    lambda_id: float = 0.0
+    """Identity term ``L1(G(x, s), x)`` with the window's own style (StarGAN v1 and CycleGAN use
+    one; the paper does not: 0)."""
+    lambda_src: float = 1.0
+    """With ``net.style_to_output``: weight of the cross-entropy that teaches G's source-style
+    head the real windows' labels."""
+    cyc_warmup_steps: int = 0
+    """Ramp the cycle weight linearly from 0 to ``lambda_cyc`` over this many steps (0: the paper's
+    constant weight)."""
     mouth: str = "viseme"
     """``viseme`` (the paper), ``cosine`` (NSPVD's mouth loss) or ``none``."""
     viseme_weights: dict[str, float] = field(default_factory=dict)
@@ -85,6 +98,29 @@ class GanConfig:
     """``one``: one changed axis per window; ``all``: every listed axis redrawn."""
     ema_decay: float = 0.0
     """Exponential moving average of G's weights (0: off; e.g. 0.999)."""
+    g_lr_scale: float = 1.0
+    """The generator's learning rate is ``optim.lr`` times this (the paper: 1, one rate for both)."""
+    d_lr_scale: float = 1.0
+    """The discriminator's learning rate is ``optim.lr`` times this."""
+    shift_init: str = "zero"
+    """With ``net.style_to_output``: ``zero``, or ``data``: each label's shift starts at the
+    training split's mean controls for that label minus the axis's mean over labels."""
+    diagnostics: bool = False
+    """Log, at each G step, the gradient norm of each weighted loss term at G's output
+    (``gn_adv``, ``gn_cls``, ``gn_cyc``, ``gn_mouth``, ``gn_id``); costs a few extra backward passes."""
+
+
+@dataclass
+class AugmentConfig:
+    """Training-time augmentation of the viseme classifier V's input, so that V reads the mouth's
+    content and not the style (the paper trains V on the plain data: both off)."""
+
+    style_shift: float = 0.0
+    """Probability per window of adding the mean difference between another style and the
+    window's own (training-split means): V then sees every viseme under every style's offsets."""
+    gain: float = 0.0
+    """Scale each window's controls about its own mean by a random factor in ``1 +- gain`` per
+    control (styles that exaggerate or damp articulation)."""
 
 
 @dataclass
@@ -145,6 +181,7 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     gan: GanConfig = field(default_factory=GanConfig)
+    aug: AugmentConfig = field(default_factory=AugmentConfig)
     val: ValConfig = field(default_factory=ValConfig)
     ckpt: CheckpointConfig = field(default_factory=CheckpointConfig)
     log: LogConfig = field(default_factory=LogConfig)
@@ -155,6 +192,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "loss.mouth": ("viseme", "cosine", "none"),
     "gan.gp_gru": ("auto", "native", "unrolled", "cudnn_off"),
     "gan.target_mode": ("one", "all"),
+    "gan.shift_init": ("zero", "data"),
     "ckpt.best_mode": ("max", "min"),
 }
 
@@ -185,6 +223,13 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "loss.lambda_cyc": _AT_LEAST_0,
     "loss.lambda_gp": _AT_LEAST_0,
     "loss.lambda_mouth": _AT_LEAST_0,
+    "loss.lambda_id": _AT_LEAST_0,
+    "loss.lambda_src": _AT_LEAST_0,
+    "loss.cyc_warmup_steps": _AT_LEAST_0,
+    "gan.g_lr_scale": _POSITIVE,
+    "gan.d_lr_scale": _POSITIVE,
+    "aug.style_shift": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
+    "aug.gain": _FRACTION,
     "gan.n_critic": _AT_LEAST_1,
     "gan.ema_decay": _FRACTION,
     "val.every": _AT_LEAST_0,

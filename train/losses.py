@@ -6,7 +6,9 @@
   consistency ``G(G(x, s'), s)`` vs ``x`` with L2 (the paper; StarGAN used L1), and the mouth
   term (:func:`generator_loss`): ``viseme`` (the paper's viseme-preserving loss,
   :func:`viseme_preserving_loss`), ``cosine`` (NSPVD's mouth loss, :func:`cosine_mouth_loss`)
-  or ``none``.
+  or ``none``; optionally an identity term ``L1(G(x, s), x)`` with the window's own style
+  (:func:`identity_loss`, StarGAN v1's and CycleGAN's, not the paper's).
+- :func:`gradient_norms_at` measures each weighted term's gradient at G's output (diagnostics).
 - Classifiers: :func:`soft_cross_entropy` (per frame, soft targets, optional per-viseme
   weights and a frame mask) and :func:`style_cross_entropy` (per axis, averaged).
 - :func:`sample_target_styles` draws new values on chosen style axes per window.
@@ -99,6 +101,7 @@ class LossWeights:
     cyc: float = 10.0
     gp: float = 10.0
     mouth: float = 1.0
+    ident: float = 0.0
 
 
 def discriminator_loss(
@@ -126,6 +129,32 @@ def cycle_loss(x: torch.Tensor, x_cycle: torch.Tensor) -> torch.Tensor:
     return F.mse_loss(x_cycle.float(), x.float())
 
 
+def identity_loss(x: torch.Tensor, x_same: torch.Tensor) -> torch.Tensor:
+    """Mean absolute difference between ``x`` and ``G(x, s)`` with ``x``'s own style ``s``."""
+    return (x_same.float() - x.float()).abs().mean()
+
+
+def source_style_loss(logits: torch.Tensor, styles: torch.Tensor, axis_sizes: tuple[int, ...]) -> torch.Tensor:
+    """Per-frame style cross-entropy of ``logits [B, T, C]`` against each window's labels ``styles [B, A]``."""
+    b, t, c = logits.shape
+    return style_cross_entropy(logits.reshape(b * t, c), styles.repeat_interleave(t, dim=0), axis_sizes)
+
+
+def gradient_norms_at(terms: dict[str, torch.Tensor], output: torch.Tensor) -> dict[str, torch.Tensor]:
+    """``{name: ||d term / d output||_2}`` for each (weighted) loss term, graphs kept.
+
+    Terms that do not depend on ``output`` give 0. Used to see which term drives G.
+    """
+    out: dict[str, torch.Tensor] = {}
+    for name, term in terms.items():
+        if not term.requires_grad:
+            out[name] = output.new_zeros(())
+            continue
+        (g,) = torch.autograd.grad(term, output, retain_graph=True, allow_unused=True)
+        out[name] = output.new_zeros(()) if g is None else g.detach().float().norm()
+    return out
+
+
 def viseme_preserving_loss(
     v_real_logits: torch.Tensor, v_fake_logits: torch.Tensor, weights: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -150,6 +179,31 @@ def cosine_mouth_loss(
     return (1.0 - F.cosine_similarity(a, b, dim=-1, eps=1e-6)).mean()
 
 
+def generator_terms(
+    d_fake: tuple[torch.Tensor, torch.Tensor],
+    target_styles: torch.Tensor,
+    axis_sizes: tuple[int, ...],
+    x: torch.Tensor,
+    x_cycle: torch.Tensor,
+    mouth_term: torch.Tensor,
+    w: LossWeights,
+    x_same: torch.Tensor | None = None,
+) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """The weighted terms of G's objective (``adv``, ``cls``, ``cyc``, ``mouth``, and ``id`` when
+    ``x_same = G(x, s)`` is given) and their unweighted, detached values for logging."""
+    critic_fake, logits_fake = d_fake
+    adv = -critic_fake.float().mean()
+    cls = style_cross_entropy(logits_fake, target_styles, axis_sizes)
+    cyc = cycle_loss(x, x_cycle)
+    terms = {"adv": adv, "cls": w.cls * cls, "cyc": w.cyc * cyc, "mouth": w.mouth * mouth_term.float()}
+    parts = {"g_adv": adv.detach(), "g_cls": cls.detach(), "g_cyc": cyc.detach(), "g_mouth": mouth_term.detach()}
+    if x_same is not None:
+        ident = identity_loss(x, x_same)
+        terms["id"] = w.ident * ident
+        parts["g_id"] = ident.detach()
+    return terms, parts
+
+
 def generator_loss(
     d_fake: tuple[torch.Tensor, torch.Tensor],
     target_styles: torch.Tensor,
@@ -158,18 +212,15 @@ def generator_loss(
     x_cycle: torch.Tensor,
     mouth_term: torch.Tensor,
     w: LossWeights,
+    x_same: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """``-E[D(x')] + lambda_cls CE(D_cls(x'), s') + lambda_cyc L2 + lambda_mouth mouth``.
+    """``-E[D(x')] + lambda_cls CE(D_cls(x'), s') + lambda_cyc L2 + lambda_mouth mouth [+ lambda_id L1]``.
 
-    ``mouth_term`` is the already computed mouth loss (zero for ``none``).
+    ``mouth_term`` is the already computed mouth loss (zero for ``none``); ``x_same`` is
+    ``G(x, s)`` for the identity term (None: none). Returns the total and its parts.
     """
-    critic_fake, logits_fake = d_fake
-    adv = -critic_fake.float().mean()
-    cls = style_cross_entropy(logits_fake, target_styles, axis_sizes)
-    cyc = cycle_loss(x, x_cycle)
-    total = adv + w.cls * cls + w.cyc * cyc + w.mouth * mouth_term
-    return total, {"g_adv": adv.detach(), "g_cls": cls.detach(), "g_cyc": cyc.detach(),
-                   "g_mouth": mouth_term.detach()}
+    terms, parts = generator_terms(d_fake, target_styles, axis_sizes, x, x_cycle, mouth_term, w, x_same)
+    return sum(terms.values()), parts
 
 
 def mouth_loss(

@@ -8,6 +8,12 @@ layer except the GRU and the output heads. They run on any sequence length.
 
 - :class:`Generator` ``G(x, s', h0=None) -> (y, h_n)``: the style code ``s' [B, C]`` is
   repeated over time and concatenated to ``x``; ``y = x + decoder(...)`` (the skip connection).
+  With ``extra["style_to_output"]`` (a departure from the paper, off by default) the style also
+  reaches the output layer: a per-frame head recognises the source style from the trunk's
+  features (``q``, per-axis softmax) and the output adds ``B (s' - q)``, a learned shift per
+  style label (``B``: one vector of controls per label). Sending a take to its own style adds
+  nothing and the cycle's two shifts cancel, so a per-style offset is easy from the first step;
+  the trunk's change ``decoder(...)`` then carries what an offset cannot.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -127,6 +133,12 @@ class Generator(nn.Module):
         self.spec = spec
         self.trunk = Trunk(spec.n_controls + spec.n_styles, spec)
         self.out = nn.Linear(spec.hidden, spec.n_controls)
+        self.style_out = bool(spec.extra.get("style_to_output", False))
+        if self.style_out:
+            self.recognise = nn.Linear(spec.hidden, spec.n_styles)
+            # Zero-initialised (the trainer may set it from the data): the network starts as the paper's.
+            self.style_shift = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
+            nn.init.zeros_(self.style_shift.weight)
 
     def forward(
         self, x: torch.Tensor, style: torch.Tensor, h0: torch.Tensor | None = None
@@ -136,10 +148,24 @@ class Generator(nn.Module):
         Returns ``(x' [B, T, N], h_n [1, B, H])``; feeding ``h_n`` back as the next chunk's
         ``h0`` streams a long take chunk by chunk with the same result as one pass.
         """
+        y, h_n, _ = self.forward_with_source(x, style, h0)
+        return y, h_n
+
+    def forward_with_source(
+        self, x: torch.Tensor, style: torch.Tensor, h0: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """:meth:`forward` plus the per-frame source-style logits ``[B, T, C]`` (None without
+        ``style_to_output``), which training teaches to recognise the input's own style."""
         _check_input(x, self.spec.n_controls, "the generator")
-        s = style.to(x.dtype).unsqueeze(1).expand(-1, x.shape[1], -1)
+        code = style.to(x.dtype)
+        s = code.unsqueeze(1).expand(-1, x.shape[1], -1)
         z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
-        return x + self.out(z), h_n
+        y = x + self.out(z)
+        if not self.style_out:
+            return y, h_n, None
+        logits = self.recognise(z)
+        q = torch.cat([torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)], dim=-1)
+        return y + self.style_shift(s - q), h_n, logits
 
 
 class Discriminator(nn.Module):

@@ -16,6 +16,17 @@ gives G(x, s') the same top viseme as x), ``cycle`` (L2 of G(G(x, s'), s) - x), 
 and ``jitter_ratio`` (generated over real mean squared acceleration) and
 ``score = style accuracy x viseme agreement``, which ``best.safetensors`` follows.
 
+Training rows also carry D's style accuracy on real windows (``d_acc_real``) and on the
+generated ones for the changed axes (``d_acc_fake``), and, with ``gan.diagnostics``, the
+gradient norm of each weighted term of G's objective at G's output (``gn_*``).
+
+Departures from the paper, each a config key whose default is the paper's value:
+``net.style_to_output`` (the style code also reaches G's output layer),
+``loss.lambda_id`` (identity term), ``loss.cyc_warmup_steps`` (cycle weight ramped up),
+``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``.
+With ``net.style_to_output`` G's source-style head learns the real windows' labels
+(``loss.lambda_src``, logged as ``g_src``).
+
 A classifier trained on a dataset with the same controls but other normalisation statistics
 is used through an exact affine re-normalisation. Raises
 :class:`~facts.toolkit.errors.FactsError` for a missing or mismatched classifier checkpoint,
@@ -24,6 +35,7 @@ unknown style axes, or a rig without a mouth group (``cosine``).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import torch
@@ -38,10 +50,13 @@ from .gru import resolve_gp_mode
 from .losses import (
     LossWeights,
     discriminator_loss,
-    generator_loss,
+    generator_terms,
+    gradient_norms_at,
     gradient_penalty,
     mouth_loss,
     sample_target_styles,
+    source_style_loss,
+    style_accuracy,
 )
 from .networks import Discriminator, Generator, split_axes
 from .train_viseme import viseme_weight_vector
@@ -109,7 +124,13 @@ class StarGANTrainer(Trainer):
 
     def build(self) -> None:
         cfg = self.cfg
-        self.nets["generator"] = Generator(net_spec("generator", cfg, self.store)).to(self.device)
+        g_spec = net_spec("generator", cfg, self.store)
+        if cfg.net.style_to_output:
+            g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, "style_to_output": True})
+        self.nets["generator"] = Generator(g_spec).to(self.device)
+        if cfg.net.style_to_output and cfg.gan.shift_init == "data":
+            with torch.no_grad():
+                self.nets["generator"].style_shift.weight.copy_(label_shifts(self.store).T.to(self.device))
         self.nets["discriminator"] = Discriminator(net_spec("discriminator", cfg, self.store)).to(self.device)
         self.opts["generator"] = self.make_adam(self.nets["generator"])
         self.opts["discriminator"] = self.make_adam(self.nets["discriminator"])
@@ -117,7 +138,9 @@ class StarGANTrainer(Trainer):
         self.gp_gen = self.make_generator("penalty", 2)
         self.gp_mode = resolve_gp_mode(cfg.gan.gp_gru, self.device)
         lc = cfg.loss
-        self.weights = LossWeights(cls=lc.lambda_cls, cyc=lc.lambda_cyc, gp=lc.lambda_gp, mouth=lc.lambda_mouth)
+        self.weights = LossWeights(cls=lc.lambda_cls, cyc=lc.lambda_cyc, gp=lc.lambda_gp, mouth=lc.lambda_mouth,
+                                   ident=lc.lambda_id)
+        self.lr_scale = {"generator": cfg.gan.g_lr_scale, "discriminator": cfg.gan.d_lr_scale}
         names = [n for n, _ in self.axes]
         unknown = [a for a in cfg.gan.target_axes if a not in names]
         if unknown:
@@ -146,7 +169,20 @@ class StarGANTrainer(Trainer):
     def _code(self, styles: torch.Tensor) -> torch.Tensor:
         return one_hot(styles, self.axes)
 
+    def _weights_at(self, step: int) -> LossWeights:
+        """The loss weights of ``step`` (the cycle weight ramps up over ``loss.cyc_warmup_steps``)."""
+        ramp = self.cfg.loss.cyc_warmup_steps
+        if ramp <= 0 or step >= ramp:
+            return self.weights
+        return dataclasses.replace(self.weights, cyc=self.weights.cyc * step / ramp)
+
     def train_step(self, step: int) -> dict[str, torch.Tensor]:
+        for name, scale in self.lr_scale.items():
+            if scale != 1.0:
+                # The loop has just set every optimiser to the schedule's rate for this step.
+                for group in self.opts[name].param_groups:
+                    group["lr"] = self.lr(step) * scale
+        weights = self._weights_at(step)
         batch = self.sampler.sample()
         x, s = batch.controls, batch.styles
         s_trg = sample_target_styles(s, self.axis_sizes, self.change, self.cfg.gan.target_mode, self.target_gen)
@@ -162,17 +198,32 @@ class StarGANTrainer(Trainer):
         b = x.shape[0]
         penalty = gradient_penalty(lambda z: d_raw(z, self.gp_mode)[0], x, x_fake, self.gp_gen)
         loss_d, metrics = discriminator_loss((critic[:b], logits[:b]), critic[b:], s, self.axis_sizes,
-                                             penalty, self.weights)
+                                             penalty, weights)
         self.backward_and_step(loss_d, "discriminator")
+        metrics["d_acc_real"] = style_accuracy(logits[:b].detach(), s, self.axis_sizes).mean()
+        hits, count = _changed_hits(logits[b:].detach(), s_trg, s_trg != s, self.axis_sizes)
+        metrics["d_acc_fake"] = hits.float() / count.clamp_min(1)
 
         if (step + 1) % self.cfg.gan.n_critic == 0:
             with frozen(self.nets["discriminator"]), self.autocast():
-                x_fake, _ = G(x, c_trg)
+                x_fake, _, src_logits = self.nets["generator"].forward_with_source(x, c_trg)
                 d_fake = D(x_fake)
                 x_cycle, _ = G(x_fake, c_org)
                 mouth = mouth_loss(self.cfg.loss.mouth, x, x_fake, viseme_net=self.viseme,
                                    viseme_weights=self.viseme_weights, mouth=self.mouth, mean=self.mean, std=self.std)
-                loss_g, g_metrics = generator_loss(d_fake, s_trg, self.axis_sizes, x, x_cycle, mouth, self.weights)
+                x_same = G(x, c_org)[0] if weights.ident > 0 else None
+                terms, g_metrics = generator_terms(d_fake, s_trg, self.axis_sizes, x, x_cycle, mouth, weights, x_same)
+                if src_logits is not None:
+                    src = source_style_loss(src_logits, s, self.axis_sizes)
+                    terms["src"] = self.cfg.loss.lambda_src * src
+                    g_metrics["g_src"] = src.detach()
+                loss_g = sum(terms.values())
+            if self.cfg.gan.diagnostics:
+                same = {"id": terms.pop("id")} if "id" in terms else {}
+                norms = gradient_norms_at(terms, x_fake)
+                if same:
+                    norms.update(gradient_norms_at(same, x_same))
+                g_metrics.update({f"gn_{k}": v for k, v in norms.items()})
             self.backward_and_step(loss_g, "generator")
             if self.ema is not None:
                 self.ema.update(self.nets["generator"])
@@ -222,6 +273,29 @@ class StarGANTrainer(Trainer):
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         self._g_metrics = {k: v.to(self.device) for k, v in state.get("g_metrics", {}).items()}
+
+
+def label_shifts(store: Any) -> torch.Tensor:
+    """``[C, N]``: per style label, the training split's mean normalised controls of its frames
+    minus the mean of those over the axis's labels (the start of G's per-label shift)."""
+    import numpy as np
+
+    takes = store.takes
+    n = len(store.control_names)
+    rows = []
+    for a, (_, labels) in enumerate(store.style_axes):
+        per = []
+        for j in range(len(labels)):
+            total, count = np.zeros(n), 0
+            for r in takes.in_split("train"):
+                if int(takes.styles[r][a]) == j:
+                    lo, length = int(takes.offset[r]), int(takes.length[r])
+                    total += np.asarray(store.frames[lo : lo + length], np.float64).sum(0)
+                    count += length
+            per.append(total / max(count, 1))
+        m = (np.stack(per) - np.asarray(store.mean, np.float64)) / np.asarray(store.std, np.float64)
+        rows.append(m - m.mean(0, keepdims=True))
+    return torch.as_tensor(np.concatenate(rows), dtype=torch.float32)
 
 
 def _changed_hits(

@@ -7,6 +7,13 @@ has them (optional per-viseme weights, e.g. ``loss.viseme_weights = {p = 3.0}``)
 reports the frame accuracy, the bilabial recall and the loss; ``best.safetensors`` follows
 the frame accuracy.
 
+Style robustness (``aug.*``, off by default as in the paper): the mouth term asks V to give
+G(x, s') the visemes of x, so a V that reads a style's cues as visemes penalises the style
+itself. ``aug.style_shift`` adds to a window the difference between another style's mean
+controls and its own (training-split means, so V sees every viseme under every style's
+offsets) and ``aug.gain`` scales each control about the window's mean by a random factor
+(styles that exaggerate or damp articulation). See :func:`style_means`.
+
 Raises :class:`~facts.toolkit.errors.FactsError` when the dataset has no viseme labels.
 """
 
@@ -18,6 +25,8 @@ import torch
 
 from facts.phonemes.visemes import N_VISEMES, VISEMES
 from facts.toolkit.errors import FactsError
+
+import numpy as np
 
 from .config import TrainConfig
 from .losses import soft_cross_entropy
@@ -40,6 +49,22 @@ def viseme_weight_vector(weights: dict[str, float], device: torch.device) -> tor
     return w.to(device)
 
 
+def style_means(store: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean normalised controls per style combination of the training split: ``(means [K, N],
+    combos [K, A])`` with the label indices of each combination."""
+    takes = store.takes
+    sums: dict[tuple[int, ...], tuple[np.ndarray, int]] = {}
+    for r in takes.in_split("train"):
+        lo, n = int(takes.offset[r]), int(takes.length[r])
+        key = tuple(int(v) for v in takes.styles[r])
+        s, c = sums.get(key, (np.zeros(len(store.control_names)), 0))
+        sums[key] = (s + np.asarray(store.frames[lo : lo + n], np.float64).sum(0), c + n)
+    keys = sorted(sums)
+    raw = np.stack([sums[k][0] / sums[k][1] for k in keys])
+    means = (raw - np.asarray(store.mean, np.float64)) / np.asarray(store.std, np.float64)
+    return torch.as_tensor(means, dtype=torch.float32), torch.as_tensor(keys, dtype=torch.long)
+
+
 class VisemeTrainer(Trainer):
     """Trains V on soft viseme targets."""
 
@@ -56,11 +81,35 @@ class VisemeTrainer(Trainer):
         self.nets["viseme"] = VisemeClassifier(net_spec("viseme", self.cfg, self.store)).to(self.device)
         self.opts["viseme"] = self.make_adam(self.nets["viseme"])
         self.weights = viseme_weight_vector(self.cfg.loss.viseme_weights, self.device)
+        aug = self.cfg.aug
+        self.aug_gen = self.make_generator("augment", 3) if (aug.style_shift > 0 or aug.gain > 0) else None
+        if aug.style_shift > 0:
+            means, combos = style_means(self.store)
+            self.style_mean, self.style_combo = means.to(self.device), combos.to(self.device)
+
+    def _augment(self, x: torch.Tensor, styles: torch.Tensor) -> torch.Tensor:
+        """``x [B, T, N]`` under the configured style augmentation (see the module doc)."""
+        aug, gen, b = self.cfg.aug, self.aug_gen, x.shape[0]
+        dev = x.device
+        if aug.gain > 0:
+            g = 1.0 + aug.gain * (2.0 * torch.rand(b, 1, x.shape[2], device=dev, generator=gen) - 1.0)
+            centre = x.mean(dim=1, keepdim=True)
+            x = centre + (x - centre) * g
+        if aug.style_shift > 0:
+            own = (styles[:, None, :] == self.style_combo[None]).all(-1)  # [B, K]
+            has_own = own.any(-1)
+            own_idx = own.float().argmax(-1)
+            other = torch.randint(len(self.style_combo), (b,), device=dev, generator=gen)
+            use = (torch.rand(b, device=dev, generator=gen) < aug.style_shift) & has_own
+            shift = self.style_mean[other] - self.style_mean[own_idx]
+            x = x + torch.where(use[:, None], shift, torch.zeros_like(shift))[:, None, :]
+        return x
 
     def train_step(self, step: int) -> dict[str, torch.Tensor]:
         batch = self.sampler.sample()
+        x = self._augment(batch.controls, batch.styles) if self.aug_gen is not None else batch.controls
         with self.autocast():
-            logits, _ = self.fwd["viseme"](batch.controls)
+            logits, _ = self.fwd["viseme"](x)
         loss = soft_cross_entropy(logits, batch.visemes, self.weights, batch.has_visemes)
         self.backward_and_step(loss, "viseme")
         return {"loss": loss.detach()}
