@@ -3,11 +3,13 @@
 Builds a corpus (``facts synth``), aligns it from its TextGrids, builds the dataset, trains the
 viseme and style classifiers once, then one StarGAN per mouth loss with identical data, seeds,
 sizes and steps, evaluates each final checkpoint with ``facts evaluate`` on the held-out
-sentences, and prints the Table 1 analogue with the captured data as the reference row. The
-default sizes fit a 2-core CPU in about ten minutes; the figures are from short runs of
-small networks (see evaluation/ablation.py for the columns).
+sentences, and prints the Table 1 analogue with the captured data as the reference row. Every
+arm trains with ``recipes/stargan.toml`` at the sizes of ``ABLATION`` (only the mouth loss
+differs). With several seeds (``--seeds 0,1,2``: corpus, split and training) each seed's table
+is printed, then the mean and min..max of every cell over the seeds. The figures are from
+short runs of small networks (see commands/_ablation.py for the columns).
 
-    .venv/bin/python bench/ablation.py [-o out/ablation] [--minutes 2] [--steps 600] [--seed 0]
+    .venv/bin/python bench/ablation.py [-o out/ablation] [--minutes 2] [--steps 1200] [--seeds 0,1,2]
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from facts.commands._ablation import run_ablation, table_lines
+from facts.commands._ablation import mean_table_lines, run_ablation, table_lines
 from facts.commands._pipeline import ABLATION
 from facts.toolkit.atomic import atomic_file
 
@@ -30,20 +32,25 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=ABLATION.minutes, help="corpus length in minutes")
     ap.add_argument("--steps", type=int, default=ABLATION.stargan_steps, help="StarGAN steps per arm")
     ap.add_argument("--hidden", type=int, default=ABLATION.gan_hidden, help="StarGAN hidden width")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", default="0", help="comma-separated seeds (default 0)")
     args = ap.parse_args()
     sizes = replace(ABLATION, minutes=args.minutes, stargan_steps=args.steps, gan_hidden=args.hidden)
+    seeds = [int(v) for v in args.seeds.split(",") if v.strip()]
     if args.out.exists():
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
     t = time.perf_counter()
-    doc = run_ablation(args.out.resolve(), sizes, args.seed)
-    lines = table_lines(doc["results"])
-    first = next(iter(doc["results"].values()))
+    docs = [run_ablation((args.out / f"seed{seed}").resolve(), sizes, seed) for seed in seeds]
+    lines: list[str] = []
+    for seed, doc in zip(seeds, docs):
+        lines += [f"seed {seed}:", "", *table_lines(doc["results"]), ""]
+    if len(docs) > 1:
+        lines += [f"mean (min..max) over seeds {args.seeds}:", "", *mean_table_lines([d["results"] for d in docs])]
+    first = next(iter(docs[0]["results"].values()))
     header = [
-        f"Ablation: {first['takes']} held-out takes, {first['transfers']} transfers per arm; "
-        f"StarGAN hidden {sizes.gan_hidden}, {sizes.stargan_steps} steps (n_critic {sizes.n_critic}), "
-        f"seed {args.seed}; {time.perf_counter() - t:.0f} s in all.",
+        f"Ablation: {first['takes']} held-out takes, {first['transfers']} transfers per arm; recipes/stargan.toml "
+        f"at StarGAN hidden {sizes.gan_hidden}, {sizes.stargan_steps} steps, seeds {args.seeds}; "
+        f"{time.perf_counter() - t:.0f} s in all.",
         "",
     ]
     with atomic_file(args.out / "ablation.md") as tmp:

@@ -135,22 +135,22 @@ def table(results: list[dict[str, Any]]) -> list[str]:
                                             "paired face err.", "paired mouth err."]
     lines = ["| | " + " | ".join(cols) + " |", "| --- |" + " ---: |" * len(cols)]
 
-    def row(label: str, block: str, paired_key: str) -> str:
-        cells = []
-        for a in axes:
-            cells.append(_stat([(r["metrics"][block].get("style_acc_per_axis") or {}).get(a) for r in results], "{:.3f}")
-                         if block == "transferred" else "-")
-        for key in ("viseme_agreement", "bilabial_closure", "jitter_ratio"):
-            cells.append(_stat([r["metrics"][block].get(key) for r in results], "{:.3f}")
-                         if block == "transferred" else "-")
-        for part in ("face", "mouth"):
-            cells.append(_stat([((r["metrics"].get("paired") or {}).get(paired_key) or {}).get(part)
-                                for r in results], "{:.4f}"))
+    def block(r: dict[str, Any], key: str) -> dict[str, Any]:
+        m = r["metrics"]
+        return m["transferred"] if key == "model" else (m.get("baselines") or {}).get(key) or {}
+
+    def row(label: str, key: str) -> str:
+        cells = [_stat([(block(r, key).get("style_acc_per_axis") or {}).get(a) for r in results], "{:.3f}")
+                 for a in axes]
+        cells += [_stat([block(r, key).get(k) for r in results], "{:.3f}")
+                  for k in ("viseme_agreement", "bilabial_closure", "jitter_ratio")]
+        cells += [_stat([((r["metrics"].get("paired") or {}).get(key) or {}).get(part) for r in results], "{:.4f}")
+                  for part in ("face", "mouth")]
         return f"| {label} | " + " | ".join(cells) + " |"
 
-    lines.append(row("model", "transferred", "model"))
+    lines.append(row("model", "model"))
     for b in baselines:
-        lines.append(row(b.replace("_", " "), "captured", b))
+        lines.append(row(b.replace("_", " "), b))
     ratios = []
     for r in results:
         p = r["metrics"].get("paired") or {}

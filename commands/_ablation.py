@@ -75,6 +75,28 @@ def table_lines(results: dict[str, dict[str, Any]]) -> list[str]:
     return lines
 
 
+def mean_table_lines(runs: list[dict[str, dict[str, Any]]]) -> list[str]:
+    """:func:`table_lines` over several seeds' results: each cell the mean and (min..max)."""
+    def cell(fmt: str, values: list[Any]) -> str:
+        v = [x for x in values if x is not None]
+        if not v:
+            return "-"
+        return f"{fmt.format(sum(v) / len(v))} ({fmt.format(min(v))}..{fmt.format(max(v))})"
+
+    head = "| method | " + " | ".join(c for c, _, _ in COLUMNS) + " |"
+    lines = [head, "| --- |" + " ---: |" * len(COLUMNS)]
+    for loss, label in ARMS:
+        if all(loss in r for r in runs):
+            cells = [cell(f, [get(r[loss]["transferred"], (r[loss].get("paired") or {}).get("model", {})) for r in runs])
+                     for _, get, f in COLUMNS]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    firsts = [next(iter(r.values())) for r in runs]
+    cells = [cell(f, [get(m["captured"], (m.get("paired") or {}).get("unchanged", {})) for m in firsts])
+             for _, get, f in COLUMNS]
+    lines.append(f"| {CAPTURED} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def run_ablation(root: Path, sizes: Sizes, seed: int = 0, losses: tuple[str, ...] = ("none", "cosine", "viseme")) -> dict[str, Any]:
     """Run the whole ablation under ``root``; write and return ``ablation.json``'s content."""
     start = time.perf_counter()

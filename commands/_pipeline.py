@@ -1,9 +1,10 @@
 """The whole FACTS pipeline as CLI stages, shared by ``facts demo`` and ``bench/ablation.py``.
 
 Every stage runs through :func:`facts.cli.main`, so what runs is exactly what a user types.
-:class:`Sizes` holds the knobs that set how long it takes (corpus, network and step counts);
-:data:`QUICK` (about a minute, for tests), :data:`DEMO` (minutes on two CPU cores) and
-:data:`ABLATION` are the presets. Stages: :func:`make_dataset` (``facts synth``,
+The three networks train with the shipped recipes (``recipes/viseme.toml``, ``style.toml``,
+``stargan.toml``: :data:`RECIPES`) through ``--config``; :class:`Sizes` overrides only the
+knobs that set how long it takes (corpus, network width and step counts): :data:`QUICK`
+(about a minute, for tests), :data:`DEMO` (minutes on two CPU cores) and :data:`ABLATION`. Stages: :func:`make_dataset` (``facts synth``,
 ``facts align --source textgrid``, ``facts build-dataset`` with whole sentences held out so
 validation takes have their paired versions), :func:`train_classifiers` (``facts train
 viseme`` and ``style-classifier``) and :func:`train_stargan` (one mouth loss). A stage that
@@ -18,10 +19,13 @@ from pathlib import Path
 
 from facts.toolkit.errors import FactsError
 
+#: The shipped training recipes (TOML files for ``facts train --config``).
+RECIPES = Path(__file__).resolve().parent.parent / "recipes"
+
 
 @dataclass(frozen=True)
 class Sizes:
-    """How big each stage is."""
+    """How big each stage is (everything else comes from the recipes)."""
 
     sentences: int | None  # fixed sentence count (None: use minutes)
     minutes: float
@@ -36,23 +40,16 @@ class Sizes:
     stargan_steps: int
     val_windows: int
     gan_hidden: int = 0  # the StarGAN's hidden width (0: ``hidden``); its steps cost the most
-    n_critic: int = 5
-    lr: float = 1e-3
-    # Short runs: the paper's cycle weight 10 holds G at the identity for the few hundred steps
-    # a CPU demo affords (style accuracy 0.02 at 300 steps); 1 and a class weight of 5 let the
-    # style move within 600 steps (0.54) while the cycle and mouth terms keep the content.
-    lambda_cyc: float = 10.0
-    lambda_cls: float = 1.0
 
 
 QUICK = Sizes(sentences=2, minutes=0.0, actors=2, emotions=("neutral", "happy"), holdout_sentences=1,
               hidden=16, blocks=1, batch=16, viseme_steps=30, style_steps=20, stargan_steps=20, val_windows=64)
 DEMO = Sizes(sentences=None, minutes=2.0, actors=2, emotions=("neutral", "happy", "sad"), holdout_sentences=0.2,
-             hidden=64, blocks=1, batch=32, viseme_steps=400, style_steps=200, stargan_steps=600, val_windows=256,
-             gan_hidden=32, n_critic=2, lambda_cyc=1.0, lambda_cls=5.0)
+             hidden=64, blocks=1, batch=32, viseme_steps=600, style_steps=300, stargan_steps=1200, val_windows=256,
+             gan_hidden=48)
 ABLATION = Sizes(sentences=None, minutes=2.0, actors=2, emotions=("neutral", "happy", "sad"), holdout_sentences=0.2,
-                 hidden=64, blocks=1, batch=32, viseme_steps=400, style_steps=200, stargan_steps=600, val_windows=128,
-                 gan_hidden=32, n_critic=2, lambda_cyc=1.0, lambda_cls=5.0)
+                 hidden=64, blocks=1, batch=32, viseme_steps=600, style_steps=300, stargan_steps=1200, val_windows=128,
+                 gan_hidden=48)
 
 
 def cli(argv: list[str], log: list[tuple[str, float]] | None = None) -> None:
@@ -68,9 +65,9 @@ def cli(argv: list[str], log: list[tuple[str, float]] | None = None) -> None:
         raise FactsError(f"the pipeline stopped: `facts {' '.join(argv[:2])} ...` exited with status {status}")
 
 
-def _net(sizes: Sizes, seed: int, hidden: int = 0) -> list[str]:
-    return [f"seed={seed}", f"net.hidden={hidden or sizes.hidden}", f"net.enc_blocks={sizes.blocks}",
-            f"net.dec_blocks={sizes.blocks}", f"batch_size={sizes.batch}", f"optim.lr={sizes.lr}",
+def _net(sizes: Sizes, seed: int, recipe: str, hidden: int = 0) -> list[str]:
+    return ["--config", str(RECIPES / recipe), f"seed={seed}", f"net.hidden={hidden or sizes.hidden}",
+            f"net.enc_blocks={sizes.blocks}", f"net.dec_blocks={sizes.blocks}", f"batch_size={sizes.batch}",
             f"val.max_windows={sizes.val_windows}", "log.tensorboard=false", "device=cpu"]
 
 
@@ -96,17 +93,16 @@ def train_classifiers(root: Path, data: Path, sizes: Sizes, seed: int = 0, log: 
     """Train V and E; return their best checkpoints."""
     runs = root / "runs"
     cli(["train", "viseme", "--data", str(data), "--run", str(runs / "viseme"),
-         *_net(sizes, seed), *_schedule(sizes.viseme_steps)], log)
+         *_net(sizes, seed, "viseme.toml"), *_schedule(sizes.viseme_steps)], log)
     cli(["train", "style-classifier", "--data", str(data), "--run", str(runs / "style"),
-         *_net(sizes, seed), *_schedule(sizes.style_steps)], log)
+         *_net(sizes, seed, "style.toml"), *_schedule(sizes.style_steps)], log)
     return runs / "viseme" / "best.safetensors", runs / "style" / "best.safetensors"
 
 
 def train_stargan(run: Path, data: Path, sizes: Sizes, viseme: Path, style: Path, mouth: str = "viseme",
                   seed: int = 0, log: list | None = None) -> Path:
-    """Train G and D with mouth loss ``mouth``; return the final checkpoint (the one measured)."""
-    cli(["train", "stargan", "--data", str(data), "--run", str(run), *_net(sizes, seed, sizes.gan_hidden),
-         *_schedule(sizes.stargan_steps), f"gan.n_critic={sizes.n_critic}", f"loss.mouth={mouth}",
-         f"loss.lambda_cyc={sizes.lambda_cyc}", f"loss.lambda_cls={sizes.lambda_cls}", f"viseme_checkpoint={viseme.resolve()}",
+    """Train G and D (``recipes/stargan.toml``) with mouth loss ``mouth``; return the final checkpoint."""
+    cli(["train", "stargan", "--data", str(data), "--run", str(run), *_net(sizes, seed, "stargan.toml", sizes.gan_hidden),
+         *_schedule(sizes.stargan_steps), f"loss.mouth={mouth}", f"viseme_checkpoint={viseme.resolve()}",
          f"style_checkpoint={style.resolve()}"], log)
     return run / "final.safetensors"

@@ -1,0 +1,160 @@
+"""The recipe's departures from the paper: each a config key whose default is the paper's value.
+
+The style-to-output generator (per-label shift with G's own source recognition), the identity
+term, the cycle warm-up, per-network rates, the training diagnostics, V's style augmentation,
+and the shipped TOML recipes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import facts
+from facts.datasets.store import open_dataset
+from facts.render.plots import read_metrics
+from facts.train.config import TrainConfig, load_config
+from facts.train.losses import gradient_norms_at, identity_loss, source_style_loss
+from facts.train.networks import Generator, NetSpec, split_axes
+from facts.train.train_stargan import StarGANTrainer, label_shifts
+from facts.train.train_viseme import VisemeTrainer, style_means
+
+from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
+
+N, AXES = 7, (3, 2)
+RECIPES = Path(facts.__file__).resolve().parent / "recipes"
+
+
+def _spec(style_to_output: bool) -> NetSpec:
+    extra = {"style_to_output": True} if style_to_output else {}
+    return NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1, extra=extra)
+
+
+def _code(b: int, labels: tuple[int, int]) -> torch.Tensor:
+    code = torch.zeros(b, 5)
+    code[:, labels[0]] = 1
+    code[:, 3 + labels[1]] = 1
+    return code
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    return open_dataset(write_synthetic_store(tmp_path_factory.mktemp("ds") / "ds"))
+
+
+def test_paper_defaults_stay_available():
+    cfg = TrainConfig()
+    assert cfg.net.style_to_output is False and cfg.gan.shift_init == "zero"
+    assert cfg.loss.lambda_id == 0.0 and cfg.loss.cyc_warmup_steps == 0
+    assert cfg.gan.g_lr_scale == 1.0 and cfg.gan.d_lr_scale == 1.0
+    assert cfg.aug.style_shift == 0.0 and cfg.aug.gain == 0.0
+    with pytest.raises(facts.toolkit.errors.FactsError, match="gan.shift_init"):
+        load_config(None, ["gan.shift_init=mean"])
+    with pytest.raises(facts.toolkit.errors.FactsError, match="aug.gain"):
+        load_config(None, ["aug.gain=1.5"])
+
+
+@pytest.mark.parametrize("name", ["viseme.toml", "style.toml", "stargan.toml", "stargan-paper.toml"])
+def test_shipped_recipes_load(name):
+    cfg = load_config(RECIPES / name)
+    assert cfg.steps > 0
+    if name == "stargan-paper.toml":
+        assert (cfg.optim.lr, cfg.gan.n_critic, cfg.loss.lambda_cyc, cfg.loss.lambda_cls) == (1e-4, 5, 10.0, 1.0)
+        assert not cfg.net.style_to_output
+    if name == "stargan.toml":
+        assert cfg.net.style_to_output and cfg.loss.mouth == "viseme"
+
+
+def test_style_to_output_starts_as_the_paper_network():
+    torch.manual_seed(0)
+    paper = Generator(_spec(False)).eval()
+    torch.manual_seed(0)
+    ours = Generator(_spec(True)).eval()
+    x, code = torch.randn(2, 11, N), _code(2, (1, 0))
+    torch.testing.assert_close(ours(x, code)[0], paper(x, code)[0])
+
+
+def test_style_to_output_adds_the_label_shift_minus_the_recognised_source():
+    g = Generator(_spec(True)).eval()
+    shift = torch.randn(N, 5)
+    with torch.no_grad():
+        g.out.weight.zero_()
+        g.out.bias.zero_()
+        g.style_shift.weight.copy_(shift)
+    x, code = torch.randn(2, 9, N), _code(2, (2, 1))
+    y, _, logits = g.forward_with_source(x, code)
+    q = torch.cat([torch.softmax(p, -1) for p in split_axes(logits, AXES)], -1)
+    torch.testing.assert_close(y - x, (code[:, None, :] - q) @ shift.T)
+    # When the head recognises the target as the source, nothing is added.
+    with torch.no_grad():
+        g.recognise.weight.zero_()
+        g.recognise.bias.copy_(code[0] * 50.0)
+    y_same, _ = g(x, code)
+    torch.testing.assert_close(y_same, x, atol=1e-4, rtol=0)
+
+
+def test_style_to_output_streams_like_one_pass():
+    g = Generator(_spec(True)).eval()
+    with torch.no_grad():
+        g.style_shift.weight.normal_()
+    x, code = torch.randn(2, 40, N), _code(2, (0, 1))
+    whole, _ = g(x, code)
+    first, h = g(x[:, :13], code)
+    second, _ = g(x[:, 13:], code, h)
+    torch.testing.assert_close(torch.cat([first, second], 1), whole, atol=1e-5, rtol=1e-5)
+
+
+def test_new_loss_terms():
+    x = torch.zeros(2, 4, 3)
+    assert float(identity_loss(x, x + 0.5)) == pytest.approx(0.5)
+    logits = torch.zeros(2, 4, 5)
+    logits[..., 1] = logits[..., 3] = 20.0
+    styles = torch.tensor([[1, 0], [1, 0]])
+    assert float(source_style_loss(logits, styles, (3, 2))) < 1e-6
+    out = torch.randn(2, 3, requires_grad=True)
+    norms = gradient_norms_at({"a": (3 * out).sum(), "b": torch.zeros(())}, out)
+    assert float(norms["a"]) == pytest.approx(3 * 6 ** 0.5, rel=1e-5) and float(norms["b"]) == 0.0
+
+
+def test_label_shifts_are_centred_per_axis(store):
+    b = label_shifts(store)
+    sizes = [len(labels) for _, labels in store.style_axes]
+    assert b.shape == (sum(sizes), len(store.control_names))
+    for part in torch.split(b, sizes):
+        torch.testing.assert_close(part.sum(0), torch.zeros(b.shape[1]), atol=1e-5, rtol=0)
+    assert float(b.abs().max()) > 0.1  # the synthetic styles differ in their means
+
+
+def test_recipe_departures_train_and_log_diagnostics(store, tmp_path):
+    run = tmp_path / "g"
+    cfg = load_config(None, TINY + ["steps=8", "val.every=8", "ckpt.every=8", "gan.n_critic=2", "loss.mouth=none",
+                                    "net.style_to_output=true", "gan.shift_init=data", "loss.lambda_id=1",
+                                    "loss.cyc_warmup_steps=4", "gan.d_lr_scale=2", "gan.diagnostics=true",
+                                    "log.every=2"])
+    with single_thread():
+        trainer = StarGANTrainer(cfg, store, run, CPU)
+        torch.testing.assert_close(trainer.nets["generator"].style_shift.weight, label_shifts(store).T)
+        assert trainer._weights_at(2).cyc == pytest.approx(cfg.loss.lambda_cyc / 2)
+        trainer.fit()
+    assert trainer.opts["discriminator"].param_groups[0]["lr"] == pytest.approx(2 * trainer.lr(7))
+    train = [r for r in read_metrics(run / "metrics.jsonl") if r["phase"] == "train"]
+    for key in ("d_acc_real", "d_acc_fake", "g_src", "g_id", "gn_adv", "gn_cls", "gn_cyc", "gn_id"):
+        assert np.isfinite(train[-1][key]), key
+    assert train[-1]["gn_cyc"] > 0
+
+
+def test_viseme_style_augmentation_is_seeded_and_changes_windows(store, tmp_path):
+    means, combos = style_means(store)
+    assert means.shape[0] == combos.shape[0] == len({tuple(s) for s in store.takes.styles})
+    cfg = load_config(None, TINY + ["steps=3", "val.every=3", "ckpt.every=3", "aug.style_shift=1", "aug.gain=0.3"])
+    outs = []
+    for k in range(2):
+        trainer = VisemeTrainer(cfg, store, tmp_path / f"v{k}", CPU)
+        batch = trainer.sampler.sample()
+        outs.append(trainer._augment(batch.controls, batch.styles))
+        assert outs[-1].shape == batch.controls.shape
+        assert float((outs[-1] - batch.controls).abs().mean()) > 1e-3
+    torch.testing.assert_close(outs[0], outs[1])
