@@ -31,7 +31,7 @@ def main() -> int:
     ap.add_argument("-o", "--out", type=Path, default=Path("out/ablation"), help="work folder (replaced)")
     ap.add_argument("--minutes", type=float, default=ABLATION.minutes, help="corpus length in minutes")
     ap.add_argument("--steps", type=int, default=ABLATION.stargan_steps, help="StarGAN steps per arm")
-    ap.add_argument("--hidden", type=int, default=ABLATION.gan_hidden, help="StarGAN hidden width")
+    ap.add_argument("--hidden", type=int, default=ABLATION.gan_hidden or ABLATION.hidden, help="StarGAN hidden width")
     ap.add_argument("--seeds", default="0", help="comma-separated seeds (default 0)")
     args = ap.parse_args()
     sizes = replace(ABLATION, minutes=args.minutes, stargan_steps=args.steps, gan_hidden=args.hidden)
@@ -49,7 +49,7 @@ def main() -> int:
     first = next(iter(docs[0]["results"].values()))
     header = [
         f"Ablation: {first['takes']} held-out takes, {first['transfers']} transfers per arm; recipes/stargan.toml "
-        f"at StarGAN hidden {sizes.gan_hidden}, {sizes.stargan_steps} steps, seeds {args.seeds}; "
+        f"at StarGAN hidden {sizes.gan_hidden or sizes.hidden}, {sizes.stargan_steps} steps, seeds {args.seeds}; "
         f"{time.perf_counter() - t:.0f} s in all.",
         "",
     ]

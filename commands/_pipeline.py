@@ -44,12 +44,11 @@ class Sizes:
 
 QUICK = Sizes(sentences=2, minutes=0.0, actors=2, emotions=("neutral", "happy"), holdout_sentences=1,
               hidden=16, blocks=1, batch=16, viseme_steps=30, style_steps=20, stargan_steps=20, val_windows=64)
+# The recipes' network sizes and StarGAN steps; only the classifiers train shorter on the smaller corpus.
 DEMO = Sizes(sentences=None, minutes=2.0, actors=2, emotions=("neutral", "happy", "sad"), holdout_sentences=0.2,
-             hidden=64, blocks=1, batch=32, viseme_steps=600, style_steps=300, stargan_steps=1200, val_windows=256,
-             gan_hidden=48)
+             hidden=64, blocks=1, batch=32, viseme_steps=1000, style_steps=300, stargan_steps=600, val_windows=256)
 ABLATION = Sizes(sentences=None, minutes=2.0, actors=2, emotions=("neutral", "happy", "sad"), holdout_sentences=0.2,
-                 hidden=64, blocks=1, batch=32, viseme_steps=600, style_steps=300, stargan_steps=1200, val_windows=128,
-                 gan_hidden=48)
+                 hidden=64, blocks=1, batch=32, viseme_steps=1000, style_steps=300, stargan_steps=600, val_windows=128)
 
 
 def cli(argv: list[str], log: list[tuple[str, float]] | None = None) -> None:

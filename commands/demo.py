@@ -16,15 +16,16 @@ you would type:
   2. `facts synth`: a small paired corpus (default 2 minutes, 2 actors x neutral/happy/sad)
   3. `facts align --source textgrid`: per-frame visemes from the corpus's true phones
   4. `facts build-dataset`: windows, styles, statistics; whole sentences held out for val
-  5. `facts train viseme`, `style-classifier` and `stargan` (small networks, short runs)
+  5. `facts train viseme`, `style-classifier` and `stargan` with the shipped recipes
+     (recipes/*.toml: small networks, short runs, the settings that move the style on a CPU)
   6. `facts export-onnx`: the generator as a versioned ONNX model with its card
   7. `facts transfer`: a held-out take and the real S07-001 take to another emotion
   8. `facts evaluate`: metrics.json and report.md (style accuracy, lip-sync, bilabial
      closure, cycle, jitter, error to the true paired take against baselines)
 
-It prints where every output is and the headline metrics. The models are deliberately tiny
-so it runs on two CPU cores in minutes: the figures show the pipeline works, not the
-quality of a full training run. --quick does the same with toy sizes (about a minute).
+It prints where every output is and the headline metrics, the model's error to the true
+paired take beside the unpaired baselines'. The models are small so it runs on two CPU
+cores in minutes. --quick does the same with toy sizes (about a minute).
 A previous demo in the output folder is replaced; any other non-empty folder needs --force.
 
 examples:
