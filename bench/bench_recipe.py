@@ -16,6 +16,7 @@ gives the same table for the paper's settings.
 
     .venv/bin/python bench/bench_recipe.py [-o out/bench-recipe] [--seeds 0,1,2] [--minutes 10]
         [--stargan-recipe PATH] [--set KEY=VALUE ...] [--reuse]
+    .venv/bin/python bench/bench_recipe.py --merge out/b0 out/b1 out/b2   (one table from runs made apart)
 """
 
 from __future__ import annotations
@@ -182,7 +183,13 @@ def main() -> int:
     ap.add_argument("--stargan-recipe", default=str(RECIPES / "stargan.toml"))
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="extra StarGAN override")
     ap.add_argument("--reuse", action="store_true", help="keep each seed's dataset, V and E when present")
+    ap.add_argument("--merge", nargs="+", type=Path, metavar="DIR", help="print one table from earlier -o folders")
     args = ap.parse_args()
+    if args.merge:
+        merged = [r for d in args.merge for r in json.loads((d / "bench-recipe.json").read_text(encoding="utf-8"))]
+        print(f"{len(merged)} seeds ({', '.join(str(r['seed']) for r in merged)}) from {', '.join(map(str, args.merge))}")
+        print("\n".join(table(merged)))
+        return 0
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     results = []
     for seed in seeds:
