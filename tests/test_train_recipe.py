@@ -19,7 +19,7 @@ from facts.render.plots import read_metrics
 from facts.train.config import TrainConfig, load_config
 from facts.train.losses import gradient_norms_at, identity_loss, source_style_loss
 from facts.train.networks import Generator, NetSpec, split_axes
-from facts.train.train_stargan import StarGANTrainer, label_shifts
+from facts.train.train_stargan import StarGANTrainer, label_statistics
 from facts.train.train_viseme import VisemeTrainer, style_means
 
 from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
@@ -96,6 +96,26 @@ def test_style_to_output_adds_the_label_shift_minus_the_recognised_source():
     torch.testing.assert_close(y_same, x, atol=1e-4, rtol=0)
 
 
+def test_style_scale_is_moment_matching_when_the_source_is_recognised():
+    spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
+                   extra={"style_to_output": True, "style_scale": True})
+    g = Generator(spec).eval()
+    src, tgt = _code(2, (0, 1)), _code(2, (2, 1))
+    shift, log_gain = torch.randn(N, 5), 0.3 * torch.randn(N, 5)
+    with torch.no_grad():
+        g.out.weight.zero_()
+        g.out.bias.zero_()
+        g.style_shift.weight.copy_(shift)
+        g.style_log_gain.weight.copy_(log_gain)
+        g.recognise.weight.zero_()
+        g.recognise.bias.copy_(src[0] * 50.0)
+    x = torch.randn(2, 9, N)
+    y, _ = g(x, tgt)
+    mu_s, mu_t = src @ shift.T, tgt @ shift.T
+    ratio = torch.exp((tgt - src) @ log_gain.T)
+    torch.testing.assert_close(y, mu_t[:, None] + ratio[:, None] * (x - mu_s[:, None]), atol=1e-4, rtol=1e-4)
+
+
 def test_style_to_output_streams_like_one_pass():
     g = Generator(_spec(True)).eval()
     with torch.no_grad():
@@ -119,24 +139,26 @@ def test_new_loss_terms():
     assert float(norms["a"]) == pytest.approx(3 * 6 ** 0.5, rel=1e-5) and float(norms["b"]) == 0.0
 
 
-def test_label_shifts_are_centred_per_axis(store):
-    b = label_shifts(store)
+def test_label_statistics_are_centred_per_axis(store):
     sizes = [len(labels) for _, labels in store.style_axes]
-    assert b.shape == (sum(sizes), len(store.control_names))
-    for part in torch.split(b, sizes):
-        torch.testing.assert_close(part.sum(0), torch.zeros(b.shape[1]), atol=1e-5, rtol=0)
-    assert float(b.abs().max()) > 0.1  # the synthetic styles differ in their means
+    for b in label_statistics(store):
+        assert b.shape == (sum(sizes), len(store.control_names))
+        for part in torch.split(b, sizes):
+            torch.testing.assert_close(part.sum(0), torch.zeros(b.shape[1]), atol=1e-5, rtol=0)
+    assert float(label_statistics(store)[0].abs().max()) > 0.1  # the synthetic styles differ in their means
 
 
 def test_recipe_departures_train_and_log_diagnostics(store, tmp_path):
     run = tmp_path / "g"
     cfg = load_config(None, TINY + ["steps=8", "val.every=8", "ckpt.every=8", "gan.n_critic=2", "loss.mouth=none",
-                                    "net.style_to_output=true", "gan.shift_init=data", "loss.lambda_id=1",
+                                    "net.style_to_output=true", "net.style_scale=true", "gan.shift_init=data", "loss.lambda_id=1",
                                     "loss.cyc_warmup_steps=4", "gan.d_lr_scale=2", "gan.diagnostics=true",
                                     "log.every=2"])
     with single_thread():
         trainer = StarGANTrainer(cfg, store, run, CPU)
-        torch.testing.assert_close(trainer.nets["generator"].style_shift.weight, label_shifts(store).T)
+        shifts, log_gains = label_statistics(store)
+        torch.testing.assert_close(trainer.nets["generator"].style_shift.weight, shifts.T)
+        torch.testing.assert_close(trainer.nets["generator"].style_log_gain.weight, log_gains.T)
         assert trainer._weights_at(2).cyc == pytest.approx(cfg.loss.lambda_cyc / 2)
         trainer.fit()
     assert trainer.opts["discriminator"].param_groups[0]["lr"] == pytest.approx(2 * trainer.lr(7))

@@ -43,6 +43,9 @@ class NetConfig:
     """The generator's style also reaches its output layer: a learned shift per style label,
     ``B (s' - q(x))`` with ``q`` G's own per-frame recognition of the source style (see
     networks.py); the paper feeds the code at the input only (false)."""
+    style_scale: bool = False
+    """With ``style_to_output``: each label also scales the controls (a learned log-gain per
+    label), so G starts from per-control moment matching between source and target style."""
 
 
 @dataclass
@@ -104,7 +107,9 @@ class GanConfig:
     """The discriminator's learning rate is ``optim.lr`` times this."""
     shift_init: str = "zero"
     """With ``net.style_to_output``: ``zero``, or ``data``: each label's shift starts at the
-    training split's mean controls for that label minus the axis's mean over labels."""
+    training split's mean controls for that label minus the axis's mean over labels (and,
+    with ``net.style_scale``, its log-gain at the log of its standard deviations, centred the
+    same way)."""
     diagnostics: bool = False
     """Log, at each G step, the gradient norm of each weighted loss term at G's output
     (``gn_adv``, ``gn_cls``, ``gn_cyc``, ``gn_mouth``, ``gn_id``); costs a few extra backward passes."""

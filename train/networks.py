@@ -13,7 +13,10 @@ layer except the GRU and the output heads. They run on any sequence length.
   features (``q``, per-axis softmax) and the output adds ``B (s' - q)``, a learned shift per
   style label (``B``: one vector of controls per label). Sending a take to its own style adds
   nothing and the cycle's two shifts cancel, so a per-style offset is easy from the first step;
-  the trunk's change ``decoder(...)`` then carries what an offset cannot.
+  the trunk's change ``decoder(...)`` then carries what an offset cannot. With
+  ``extra["style_scale"]`` as well, each label also has a log-gain vector ``A``:
+  ``y = B s' + exp(A (s' - q)) * (x - B q) + decoder(...)``, per-control moment matching
+  between the recognised source style and the target as the starting point.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -139,6 +142,10 @@ class Generator(nn.Module):
             # Zero-initialised (the trainer may set it from the data): the network starts as the paper's.
             self.style_shift = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_shift.weight)
+        self.style_scale = self.style_out and bool(spec.extra.get("style_scale", False))
+        if self.style_scale:
+            self.style_log_gain = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
+            nn.init.zeros_(self.style_log_gain.weight)
 
     def forward(
         self, x: torch.Tensor, style: torch.Tensor, h0: torch.Tensor | None = None
@@ -165,7 +172,10 @@ class Generator(nn.Module):
             return y, h_n, None
         logits = self.recognise(z)
         q = torch.cat([torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)], dim=-1)
-        return y + self.style_shift(s - q), h_n, logits
+        if not self.style_scale:
+            return y + self.style_shift(s - q), h_n, logits
+        gain = torch.exp(self.style_log_gain(s - q))
+        return self.style_shift(s) + gain * (x - self.style_shift(q)) + self.out(z), h_n, logits
 
 
 class Discriminator(nn.Module):

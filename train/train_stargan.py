@@ -126,11 +126,15 @@ class StarGANTrainer(Trainer):
         cfg = self.cfg
         g_spec = net_spec("generator", cfg, self.store)
         if cfg.net.style_to_output:
-            g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, "style_to_output": True})
+            extra = {**g_spec.extra, "style_to_output": True, **({"style_scale": True} if cfg.net.style_scale else {})}
+            g_spec = dataclasses.replace(g_spec, extra=extra)
         self.nets["generator"] = Generator(g_spec).to(self.device)
         if cfg.net.style_to_output and cfg.gan.shift_init == "data":
+            shifts, log_gains = label_statistics(self.store)
             with torch.no_grad():
-                self.nets["generator"].style_shift.weight.copy_(label_shifts(self.store).T.to(self.device))
+                self.nets["generator"].style_shift.weight.copy_(shifts.T.to(self.device))
+                if cfg.net.style_scale:
+                    self.nets["generator"].style_log_gain.weight.copy_(log_gains.T.to(self.device))
         self.nets["discriminator"] = Discriminator(net_spec("discriminator", cfg, self.store)).to(self.device)
         self.opts["generator"] = self.make_adam(self.nets["generator"])
         self.opts["discriminator"] = self.make_adam(self.nets["discriminator"])
@@ -275,27 +279,33 @@ class StarGANTrainer(Trainer):
         self._g_metrics = {k: v.to(self.device) for k, v in state.get("g_metrics", {}).items()}
 
 
-def label_shifts(store: Any) -> torch.Tensor:
-    """``[C, N]``: per style label, the training split's mean normalised controls of its frames
-    minus the mean of those over the axis's labels (the start of G's per-label shift)."""
+def label_statistics(store: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(shifts [C, N], log_gains [C, N])``: per style label, the training split's mean
+    normalised controls of its frames and the log of their standard deviations, each minus
+    its mean over the axis's labels (the start of G's per-label shift and gain)."""
     import numpy as np
 
     takes = store.takes
     n = len(store.control_names)
-    rows = []
+    mean, std = np.asarray(store.mean, np.float64), np.asarray(store.std, np.float64)
+    shifts, gains = [], []
     for a, (_, labels) in enumerate(store.style_axes):
-        per = []
+        mu, log_sd = [], []
         for j in range(len(labels)):
-            total, count = np.zeros(n), 0
+            s1, s2, count = np.zeros(n), np.zeros(n), 0
             for r in takes.in_split("train"):
                 if int(takes.styles[r][a]) == j:
                     lo, length = int(takes.offset[r]), int(takes.length[r])
-                    total += np.asarray(store.frames[lo : lo + length], np.float64).sum(0)
-                    count += length
-            per.append(total / max(count, 1))
-        m = (np.stack(per) - np.asarray(store.mean, np.float64)) / np.asarray(store.std, np.float64)
-        rows.append(m - m.mean(0, keepdims=True))
-    return torch.as_tensor(np.concatenate(rows), dtype=torch.float32)
+                    z = (np.asarray(store.frames[lo : lo + length], np.float64) - mean) / std
+                    s1, s2, count = s1 + z.sum(0), s2 + (z * z).sum(0), count + length
+            m = s1 / max(count, 1)
+            mu.append(m)
+            log_sd.append(0.5 * np.log(np.maximum(s2 / max(count, 1) - m * m, 1e-6)))
+        mu_a, sd_a = np.stack(mu), np.stack(log_sd)
+        shifts.append(mu_a - mu_a.mean(0, keepdims=True))
+        gains.append(sd_a - sd_a.mean(0, keepdims=True))
+    return (torch.as_tensor(np.concatenate(shifts), dtype=torch.float32),
+            torch.as_tensor(np.concatenate(gains), dtype=torch.float32))
 
 
 def _changed_hits(
