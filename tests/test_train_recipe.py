@@ -112,7 +112,7 @@ def test_style_scale_is_moment_matching_when_the_source_is_recognised():
     x = torch.randn(2, 9, N)
     y, _ = g(x, tgt)
     mu_s, mu_t = src @ shift.T, tgt @ shift.T
-    ratio = torch.exp((tgt - src) @ log_gain.T)
+    ratio = torch.exp(((tgt - src) @ log_gain.T).clamp(-1.0, 1.0))
     torch.testing.assert_close(y, mu_t[:, None] + ratio[:, None] * (x - mu_s[:, None]), atol=1e-4, rtol=1e-4)
 
 
@@ -141,11 +141,12 @@ def test_new_loss_terms():
 
 def test_label_statistics_are_centred_per_axis(store):
     sizes = [len(labels) for _, labels in store.style_axes]
-    for b in label_statistics(store):
-        assert b.shape == (sum(sizes), len(store.control_names))
-        for part in torch.split(b, sizes):
-            torch.testing.assert_close(part.sum(0), torch.zeros(b.shape[1]), atol=1e-5, rtol=0)
-    assert float(label_statistics(store)[0].abs().max()) > 0.1  # the synthetic styles differ in their means
+    shifts, log_gains = label_statistics(store)
+    assert shifts.shape == log_gains.shape == (sum(sizes), len(store.control_names))
+    for part in torch.split(shifts, sizes):
+        torch.testing.assert_close(part.sum(0), torch.zeros(shifts.shape[1]), atol=1e-5, rtol=0)
+    assert float(shifts.abs().max()) > 0.1  # the synthetic styles differ in their means
+    assert float(log_gains.abs().max()) <= 0.5
 
 
 def test_recipe_departures_train_and_log_diagnostics(store, tmp_path):

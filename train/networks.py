@@ -15,7 +15,8 @@ layer except the GRU and the output heads. They run on any sequence length.
   nothing and the cycle's two shifts cancel, so a per-style offset is easy from the first step;
   the trunk's change ``decoder(...)`` then carries what an offset cannot. With
   ``extra["style_scale"]`` as well, each label also has a log-gain vector ``A``:
-  ``y = B s' + exp(A (s' - q)) * (x - B q) + decoder(...)``, per-control moment matching
+  ``y = B s' + exp(A (s' - q)) * (x - B q) + decoder(...)`` (the exponent clamped to
+  [-1, 1]), per-control moment matching
   between the recognised source style and the target as the starting point.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
@@ -174,7 +175,8 @@ class Generator(nn.Module):
         q = torch.cat([torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)], dim=-1)
         if not self.style_scale:
             return y + self.style_shift(s - q), h_n, logits
-        gain = torch.exp(self.style_log_gain(s - q))
+        # Bounded to a factor of e either way: a control nearly constant in one style must not explode.
+        gain = torch.exp(self.style_log_gain(s - q).clamp(-1.0, 1.0))
         return self.style_shift(s) + gain * (x - self.style_shift(q)) + self.out(z), h_n, logits
 
 

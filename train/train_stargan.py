@@ -303,7 +303,8 @@ def label_statistics(store: Any) -> tuple[torch.Tensor, torch.Tensor]:
             log_sd.append(0.5 * np.log(np.maximum(s2 / max(count, 1) - m * m, 1e-6)))
         mu_a, sd_a = np.stack(mu), np.stack(log_sd)
         shifts.append(mu_a - mu_a.mean(0, keepdims=True))
-        gains.append(sd_a - sd_a.mean(0, keepdims=True))
+        # Within [-0.5, 0.5] so that a source-target difference stays inside G's clamp of +-1.
+        gains.append(np.clip(sd_a - sd_a.mean(0, keepdims=True), -0.5, 0.5))
     return (torch.as_tensor(np.concatenate(shifts), dtype=torch.float32),
             torch.as_tensor(np.concatenate(gains), dtype=torch.float32))
 
