@@ -47,12 +47,10 @@ def main() -> int:
     if len(docs) > 1:
         lines += [f"mean (min..max) over seeds {args.seeds}:", "", *mean_table_lines([d["results"] for d in docs])]
     first = next(iter(docs[0]["results"].values()))
-    header = [
-        f"Ablation: {first['takes']} held-out takes, {first['transfers']} transfers per arm; recipes/stargan.toml "
-        f"at StarGAN hidden {sizes.gan_hidden or sizes.hidden}, {sizes.stargan_steps} steps, seeds {args.seeds}; "
-        f"{time.perf_counter() - t:.0f} s in all.",
-        "",
-    ]
+    title = (f"Ablation: {first['takes']} held-out takes, {first['transfers']} transfers per arm; recipes/stargan.toml "
+             f"at StarGAN hidden {sizes.gan_hidden or sizes.hidden}, {sizes.stargan_steps} steps, seeds {args.seeds}; "
+             f"{time.perf_counter() - t:.0f} s in all.")
+    header = [title, ""]
     with atomic_file(args.out / "ablation.md") as tmp:
         tmp.write_text("\n".join(header + lines) + "\n", encoding="utf-8")
     print("\n" + "\n".join(header + lines))

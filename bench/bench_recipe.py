@@ -29,9 +29,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 import facts
+import numpy as np
 from facts.commands._pipeline import Sizes, cli, make_dataset
 
 RECIPES = Path(facts.__file__).resolve().parent / "recipes"
@@ -41,7 +40,6 @@ def viseme_invariance(data: Path, viseme_ckpt: Path, split: str = "val") -> dict
     """Agreement of V's top viseme on the paired takes of ``split`` (frame-matched by their warps),
     the audio labels' agreement on the same frame pairs, and V's frame accuracy."""
     import torch
-
     from facts.datasets.store import open_dataset
     from facts.evaluation.paired import Pairs
     from facts.train.checkpoint import build_model, load_checkpoint
@@ -195,10 +193,11 @@ def main() -> int:
     for seed in seeds:
         results.append(run_seed((args.out / f"seed{seed}").resolve(), seed, args))
         (args.out / "bench-recipe.json").write_text(json.dumps(results, indent=1, default=str) + "\n", encoding="utf-8")
-    head = [f"Recipe {Path(args.stargan_recipe).name} (V {Path(args.viseme_recipe).name}, E "
-            f"{Path(args.style_recipe).name}) on {args.minutes:g} min, {args.actors} actors x {args.emotions}, "
-            f"seeds {','.join(map(str, seeds))}; {results[0]['metrics'].get('transfers')} transfers of "
-            f"{results[0]['metrics'].get('takes')} held-out takes per seed", ""]
+    title = (f"Recipe {Path(args.stargan_recipe).name} (V {Path(args.viseme_recipe).name}, E "
+             f"{Path(args.style_recipe).name}) on {args.minutes:g} min, {args.actors} actors x {args.emotions}, "
+             f"seeds {','.join(map(str, seeds))}; {results[0]['metrics'].get('transfers')} transfers of "
+             f"{results[0]['metrics'].get('takes')} held-out takes per seed")
+    head = [title, ""]
     lines = head + table(results)
     (args.out / "bench-recipe.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n" + "\n".join(lines))

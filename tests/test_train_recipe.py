@@ -9,11 +9,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import facts
 import numpy as np
 import pytest
 import torch
-
-import facts
 from facts.datasets.store import open_dataset
 from facts.render.plots import read_metrics
 from facts.train.config import TrainConfig, load_config
@@ -21,7 +20,6 @@ from facts.train.losses import gradient_norms_at, identity_loss, source_style_lo
 from facts.train.networks import Generator, NetSpec, split_axes
 from facts.train.train_stargan import StarGANTrainer, label_statistics
 from facts.train.train_viseme import VisemeTrainer, style_means
-
 from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
 
 N, AXES = 7, (3, 2)
@@ -184,11 +182,10 @@ def test_viseme_style_augmentation_is_seeded_and_changes_windows(store, tmp_path
 
 
 def test_style_to_output_generator_exports_to_onnx_with_parity(tmp_path):
-    from tiny_models import data_info
-
     from facts.export.onnx_export import export_onnx
     from facts.train.checkpoint import save_checkpoint
     from facts.train.networks import build_network
+    from tiny_models import data_info
 
     info = data_info()
     sizes = tuple(len(labels) for _, labels in info.style_axes)

@@ -39,10 +39,9 @@ import dataclasses
 from typing import Any
 
 import torch
-from torch import nn
-
 from facts.datasets.styles import one_hot
 from facts.toolkit.errors import FactsError
+from torch import nn
 
 from .checkpoint import build_model, check_controls, load_checkpoint
 from .ema import EMA

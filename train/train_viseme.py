@@ -21,12 +21,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
-
 from facts.phonemes.visemes import N_VISEMES, VISEMES
 from facts.toolkit.errors import FactsError
-
-import numpy as np
 
 from .config import TrainConfig
 from .losses import soft_cross_entropy
