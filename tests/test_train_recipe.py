@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 from facts.datasets.store import open_dataset
-from facts.render.plots import read_metrics
+from facts.render.plots import read_training_log
 from facts.train.config import TrainConfig, load_config
 from facts.train.losses import gradient_norms_at, identity_loss, source_style_loss
 from facts.train.networks import Generator, NetSpec, split_axes
@@ -161,7 +161,7 @@ def test_recipe_departures_train_and_log_diagnostics(store, tmp_path):
         assert trainer._weights_at(2).cyc == pytest.approx(cfg.loss.lambda_cyc / 2)
         trainer.fit()
     assert trainer.opts["discriminator"].param_groups[0]["lr"] == pytest.approx(2 * trainer.lr(7))
-    train = [r for r in read_metrics(run / "metrics.jsonl") if r["phase"] == "train"]
+    train = [r for r in read_training_log(run / "metrics.jsonl") if r["phase"] == "train"]
     for key in ("d_acc_real", "d_acc_fake", "g_src", "g_id", "gn_adv", "gn_cls", "gn_cyc", "gn_id"):
         assert np.isfinite(train[-1][key]), key
     assert train[-1]["gn_cyc"] > 0
