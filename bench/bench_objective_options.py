@@ -63,7 +63,7 @@ def identity_row(data: Path, style: Path, viseme: Path, seed: int) -> dict[str, 
         def forward(self, x: torch.Tensor, style: torch.Tensor, h0: object = None) -> tuple[torch.Tensor, None]:
             return x, None
 
-    trainer.deployed_generator = lambda: Identity()  # type: ignore[method-assign]
+    trainer.deployed_generator = lambda: Identity()
     with torch.no_grad():
         return trainer.validate()
 

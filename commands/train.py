@@ -61,13 +61,13 @@ def _collect_overrides_anywhere(parser: argparse.ArgumentParser) -> None:
     """
     inner = parser.parse_known_args
 
-    def parse_known_args(args=None, namespace=None):  # type: ignore[no-untyped-def]
+    def parse_known_args(args=None, namespace=None):
         ns, extras = inner(args, namespace)
         late = [a for a in extras if "=" in a and not a.startswith("-")]
         ns.overrides = list(getattr(ns, "overrides", None) or []) + late
         return ns, [a for a in extras if a not in late]
 
-    parser.parse_known_args = parse_known_args  # type: ignore[method-assign]
+    parser.parse_known_args = parse_known_args
 
 
 def run(args: argparse.Namespace) -> int:

@@ -77,12 +77,12 @@ def _by_sentence(
         raise FactsError(
             f"--holdout-sentences needs a sentence for every take; take {items[missing[0]].take!r} has none"
         )
-    sentences = sorted({items[i].sentence for i in free})  # type: ignore[type-var]
+    sentences = sorted({items[i].sentence for i in free})
     count = _holdout_count(holdout, len(sentences))
     held = [sentences[j] for j in rng.permutation(len(sentences))[:count]]
     n_test = 0 if test == 0 else (count if val == 0 else round(count * test / (val + test)))
     target = {s: ("test" if k < n_test else "val") for k, s in enumerate(held)}
-    return {i: target.get(items[i].sentence, "train") for i in free}  # type: ignore[arg-type]
+    return {i: target.get(items[i].sentence, "train") for i in free}
 
 
 def _stratified(

@@ -111,7 +111,7 @@ def _textgrid(speech: Speech, spans: list, tokens: tuple[str, ...]) -> TextGrid:
 def _render_sentence(task: _Task) -> list[dict[str, object]]:
     """Synthesise and write every style of one sentence; return its manifest rows."""
     mapper = default_mapper()
-    canonical = speak(task.text, **CANONICAL_VOICE).padded(LEAD_S, TAIL_S)  # type: ignore[arg-type]
+    canonical = speak(task.text, **CANONICAL_VOICE).padded(LEAD_S, TAIL_S)
     group = f"s{task.index:04d}"
     folder = Path(task.folder)
     rows: list[dict[str, object]] = []
@@ -119,7 +119,7 @@ def _render_sentence(task: _Task) -> list[dict[str, object]]:
         plan = plan_motion(canonical.duration, len(canonical.words), actor,
                            np.random.default_rng([task.seed, task.index, a]))
         for emotion in task.emotions:
-            speech = speak(task.text, **style_voice(actor, emotion)).padded(LEAD_S, TAIL_S)  # type: ignore[arg-type]
+            speech = speak(task.text, **style_voice(actor, emotion)).padded(LEAD_S, TAIL_S)
             warp = build_warp(speech.phones, speech.duration, canonical.phones, canonical.duration, FPS, group)
             spans = tokens_for_phones(speech.phones, mapper)
             values = render_take(spans, speech.phones, len(speech.words), mapper, warp, plan, actor, emotion)
@@ -156,7 +156,7 @@ def _pick_sentences(minutes: float, actors: list[Actor], emotions: list[Emotion]
     """Sentences until the estimated total duration of all their takes reaches ``minutes``."""
     target = minutes * 60.0
     # an utterance's length scales roughly inversely with the speech rate
-    factor = sum(CANONICAL_VOICE["rate"] / style_voice(a, e)["rate"] for a in actors for e in emotions)  # type: ignore[operator]
+    factor = sum(CANONICAL_VOICE["rate"] / style_voice(a, e)["rate"] for a in actors for e in emotions)
     chosen: list[str] = []
     total = 0.0
     batch = 64
@@ -166,7 +166,7 @@ def _pick_sentences(minutes: float, actors: list[Actor], emotions: list[Emotion]
         more = choose_sentences(len(chosen) + batch, seed)[len(chosen):]
         for text in more:
             chosen.append(text)
-            total += (speak(text, **CANONICAL_VOICE).duration + LEAD_S + TAIL_S) * factor  # type: ignore[arg-type]
+            total += (speak(text, **CANONICAL_VOICE).duration + LEAD_S + TAIL_S) * factor
             if total >= target:
                 break
     return chosen
@@ -231,7 +231,7 @@ def build_corpus(
                     pool.close()
                     pool.join()
         rows = [r for group in results for r in group]
-        seconds = sum(float(r.pop("_seconds")) for r in rows)  # type: ignore[arg-type]
+        seconds = sum(float(r.pop("_seconds")) for r in rows)
         manifest = write_manifest(tmp / MANIFEST, rows)
         info = {
             "schema": SCHEMA,

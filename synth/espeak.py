@@ -140,12 +140,12 @@ class _Host:
         head = self._header()
         if not head.get("ok"):
             raise FactsError(f"espeak-ng: {head.get('error')}")
-        n = int(head["n_bytes"])  # type: ignore[arg-type]
+        n = int(head["n_bytes"])
         raw = self.proc.stdout.read(n)
         if len(raw) != n:
             raise FactsError("the espeak-ng host process sent truncated audio")
         samples = np.frombuffer(raw, dtype=np.int16).astype(np.float32) / 32768.0
-        return samples, int(head["rate"]), head["events"]  # type: ignore[arg-type,return-value]
+        return samples, int(head["rate"]), head["events"]
 
     def close(self) -> None:
         if self.proc.poll() is None:
@@ -220,9 +220,9 @@ def timeline(
     phone_events = []
     for etype, pos, length, sample, payload in events:
         if etype == _EVENT_WORD and pos not in word_at:
-            word_at[int(pos)] = (len(word_at), _word_text(text, int(pos)))  # type: ignore[call-overload]
+            word_at[int(pos)] = (len(word_at), _word_text(text, int(pos)))
         elif etype == _EVENT_PHONEME:
-            phone_events.append((int(sample), int(pos), str(payload)))  # type: ignore[call-overload]
+            phone_events.append((int(sample), int(pos), str(payload)))
     phones: list[Phone] = []
     latest = -1
     for k, (sample, pos, name) in enumerate(phone_events):

@@ -113,8 +113,8 @@ class Engine:
             if wav and n > 0:
                 self._chunks.append(ctypes.string_at(wav, n * 2))
             i = 0
-            while events[i].type != EVENT_LIST_TERMINATED:  # type: ignore[index]
-                ev = events[i]  # type: ignore[index]
+            while events[i].type != EVENT_LIST_TERMINATED:
+                ev = events[i]
                 if ev.type == EVENT_PHONEME:
                     raw = bytes(ev.id.string)
                     try:
@@ -165,13 +165,13 @@ class Engine:
 
 def _answer(out: object, engine: Engine, request: dict[str, object]) -> None:
     try:
-        result = engine.synthesize(**request)  # type: ignore[arg-type]
+        result = engine.synthesize(**request)
         samples = result.pop("samples")
-        header = {"ok": True, "n_bytes": len(samples), **result}  # type: ignore[arg-type]
-        out.write(json.dumps(header).encode() + b"\n" + samples)  # type: ignore[attr-defined]
+        header = {"ok": True, "n_bytes": len(samples), **result}
+        out.write(json.dumps(header).encode() + b"\n" + samples)
     except Exception as e:
-        out.write(json.dumps({"ok": False, "error": str(e)}).encode() + b"\n")  # type: ignore[attr-defined]
-    out.flush()  # type: ignore[attr-defined]
+        out.write(json.dumps({"ok": False, "error": str(e)}).encode() + b"\n")
+    out.flush()
 
 
 def main(argv: list[str]) -> int:

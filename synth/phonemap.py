@@ -62,7 +62,7 @@ class PhoneMapper:
                 tok = self._index.get(s[end - size : end])
                 if prev is not None and tok is not None:
                     cand = prev + (tok,)
-                    if best[end] is None or len(cand) < len(best[end]):  # type: ignore[arg-type]
+                    if best[end] is None or len(cand) < len(best[end]):
                         best[end] = cand
         return best[-1]
 

@@ -80,7 +80,7 @@ class FacePacket:
         fields = {k: getattr(self, k) for k in ("device_id", "subject", "frame", "subframe", "rate_numerator",
                                                 "rate_denominator", "values", "version")}
         fields.update(changes)
-        return FacePacket(**fields)  # type: ignore[arg-type]
+        return FacePacket(**fields)
 
 
 def _string(data: bytes, at: int, what: str) -> tuple[str, int]:

@@ -221,7 +221,7 @@ def read_manifest(path: str | os.PathLike[str]) -> Manifest:
             ManifestRow(
                 line=line,
                 take=take,
-                animation=paths["animation"],  # type: ignore[arg-type]
+                animation=paths["animation"],
                 audio=paths["audio"],
                 aligned=paths["aligned"],
                 textgrid=paths["textgrid"],

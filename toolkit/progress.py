@@ -86,7 +86,7 @@ class Progress:
 def progress(items: Iterable[T], total: int | None = None, desc: str = "", unit: str = "it") -> Iterator[T]:
     """Iterate ``items`` with a progress bar."""
     if total is None and hasattr(items, "__len__"):
-        total = len(items)  # type: ignore[arg-type]
+        total = len(items)
     with Progress(total, desc, unit) as bar:
         for item in items:
             yield item

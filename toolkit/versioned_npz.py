@@ -160,7 +160,7 @@ def open_versioned_npz(
         if version not in known_versions:
             raise SchemaVersionError(path, schema, version, known_versions)
         try:
-            yield members  # type: ignore[misc]
+            yield members
         except _MALFORMED as e:
             where = f"member {members.last!r}" if members.last else "a member"
             raise FormatError(path, f"{where} is malformed ({type(e).__name__}: {e})") from None

@@ -181,7 +181,7 @@ class OnnxSource:
         }
 
     def align(self, inputs: TakeInputs, ctx: TakeContext) -> AlignedTake:
-        x = _read_audio_16k(inputs.audio)  # type: ignore[arg-type]
+        x = _read_audio_16k(inputs.audio)
         ctx.check_length(x.shape[0] / RATE, inputs.offset_s)
         x = audio_for_span(x, inputs.offset_s, ctx.span_s)
         lp = self.recogniser.log_probs_16k(x, show_progress=self.show_progress)
@@ -221,7 +221,7 @@ class TextGridSource:
         from ..phone_intervals import aligned_from_intervals
         from .textgrid_source import intervals_from_textgrid
 
-        intervals = intervals_from_textgrid(inputs.textgrid, self.tier, self.inventory)  # type: ignore[arg-type]
+        intervals = intervals_from_textgrid(inputs.textgrid, self.tier, self.inventory)
         if intervals:
             # The tier stands for the audio: a TextGrid of another take shows up as a length gap.
             ctx.check_length(max(iv.end for iv in intervals), inputs.offset_s)
@@ -248,7 +248,7 @@ class PocketsphinxSource:
         from ..phone_intervals import aligned_from_intervals
         from .pocketsphinx_aligner import align_transcript
 
-        audio = read_audio(inputs.audio, mono=True)  # type: ignore[arg-type]
+        audio = read_audio(inputs.audio, mono=True)
         ctx.check_length(audio.duration, inputs.offset_s)
         intervals = align_transcript(audio, inputs.transcript or "", self.inventory, self.pronounce)
         intervals = _shift(intervals, inputs.offset_s)
