@@ -50,6 +50,7 @@ def last_val(run: Path) -> dict[str, float]:
 def identity_row(data: Path, style: Path, viseme: Path, seed: int) -> dict[str, float]:
     """Validation metrics of G = identity (the unchanged input), same targets as training's validation."""
     import torch
+
     from facts.datasets.store import open_dataset
     from facts.train.config import load_config
     from facts.train.train_stargan import StarGANTrainer

@@ -29,8 +29,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-import facts
 import numpy as np
+
+import facts
 from facts.commands._pipeline import Sizes, cli, make_dataset
 
 RECIPES = Path(facts.__file__).resolve().parent / "recipes"
@@ -40,6 +41,7 @@ def viseme_invariance(data: Path, viseme_ckpt: Path, split: str = "val") -> dict
     """Agreement of V's top viseme on the paired takes of ``split`` (frame-matched by their warps),
     the audio labels' agreement on the same frame pairs, and V's frame accuracy."""
     import torch
+
     from facts.datasets.store import open_dataset
     from facts.evaluation.paired import Pairs
     from facts.train.checkpoint import build_model, load_checkpoint
@@ -185,7 +187,8 @@ def main() -> int:
     args = ap.parse_args()
     if args.merge:
         merged = [r for d in args.merge for r in json.loads((d / "bench-recipe.json").read_text(encoding="utf-8"))]
-        print(f"{len(merged)} seeds ({', '.join(str(r['seed']) for r in merged)}) from {', '.join(map(str, args.merge))}")
+        seeds = ", ".join(str(r["seed"]) for r in merged)
+        print(f"{len(merged)} seeds ({seeds}) from {', '.join(map(str, args.merge))}")
         print("\n".join(table(merged)))
         return 0
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]

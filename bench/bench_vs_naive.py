@@ -36,6 +36,7 @@ from torch import nn
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_train import synthetic_store
+
 from facts.datasets.store import open_dataset
 from facts.train.checkpoint import save_checkpoint
 from facts.train.config import load_config
@@ -194,7 +195,8 @@ def main() -> None:
             rf, rn = med(f[0] for f, _ in rates), med(n[0] for _, n in rates)
             wall = [f[0] / n[0] for f, n in rates]
             cpu = [f[1] / n[1] for f, n in rates]
-            print(f"threads {threads} batch {args.batch} hidden {args.hidden} facts[{' '.join(args.set) or 'defaults'}]: "
+            options = " ".join(args.set) or "defaults"
+            print(f"threads {threads} batch {args.batch} hidden {args.hidden} facts[{options}]: "
                   f"facts {rf:.2f} D steps/s ({rf / cfg.gan.n_critic:.2f} G steps/s, {rf * args.batch:.0f} windows/s), "
                   f"naive {rn:.2f} D steps/s ({rn / 5:.2f} G steps/s); facts/naive wall {med(wall):.2f} "
                   f"(per repeat {' '.join(f'{r:.2f}' for r in wall)}), CPU time {med(cpu):.2f} "

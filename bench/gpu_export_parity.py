@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
 from facts.export.graph import graph_for
 from facts.export.onnx_export import example_inputs, export_onnx
 from facts.toolkit.arkit import ARKIT_52

@@ -24,10 +24,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from facts.evaluation.report import read_metrics
 from facts.toolkit.atomic import atomic_file
 
 from ._pipeline import Sizes, cli, make_dataset, train_classifiers, train_stargan
-from facts.evaluation.report import read_metrics
 
 SCHEMA = "facts.ablation"
 VERSION = 1
@@ -66,12 +66,14 @@ def table_lines(results: dict[str, dict[str, Any]]) -> list[str]:
         if loss in results:
             m = results[loss]
             paired = (m.get("paired") or {}).get("model", {})
-            lines.append(f"| {label} | " + " | ".join(_cell(f, get(m["transferred"], paired)) for _, get, f in COLUMNS) + " |")
+            cells = (_cell(f, get(m["transferred"], paired)) for _, get, f in COLUMNS)
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
     if results:
         m = next(iter(results.values()))
         # the real source takes, untransferred: against the true target take that is the unchanged-input baseline
         paired = (m.get("paired") or {}).get("unchanged", {})
-        lines.append(f"| {CAPTURED} | " + " | ".join(_cell(f, get(m["captured"], paired)) for _, get, f in COLUMNS) + " |")
+        cells = (_cell(f, get(m["captured"], paired)) for _, get, f in COLUMNS)
+        lines.append(f"| {CAPTURED} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -87,7 +89,8 @@ def mean_table_lines(runs: list[dict[str, dict[str, Any]]]) -> list[str]:
     lines = [head, "| --- |" + " ---: |" * len(COLUMNS)]
     for loss, label in ARMS:
         if all(loss in r for r in runs):
-            cells = [cell(f, [get(r[loss]["transferred"], (r[loss].get("paired") or {}).get("model", {})) for r in runs])
+            cells = [cell(f, [get(r[loss]["transferred"], (r[loss].get("paired") or {}).get("model", {}))
+                              for r in runs])
                      for _, get, f in COLUMNS]
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
     firsts = [next(iter(r.values())) for r in runs]
@@ -97,7 +100,9 @@ def mean_table_lines(runs: list[dict[str, dict[str, Any]]]) -> list[str]:
     return lines
 
 
-def run_ablation(root: Path, sizes: Sizes, seed: int = 0, losses: tuple[str, ...] = ("none", "cosine", "viseme")) -> dict[str, Any]:
+def run_ablation(
+    root: Path, sizes: Sizes, seed: int = 0, losses: tuple[str, ...] = ("none", "cosine", "viseme")
+) -> dict[str, Any]:
     """Run the whole ablation under ``root``; write and return ``ablation.json``'s content."""
     start = time.perf_counter()
     log: list[tuple[str, float]] = []

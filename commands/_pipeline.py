@@ -4,11 +4,12 @@ Every stage runs through :func:`facts.cli.main`, so what runs is exactly what a 
 The three networks train with the shipped recipes (``recipes/viseme.toml``, ``style.toml``,
 ``stargan.toml``: :data:`RECIPES`) through ``--config``; :class:`Sizes` overrides only the
 knobs that set how long it takes (corpus, network width and step counts): :data:`QUICK`
-(about a minute, for tests), :data:`DEMO` (minutes on two CPU cores) and :data:`ABLATION`. Stages: :func:`make_dataset` (``facts synth``,
-``facts align --source textgrid``, ``facts build-dataset`` with whole sentences held out so
-validation takes have their paired versions), :func:`train_classifiers` (``facts train
-viseme`` and ``style-classifier``) and :func:`train_stargan` (one mouth loss). A stage that
-fails raises :class:`~facts.toolkit.errors.FactsError` naming the command.
+(about a minute, for tests), :data:`DEMO` (minutes on two CPU cores) and :data:`ABLATION`.
+Stages: :func:`make_dataset` (``facts synth``, ``facts align --source textgrid``, ``facts
+build-dataset`` with whole sentences held out so validation takes have their paired versions),
+:func:`train_classifiers` (``facts train viseme`` and ``style-classifier``) and
+:func:`train_stargan` (one mouth loss). A stage that fails raises
+:class:`~facts.toolkit.errors.FactsError` naming the command.
 """
 
 from __future__ import annotations
@@ -88,7 +89,9 @@ def make_dataset(root: Path, sizes: Sizes, seed: int = 0, log: list | None = Non
     return manifest, data
 
 
-def train_classifiers(root: Path, data: Path, sizes: Sizes, seed: int = 0, log: list | None = None) -> tuple[Path, Path]:
+def train_classifiers(
+    root: Path, data: Path, sizes: Sizes, seed: int = 0, log: list | None = None
+) -> tuple[Path, Path]:
     """Train V and E; return their best checkpoints."""
     runs = root / "runs"
     cli(["train", "viseme", "--data", str(data), "--run", str(runs / "viseme"),
@@ -101,7 +104,8 @@ def train_classifiers(root: Path, data: Path, sizes: Sizes, seed: int = 0, log: 
 def train_stargan(run: Path, data: Path, sizes: Sizes, viseme: Path, style: Path, mouth: str = "viseme",
                   seed: int = 0, log: list | None = None) -> Path:
     """Train G and D (``recipes/stargan.toml``) with mouth loss ``mouth``; return the final checkpoint."""
-    cli(["train", "stargan", "--data", str(data), "--run", str(run), *_net(sizes, seed, "stargan.toml", sizes.gan_hidden),
+    cli(["train", "stargan", "--data", str(data), "--run", str(run),
+         *_net(sizes, seed, "stargan.toml", sizes.gan_hidden),
          *_schedule(sizes.stargan_steps), f"loss.mouth={mouth}", f"viseme_checkpoint={viseme.resolve()}",
          f"style_checkpoint={style.resolve()}"], log)
     return run / "final.safetensors"

@@ -40,7 +40,8 @@ MARKER = "demo.json"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", type=Path, default=Path("out/demo"), help="output folder (default: out/demo)")
     p.add_argument("--quick", action="store_true", help="toy sizes: every stage in about a minute (for tests)")
-    p.add_argument("--minutes", type=float, default=None, help="corpus length in minutes (default 2; ignored by --quick)")
+    p.add_argument("--minutes", type=float, default=None,
+                   help="corpus length in minutes (default 2; ignored by --quick)")
     p.add_argument("--seed", type=int, default=0, help="seed for the corpus, split and training (default 0)")
     p.add_argument("--force", action="store_true", help="replace a non-empty output folder that is not a demo's")
 
@@ -77,11 +78,11 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     import facts
-    from facts.toolkit.manifest import read_manifest
     from facts.commands._pipeline import DEMO, QUICK, cli, make_dataset, train_classifiers, train_stargan
     from facts.evaluation.report import headline_lines, read_metrics
     from facts.toolkit.atomic import atomic_file
     from facts.toolkit.errors import FactsError
+    from facts.toolkit.manifest import read_manifest
 
     sizes = QUICK if args.quick else DEMO
     if args.minutes is not None and not args.quick:
@@ -117,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
     target = _other(axes["emotion"], styles["emotion"])
     transferred = out / "transferred"
     cli(["transfer", str(row.animation), "--model", str(onnx), "--style", f"emotion={target}",
-         "--from", ",".join(f"{k}={v}" for k, v in styles.items()), "-o", str(transferred / f"{take_id}-{target}.csv")], log)
+         "--from", ",".join(f"{k}={v}" for k, v in styles.items()),
+         "-o", str(transferred / f"{take_id}-{target}.csv")], log)
     real_from = {"emotion": "neutral" if "neutral" in axes["emotion"] else axes["emotion"][0],
                  **{k: v[0] for k, v in axes.items() if k != "emotion"}}
     real_target = _other(axes["emotion"], real_from["emotion"])

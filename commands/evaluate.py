@@ -43,7 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default="val", choices=("train", "val", "test"), help="split to measure (default val)")
     p.add_argument("--viseme", type=Path, default=None, help="viseme classifier V (default: the run's)")
     p.add_argument("--style-classifier", type=Path, default=None, help="style classifier E (default: the run's)")
-    p.add_argument("--mesh", type=Path, default=None, help="blendshape mesh for the lip gap (default: bundled ARKit face)")
+    p.add_argument("--mesh", type=Path, default=None,
+                   help="blendshape mesh for the lip gap (default: bundled ARKit face)")
     p.add_argument("--max-takes", type=int, default=None, help="measure at most this many takes of the split")
     p.add_argument("--threads", type=int, default=None, help="onnxruntime threads for an .onnx model")
     p.add_argument("--no-pictures", action="store_true", help="write metrics.json and report.md without pictures")

@@ -121,7 +121,7 @@ def _audio(args: argparse.Namespace) -> tuple[np.ndarray, int, float] | None:
     return sound.samples, sound.rate, args.audio_offset
 
 
-def _visemes(args: argparse.Namespace, first_take):  # noqa: ANN001, ANN202 - Clip -> VisemeTrack | None
+def _visemes(args: argparse.Namespace, first_take):
     from facts.phonemes.aligned import read_aligned
     from facts.render.face_video import VisemeTrack
     from facts.toolkit.errors import FactsError
@@ -135,7 +135,7 @@ def _visemes(args: argparse.Namespace, first_take):  # noqa: ANN001, ANN202 - Cl
     return VisemeTrack(aligned.viseme_probs.argmax(-1), aligned.fps)
 
 
-def _write_video(args: argparse.Namespace, mesh, clips: list, labels: list[str]) -> None:  # noqa: ANN001
+def _write_video(args: argparse.Namespace, mesh, clips: list, labels: list[str]) -> None:
     from facts.render.face_video import write_face_video
     from facts.render.video import require_av
 
@@ -150,7 +150,7 @@ def _write_video(args: argparse.Namespace, mesh, clips: list, labels: list[str])
           f"{args.size}x{args.size}{sound}")
 
 
-def _write_pictures(args: argparse.Namespace, mesh, clips: list, labels: list[str]) -> None:  # noqa: ANN001
+def _write_pictures(args: argparse.Namespace, mesh, clips: list, labels: list[str]) -> None:
     from facts.render.image_io import hstack, vstack, write_gif, write_png
     from facts.render.takes import render_takes
 

@@ -44,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, metavar="DATASET_DIR", help="dataset store (facts build-dataset)")
     parser.add_argument("--run", "--run-dir", dest="run", required=True, metavar="RUN_DIR",
                         help="run directory for config, metrics and checkpoints")
-    parser.add_argument("--config", metavar="CFG.toml", help="TOML configuration file (see the keys in RUN/config.toml)")
+    parser.add_argument("--config", metavar="CFG.toml",
+                        help="TOML configuration file (see the keys in RUN/config.toml)")
     parser.add_argument("--resume", action="store_true", help="continue the run from its latest checkpoint")
     parser.add_argument("--resume-from", metavar="CKPT", help="continue the run from this step checkpoint")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="configuration overrides, e.g. optim.lr=3e-4")

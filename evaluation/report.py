@@ -148,7 +148,8 @@ def headline_lines(metrics: dict[str, Any]) -> list[str]:
         f"style accuracy (E) {f3(tr.get('style_acc'))} (on real takes {f3(cap.get('style_acc'))})",
         f"viseme agreement with the source {f3(tr.get('viseme_agreement'))}, with the audio "
         f"{f3(tr.get('viseme_audio_agreement'))} (real takes {f3(cap.get('viseme_audio_agreement'))})",
-        f"bilabial closure {f3(tr.get('bilabial_closure'))} of p b m frames (real takes {f3(cap.get('bilabial_closure'))})",
+        f"bilabial closure {f3(tr.get('bilabial_closure'))} of p b m frames "
+        f"(real takes {f3(cap.get('bilabial_closure'))})",
         f"cycle error {_fmt('{:.4f}', tr.get('cycle_error'))}, jitter ratio {f3(tr.get('jitter_ratio'))}",
     ]
     paired = metrics.get("paired")
@@ -184,7 +185,8 @@ def _markdown_table(metrics: dict[str, Any]) -> list[str]:
         out.append(f"| style accuracy, {axis} axis | " + " | ".join(_fmt("{:.3f}", v) for v in cells) + " |")
     paired = metrics.get("paired")
     if paired:
-        out += ["", f"Error to the true take in the target style (mean absolute, raw units, {paired['pairs']} pairs):", "",
+        title = f"Error to the true take in the target style (mean absolute, raw units, {paired['pairs']} pairs):"
+        out += ["", title, "",
                 "| | whole face | mouth |", "| --- | ---: | ---: |"]
         for what, label in PAIRED_ROWS:
             e = paired.get(what) or {}
@@ -235,8 +237,8 @@ def _face_preview(out: Path, source: Any, transferred: Any, seconds: float) -> N
 
 def _pictures(out: Path, metrics: dict[str, Any], evaluation: Any, run_dir: Path | None) -> tuple[list[str], list[str]]:
     """Write the pictures; return the Markdown lines and notes about pictures left out."""
-    from facts.toolkit.clip import Clip
     from facts.render.plots import plot_confusion, plot_curves, plot_training_curves
+    from facts.toolkit.clip import Clip
 
     md: list[str] = []
     notes: list[str] = []

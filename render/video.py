@@ -99,7 +99,7 @@ def _frame_rate(fps: float) -> Fraction:
     return Fraction(fps).limit_denominator(1001)
 
 
-def _audio_frame(av: ModuleType, samples: np.ndarray, pts: int):  # noqa: ANN202 - av.AudioFrame
+def _audio_frame(av: ModuleType, samples: np.ndarray, pts: int):
     """Mono float samples as a packed-float frame; PyAV converts and re-blocks it for the encoder."""
     frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(samples, np.float32)[None], format="flt", layout="mono")
     frame.sample_rate = AUDIO_RATE

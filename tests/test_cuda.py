@@ -13,6 +13,8 @@ import os
 
 import pytest
 import torch
+from test_train_trainer import TINY, write_synthetic_store
+
 from facts.train import layers
 from facts.train.config import load_config
 from facts.train.losses import gradient_penalty
@@ -20,7 +22,6 @@ from facts.train.networks import Discriminator, NetSpec
 from facts.train.train_stargan import StarGANTrainer
 from facts.train.train_viseme import VisemeTrainer
 from facts.train.trainer import Env
-from test_train_trainer import TINY, write_synthetic_store
 
 os.environ.setdefault("FACTS_NO_PROGRESS", "1")
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")

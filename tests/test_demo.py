@@ -36,7 +36,9 @@ def test_every_output_exists(demo: tuple[Path, str]) -> None:
     assert not missing
     assert len(list((out / "transferred").glob("s0*-*.csv"))) == 1  # the held-out synthetic take
     assert all((out / p).stat().st_size > 0 for p in expected)
-    for shown in ("exports/stargan.v1.onnx", "report/metrics.json", "transferred/S07-001-happy.csv", "corpus/manifest.csv"):
+    shown_paths = ("exports/stargan.v1.onnx", "report/metrics.json", "transferred/S07-001-happy.csv",
+                   "corpus/manifest.csv")
+    for shown in shown_paths:
         assert str(out / shown) in printed  # the demo says where every output is
 
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from facts.cli import main
-from facts.toolkit.formats import read_clip, write_clip
 from facts.render.gltf import accessor_array, read_glb
+from facts.toolkit.formats import read_clip, write_clip
 
 Image = pytest.importorskip("PIL.Image")
 
@@ -177,8 +177,8 @@ def test_export_mesh_obj_sequence(takes: tuple[Path, Path], tmp_path: Path, caps
 
 
 def test_render_takes_in_memory(samples: Path) -> None:
-    from facts.render.takes import render_takes
     from facts.render.blendshape_mesh import BlendshapeMesh
+    from facts.render.takes import render_takes
     from facts.toolkit.clip import Clip
     from facts.toolkit.errors import FactsError
 

@@ -87,7 +87,7 @@ def test_a_take_without_audio_gets_a_silent_video_and_a_note(tmp_path: Path) -> 
 # --- a report written by facts evaluate, on a tiny paired corpus ---------------------------------
 
 
-def _checkpoint(path: Path, store, kind: str, seed: int, config: dict) -> Path:  # noqa: ANN001
+def _checkpoint(path: Path, store, kind: str, seed: int, config: dict) -> Path:
     torch.manual_seed(seed)
     sizes = tuple(len(labels) for _, labels in store.style_axes)
     net_kind = {"stargan": "generator", "viseme": "viseme", "style": "style"}[kind]

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import facts
 import numpy as np
 import pytest
 import torch
+from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
+
+import facts
 from facts.datasets.store import open_dataset
 from facts.render.plots import read_training_log
 from facts.train.config import TrainConfig, load_config
@@ -20,7 +22,6 @@ from facts.train.losses import gradient_norms_at, identity_loss, source_style_lo
 from facts.train.networks import Generator, NetSpec, split_axes
 from facts.train.train_stargan import StarGANTrainer, label_statistics
 from facts.train.train_viseme import VisemeTrainer, style_means
-from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
 
 N, AXES = 7, (3, 2)
 RECIPES = Path(facts.__file__).resolve().parent / "recipes"
@@ -150,7 +151,8 @@ def test_label_statistics_are_centred_per_axis(store):
 def test_recipe_departures_train_and_log_diagnostics(store, tmp_path):
     run = tmp_path / "g"
     cfg = load_config(None, TINY + ["steps=8", "val.every=8", "ckpt.every=8", "gan.n_critic=2", "loss.mouth=none",
-                                    "net.style_to_output=true", "net.style_scale=true", "gan.shift_init=data", "loss.lambda_id=1",
+                                    "net.style_to_output=true", "net.style_scale=true", "gan.shift_init=data",
+                                    "loss.lambda_id=1",
                                     "loss.cyc_warmup_steps=4", "gan.d_lr_scale=2", "gan.diagnostics=true",
                                     "log.every=2"])
     with single_thread():
@@ -182,10 +184,11 @@ def test_viseme_style_augmentation_is_seeded_and_changes_windows(store, tmp_path
 
 
 def test_style_to_output_generator_exports_to_onnx_with_parity(tmp_path):
+    from tiny_models import data_info
+
     from facts.export.onnx_export import export_onnx
     from facts.train.checkpoint import save_checkpoint
     from facts.train.networks import build_network
-    from tiny_models import data_info
 
     info = data_info()
     sizes = tuple(len(labels) for _, labels in info.style_axes)

@@ -16,6 +16,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from test_train_trainer import TINY, write_synthetic_store
+from torch import nn
+
 from facts.train import layers
 from facts.train.config import ConfigError, load_config
 from facts.train.losses import gradient_penalty
@@ -23,8 +26,6 @@ from facts.train.networks import Discriminator, Generator, NetSpec
 from facts.train.train_stargan import StarGANTrainer
 from facts.train.train_viseme import VisemeTrainer
 from facts.train.trainer import Env
-from test_train_trainer import TINY, write_synthetic_store
-from torch import nn
 
 os.environ.setdefault("FACTS_NO_PROGRESS", "1")
 

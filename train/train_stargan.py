@@ -40,9 +40,10 @@ import dataclasses
 from typing import Any
 
 import torch
+from torch import nn
+
 from facts.datasets.styles import one_hot
 from facts.toolkit.errors import FactsError
-from torch import nn
 
 from .checkpoint import build_model, check_controls, load_checkpoint
 from .ema import EMA
@@ -87,7 +88,8 @@ def load_classifier(path: str, kind: str, store: Any, device: torch.device, what
     if ckpt.kind != kind:
         raise FactsError(f"{path}: {what} must be a {kind} checkpoint, this one is a {ckpt.kind}")
     check_controls(ckpt, tuple(store.control_names), f"dataset {store.path}")
-    if kind == "style" and [tuple(a) for a in ckpt.data.style_axes] != [(n, tuple(l)) for n, l in store.style_axes]:
+    dataset_axes = [(n, tuple(labels)) for n, labels in store.style_axes]
+    if kind == "style" and [tuple(a) for a in ckpt.data.style_axes] != dataset_axes:
         raise FactsError(f"{path}: style axes {ckpt.data.style_axes} differ from the dataset's {store.style_axes}")
     net: nn.Module = build_model(ckpt)
     mean_d, std_d = torch.as_tensor(store.mean), torch.as_tensor(store.std)

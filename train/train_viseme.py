@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import torch
+
 from facts.phonemes.visemes import N_VISEMES, VISEMES
 from facts.toolkit.errors import FactsError
 
