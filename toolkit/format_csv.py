@@ -32,13 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_file
 from .clip import ROW_TIMES_KEY, Clip
 from .errors import FactsError, FormatError
 from .lost import DEFAULT_POLICY, LOST_KEY, POLICY_KEY, check_policy, fill_lost, lost_mask
 from .name_orders import DROPPED
 from .number_text import encode_rows
-from .source_text import SOURCE_KEY, SourceText, rewrite, source_of
+from .source_text import SOURCE_KEY, SourceText, write_text_clip
 from .timecode import snap_rate
 
 NAME = "csv"
@@ -300,15 +299,7 @@ def write(clip: Clip, path: str | os.PathLike[str]) -> Path:
     """Write ``clip`` as CSV (``time`` then controls; tab-delimited for ``.tsv``); a clip read
     from a CSV with the same controls and frames is written back as that file with only the
     changed cells re-encoded (:mod:`facts.toolkit.source_text`)."""
-    path = Path(path)
-    source = source_of(clip.extras, NAME)
-    data = rewrite(source, clip.names, clip.values) if source is not None else None
-    if data is None:
-        data = _layout_bytes(clip, path)
-    with atomic_file(path) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(data)
-    return path
+    return write_text_clip(clip, Path(path), NAME, _layout_bytes)
 
 
 def _layout_bytes(clip: Clip, path: Path) -> bytes:

@@ -35,13 +35,12 @@ import numpy as np
 
 from . import rigs
 from .arkit import LIVE_LINK_FACE_ORDER, LIVE_LINK_FACE_ROTATIONS
-from .atomic import atomic_file
 from .clip import ROW_TIMES_KEY, Clip
 from .errors import FactsError, FormatError
 from .format_csv import check_names, data_lines, parse_rows_with_lost, read_text_bom, split_header
 from .lost import DEFAULT_POLICY, LOST_KEY, POLICY_KEY, check_policy, fill_lost, lost_mask
 from .number_text import encode_rows
-from .source_text import SOURCE_KEY, SourceText, rewrite, source_of
+from .source_text import SOURCE_KEY, SourceText, write_text_clip
 from .timecode import (
     FrameTiming,
     TimecodeError,
@@ -161,15 +160,7 @@ def write(clip: Clip, path: str | os.PathLike[str]) -> Path:
     as that file with only the changed cells re-encoded (:mod:`facts.toolkit.source_text`);
     any other in Epic's layout, lost frames as rows of only the timecode and ``0``.
     """
-    path = Path(path)
-    source = source_of(clip.extras, NAME)
-    data = rewrite(source, clip.names, clip.values) if source is not None else None
-    if data is None:
-        data = _layout_bytes(clip, path)
-    with atomic_file(path) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(data)
-    return path
+    return write_text_clip(clip, Path(path), NAME, _layout_bytes)
 
 
 def _layout_bytes(clip: Clip, path: Path) -> bytes:

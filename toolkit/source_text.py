@@ -10,18 +10,24 @@ CRLF, row by row) are the bytes that were read. It declines (returns ``None``) w
 clip no longer has the controls or frames it was read with, so the writer falls back to its
 own layout.
 
-Offers :class:`SourceText`, :data:`SOURCE_KEY`, :func:`source_of` and :func:`rewrite`; raises
-nothing of its own.
+Offers :class:`SourceText`, :data:`SOURCE_KEY`, :func:`source_of`, :func:`rewrite` and
+:func:`write_text_clip` (the writers' shared last step); raises nothing of its own.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .atomic import atomic_file
 from .number_text import encode_cells
+
+if TYPE_CHECKING:
+    from .clip import Clip
 
 SOURCE_KEY = "source_text"
 _BOM = "\ufeff"
@@ -76,3 +82,16 @@ def rewrite(source: SourceText, names: tuple[str, ...], values: np.ndarray) -> b
             parts[f] = cell
         lines[source.rows[r]] = d.join(parts) + ("\r" if cr else "")
     return (prefix + "\n".join(lines)).encode("utf-8")
+
+
+def write_text_clip(clip: Clip, path: Path, format: str, layout_bytes: Callable[[Clip, Path], bytes]) -> Path:
+    """Write ``clip`` to ``path`` atomically: the file it was read from (a ``format`` file)
+    with only the changed cells re-encoded when it still lines up, else ``layout_bytes``."""
+    source = source_of(clip.extras, format)
+    data = rewrite(source, clip.names, clip.values) if source is not None else None
+    if data is None:
+        data = layout_bytes(clip, path)
+    with atomic_file(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+    return path
