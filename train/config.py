@@ -69,6 +69,11 @@ class LossConfig:
     viseme_weights: dict[str, float] = field(default_factory=dict)
     """Per-viseme weights by name, e.g. ``{p = 3.0}`` (others weigh 1), in the viseme
     classifier's loss and in the generator's viseme-preserving loss."""
+    lambda_motion: float = 0.0
+    """Weight of the motion-keeping term (:mod:`facts.train.motion_loss`; not in the paper,
+    0: off): keeps the frame-to-frame motion of ``motion_group``, not its level."""
+    motion_group: str = "mouth"
+    """Rig control group whose motion that term keeps (``mouth``, ``jaw``, ``lips``, ... or ``all``)."""
 
 
 @dataclass
@@ -185,6 +190,7 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "loss.lambda_cyc": _AT_LEAST_0,
     "loss.lambda_gp": _AT_LEAST_0,
     "loss.lambda_mouth": _AT_LEAST_0,
+    "loss.lambda_motion": _AT_LEAST_0,
     "gan.n_critic": _AT_LEAST_1,
     "gan.ema_decay": _FRACTION,
     "val.every": _AT_LEAST_0,

@@ -17,7 +17,10 @@ and ``jitter_ratio`` (generated over real mean squared acceleration) and
 ``score = style accuracy x viseme agreement``, which ``best.safetensors`` follows.
 
 A classifier trained on a dataset with the same controls but other normalisation statistics
-is used through an exact affine re-normalisation. Raises
+is used through an exact affine re-normalisation; V may also come from another dataset of the
+same rig (:mod:`facts.train.foreign_classifier`: controls mapped by name, V's own
+normalisation), which is how takes without audio get the viseme term. ``loss.lambda_motion``
+adds the motion-keeping term of :mod:`facts.train.motion_loss`. Raises
 :class:`~facts.toolkit.errors.FactsError` for a missing or mismatched classifier checkpoint,
 unknown style axes, or a rig without a mouth group (``cosine``).
 """
@@ -34,7 +37,9 @@ from facts.toolkit.errors import FactsError
 
 from .checkpoint import build_model, check_controls, load_checkpoint
 from .ema import EMA
+from .foreign_classifier import load_foreign_viseme, viseme_source_line
 from .gru import resolve_gp_mode
+from .motion_loss import motion_columns, motion_loss
 from .losses import (
     LossWeights,
     discriminator_loss,
@@ -124,15 +129,21 @@ class StarGANTrainer(Trainer):
             raise FactsError(f"gan.target_axes: unknown style axis {unknown[0]!r}; axes: {', '.join(names)}")
         self.change = [names.index(a) for a in cfg.gan.target_axes] if cfg.gan.target_axes else list(range(len(names)))
         self.ema = EMA(self.nets["generator"], cfg.gan.ema_decay) if cfg.gan.ema_decay > 0 else None
+        no_visemes = not self.store.takes.has_visemes.any()
         if lc.mouth == "viseme" and not cfg.viseme_checkpoint:
-            raise FactsError("loss.mouth=viseme needs viseme_checkpoint=PATH (train one with facts train viseme), "
-                             "or choose loss.mouth=cosine or none")
-        self.viseme = (load_classifier(cfg.viseme_checkpoint, "viseme", self.store, self.device, "viseme_checkpoint")
+            raise FactsError("loss.mouth=viseme needs viseme_checkpoint=PATH (train one with facts train viseme"
+                             + (" on a dataset of the same rig with audio, e.g. facts synth" if no_visemes else "")
+                             + "), or choose loss.mouth=cosine or none")
+        self.viseme = (load_foreign_viseme(cfg.viseme_checkpoint, self.store, self.device)
                        if cfg.viseme_checkpoint else None)
+        if self.viseme is not None and no_visemes:
+            self._say(viseme_source_line(cfg.viseme_checkpoint, self.store))
         self.style = (load_classifier(cfg.style_checkpoint, "style", self.store, self.device, "style_checkpoint")
                       if cfg.style_checkpoint else None)
         self.viseme_weights = viseme_weight_vector(lc.viseme_weights, self.device)
         self.mouth = _mouth_columns(self.store) if lc.mouth == "cosine" else []
+        self.motion = (motion_columns(self.store.rig, self.store.control_names, lc.motion_group)
+                       if lc.lambda_motion > 0 else [])
         self.mean = torch.as_tensor(self.store.mean, device=self.device)
         self.std = torch.as_tensor(self.store.std, device=self.device)
         self._g_metrics: dict[str, torch.Tensor] = {}
@@ -173,6 +184,10 @@ class StarGANTrainer(Trainer):
                 mouth = mouth_loss(self.cfg.loss.mouth, x, x_fake, viseme_net=self.viseme,
                                    viseme_weights=self.viseme_weights, mouth=self.mouth, mean=self.mean, std=self.std)
                 loss_g, g_metrics = generator_loss(d_fake, s_trg, self.axis_sizes, x, x_cycle, mouth, self.weights)
+                if self.motion:
+                    motion = motion_loss(x, x_fake, self.motion)
+                    loss_g = loss_g + self.cfg.loss.lambda_motion * motion
+                    g_metrics["g_motion"] = motion.detach()
             self.backward_and_step(loss_g, "generator")
             if self.ema is not None:
                 self.ema.update(self.nets["generator"])

@@ -1,0 +1,100 @@
+"""A viseme classifier V trained on another dataset of the same rig, driving this dataset's loss.
+
+Takes without audio have no viseme targets, so no V can be trained on them; a V trained on
+another dataset of the same rig (for example the synthetic ARKit corpus of ``facts synth``)
+still reads their mouth shapes. V carries its own control list and normalisation, so
+:func:`load_foreign_viseme` wraps it in :class:`ForeignInput`, which takes this dataset's
+normalised windows, undoes the dataset's normalisation, picks V's controls by name and
+applies V's own normalisation: ``V(((x * std_d + mean_d)[..., index] - mean_v) / std_v)``,
+folded into one affine map. A V whose controls are exactly the dataset's, with the same
+statistics, is returned as is.
+
+:func:`viseme_source_line` says which V the viseme loss uses (the trainer prints it when the
+dataset has no visemes of its own).
+
+Raises :class:`~facts.toolkit.errors.FactsError`, in one line naming the checkpoint, for a
+checkpoint that is not a viseme classifier, another rig, another frame rate, or controls V
+reads that the dataset lacks.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from facts.toolkit.errors import FactsError
+from torch import nn
+
+from .checkpoint import Checkpoint, build_model, load_checkpoint, read_header
+
+# Frame rates closer than this are one rate (rates derived from timecodes carry float noise).
+_FPS_TOLERANCE = 1e-3
+
+
+class ForeignInput(nn.Module):
+    """Feeds ``net`` the columns ``index`` of a window, re-normalised: ``net(x[..., index] * scale + shift)``."""
+
+    def __init__(self, net: nn.Module, index: torch.Tensor, scale: torch.Tensor, shift: torch.Tensor) -> None:
+        super().__init__()
+        self.net = net
+        self.register_buffer("index", index)
+        self.register_buffer("scale", scale)
+        self.register_buffer("shift", shift)
+
+    def forward(self, x: torch.Tensor, *args: Any) -> Any:
+        return self.net(x.index_select(-1, self.index) * self.scale + self.shift, *args)
+
+
+def column_map(ckpt: Checkpoint, controls: tuple[str, ...], rig: str, fps: float, where: str) -> list[int]:
+    """The dataset column of each control V reads, in V's order (a one-line FactsError if V does not fit)."""
+    if ckpt.data.rig != rig:
+        raise FactsError(f"{ckpt.path}: this viseme classifier reads rig {ckpt.data.rig!r} "
+                         f"({len(ckpt.data.controls)} controls), {where} is rig {rig!r}; "
+                         "train V on a dataset of the same rig (e.g. facts synth for ARKit)")
+    if abs(float(ckpt.data.fps) - float(fps)) > _FPS_TOLERANCE:
+        raise FactsError(f"{ckpt.path}: this viseme classifier was trained at {ckpt.data.fps:g} fps, "
+                         f"{where} is at {fps:g} fps; build the dataset with --fps {ckpt.data.fps:g}")
+    where_col = {name: i for i, name in enumerate(controls)}
+    missing = [c for c in ckpt.data.controls if c not in where_col]
+    if missing:
+        more = f" and {len(missing) - 6} more" if len(missing) > 6 else ""
+        raise FactsError(f"{ckpt.path}: {where} lacks {len(missing)} control(s) this viseme classifier reads: "
+                         f"{', '.join(missing[:6])}{more}")
+    return [where_col[c] for c in ckpt.data.controls]
+
+
+def load_foreign_viseme(path: str, store: Any, device: torch.device) -> nn.Module:
+    """V from ``path``, frozen, fed from ``store``'s normalised windows (see the module doc)."""
+    ckpt = load_checkpoint(path)
+    if ckpt.kind != "viseme":
+        raise FactsError(f"{path}: viseme_checkpoint must be a viseme checkpoint, this one is a {ckpt.kind}")
+    controls = tuple(store.control_names)
+    index = column_map(ckpt, controls, str(store.rig), float(store.fps), f"dataset {store.path}")
+    idx = torch.as_tensor(index, dtype=torch.long)
+    mean_d = torch.as_tensor(store.mean, dtype=torch.float32)[idx]
+    std_d = torch.as_tensor(store.std, dtype=torch.float32)[idx]
+    mean_v = torch.as_tensor(ckpt.data.mean, dtype=torch.float32)
+    std_v = torch.as_tensor(ckpt.data.std, dtype=torch.float32)
+    net: nn.Module = build_model(ckpt)
+    if not (index == list(range(len(controls))) and torch.equal(mean_d, mean_v) and torch.equal(std_d, std_v)):
+        # x_raw = x * std_d + mean_d; V wants (x_raw - mean_v) / std_v.
+        net = ForeignInput(net, idx, std_d / std_v, (mean_d - mean_v) / std_v)
+    net = net.to(device).eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    for m in net.modules():
+        # cuDNN refuses to backpropagate through an RNN in eval mode, and the mouth loss sends
+        # G's gradient through V. A one-layer GRU has no dropout, so train mode is the same maths.
+        if isinstance(m, nn.RNNBase):
+            m.train()
+    return net
+
+
+def viseme_source_line(path: str, store: Any) -> str:
+    """One line saying which V drives the viseme loss on ``store`` and what it was trained on."""
+    header = read_header(path)
+    d = header.get("data", {})
+    return (f"dataset {store.path} has no visemes of its own: the viseme loss uses V from {path} "
+            f"(trained on dataset {str(d.get('dataset_fingerprint'))[:12]}, rig {d.get('rig')}, "
+            f"{len(d.get('controls', []))} controls, step {header.get('step')})")

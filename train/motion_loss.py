@@ -1,0 +1,65 @@
+"""A content-keeping term for animation without audio: keep the motion of a control group.
+
+Without audio there are no viseme targets on the data itself, and the cycle term alone lets a
+generator trade the speech for the style (on real takes, jawOpen's correlation with the input
+fell to 0.10). Speech lives in how the mouth MOVES, a style mostly in where it rests, so this
+term compares the frame-to-frame change of the chosen controls in the input and the output
+and leaves their level free: a per-style shift costs nothing, erasing or inventing motion
+does. It is the relative squared error of the first temporal difference::
+
+    L = sum (d x'_g - d x_g)^2 / (sum (d x_g)^2 + eps),    d x_t = x_{t+1} - x_t
+
+over the group's columns ``g`` of a batch (in normalised units), so its size does not depend
+on how much the data moves and ``loss.lambda_motion`` means the same on any dataset. Being a
+difference it also penalises frame-to-frame noise the generator adds (the jitter ratio).
+
+- :func:`motion_columns` picks a rig group's columns (``mouth``, ``jaw``, ``lips``, ... or
+  ``all``);
+- :func:`motion_loss` computes the term.
+
+Raises :class:`~facts.toolkit.errors.FactsError` for a group the rig does not have.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from facts.toolkit.errors import FactsError
+from facts.toolkit.rigs import custom_rig, get_rig
+
+_EPS = 1e-6
+
+
+def motion_columns(rig: str, names: Sequence[str], group: str) -> list[int]:
+    """Column indices of ``group``'s controls among ``names`` (``all``: every column)."""
+    names = tuple(names)
+    if group == "all":
+        return list(range(len(names)))
+    try:
+        profile = get_rig(rig)
+    except FactsError:  # not a built-in rig: the controls' own names decide
+        profile = custom_rig(names)
+    members = set(profile.groups.get(group, ()))
+    idx = [i for i, name in enumerate(names) if name in members]
+    if not idx:
+        known = ", ".join(sorted(g for g, m in profile.groups.items() if m))
+        raise FactsError(f"loss.motion_group={group!r}: no control of rig {rig!r} is in that group "
+                         f"(groups: {known}, or all)")
+    return idx
+
+
+def motion_loss(x: torch.Tensor, x_fake: torch.Tensor, columns: Sequence[int]) -> torch.Tensor:
+    """Relative squared error of the temporal difference of ``columns`` (see the module doc).
+
+    ``x`` and ``x_fake`` are ``[B, T, N]``; a window of one frame has no motion (zero loss).
+    """
+    if x.shape[1] < 2:
+        return x_fake.new_zeros(())
+    idx = torch.as_tensor(list(columns), device=x.device, dtype=torch.long)
+    real = x.float().index_select(-1, idx)
+    fake = x_fake.float().index_select(-1, idx)
+    d_real = real[:, 1:] - real[:, :-1]
+    d_fake = fake[:, 1:] - fake[:, :-1]
+    return ((d_fake - d_real) ** 2).sum() / ((d_real ** 2).sum() + _EPS)
