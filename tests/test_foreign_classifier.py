@@ -134,3 +134,14 @@ def test_motion_weight_is_a_checked_config_key():
         "motion_group"] == "jaw"
     with pytest.raises(FactsError, match="lambda_motion"):
         load_config(None, ["loss.lambda_motion=-1"])
+
+
+def test_real_take_recipes_load_and_never_drop_the_mouth_term():
+    from conftest import ROOT
+
+    recipes = sorted((ROOT / "recipes").glob("real-*.toml"))
+    assert recipes
+    for path in recipes:
+        cfg = load_config(path)
+        assert cfg.loss.mouth in ("viseme", "cosine"), path
+        assert cfg.loss.lambda_motion > 0, path
