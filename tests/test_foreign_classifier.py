@@ -145,3 +145,12 @@ def test_real_take_recipes_load_and_never_drop_the_mouth_term():
         cfg = load_config(path)
         assert cfg.loss.mouth in ("viseme", "cosine"), path
         assert cfg.loss.lambda_motion > 0, path
+
+
+def test_motion_loss_counts_excursions_outside_the_exported_range():
+    x = torch.zeros(1, 5, 2)
+    x[0, :, 0] = torch.tensor([0.0, 0.5, 0.0, 0.5, 0.0])
+    low, high = torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0])
+    assert motion_loss(x, x - 0.5, [0], low, high).item() == pytest.approx(0.0, abs=1e-9)
+    below = motion_loss(x, x - 2.0, [0], low, high).item()  # motion kept, but the export would clamp it away
+    assert below == pytest.approx(((x[0, :, 0] - 2.0 + 1.0).clamp_max(0) ** 2).mean().item(), rel=1e-5)

@@ -11,7 +11,8 @@ does. It is the relative squared error of the first temporal difference::
 
 over the group's columns ``g`` of a batch (in normalised units), so its size does not depend
 on how much the data moves and ``loss.lambda_motion`` means the same on any dataset. Being a
-difference it also penalises frame-to-frame noise the generator adds (the jitter ratio).
+difference it also penalises frame-to-frame noise the generator adds (the jitter ratio). The
+trainer also passes the training range, since exports clamp to it (see :func:`motion_loss`).
 
 - :func:`motion_columns` picks a rig group's columns (``mouth``, ``jaw``, ``lips``, ... or
   ``all``);
@@ -50,10 +51,19 @@ def motion_columns(rig: str, names: Sequence[str], group: str) -> list[int]:
     return idx
 
 
-def motion_loss(x: torch.Tensor, x_fake: torch.Tensor, columns: Sequence[int]) -> torch.Tensor:
+def motion_loss(
+    x: torch.Tensor,
+    x_fake: torch.Tensor,
+    columns: Sequence[int],
+    low: torch.Tensor | None = None,
+    high: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Relative squared error of the temporal difference of ``columns`` (see the module doc).
 
     ``x`` and ``x_fake`` are ``[B, T, N]``; a window of one frame has no motion (zero loss).
+    ``low``/``high`` ``[N]`` (normalised units), when given, add the mean squared excursion of
+    the columns outside that range: an export clamps its output to the training range, which
+    would flatten motion kept out there (a jaw shifted below closed no longer moves).
     """
     if x.shape[1] < 2:
         return x_fake.new_zeros(())
@@ -62,4 +72,8 @@ def motion_loss(x: torch.Tensor, x_fake: torch.Tensor, columns: Sequence[int]) -
     fake = x_fake.float().index_select(-1, idx)
     d_real = real[:, 1:] - real[:, :-1]
     d_fake = fake[:, 1:] - fake[:, :-1]
-    return ((d_fake - d_real) ** 2).sum() / ((d_real ** 2).sum() + _EPS)
+    loss = ((d_fake - d_real) ** 2).sum() / ((d_real ** 2).sum() + _EPS)
+    if low is not None and high is not None:
+        lo, hi = low.to(fake).index_select(0, idx), high.to(fake).index_select(0, idx)
+        loss = loss + ((lo - fake).clamp_min(0) ** 2 + (fake - hi).clamp_min(0) ** 2).mean()
+    return loss

@@ -169,6 +169,9 @@ class StarGANTrainer(Trainer):
                        if lc.lambda_motion > 0 else [])
         self.mean = torch.as_tensor(self.store.mean, device=self.device)
         self.std = torch.as_tensor(self.store.std, device=self.device)
+        # The training range in normalised units: what an export clamps G's output to.
+        self.low = (torch.as_tensor(self.store.min, device=self.device) - self.mean) / self.std
+        self.high = (torch.as_tensor(self.store.max, device=self.device) - self.mean) / self.std
         self._g_metrics: dict[str, torch.Tensor] = {}
 
     def checkpoint_parts(self) -> dict[str, nn.Module]:
@@ -229,7 +232,7 @@ class StarGANTrainer(Trainer):
                     terms["src"] = self.cfg.loss.lambda_src * src
                     g_metrics["g_src"] = src.detach()
                 if self.motion:
-                    motion = motion_loss(x, x_fake, self.motion)
+                    motion = motion_loss(x, x_fake, self.motion, self.low, self.high)
                     terms["motion"] = self.cfg.loss.lambda_motion * motion
                     g_metrics["g_motion"] = motion.detach()
                 loss_g = sum(terms.values())
