@@ -28,7 +28,7 @@ frames with the lips closed on the bundled ARKit face, under 3 mm, that stay clo
 jitter ratio (mean absolute second difference, output over input, summed over transfers). Prints one table per run and the sum over runs; writes ``results.json``.
 
     .venv/bin/python bench/bench_real_takes.py --data /work/shared/data/real-emotion \\
-        [-o out/bench-real] [--recipe recipes/real-emotion.toml] [--splits 0,1] [--seeds 0,1]
+        [-o out/bench-real] [--recipe recipes/real-emotion.toml] [--splits 0,1] [--seeds 0,1] [--jobs 4]
 
 A work folder is reused: finished stages (their outputs exist) are not run again, so a second
 call with more seeds only trains what is new; ``--fresh`` starts over.
@@ -44,6 +44,7 @@ import shutil
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -186,15 +187,21 @@ def judge(e: Classifier, y: np.ndarray) -> tuple[str, float]:
     return labels[best], float((p.argmax(-1) == best).mean())
 
 
+def prepare(data: Path, root: Path, k: int, log: Path) -> tuple[list[dict], Path]:
+    """Split ``k``'s held-out takes and its dataset (built once)."""
+    manifest, held = make_split(data, root / "takes", k)
+    ds = root / "ds"
+    if not (ds / "meta.json").is_file():
+        facts(["build-dataset", str(manifest), "-o", str(ds), "--rig", "arkit", "--styles", "emotion", "--force"], log)
+    return held, ds
+
+
 def run_one(work: Path, data: Path, k: int, seed: int, recipe: Path, viseme: Path, extra: list[str], log: Path) -> dict:
     """One split and seed: build, train E and G, export, transfer, evaluate, judge."""
     from facts.datasets.store import open_dataset
 
     root = work / f"split{k}"
-    manifest, held = make_split(data, root / "takes", k)
-    ds = root / "ds"
-    if not (ds / "meta.json").is_file():
-        facts(["build-dataset", str(manifest), "-o", str(ds), "--rig", "arkit", "--styles", "emotion", "--force"], log)
+    held, ds = prepare(data, root, k, log)
     e_run = root / f"judge-seed{seed}"
     if not (e_run / "final.safetensors").is_file():
         facts(["train", "style-classifier", "--data", str(ds), "--run", str(e_run), f"seed={seed + 1000}", *JUDGE], log)
@@ -251,7 +258,8 @@ def run_one(work: Path, data: Path, k: int, seed: int, recipe: Path, viseme: Pat
     return {"split": k, "seed": seed, "train_seconds": train_s, "held_out": [h["take"] for h in held],
             "judge_on_captured": f"{sum(captured)}/{len(captured)}", "rows": rows,
             "evaluate": {key: evaluated["transferred"].get(key) for key in
-                         ("style_acc", "viseme_agreement", "cycle_error", "jitter_ratio")}}
+                         ("style_acc", "viseme_agreement", "jaw_correlation", "closures_kept", "cycle_error",
+                          "jitter_ratio")}}
 
 
 def summarise(rows: list[dict]) -> dict[str, dict]:
@@ -290,6 +298,7 @@ def main() -> int:
     ap.add_argument("--viseme", type=Path, default=None, help="V checkpoint (default: trained on a synthetic corpus)")
     ap.add_argument("--splits", default="0,1", help="held-out splits, comma separated (default 0,1)")
     ap.add_argument("--seeds", default="0", help="G seeds, comma separated (default 0)")
+    ap.add_argument("--jobs", type=int, default=1, help="(split, seed) runs at once (default 1)")
     ap.add_argument("--fresh", action="store_true", help="replace the work folder")
     ap.add_argument("overrides", nargs="*", help="extra key=value overrides for facts train stargan")
     args = ap.parse_args()
@@ -300,15 +309,25 @@ def main() -> int:
     log = work / "commands.log"
     t = time.perf_counter()
     viseme = args.viseme.resolve() if args.viseme else make_viseme(work, log)
-    runs = []
-    for k in (int(v) for v in args.splits.split(",")):
-        for seed in (int(v) for v in args.seeds.split(",")):
-            run = run_one(work, args.data.resolve(), k, seed, args.recipe.resolve(), viseme, args.overrides, log)
-            runs.append(run)
-            print(f"\nsplit {k} (held out: {', '.join(run['held_out'])}), seed {seed}: G trained in "
-                  f"{run['train_seconds']:.0f} s; judge E on the unchanged held-out takes: {run['judge_on_captured']}; "
-                  f"facts evaluate: " + ", ".join(f"{k2} {v:.3f}" for k2, v in run["evaluate"].items() if v is not None))
-            print("\n".join(table(summarise(run["rows"]))), flush=True)
+    splits = [int(v) for v in args.splits.split(",")]
+    seeds = [int(v) for v in args.seeds.split(",")]
+    for k in splits:
+        prepare(args.data.resolve(), work / f"split{k}", k, log)
+    jobs = [(k, seed) for k in splits for seed in seeds]
+
+    def one(job: tuple[int, int]) -> dict:
+        k, seed = job
+        return run_one(work, args.data.resolve(), k, seed, args.recipe.resolve(), viseme, args.overrides,
+                       work / f"commands-split{k}-seed{seed}.log")
+
+    # The work is in facts subprocesses, so threads run several (split, seed) pairs at once.
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        runs = list(pool.map(one, jobs))
+    for (k, seed), run in zip(jobs, runs):
+        print(f"\nsplit {k} (held out: {', '.join(run['held_out'])}), seed {seed}: G trained in "
+              f"{run['train_seconds']:.0f} s; judge E on the unchanged held-out takes: {run['judge_on_captured']}; "
+              f"facts evaluate: " + ", ".join(f"{k2} {v:.3f}" for k2, v in run["evaluate"].items() if v is not None))
+        print("\n".join(table(summarise(run["rows"]))), flush=True)
     total = summarise([r for run in runs for r in run["rows"]])
     print(f"\nall {len(runs)} runs (splits {args.splits}, seeds {args.seeds}, recipe {args.recipe.name}"
           + (f", {' '.join(args.overrides)}" if args.overrides else "") + f"), {time.perf_counter() - t:.0f} s:")
