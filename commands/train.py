@@ -33,6 +33,10 @@ examples:
   facts train stargan --data ds --run runs/g viseme_checkpoint=runs/v/best.safetensors \\
       style_checkpoint=runs/e/best.safetensors gan.ema_decay=0.999
   facts train stargan --data ds --run runs/g --resume
+  facts train stargan --data ds-real --run runs/g-real --config recipes/real-emotion.toml \\
+      viseme_checkpoint=runs/v-synth/final.safetensors
+                    (takes without audio: V from another dataset of the same rig, such as a
+                    facts synth corpus; its controls are matched by name)
 """
 
 MODELS = ("viseme", "stargan", "style-classifier")
