@@ -16,6 +16,7 @@ gives the same table for the paper's settings.
 
     .venv/bin/python bench/bench_recipe.py [-o out/bench-recipe] [--seeds 0,1,2] [--minutes 10]
         [--stargan-recipe PATH] [--set KEY=VALUE ...] [--reuse]
+    .venv/bin/python bench/bench_recipe.py --merge out/b0 out/b1 out/b2   (one table from runs made apart)
 """
 
 from __future__ import annotations
@@ -28,9 +29,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 import facts
+import numpy as np
 from facts.commands._pipeline import Sizes, cli, make_dataset
 
 RECIPES = Path(facts.__file__).resolve().parent / "recipes"
@@ -40,7 +40,6 @@ def viseme_invariance(data: Path, viseme_ckpt: Path, split: str = "val") -> dict
     """Agreement of V's top viseme on the paired takes of ``split`` (frame-matched by their warps),
     the audio labels' agreement on the same frame pairs, and V's frame accuracy."""
     import torch
-
     from facts.datasets.store import open_dataset
     from facts.evaluation.paired import Pairs
     from facts.train.checkpoint import build_model, load_checkpoint
@@ -135,22 +134,22 @@ def table(results: list[dict[str, Any]]) -> list[str]:
                                             "paired face err.", "paired mouth err."]
     lines = ["| | " + " | ".join(cols) + " |", "| --- |" + " ---: |" * len(cols)]
 
-    def row(label: str, block: str, paired_key: str) -> str:
-        cells = []
-        for a in axes:
-            cells.append(_stat([(r["metrics"][block].get("style_acc_per_axis") or {}).get(a) for r in results], "{:.3f}")
-                         if block == "transferred" else "-")
-        for key in ("viseme_agreement", "bilabial_closure", "jitter_ratio"):
-            cells.append(_stat([r["metrics"][block].get(key) for r in results], "{:.3f}")
-                         if block == "transferred" else "-")
-        for part in ("face", "mouth"):
-            cells.append(_stat([((r["metrics"].get("paired") or {}).get(paired_key) or {}).get(part)
-                                for r in results], "{:.4f}"))
+    def block(r: dict[str, Any], key: str) -> dict[str, Any]:
+        m = r["metrics"]
+        return m["transferred"] if key == "model" else (m.get("baselines") or {}).get(key) or {}
+
+    def row(label: str, key: str) -> str:
+        cells = [_stat([(block(r, key).get("style_acc_per_axis") or {}).get(a) for r in results], "{:.3f}")
+                 for a in axes]
+        cells += [_stat([block(r, key).get(k) for r in results], "{:.3f}")
+                  for k in ("viseme_agreement", "bilabial_closure", "jitter_ratio")]
+        cells += [_stat([((r["metrics"].get("paired") or {}).get(key) or {}).get(part) for r in results], "{:.4f}")
+                  for part in ("face", "mouth")]
         return f"| {label} | " + " | ".join(cells) + " |"
 
-    lines.append(row("model", "transferred", "model"))
+    lines.append(row("model", "model"))
     for b in baselines:
-        lines.append(row(b.replace("_", " "), "captured", b))
+        lines.append(row(b.replace("_", " "), b))
     ratios = []
     for r in results:
         p = r["metrics"].get("paired") or {}
@@ -182,16 +181,23 @@ def main() -> int:
     ap.add_argument("--stargan-recipe", default=str(RECIPES / "stargan.toml"))
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="extra StarGAN override")
     ap.add_argument("--reuse", action="store_true", help="keep each seed's dataset, V and E when present")
+    ap.add_argument("--merge", nargs="+", type=Path, metavar="DIR", help="print one table from earlier -o folders")
     args = ap.parse_args()
+    if args.merge:
+        merged = [r for d in args.merge for r in json.loads((d / "bench-recipe.json").read_text(encoding="utf-8"))]
+        print(f"{len(merged)} seeds ({', '.join(str(r['seed']) for r in merged)}) from {', '.join(map(str, args.merge))}")
+        print("\n".join(table(merged)))
+        return 0
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     results = []
     for seed in seeds:
         results.append(run_seed((args.out / f"seed{seed}").resolve(), seed, args))
         (args.out / "bench-recipe.json").write_text(json.dumps(results, indent=1, default=str) + "\n", encoding="utf-8")
-    head = [f"Recipe {Path(args.stargan_recipe).name} (V {Path(args.viseme_recipe).name}, E "
-            f"{Path(args.style_recipe).name}) on {args.minutes:g} min, {args.actors} actors x {args.emotions}, "
-            f"seeds {','.join(map(str, seeds))}; {results[0]['metrics'].get('transfers')} transfers of "
-            f"{results[0]['metrics'].get('takes')} held-out takes per seed", ""]
+    title = (f"Recipe {Path(args.stargan_recipe).name} (V {Path(args.viseme_recipe).name}, E "
+             f"{Path(args.style_recipe).name}) on {args.minutes:g} min, {args.actors} actors x {args.emotions}, "
+             f"seeds {','.join(map(str, seeds))}; {results[0]['metrics'].get('transfers')} transfers of "
+             f"{results[0]['metrics'].get('takes')} held-out takes per seed")
+    head = [title, ""]
     lines = head + table(results)
     (args.out / "bench-recipe.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n" + "\n".join(lines))
