@@ -29,7 +29,10 @@ With ``net.style_to_output`` G's source-style head learns the real windows' labe
 (``loss.lambda_src``, logged as ``g_src``).
 
 A classifier trained on a dataset with the same controls but other normalisation statistics
-is used through an exact affine re-normalisation. Raises
+is used through an exact affine re-normalisation; V may also come from another dataset of the
+same rig (:mod:`facts.train.foreign_classifier`: controls mapped by name, V's own
+normalisation), which is how takes without audio get the viseme term. ``loss.lambda_motion``
+adds the motion-keeping term of :mod:`facts.train.motion_loss`. Raises
 :class:`~facts.toolkit.errors.FactsError` for a missing or mismatched classifier checkpoint,
 unknown style axes, or a rig without a mouth group (``cosine``).
 """
@@ -47,7 +50,9 @@ from facts.toolkit.errors import FactsError
 
 from .checkpoint import build_model, check_controls, load_checkpoint
 from .ema import EMA
+from .foreign_classifier import load_foreign_viseme, viseme_source_line
 from .gru import resolve_gp_mode
+from .motion_loss import motion_columns, motion_loss
 from .losses import (
     LossWeights,
     discriminator_loss,
@@ -153,17 +158,26 @@ class StarGANTrainer(Trainer):
             raise FactsError(f"gan.target_axes: unknown style axis {unknown[0]!r}; axes: {', '.join(names)}")
         self.change = [names.index(a) for a in cfg.gan.target_axes] if cfg.gan.target_axes else list(range(len(names)))
         self.ema = EMA(self.nets["generator"], cfg.gan.ema_decay) if cfg.gan.ema_decay > 0 else None
+        no_visemes = not self.store.takes.has_visemes.any()
         if lc.mouth == "viseme" and not cfg.viseme_checkpoint:
-            raise FactsError("loss.mouth=viseme needs viseme_checkpoint=PATH (train one with facts train viseme), "
-                             "or choose loss.mouth=cosine or none")
-        self.viseme = (load_classifier(cfg.viseme_checkpoint, "viseme", self.store, self.device, "viseme_checkpoint")
+            raise FactsError("loss.mouth=viseme needs viseme_checkpoint=PATH (train one with facts train viseme"
+                             + (" on a dataset of the same rig with audio, e.g. facts synth" if no_visemes else "")
+                             + "), or choose loss.mouth=cosine or none")
+        self.viseme = (load_foreign_viseme(cfg.viseme_checkpoint, self.store, self.device)
                        if cfg.viseme_checkpoint else None)
+        if self.viseme is not None and no_visemes:
+            self._say(viseme_source_line(cfg.viseme_checkpoint, self.store))
         self.style = (load_classifier(cfg.style_checkpoint, "style", self.store, self.device, "style_checkpoint")
                       if cfg.style_checkpoint else None)
         self.viseme_weights = viseme_weight_vector(lc.viseme_weights, self.device)
         self.mouth = _mouth_columns(self.store) if lc.mouth == "cosine" else []
+        self.motion = (motion_columns(self.store.rig, self.store.control_names, lc.motion_group)
+                       if lc.lambda_motion > 0 else [])
         self.mean = torch.as_tensor(self.store.mean, device=self.device)
         self.std = torch.as_tensor(self.store.std, device=self.device)
+        # The training range in normalised units: what an export clamps G's output to.
+        self.low = (torch.as_tensor(self.store.min, device=self.device) - self.mean) / self.std
+        self.high = (torch.as_tensor(self.store.max, device=self.device) - self.mean) / self.std
         self._g_metrics: dict[str, torch.Tensor] = {}
         self._last_gp = torch.zeros((), device=self.device)
 
@@ -231,6 +245,10 @@ class StarGANTrainer(Trainer):
                     src = source_style_loss(src_logits, s, self.axis_sizes)
                     terms["src"] = self.cfg.loss.lambda_src * src
                     g_metrics["g_src"] = src.detach()
+                if self.motion:
+                    motion = motion_loss(x, x_fake, self.motion, self.low, self.high)
+                    terms["motion"] = self.cfg.loss.lambda_motion * motion
+                    g_metrics["g_motion"] = motion.detach()
                 loss_g = sum(terms.values())
             if self.cfg.gan.diagnostics:
                 same = {"id": terms.pop("id")} if "id" in terms else {}
