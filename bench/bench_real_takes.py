@@ -25,7 +25,8 @@ and measured for content against its input with ``facts evaluate``'s functions
 (:mod:`facts.evaluation.metrics`): jawOpen correlation (over the transfers whose input's
 jawOpen moves), mouth-group correlation (per control that moves), lip closures kept (input
 frames with the lips closed on the bundled ARKit face, under 3 mm, that stay closed) and the
-jitter ratio (mean absolute second difference, output over input, summed over transfers). Prints one table per run and the sum over runs; writes ``results.json``.
+jitter ratio (mean absolute second difference, output over input, summed over transfers).
+Prints one table per run and the sum over runs; writes ``results.json``.
 
     .venv/bin/python bench/bench_real_takes.py --data /work/shared/data/real-emotion \\
         [-o out/bench-real] [--recipe recipes/real-emotion.toml] [--splits 0,1] [--seeds 0,1] [--jobs 4]
@@ -96,7 +97,8 @@ def make_viseme(work: Path, log: Path) -> Path:
     facts(["align", "--manifest", str(root / "corpus" / "manifest.csv"), "--source", "textgrid"], log)
     facts(["build-dataset", str(root / "corpus" / "manifest.csv"), "-o", str(root / "ds"),
            "--holdout-sentences", "1"], log)
-    facts(["train", "viseme", "--data", str(root / "ds"), "--run", str(root / "runs" / "v"), "seed=0", *VISEME_TRAIN], log)
+    facts(["train", "viseme", "--data", str(root / "ds"), "--run", str(root / "runs" / "v"), "seed=0", *VISEME_TRAIN],
+          log)
     return v
 
 
@@ -281,7 +283,9 @@ def summarise(rows: list[dict]) -> dict[str, dict]:
 
 
 def table(summary: dict[str, dict]) -> list[str]:
-    f = lambda v: "n/a" if v is None else f"{v:.3f}"
+    def f(v: float | None) -> str:
+        return "n/a" if v is None else f"{v:.3f}"
+
     lines = ["| method | judged target | jawOpen corr | mouth corr | lip closures kept | jitter ratio |",
              "| --- | --- | --- | --- | --- | --- |"]
     for method, s in summary.items():

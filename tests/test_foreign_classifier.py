@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+from test_train_trainer import CONTROLS, CPU, TINY, write_synthetic_store
 
 from facts.datasets.store import open_dataset
 from facts.render.plots import read_metrics
@@ -20,7 +21,6 @@ from facts.train.foreign_classifier import ForeignInput, load_foreign_viseme
 from facts.train.motion_loss import motion_columns, motion_loss
 from facts.train.networks import NetSpec, VisemeClassifier
 from facts.train.train_stargan import StarGANTrainer
-from test_train_trainer import CONTROLS, CPU, TINY, write_synthetic_store
 
 os.environ.setdefault("FACTS_NO_PROGRESS", "1")
 

@@ -22,9 +22,9 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+from torch import nn
 
 from facts.toolkit.errors import FactsError
-from torch import nn
 
 from .checkpoint import Checkpoint, build_model, load_checkpoint, read_header
 

@@ -52,7 +52,6 @@ from .checkpoint import build_model, check_controls, load_checkpoint
 from .ema import EMA
 from .foreign_classifier import load_foreign_viseme, viseme_source_line
 from .gru import resolve_gp_mode
-from .motion_loss import motion_columns, motion_loss
 from .losses import (
     LossWeights,
     discriminator_loss,
@@ -64,6 +63,7 @@ from .losses import (
     source_style_loss,
     style_accuracy,
 )
+from .motion_loss import motion_columns, motion_loss
 from .networks import Discriminator, Generator, split_axes
 from .train_viseme import viseme_weight_vector
 from .trainer import Trainer, frozen, net_spec
