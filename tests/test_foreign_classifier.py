@@ -13,7 +13,7 @@ import torch
 from test_train_trainer import CONTROLS, CPU, TINY, write_synthetic_store
 
 from facts.datasets.store import open_dataset
-from facts.render.plots import read_metrics
+from facts.render.plots import read_training_log
 from facts.toolkit.errors import FactsError
 from facts.train.checkpoint import DataInfo, save_checkpoint
 from facts.train.config import load_config
@@ -115,7 +115,7 @@ def test_stargan_on_takes_without_audio_uses_a_foreign_v_and_says_so(tmp_path, c
     StarGANTrainer(cfg, store, tmp_path / "g", CPU).fit()
     err = capsys.readouterr().err
     assert f"has no visemes of its own: the viseme loss uses V from {path}" in err and "step 7" in err
-    rows = [r for r in read_metrics(tmp_path / "g" / "metrics.jsonl") if r["phase"] == "train"]
+    rows = [r for r in read_training_log(tmp_path / "g" / "metrics.jsonl") if r["phase"] == "train"]
     assert rows[-1]["g_motion"] > 0 and rows[-1]["g_mouth"] > 0
 
 
