@@ -12,9 +12,10 @@ import pytest
 import torch
 from test_train_trainer import CONTROLS, CPU, TINY, write_synthetic_store
 
-from facts.datasets.store import open_dataset
+from facts.datasets.store import fingerprint, open_dataset
 from facts.render.plots import read_training_log
 from facts.toolkit.errors import FactsError
+from facts.toolkit.hashing import file_sha256
 from facts.train.checkpoint import DataInfo, save_checkpoint
 from facts.train.config import load_config
 from facts.train.foreign_classifier import ForeignInput, load_foreign_viseme
@@ -104,6 +105,11 @@ def _without_visemes(tmp_path):
     takes = json.loads((ds / "takes.json").read_text())
     takes["has_visemes"] = [False] * len(takes["has_visemes"])
     (ds / "takes.json").write_text(json.dumps(takes))
+    # re-sign the store as a build would, so the open-time hash check still guards the rest
+    meta = json.loads((ds / "meta.json").read_text())
+    meta["files"]["takes.json"] = file_sha256(ds / "takes.json")
+    meta["fingerprint"] = fingerprint(meta)
+    (ds / "meta.json").write_text(json.dumps(meta))
     return open_dataset(ds)
 
 

@@ -3,7 +3,9 @@
 :func:`seed_everything` seeds Python's ``random``, NumPy's global generator and torch (CPU and
 every CUDA device), offset by the process rank so data-parallel workers differ.
 :func:`capture_rng` / :func:`restore_rng` save and restore all of them as tensors and plain
-numbers (loadable with ``torch.load(weights_only=True)``).
+numbers (loadable with ``torch.load(weights_only=True)``). :func:`stream_seed` gives each private
+generator of a run (one per purpose, per rank) its own seed, and :data:`VALIDATION_STREAM` is the
+stream validation draws from, apart from training's.
 """
 
 from __future__ import annotations
@@ -13,6 +15,18 @@ from typing import Any
 
 import numpy as np
 import torch
+
+#: Multipliers that keep (seed, stream, rank) triples from colliding: primes, so nearby seeds
+#: and streams map to distant values.
+SEED_STRIDE = 1000003
+STREAM_STRIDE = 7919
+#: The stream of the fixed targets and dropout masks validation uses, far from any training stream.
+VALIDATION_STREAM = 424242
+
+
+def stream_seed(seed: int, stream: int, rank: int = 0) -> int:
+    """The seed of private generator ``stream`` of a run seeded ``seed``, on process ``rank``."""
+    return int(seed) * SEED_STRIDE + int(stream) * STREAM_STRIDE + int(rank)
 
 
 def seed_everything(seed: int, rank: int = 0) -> int:

@@ -65,6 +65,7 @@ from .losses import (
 )
 from .motion_loss import motion_columns, motion_loss
 from .networks import Discriminator, Generator, split_axes
+from .seeding import VALIDATION_STREAM
 from .train_viseme import viseme_weight_vector
 from .trainer import Trainer, frozen, net_spec
 from .validation import Tally, agreement_stats, jitter
@@ -270,7 +271,7 @@ class StarGANTrainer(Trainer):
         G = self.deployed_generator().eval()
         D = self.nets["discriminator"].eval()
         gen = torch.Generator(device=self.device)
-        gen.manual_seed(self.cfg.seed + 424242)
+        gen.manual_seed(self.cfg.seed + VALIDATION_STREAM)
         tally = Tally()
         for batch in self.val_batches():
             x, s = batch.controls, batch.styles

@@ -60,7 +60,7 @@ from .metrics_log import MetricsLog, truncate_metrics
 from .networks import NetSpec
 from .run_dir import RunDir, load_state, save_state
 from .schedule import lr_at, set_lr
-from .seeding import capture_rng, restore_rng, seed_everything
+from .seeding import capture_rng, restore_rng, seed_everything, stream_seed
 
 
 def resolve_device(name: str) -> torch.device:
@@ -259,7 +259,7 @@ class Trainer:
     def make_generator(self, name: str, offset: int) -> torch.Generator:
         """A private, seeded RNG on the training device (saved with the resume state)."""
         gen = torch.Generator(device=self.device)
-        gen.manual_seed(self.cfg.seed * 1000003 + offset * 7919 + self.env.rank)
+        gen.manual_seed(stream_seed(self.cfg.seed, offset, self.env.rank))
         self.generators[name] = gen
         return gen
 
