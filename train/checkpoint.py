@@ -312,3 +312,17 @@ def describe(path: str | Path) -> list[str]:
     if header.get("metrics"):
         lines.append("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in sorted(header["metrics"].items())))
     return lines
+
+
+def frozen_classifier(net: nn.Module, device: Any) -> nn.Module:
+    """``net`` on ``device``, in eval mode, with no parameter needing a gradient: a fixed judge
+    that G's gradient still flows through."""
+    net = net.to(device).eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    for m in net.modules():
+        # cuDNN refuses to backpropagate through an RNN in eval mode, and the mouth loss sends
+        # G's gradient through V. A one-layer GRU has no dropout, so train mode is the same maths.
+        if isinstance(m, nn.RNNBase):
+            m.train()
+    return net

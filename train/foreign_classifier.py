@@ -26,7 +26,7 @@ from torch import nn
 
 from facts.toolkit.errors import FactsError
 
-from .checkpoint import Checkpoint, build_model, load_checkpoint, read_header
+from .checkpoint import Checkpoint, build_model, frozen_classifier, load_checkpoint, read_header
 
 # Frame rates closer than this are one rate (rates derived from timecodes carry float noise).
 _FPS_TOLERANCE = 1e-3
@@ -80,15 +80,7 @@ def load_foreign_viseme(path: str, store: Any, device: torch.device) -> nn.Modul
     if not (index == list(range(len(controls))) and torch.equal(mean_d, mean_v) and torch.equal(std_d, std_v)):
         # x_raw = x * std_d + mean_d; V wants (x_raw - mean_v) / std_v.
         net = ForeignInput(net, idx, std_d / std_v, (mean_d - mean_v) / std_v)
-    net = net.to(device).eval()
-    for p in net.parameters():
-        p.requires_grad_(False)
-    for m in net.modules():
-        # cuDNN refuses to backpropagate through an RNN in eval mode, and the mouth loss sends
-        # G's gradient through V. A one-layer GRU has no dropout, so train mode is the same maths.
-        if isinstance(m, nn.RNNBase):
-            m.train()
-    return net
+    return frozen_classifier(net, device)
 
 
 def viseme_source_line(path: str, store: Any) -> str:

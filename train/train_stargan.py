@@ -48,7 +48,7 @@ from torch import nn
 from facts.datasets.styles import one_hot
 from facts.toolkit.errors import FactsError
 
-from .checkpoint import build_model, check_controls, load_checkpoint
+from .checkpoint import build_model, check_controls, frozen_classifier, load_checkpoint
 from .ema import EMA
 from .foreign_classifier import load_foreign_viseme, viseme_source_line
 from .gru import resolve_gp_mode
@@ -103,15 +103,7 @@ def load_classifier(path: str, kind: str, store: Any, device: torch.device, what
     if not (torch.equal(mean_d, mean_c) and torch.equal(std_d, std_c)):
         # x_raw = x * std_d + mean_d; the classifier wants (x_raw - mean_c) / std_c.
         net = Renormalised(net, std_d / std_c, (mean_d - mean_c) / std_c)
-    net = net.to(device).eval()
-    for p in net.parameters():
-        p.requires_grad_(False)
-    for m in net.modules():
-        # cuDNN refuses to backpropagate through an RNN in eval mode, and the mouth loss sends
-        # G's gradient through V. A one-layer GRU has no dropout, so train mode is the same maths.
-        if isinstance(m, nn.RNNBase):
-            m.train()
-    return net
+    return frozen_classifier(net, device)
 
 
 def _mouth_columns(store: Any) -> list[int]:
