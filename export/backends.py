@@ -60,6 +60,17 @@ def _session(model: Any, threads: int | None):
     return ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
 
 
+def _onnx_model(path: Path, threads: int | None) -> tuple[Any, dict[str, Any]]:
+    """An onnxruntime session of ``path`` and the model card in its metadata."""
+    from .model_card import card_from_metadata
+
+    try:
+        sess = _session(str(path), threads)
+    except Exception as e:  # onnxruntime raises its own exception types for unreadable models
+        raise FormatError(path, f"onnxruntime cannot load it ({e.__class__.__name__})") from None
+    return sess, card_from_metadata(sess.get_modelmeta().custom_metadata_map, str(path))
+
+
 def _from_card(source: Path, backend: str, card: dict[str, Any], run) -> Generator:
     if card["what"] != "generator":
         raise FactsError(f"{source}: a {card['what']} model, not a generator; transfer needs a generator")
@@ -69,8 +80,6 @@ def _from_card(source: Path, backend: str, card: dict[str, Any], run) -> Generat
 
 def open_generator(path: str | Path, backend: str = "onnx", threads: int | None = None) -> Generator:
     """Open an ONNX export or a StarGAN checkpoint as a :class:`Generator`."""
-    from .model_card import card_from_metadata
-
     path = Path(path)
     if backend not in BACKENDS:
         raise FactsError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
@@ -79,11 +88,7 @@ def open_generator(path: str | Path, backend: str = "onnx", threads: int | None 
     if path.suffix.lower() == ".onnx":
         if backend == "torch":
             raise FactsError(f"{path}: the torch backend needs a training checkpoint (.safetensors), not an ONNX file")
-        try:
-            sess = _session(str(path), threads)
-        except Exception as e:  # onnxruntime raises its own exception types for unreadable models
-            raise FormatError(path, f"onnxruntime cannot load it ({e.__class__.__name__})") from None
-        card = card_from_metadata(sess.get_modelmeta().custom_metadata_map, str(path))
+        sess, card = _onnx_model(path, threads)
         if card.get("streaming"):
             raise FactsError(f"{path}: a streaming export; transfer takes the offline export")
         return _from_card(path, "onnx", card, lambda x, s: sess.run(["controls_out"], {"controls": x, "style": s})[0])
@@ -133,18 +138,12 @@ class StreamingGenerator:
 
 def open_streaming(path: str | Path, threads: int | None = None) -> StreamingGenerator:
     """Open an ONNX export made with ``facts export-onnx --streaming``."""
-    from .model_card import card_from_metadata
-
     path = Path(path)
     if not path.is_file():
         raise FactsError(f"{path}: no such model file")
     if path.suffix.lower() != ".onnx":
         raise FactsError(f"{path}: needs a streaming ONNX export (facts export-onnx CKPT -o stream.onnx --streaming)")
-    try:
-        sess = _session(str(path), threads)
-    except Exception as e:  # onnxruntime raises its own exception types for unreadable models
-        raise FormatError(path, f"onnxruntime cannot load it ({e.__class__.__name__})") from None
-    card = card_from_metadata(sess.get_modelmeta().custom_metadata_map, str(path))
+    sess, card = _onnx_model(path, threads)
     if not card.get("streaming") or "state_in" not in [i.name for i in sess.get_inputs()]:
         raise FactsError(f"{path}: an offline export without GRU state; export it again with "
                          "facts export-onnx CKPT -o stream.onnx --streaming")
