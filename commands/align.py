@@ -31,15 +31,17 @@ animation's first frame. Audio is padded with silence or cut to the animation's 
 a mismatch larger than --tolerance is reported.
 
 Batch mode: --manifest takes.csv aligns every take (or one --shard K/N of them) to its row's
-`aligned` path, skipping takes whose output already has the same inputs and options. The
-source is --source (default: from the flags given); TextGrids come from the `textgrid`
-column, transcripts from `transcript` (else `sentence`), offsets from `offset`.
+`aligned` path, skipping takes whose output already has the same inputs and options. Rows
+without one are written to -o DIR, with DIR/<manifest>-aligned.csv, the manifest with that
+column filled, for build-dataset. The source is --source (default: from the flags given);
+TextGrids come from the `textgrid` column, transcripts from `transcript` (else `sentence`), offsets from `offset`.
 
 examples:
   facts align take.wav take.csv --model models/phonemes.onnx -o take.aligned.npz
   facts align take.csv --textgrid take.TextGrid -o take.aligned.npz
   facts align take.wav take.csv --aligner pocketsphinx --transcript "the cat sat" -o t.npz
   facts align --manifest takes.csv --model models/phonemes.onnx --workers 2 --shard 1/4
+  facts align --manifest takes.csv --source textgrid -o aligned/   # then: build-dataset aligned/takes-aligned.csv
 """
 
 
@@ -209,6 +211,8 @@ def _run_batch(args: argparse.Namespace) -> int:
         print(f"facts align: error: {take}: {message}", file=sys.stderr)
     print(f"aligned {len(summary.written)} takes, {len(summary.skipped)} already up to date, "
           f"{len(summary.failed)} failed")
+    if summary.manifest is not None:
+        print(f"wrote {summary.manifest}: the manifest with its 'aligned' column filled; build the dataset from it")
     return 1 if summary.failed else 0
 
 

@@ -214,3 +214,27 @@ def test_batch_manifest_both_sources(tmp_path, spoken, direct, capsys):
     assert "tg" in captured.err and "needs audio" in captured.err
     take = read_aligned(tmp_path / "out" / "ps.npz")
     assert take.phone_source == "pocketsphinx" and _same_frames(take, direct)
+
+
+def test_batch_without_aligned_column_needs_a_folder_and_fills_the_column(tmp_path, capsys):
+    (tmp_path / "takes").mkdir()
+    _clip(tmp_path / "takes" / "a.csv", 1.5)
+    _textgrid(tmp_path / "takes" / "a.TextGrid", False, "utf-8")
+    manifest = write_manifest(tmp_path / "takes" / "m.csv", [
+        {"take": "a", "animation": "a.csv", "textgrid": "a.TextGrid", "split": "train", "emotion": "sad"},
+    ])
+    assert main(["align", "--manifest", str(manifest), "--source", "textgrid"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "1 of 1 takes have no 'aligned' path" in err and "line 3" in err
+
+    out = tmp_path / "aligned"
+    assert main(["align", "--manifest", str(manifest), "--source", "textgrid", "-o", str(out)]) == 0
+    assert "m-aligned.csv" in capsys.readouterr().out
+    from facts.toolkit.manifest import read_manifest
+
+    filled = read_manifest(out / "m-aligned.csv").rows[0]
+    assert filled.aligned == out / "a.aligned.npz"
+    assert filled.animation.resolve() == (tmp_path / "takes" / "a.csv").resolve()
+    assert filled.textgrid.resolve() == (tmp_path / "takes" / "a.TextGrid").resolve()
+    assert (filled.split, filled.styles) == ("train", {"emotion": "sad"})
+    assert [VISEMES[v] for v in read_aligned(filled.aligned).viseme_ids()] == _expected_visemes(45)

@@ -14,8 +14,9 @@ and checks it stays inside the output folder.
 
 CSV manifests may start with a ``# facts.manifest 1`` line and JSONL manifests with a
 ``{"schema": "facts.manifest", "version": 1}`` line; :func:`write_manifest` writes them, and
-readers refuse other versions. Problems raise :class:`FormatError` naming the manifest line
-and column.
+readers refuse other versions. :func:`row_record` turns a row back into columns with its paths
+relative to another folder, so a job can write a filled-in copy of a manifest elsewhere.
+Problems raise :class:`FormatError` naming the manifest line and column.
 """
 
 from __future__ import annotations
@@ -235,6 +236,26 @@ def read_manifest(path: str | os.PathLike[str]) -> Manifest:
             )
         )
     return Manifest(path=path, rows=tuple(rows), style_axes=axes)
+
+
+def row_record(row: ManifestRow, base: str | os.PathLike[str], **changes: object) -> dict[str, object]:
+    """``row`` as a column dict for :func:`write_manifest` in folder ``base``: its paths made relative to
+    ``base`` (forward slashes), ``changes`` (column -> value) applied over it."""
+    base = Path(base)
+    record: dict[str, object] = {"take": row.take}
+    for col in PATH_COLUMNS:
+        value = changes.pop(col, getattr(row, col))
+        if value is not None:
+            record[col] = Path(os.path.relpath(Path(value).absolute(), base.absolute())).as_posix()
+    for col in ("transcript", "sentence", "pair_group", "split"):
+        value = getattr(row, col)
+        if value is not None:
+            record[col] = value
+    if row.offset:
+        record["offset"] = repr(row.offset)
+    record.update(row.styles)
+    record.update(changes)
+    return record
 
 
 def write_manifest(path: str | os.PathLike[str], rows: list[dict[str, object]]) -> Path:

@@ -21,7 +21,10 @@ sources shift their intervals by the offset.
 :func:`align_take` aligns one take; :func:`align_manifest` aligns the takes of a manifest
 (optionally one shard of them, on several worker threads sharing one model), skipping takes
 whose output already holds the same provenance (source identity, input hashes and options),
-and writes every output atomically. Errors a user can cause raise
+and writes every output atomically. Rows without an ``aligned`` path are written to an output
+folder, and a copy of the manifest with that column filled in is written beside them
+(:attr:`BatchSummary.manifest`), so ``facts build-dataset`` can read it; without a folder the
+batch is refused before any work. Errors a user can cause raise
 :class:`~facts.toolkit.errors.FactsError`; in a batch they are collected per take.
 """
 
@@ -41,7 +44,7 @@ import numpy as np
 
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.hashing import file_sha256
-from facts.toolkit.manifest import output_path
+from facts.toolkit.manifest import output_path, read_manifest, row_record, write_manifest
 from facts.toolkit.progress import Progress
 
 from ..aligned import AlignedTake, read_aligned, write_aligned
@@ -338,12 +341,14 @@ def shard_rows(rows: Sequence[Any], shard: tuple[int, int] | None) -> list[Any]:
 
 @dataclass
 class BatchSummary:
-    """What a batch did: takes written, skipped as up to date, failed (take, message)."""
+    """What a batch did: takes written, skipped as up to date, failed (take, message), and the
+    filled-in manifest it wrote (None when every row already named its aligned file)."""
 
     written: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed: list[tuple[str, str]] = field(default_factory=list)
     warnings: list[tuple[str, str]] = field(default_factory=list)
+    manifest: Path | None = None
 
 
 def _up_to_date(path: Path, provenance: dict[str, Any]) -> bool:
@@ -383,10 +388,18 @@ def align_manifest(
     force: bool = False,
     out_dir: Path | None = None,
 ) -> BatchSummary:
-    """Align the takes of ``manifest`` (one shard of them), skipping up-to-date outputs."""
-    from facts.toolkit.manifest import read_manifest
+    """Align the takes of ``manifest`` (one shard of them), skipping up-to-date outputs.
 
-    rows = shard_rows(read_manifest(manifest).rows, shard)
+    Rows without an ``aligned`` path go to ``out_dir``; then ``out_dir/<stem>-aligned<suffix>``
+    is the whole manifest with that column filled (the same file from every shard).
+    """
+    table = read_manifest(manifest)
+    unnamed = [row for row in table.rows if row.aligned is None]
+    if unnamed and out_dir is None:
+        first = unnamed[0]
+        raise FactsError(f"{table.path}: {len(unnamed)} of {len(table)} takes have no 'aligned' path (first: line "
+                         f"{first.line}, take {first.take!r}); add an 'aligned' column or give -o DIR")
+    rows = shard_rows(table.rows, shard)
     summary = BatchSummary()
 
     def one(row: Any) -> tuple[str, str, list[str]]:
@@ -411,4 +424,9 @@ def align_manifest(
                 (summary.skipped if status == "skipped" else summary.written).append(take)
                 summary.warnings += [(take, w) for w in warns]
             bar.update(postfix=f"{len(summary.failed)} failed" if summary.failed else "")
+    if unnamed and out_dir is not None:
+        filled = out_dir / f"{table.path.stem}-aligned{table.path.suffix}"
+        records = [row_record(r, out_dir, aligned=r.aligned or output_path(out_dir, r.take, ".aligned.npz"))
+                   for r in table.rows]
+        summary.manifest = write_manifest(filled, records)
     return summary
