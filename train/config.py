@@ -46,6 +46,14 @@ class NetConfig:
     style_scale: bool = False
     """With ``style_to_output``: each label also scales the controls (a learned log-gain per
     label), so G starts from per-control moment matching between source and target style."""
+    viseme_other_gain: float = 1.0
+    """The viseme classifier V multiplies every control outside the rig's mouth group (lips, jaw,
+    tongue) by this before reading it (normalised units; stored in V's checkpoint, so the
+    viseme term and evaluation read the same): 0 restricts V to the mouth (the paper: 1)."""
+    viseme_lookahead: int = 0
+    """Frames of the future V's output at frame t may read (the paper's V is causal: 0). The
+    synthetic styles move the lips a frame or two later or earlier than the audio; a causal V
+    then reads the style's timing as a change of viseme."""
 
 
 @dataclass
@@ -90,6 +98,8 @@ class LossConfig:
     0: off): keeps the frame-to-frame motion of ``motion_group``, not its level."""
     motion_group: str = "mouth"
     """Rig control group whose motion that term keeps (``mouth``, ``jaw``, ``lips``, ... or ``all``)."""
+    viseme_smoothing: float = 0.0
+    """Label smoothing of the viseme classifier's targets: ``(1 - e) p + e / 16`` (0: the paper)."""
 
 
 @dataclass
@@ -136,6 +146,10 @@ class AugmentConfig:
     gain: float = 0.0
     """Scale each window's controls about its own mean by a random factor in ``1 +- gain`` per
     control (styles that exaggerate or damp articulation)."""
+    moment_match: float = 0.0
+    """Probability per window of mapping it from its own style to a random other one by the
+    training split's per-control moments (``(x - mu_s) / sd_s * sd_t + mu_t``, the moment-matching
+    baseline as a style transfer), labels unchanged."""
 
 
 @dataclass
@@ -246,6 +260,10 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "gan.d_lr_scale": _POSITIVE,
     "aug.style_shift": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
     "aug.gain": _FRACTION,
+    "aug.moment_match": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
+    "loss.viseme_smoothing": _FRACTION,
+    "net.viseme_other_gain": _AT_LEAST_0,
+    "net.viseme_lookahead": _AT_LEAST_0,
     "gan.n_critic": _AT_LEAST_1,
     "gan.gp_every": _AT_LEAST_1,
     "gan.ema_decay": _FRACTION,

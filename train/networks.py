@@ -21,7 +21,8 @@ layer except the GRU and the output heads. They run on any sequence length.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
-- :class:`VisemeClassifier` ``V(x, h0=None) -> (logits [B, T, 16], h_n)``: per-frame logits.
+- :class:`VisemeClassifier` ``V(x, h0=None) -> (logits [B, T, 16], h_n)``: per-frame logits
+  (optionally of gain-weighted controls, ``extra["input_gain"]``, e.g. the mouth group only).
 - :class:`StyleClassifier` ``E(x) -> style_logits [B, C]``: D's shape without the critic,
   trained only on real data to measure transfer.
 
@@ -204,19 +205,43 @@ class Discriminator(nn.Module):
 
 
 class VisemeClassifier(nn.Module):
-    """V(x): per-frame logits over the 16 visemes."""
+    """V(x): per-frame logits over the 16 visemes.
+
+    ``extra["input_gain"]`` (N numbers, optional) multiplies each control before V reads it,
+    e.g. 0 outside the mouth group; ``extra["lookahead"]`` (frames, optional) lets the output
+    at frame t read the input up to t + k (the window's last frame repeated past its end), so a
+    style whose lips lag or lead the audio by a few frames reads alike. Both live in the spec,
+    so every user of V applies them; a V with lookahead reads whole windows and does not stream.
+    """
 
     def __init__(self, spec: NetSpec) -> None:
         super().__init__()
         self.spec = spec
         self.trunk = Trunk(spec.n_controls, spec)
         self.out = nn.Linear(spec.hidden, spec.n_visemes)
+        gain = spec.extra.get("input_gain")
+        if gain is not None and len(gain) != spec.n_controls:
+            raise ValueError(f"input_gain has {len(gain)} entries for {spec.n_controls} controls")
+        # Not persistent: the spec carries it, and checkpoints without it keep loading strictly.
+        self.register_buffer("input_gain", None if gain is None else torch.tensor(gain, dtype=torch.float32),
+                             persistent=False)
+        self.lookahead = int(spec.extra.get("lookahead", 0))
+        if self.lookahead < 0:
+            raise ValueError(f"lookahead must be >= 0 frames, got {self.lookahead}")
 
     def forward(self, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``x [B, T, N]`` -> ``(logits [B, T, 16], h_n [1, B, H])``."""
         _check_input(x, self.spec.n_controls, "the viseme classifier")
-        z, h_n = self.trunk(x, h0)
-        return self.out(z), h_n
+        if self.input_gain is not None:
+            x = x * self.input_gain.to(x.dtype)
+        k = self.lookahead
+        if k == 0:
+            z, h_n = self.trunk(x, h0)
+            return self.out(z), h_n
+        if h0 is not None:
+            raise ValueError("a viseme classifier with lookahead reads whole windows; it cannot stream from a state")
+        z, h_n = self.trunk(torch.cat([x, x[:, -1:].expand(-1, k, -1)], dim=1))
+        return self.out(z[:, k:]), h_n
 
 
 class StyleClassifier(nn.Module):
