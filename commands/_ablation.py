@@ -13,8 +13,14 @@ paper. :func:`table_lines` lays the results out with the Table 1 analogues as co
   emotion axis (all axes when there is no ``emotion`` axis);
 - paired ground truth (only a synthetic corpus has it): mouth error to the true take.
 
-``ablation.json`` (schema ``facts.ablation`` v1) keeps every metrics document. Raises
-:class:`~facts.toolkit.errors.FactsError` when a stage fails.
+The V the viseme term trains against also reads the viseme columns, which favours that arm,
+so each arm is measured a second time with a judge: another V of the same recipe and data,
+trained with another seed (:data:`JUDGE_SEED`), that no arm trained against (the ``judge V``
+columns).
+
+``ablation.json`` (schema ``facts.ablation`` v2: v1 plus ``judge``, the judge's metrics per
+arm) keeps every metrics document. Raises :class:`~facts.toolkit.errors.FactsError` when a
+stage fails.
 """
 
 from __future__ import annotations
@@ -27,10 +33,12 @@ from typing import Any
 from facts.evaluation.report import read_metrics
 from facts.toolkit.atomic import atomic_file
 
-from ._pipeline import Sizes, cli, make_dataset, train_classifiers, train_stargan
+from ._pipeline import Sizes, _net, _schedule, cli, make_dataset, train_classifiers, train_stargan
 
 SCHEMA = "facts.ablation"
-VERSION = 1
+VERSION = 2
+#: The judge V trains with ``seed + JUDGE_SEED`` (initialisation and sampling; the data are the same).
+JUDGE_SEED = 1000
 #: (mouth loss, row label), in the paper's row order.
 ARMS = (("none", "Ours w/o viseme loss"), ("cosine", "Cosine mouth loss [KEZ*19]"), ("viseme", "Ours full"))
 CAPTURED = "Captured data"
@@ -41,62 +49,66 @@ def _emotion_acc(block: dict[str, Any]) -> float | None:
     return per_axis["emotion"] if "emotion" in per_axis else block.get("style_acc")
 
 
-#: (column header, value from (transferred-or-captured block, paired block), format)
+#: (column header, value from (transferred-or-captured block, paired block, the judge's block), format)
 COLUMNS = (
-    ("visemes vs audio ↑", lambda b, p: b.get("viseme_audio_agreement"), "{:.3f}"),
-    ("V(G(x)) vs V(x) ↑", lambda b, p: b.get("viseme_agreement"), "{:.3f}"),
-    ("bilabial closure ↑", lambda b, p: b.get("bilabial_closure"), "{:.3f}"),
-    ("emotion acc. (E) ↑", lambda b, p: _emotion_acc(b), "{:.3f}"),
-    ("style acc. (E) ↑", lambda b, p: b.get("style_acc"), "{:.3f}"),
-    ("mouth err. to truth ↓", lambda b, p: p.get("mouth"), "{:.4f}"),
-    ("cycle ↓", lambda b, p: b.get("cycle_error"), "{:.4f}"),
-    ("jitter ratio", lambda b, p: b.get("jitter_ratio"), "{:.3f}"),
+    ("visemes vs audio ↑", lambda b, p, j: b.get("viseme_audio_agreement"), "{:.3f}"),
+    ("V(G(x)) vs V(x) ↑", lambda b, p, j: b.get("viseme_agreement"), "{:.3f}"),
+    ("judge V: vs audio ↑", lambda b, p, j: j.get("viseme_audio_agreement"), "{:.3f}"),
+    ("judge V: G(x) vs x ↑", lambda b, p, j: j.get("viseme_agreement"), "{:.3f}"),
+    ("bilabial closure ↑", lambda b, p, j: b.get("bilabial_closure"), "{:.3f}"),
+    ("emotion acc. (E) ↑", lambda b, p, j: _emotion_acc(b), "{:.3f}"),
+    ("style acc. (E) ↑", lambda b, p, j: b.get("style_acc"), "{:.3f}"),
+    ("mouth err. to truth ↓", lambda b, p, j: p.get("mouth"), "{:.4f}"),
+    ("cycle ↓", lambda b, p, j: b.get("cycle_error"), "{:.4f}"),
+    ("jitter ratio", lambda b, p, j: b.get("jitter_ratio"), "{:.3f}"),
 )
 
 
-def _cell(fmt: str, v: Any) -> str:
-    return "-" if v is None else fmt.format(v)
-
-
-def table_lines(results: dict[str, dict[str, Any]]) -> list[str]:
-    """A Markdown table: one row per mouth loss in ``results`` (loss -> metrics), then captured data."""
-    head = "| method | " + " | ".join(c for c, _, _ in COLUMNS) + " |"
-    lines = [head, "| --- |" + " ---: |" * len(COLUMNS)]
+def _rows(doc: dict[str, Any]) -> dict[str, list[Any]]:
+    """Row label -> cell values of one seed's ``ablation.json`` content (arms in the paper's order)."""
+    results, judged = doc["results"], doc.get("judge") or {}
+    rows: dict[str, list[Any]] = {}
     for loss, label in ARMS:
         if loss in results:
-            m = results[loss]
+            m, j = results[loss], (judged.get(loss) or {}).get("transferred") or {}
             paired = (m.get("paired") or {}).get("model", {})
-            cells = (_cell(f, get(m["transferred"], paired)) for _, get, f in COLUMNS)
-            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+            rows[label] = [get(m["transferred"], paired, j) for _, get, _ in COLUMNS]
     if results:
-        m = next(iter(results.values()))
+        loss, m = next(iter(results.items()))
+        j = (judged.get(loss) or {}).get("captured") or {}
         # the real source takes, untransferred: against the true target take that is the unchanged-input baseline
         paired = (m.get("paired") or {}).get("unchanged", {})
-        cells = (_cell(f, get(m["captured"], paired)) for _, get, f in COLUMNS)
-        lines.append(f"| {CAPTURED} | " + " | ".join(cells) + " |")
+        rows[CAPTURED] = [get(m["captured"], paired, j) for _, get, _ in COLUMNS]
+    return rows
+
+
+def _header() -> list[str]:
+    return ["| method | " + " | ".join(c for c, _, _ in COLUMNS) + " |", "| --- |" + " ---: |" * len(COLUMNS)]
+
+
+def table_lines(doc: dict[str, Any]) -> list[str]:
+    """A Markdown table of one seed's ``ablation.json`` content: one row per arm, then captured data."""
+    lines = _header()
+    for label, values in _rows(doc).items():
+        lines.append(f"| {label} | " + " | ".join("-" if v is None else f.format(v)
+                                                   for v, (_, _, f) in zip(values, COLUMNS)) + " |")
     return lines
 
 
-def mean_table_lines(runs: list[dict[str, dict[str, Any]]]) -> list[str]:
-    """:func:`table_lines` over several seeds' results: each cell the mean and (min..max)."""
+def mean_table_lines(docs: list[dict[str, Any]]) -> list[str]:
+    """:func:`table_lines` over several seeds' documents: each cell the mean and (min..max)."""
     def cell(fmt: str, values: list[Any]) -> str:
         v = [x for x in values if x is not None]
         if not v:
             return "-"
         return f"{fmt.format(sum(v) / len(v))} ({fmt.format(min(v))}..{fmt.format(max(v))})"
 
-    head = "| method | " + " | ".join(c for c, _, _ in COLUMNS) + " |"
-    lines = [head, "| --- |" + " ---: |" * len(COLUMNS)]
-    for loss, label in ARMS:
-        if all(loss in r for r in runs):
-            cells = [cell(f, [get(r[loss]["transferred"], (r[loss].get("paired") or {}).get("model", {}))
-                              for r in runs])
-                     for _, get, f in COLUMNS]
+    per_seed = [_rows(d) for d in docs]
+    lines = _header()
+    for label in per_seed[0]:
+        if all(label in r for r in per_seed):
+            cells = [cell(f, [r[label][i] for r in per_seed]) for i, (_, _, f) in enumerate(COLUMNS)]
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    firsts = [next(iter(r.values())) for r in runs]
-    cells = [cell(f, [get(m["captured"], (m.get("paired") or {}).get("unchanged", {})) for m in firsts])
-             for _, get, f in COLUMNS]
-    lines.append(f"| {CAPTURED} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -108,17 +120,26 @@ def run_ablation(
     log: list[tuple[str, float]] = []
     _, data = make_dataset(root, sizes, seed, log)
     viseme, style = train_classifiers(root, data, sizes, seed, log)
+    judge_run = root / "runs" / "viseme-judge"
+    cli(["train", "viseme", "--data", str(data), "--run", str(judge_run),
+         *_net(sizes, seed + JUDGE_SEED, "viseme.toml"), *_schedule(sizes.viseme_steps)], log)
+    judge = judge_run / "best.safetensors"
     results: dict[str, dict[str, Any]] = {}
+    judged: dict[str, dict[str, Any]] = {}
     for loss in losses:
         ckpt = train_stargan(root / "runs" / f"stargan-{loss}", data, sizes, viseme, style, loss, seed, log)
         report = root / "reports" / loss
         cli(["evaluate", str(ckpt), str(data), "-o", str(report), "--no-pictures"], log)
         results[loss] = read_metrics(report / "metrics.json")
+        cli(["evaluate", str(ckpt), str(data), "-o", str(report) + "-judge", "--viseme", str(judge),
+             "--no-pictures"], log)
+        judged[loss] = read_metrics(Path(str(report) + "-judge") / "metrics.json")
     doc = {
         "schema": SCHEMA, "version": VERSION, "seed": seed, "sizes": {k: v for k, v in sizes.__dict__.items()},
         "seconds": round(time.perf_counter() - start, 1),
         "stages": [{"stage": s, "seconds": round(t, 1)} for s, t in log],
         "results": results,
+        "judge": judged,
     }
     with atomic_file(root / "ablation.json") as tmp:
         tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
