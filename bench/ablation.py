@@ -10,7 +10,8 @@ several seeds (``--seeds 0,1,2``: corpus, split and training) each seed's table 
 then the mean and min..max of every cell over the seeds. The figures are from
 short runs of small networks (see commands/_ablation.py for the columns).
 
-    .venv/bin/python bench/ablation.py [-o out/ablation] [--minutes 2] [--actors 2] [--steps 600] [--seeds 0,1,2]
+    .venv/bin/python bench/ablation.py [-o out/ablation] [--minutes 2] [--actors 2] [--steps 600]
+        [--viseme-steps 1000] [--seeds 0,1,2]
 """
 
 from __future__ import annotations
@@ -33,11 +34,12 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=ABLATION.minutes, help="corpus length in minutes")
     ap.add_argument("--actors", type=int, default=ABLATION.actors, help="synthetic actors")
     ap.add_argument("--steps", type=int, default=ABLATION.stargan_steps, help="StarGAN steps per arm")
+    ap.add_argument("--viseme-steps", type=int, default=ABLATION.viseme_steps, help="steps of V and of the judge V")
     ap.add_argument("--hidden", type=int, default=ABLATION.gan_hidden or ABLATION.hidden, help="StarGAN hidden width")
     ap.add_argument("--seeds", default="0", help="comma-separated seeds (default 0)")
     args = ap.parse_args()
     sizes = replace(ABLATION, minutes=args.minutes, actors=args.actors, stargan_steps=args.steps,
-                    gan_hidden=args.hidden)
+                    viseme_steps=args.viseme_steps, gan_hidden=args.hidden)
     seeds = [int(v) for v in args.seeds.split(",") if v.strip()]
     if args.out.exists():
         shutil.rmtree(args.out)

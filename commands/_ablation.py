@@ -11,7 +11,10 @@ paper. :func:`table_lines` lays the results out with the Table 1 analogues as co
   audio, viseme agreement with the source V(G(x, s')) vs V(x), bilabial closure;
 - emotion clarity (the paper's Emo-P from EmoNet): the style classifier E's accuracy on the
   emotion axis (all axes when there is no ``emotion`` axis);
-- paired ground truth (only a synthetic corpus has it): mouth error to the true take.
+- paired ground truth (only a synthetic corpus has it): face and mouth error to the true take.
+
+After the captured data come the unpaired baselines of ``facts evaluate`` (mean style
+difference, per-control moment matching) as rows, measured like the arms.
 
 The V the viseme term trains against also reads the viseme columns, which favours that arm,
 so each arm is measured a second time with a judge: another V of the same recipe and data,
@@ -42,6 +45,10 @@ JUDGE_SEED = 1000
 #: (mouth loss, row label), in the paper's row order.
 ARMS = (("none", "Ours w/o viseme loss"), ("cosine", "Cosine mouth loss [KEZ*19]"), ("viseme", "Ours full"))
 CAPTURED = "Captured data"
+#: (``metrics["baselines"]`` and ``metrics["paired"]`` key, row label): the unpaired baselines of
+#: ``facts evaluate``, one row each after the captured data (the same in every arm's document).
+BASELINE_ROWS = (("mean_shift", "Baseline: input + mean style difference"),
+                 ("moment_matching", "Baseline: per-control moment matching"))
 
 
 def _emotion_acc(block: dict[str, Any]) -> float | None:
@@ -58,6 +65,7 @@ COLUMNS = (
     ("bilabial closure ↑", lambda b, p, j: b.get("bilabial_closure"), "{:.3f}"),
     ("emotion acc. (E) ↑", lambda b, p, j: _emotion_acc(b), "{:.3f}"),
     ("style acc. (E) ↑", lambda b, p, j: b.get("style_acc"), "{:.3f}"),
+    ("face err. to truth ↓", lambda b, p, j: p.get("face"), "{:.4f}"),
     ("mouth err. to truth ↓", lambda b, p, j: p.get("mouth"), "{:.4f}"),
     ("cycle ↓", lambda b, p, j: b.get("cycle_error"), "{:.4f}"),
     ("jitter ratio", lambda b, p, j: b.get("jitter_ratio"), "{:.3f}"),
@@ -79,6 +87,12 @@ def _rows(doc: dict[str, Any]) -> dict[str, list[Any]]:
         # the real source takes, untransferred: against the true target take that is the unchanged-input baseline
         paired = (m.get("paired") or {}).get("unchanged", {})
         rows[CAPTURED] = [get(m["captured"], paired, j) for _, get, _ in COLUMNS]
+        judged_base = (judged.get(loss) or {}).get("baselines") or {}
+        for key, label in BASELINE_ROWS:
+            block = (m.get("baselines") or {}).get(key)
+            if block:
+                paired = (m.get("paired") or {}).get(key, {})
+                rows[label] = [get(block, paired, judged_base.get(key) or {}) for _, get, _ in COLUMNS]
     return rows
 
 
@@ -87,7 +101,8 @@ def _header() -> list[str]:
 
 
 def table_lines(doc: dict[str, Any]) -> list[str]:
-    """A Markdown table of one seed's ``ablation.json`` content: one row per arm, then captured data."""
+    """A Markdown table of one seed's ``ablation.json`` content: one row per arm, then the captured
+    data and the unpaired baselines."""
     lines = _header()
     for label, values in _rows(doc).items():
         lines.append(f"| {label} | " + " | ".join("-" if v is None else f.format(v)

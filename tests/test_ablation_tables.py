@@ -3,7 +3,7 @@ V's columns from the judge's metrics, and the mean (min..max) over seeds."""
 
 from __future__ import annotations
 
-from facts.commands._ablation import ARMS, CAPTURED, COLUMNS, mean_table_lines, table_lines
+from facts.commands._ablation import ARMS, BASELINE_ROWS, CAPTURED, COLUMNS, mean_table_lines, table_lines
 
 
 def _metrics(agree: float, style: float, mouth: float) -> dict:
@@ -51,3 +51,23 @@ def test_mean_table_over_seeds_gives_mean_and_range():
     assert rows["Ours w/o viseme loss"]["V(G(x)) vs V(x) ↑"] == "0.810 (0.800..0.820)"
     assert rows["Ours full"]["judge V: G(x) vs x ↑"] == "0.730 (0.720..0.740)"
     assert CAPTURED in rows
+
+
+def test_baselines_follow_the_captured_row_with_their_own_paired_errors():
+    doc = _doc(0.0)
+    for loss in doc["results"]:
+        doc["results"][loss]["baselines"] = {
+            "mean_shift": {"viseme_agreement": 0.88, "style_acc": 0.97},
+            "moment_matching": {"viseme_agreement": 0.91, "style_acc": 0.99}}
+        doc["results"][loss]["paired"].update({"mean_shift": {"face": 0.028, "mouth": 0.023},
+                                               "moment_matching": {"face": 0.021, "mouth": 0.012}})
+        doc["judge"][loss]["baselines"] = {"moment_matching": {"viseme_agreement": 0.90}}
+    lines = table_lines(doc)
+    heads = _cells(lines[0])[1:]
+    rows = {_cells(line)[0]: dict(zip(heads, _cells(line)[1:])) for line in lines[2:]}
+    labels = [label for _, label in BASELINE_ROWS]
+    assert list(rows)[-3:] == [CAPTURED, *labels]
+    moments = rows[labels[1]]
+    assert moments["face err. to truth ↓"] == "0.0210" and moments["V(G(x)) vs V(x) ↑"] == "0.910"
+    assert moments["judge V: G(x) vs x ↑"] == "0.900" and rows[labels[0]]["judge V: G(x) vs x ↑"] == "-"
+    assert moments["cycle ↓"] == "-"
