@@ -4,7 +4,7 @@ For each seed, the corpus and dataset of ``bench/bench_recipe.py`` (10-minute sy
 3 actors x neutral/happy/sad, whole sentences held out; reused when ``DATA/seed<N>/dataset``
 exists, so ``-d out/bench-recipe`` measures on the recipe bench's own data), then ``facts train
 viseme --config recipes/viseme.toml`` once per variant (``NAME:KEY=VALUE,KEY=VALUE``; the
-variant ``paper`` overrides nothing). Each V is measured on the held-out takes by
+variant ``recipe`` overrides nothing). Each V is measured on the held-out takes by
 :func:`bench_recipe.viseme_invariance`: agreement of V's top viseme on the true paired takes of
 two styles (frame-matched through the stored warps), beside the audio labels' own agreement on
 the same frames, and V's frame accuracy against the audio labels. The figures that matter are
@@ -43,9 +43,9 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=10.0, help="corpus length when a dataset must be built")
     ap.add_argument("--recipe", default=str(RECIPES / "viseme.toml"))
     ap.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
-                    help="a V variant (repeatable); 'paper' (no overrides) is always measured first")
+                    help="a V variant (repeatable); 'recipe' (the recipe file alone) is always measured first")
     args = ap.parse_args()
-    variants = [("paper", [])] + [_variant(v) for v in args.variant]
+    variants = [("recipe", [])] + [_variant(v) for v in args.variant]
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     sizes = Sizes(sentences=None, minutes=args.minutes, actors=3, emotions=("neutral", "happy", "sad"),
                   holdout_sentences=0.2, hidden=0, blocks=0, batch=0, viseme_steps=0, style_steps=0,
