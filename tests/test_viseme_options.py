@@ -14,7 +14,7 @@ from facts.train.checkpoint import build_model, load_checkpoint
 from facts.train.config import ConfigError, load_config
 from facts.train.networks import NetSpec, VisemeClassifier
 from facts.train.train_stargan import StarGANTrainer
-from facts.train.train_viseme import VisemeTrainer, style_moments, viseme_spec
+from facts.train.train_viseme import VisemeTrainer, smooth_passes, style_moments, viseme_spec
 from facts.train.trainer import net_spec
 
 MOUTH = [CONTROLS.index(c) for c in ("jawOpen", "mouthClose", "mouthFunnel", "mouthSmileLeft")]
@@ -36,10 +36,10 @@ def _train_v(store, run, extra: list[str]):
 def test_defaults_are_the_papers_v(store):
     cfg = load_config(None, [])
     assert (cfg.net.viseme_other_gain, cfg.net.viseme_lookahead) == (1.0, 0)
-    assert (cfg.aug.moment_match, cfg.loss.viseme_smoothing) == (0.0, 0.0)
+    assert (cfg.aug.moment_match, cfg.loss.viseme_smoothing, cfg.aug.smooth) == (0.0, 0.0, 0)
     assert viseme_spec(cfg, store) == net_spec("viseme", cfg, store)
     for bad in ("net.viseme_other_gain=-1", "net.viseme_lookahead=-2", "aug.moment_match=1.5",
-                "loss.viseme_smoothing=1"):
+                "loss.viseme_smoothing=1", "aug.smooth=-1"):
         with pytest.raises(ConfigError, match=bad.split("=")[0]):
             load_config(None, [bad])
 
@@ -138,3 +138,29 @@ def test_label_smoothing_softens_the_targets(store, tmp_path):
     assert float(t.min()) >= 0.01 - 1e-6 and float(t.max()) < float(batch.visemes.max())
     plain = VisemeTrainer(load_config(None, TINY + ["steps=2"]), store, tmp_path / "p", CPU)
     assert plain._targets(batch.visemes) is batch.visemes
+
+
+def test_smooth_passes_low_pass_each_window_its_own_number_of_times():
+    x = torch.zeros(3, 9, 2)
+    x[:, 4] = 1.0  # an impulse in the middle of each window
+    out = smooth_passes(x, torch.tensor([0, 1, 2]))
+    torch.testing.assert_close(out[0], x[0])
+    torch.testing.assert_close(out[1, 3:6, 0], torch.tensor([0.25, 0.5, 0.25]))
+    torch.testing.assert_close(out[2, 2:7, 1], torch.tensor([1, 4, 6, 4, 1]) / 16.0)
+    torch.testing.assert_close(out.sum(1), x.sum(1))  # zero-phase, mass kept away from the edges
+    edge = smooth_passes(torch.ones(1, 5, 1), torch.tensor([3]))
+    torch.testing.assert_close(edge, torch.ones(1, 5, 1))  # the ends repeat, so a constant stays
+
+
+def test_smooth_augmentation_is_seeded_and_leaves_labels(store, tmp_path):
+    cfg = load_config(None, TINY + ["steps=2", "aug.smooth=3"])
+    outs = []
+    for k in range(2):
+        trainer = VisemeTrainer(cfg, store, tmp_path / f"s{k}", CPU)
+        batch = trainer.sampler.sample()
+        outs.append(trainer._augment(batch.controls, batch.styles))
+    torch.testing.assert_close(outs[0], outs[1])
+    x, out = batch.controls, outs[1]
+    changed = (out - x).abs().amax(dim=(1, 2)) > 1e-6
+    assert changed.any() and not changed.all()  # 0 to 3 passes per window: some untouched
+    torch.testing.assert_close(out.mean(1), x.mean(1), atol=0.05, rtol=0)

@@ -150,6 +150,10 @@ class AugmentConfig:
     """Probability per window of mapping it from its own style to a random other one by the
     training split's per-control moments (``(x - mu_s) / sd_s * sd_t + mu_t``, the moment-matching
     baseline as a style transfer), labels unchanged."""
+    smooth: int = 0
+    """Most passes of the zero-phase ``[1, 2, 1] / 4`` filter along time applied to a window
+    (each window draws 0 to this many, edges repeated; 0: off): styles that smooth or lag
+    transitions, labels unchanged."""
 
 
 @dataclass
@@ -261,6 +265,7 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "aug.style_shift": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
     "aug.gain": _FRACTION,
     "aug.moment_match": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
+    "aug.smooth": _AT_LEAST_0,
     "loss.viseme_smoothing": _FRACTION,
     "net.viseme_other_gain": _AT_LEAST_0,
     "net.viseme_lookahead": _AT_LEAST_0,

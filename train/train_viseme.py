@@ -15,7 +15,9 @@ offsets) and ``aug.gain`` scales each control about the window's mean by a rando
 (styles that exaggerate or damp articulation). See :func:`style_means`. ``aug.moment_match``
 maps a window from its style to a random other one with the training split's per-control
 moments (:func:`style_moments`; the moment-matching baseline used as a style transfer), the
-viseme labels unchanged.
+viseme labels unchanged. ``aug.smooth`` low-passes a window along time by a random number of
+passes of a zero-phase 3-tap filter (:func:`smooth_passes`; styles with smoothed or lagged
+transitions).
 
 Other options against style cues: ``net.viseme_other_gain`` scales the controls outside the
 rig's mouth group (0: V reads only lips, jaw and tongue), stored in V's spec (``input_gain``)
@@ -88,6 +90,17 @@ def style_means(store: Any) -> tuple[torch.Tensor, torch.Tensor]:
     return means, combos
 
 
+def smooth_passes(x: torch.Tensor, passes: torch.Tensor) -> torch.Tensor:
+    """``x [B, T, N]`` with ``passes[b]`` passes of the zero-phase ``[1, 2, 1] / 4`` filter along
+    time applied to window ``b`` (its first and last frames repeated past the ends)."""
+    out = x
+    for k in range(int(passes.max()) if passes.numel() else 0):
+        padded = torch.cat([out[:, :1], out, out[:, -1:]], dim=1)
+        smoothed = 0.25 * padded[:, :-2] + 0.5 * padded[:, 1:-1] + 0.25 * padded[:, 2:]
+        out = torch.where((passes > k)[:, None, None], smoothed, out)
+    return out
+
+
 def viseme_spec(cfg: TrainConfig, store: Any) -> NetSpec:
     """V's :class:`NetSpec`, carrying the per-control input gain (``net.viseme_other_gain != 1``)
     and the lookahead (``net.viseme_lookahead > 0``) when they are set."""
@@ -119,7 +132,7 @@ class VisemeTrainer(Trainer):
         self.opts["viseme"] = self.make_adam(self.nets["viseme"])
         self.weights = viseme_weight_vector(self.cfg.loss.viseme_weights, self.device)
         aug = self.cfg.aug
-        on = aug.style_shift > 0 or aug.gain > 0 or aug.moment_match > 0
+        on = aug.style_shift > 0 or aug.gain > 0 or aug.moment_match > 0 or aug.smooth > 0
         self.aug_gen = self.make_generator("augment", 3) if on else None
         if aug.style_shift > 0 or aug.moment_match > 0:
             means, sds, combos = style_moments(self.store)
@@ -150,6 +163,8 @@ class VisemeTrainer(Trainer):
             scale = self.style_sd[other] / self.style_sd[own_idx]
             mapped = (x - self.style_mean[own_idx][:, None]) * scale[:, None] + self.style_mean[other][:, None]
             x = torch.where(use[:, None, None], mapped, x)
+        if aug.smooth > 0:
+            x = smooth_passes(x, torch.randint(aug.smooth + 1, (b,), device=dev, generator=gen))
         return x
 
     def _targets(self, visemes: torch.Tensor) -> torch.Tensor:
