@@ -372,3 +372,24 @@ def test_classifier_from_other_statistics_is_renormalised(store, viseme_ckpt):
     wrong = SimpleNamespace(**{**vars(other), "control_names": CONTROLS[::-1]})
     with pytest.raises(FactsError, match="controls differ"):
         load_classifier(str(path), "viseme", wrong, torch.device("cpu"), "viseme_checkpoint")
+
+
+def test_stargan_bf16_autocast_on_cpu(store, viseme_ckpt, tmp_path):
+    """precision=bf16 runs the first-order passes in bf16 on the CPU; the penalty stays fp32."""
+    from facts.train.trainer import setup_env
+
+    cfg = _stargan_cfg(viseme_ckpt, ["steps=4", "precision=bf16", "device=cpu"])
+    env = setup_env(cfg)
+    assert env.amp and env.device.type == "cpu"
+    trainer = StarGANTrainer(cfg, store, tmp_path / "g", env)
+    seen = []
+    d = trainer.nets["discriminator"]
+    hook = d.critic.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
+    for step in range(2):
+        metrics = trainer.train_step(step)
+    hook.remove()
+    # n_critic 2: (real/fake pass, penalty pass) twice, then the G step's pass.
+    bf, fp = torch.bfloat16, torch.float32
+    assert seen == [bf, fp, bf, fp, bf]
+    assert all(torch.isfinite(v).all() for v in metrics.values())
+    assert all(p.dtype == torch.float32 for p in d.parameters())

@@ -6,7 +6,8 @@ validation pass. The machinery:
 
 - seeding (``seed + rank``), the CPU thread count (``threads``), device choice
   (:func:`resolve_device`: CUDA, then MPS, then CPU, or the config's ``device``), bf16
-  autocast on CUDA (``precision``), optional ``torch.compile``;
+  autocast (``precision``: by default on CUDA; on the CPU with ``precision=bf16``, where
+  AMX or AVX512-BF16 matrix units run it several times faster), optional ``torch.compile``;
 - the learning rate as a pure function of the step (:mod:`facts.train.schedule`), gradient
   clipping (:meth:`Trainer.backward_and_step`);
 - validation every ``val.every`` steps and at the end, run with the global RNG saved and
@@ -116,8 +117,8 @@ def setup_env(cfg: TrainConfig) -> Env:
     else:
         device = resolve_device(cfg.device)
     amp = cfg.precision == "bf16" or (cfg.precision == "auto" and device.type == "cuda")
-    if amp and device.type != "cuda":
-        raise FactsError(f"precision=bf16 needs a CUDA device (running on {device})")
+    if amp and device.type not in ("cuda", "cpu"):
+        raise FactsError(f"precision=bf16 needs a CUDA device or the CPU (running on {device})")
     return Env(device=device, rank=rank, world=world, amp=amp)
 
 
@@ -264,9 +265,9 @@ class Trainer:
         return gen
 
     def autocast(self) -> contextlib.AbstractContextManager:
-        """bf16 autocast on CUDA when mixed precision is on, else a no-op."""
+        """bf16 autocast (CUDA, or the CPU with ``precision=bf16``) when mixed precision is on, else a no-op."""
         if self.env.amp:
-            return torch.autocast(device_type="cuda", dtype=torch.bfloat16)
+            return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
     def backward_and_step(self, loss: torch.Tensor, name: str) -> None:
