@@ -4,13 +4,14 @@ Builds the ablation's synthetic corpus and dataset (``facts synth``, ``align``,
 ``build-dataset``), trains the viseme and style classifiers once, then one StarGAN per arm and
 seed with the same data, sizes and number of G steps (``--g-steps``; D steps = G steps x
 n_critic): the paper's schedule (``gan.n_critic=5``, penalty every step) against lazy
-regularisation (``gan.gp_every=4``) and fewer critic steps (``gan.n_critic=2``). Prints, per
+regularisation (``gan.gp_every=4``), fewer critic steps (``gan.n_critic=2``) and bf16
+autocast on the CPU (``precision=bf16``, not an objective change but a precision one). Prints, per
 arm, the median wall time of the StarGAN run and the final validation metrics (mean over
 seeds): ``style_acc`` (E's accuracy on the target style), ``viseme_agreement``, ``score``,
 ``cycle``, ``jitter_ratio``; and the unchanged input as the baseline row (its style accuracy
 is E's rate of calling the source the target, its viseme agreement 1 by definition).
 
-    .venv/bin/python bench/bench_objective_options.py [-o out/options] [--g-steps 120] [--seeds 0 1]
+    .venv/bin/python bench/bench_objective_options.py [-o out/options] [--g-steps 120] [--seeds 0 1] [--arms 0 3]
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ ARMS: dict[str, list[str]] = {
     "paper (n_critic 5, penalty every step)": ["gan.n_critic=5", "gan.gp_every=1"],
     "gan.gp_every=4": ["gan.n_critic=5", "gan.gp_every=4"],
     "gan.n_critic=2": ["gan.n_critic=2", "gan.gp_every=1"],
+    "precision=bf16 (CPU autocast, penalty fp32)": ["gan.n_critic=5", "gan.gp_every=1", "precision=bf16"],
 }
 COLUMNS = ("style_acc", "viseme_agreement", "score", "cycle", "jitter_ratio")
 
@@ -56,7 +58,7 @@ def identity_row(data: Path, style: Path, viseme: Path, seed: int) -> dict[str, 
     from facts.train.train_stargan import StarGANTrainer
     from facts.train.trainer import Env
 
-    cfg = load_config(None, [*_net(ABLATION, seed, ABLATION.gan_hidden), f"viseme_checkpoint={viseme}",
+    cfg = load_config(None, [*_net(ABLATION, seed, "stargan.toml", ABLATION.gan_hidden), f"viseme_checkpoint={viseme}",
                              f"style_checkpoint={style}", "precision=fp32"])
     trainer = StarGANTrainer(cfg, open_dataset(data), data.parent / "identity-run", Env(device=torch.device("cpu")))
 
@@ -74,6 +76,8 @@ def main() -> int:
     ap.add_argument("-o", "--out", type=Path, default=Path("out/options"), help="work folder (replaced)")
     ap.add_argument("--g-steps", type=int, default=120, help="G steps per run (D steps = G steps x n_critic)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--arms", type=int, nargs="+", default=list(range(len(ARMS))),
+                    help="which arms to run, by position (0: the paper's)")
     args = ap.parse_args()
     if args.out.exists():
         shutil.rmtree(args.out)
@@ -84,18 +88,21 @@ def main() -> int:
     viseme, style = train_classifiers(root, data, sizes, 0)
     results: dict[str, list[tuple[float, dict[str, float]]]] = {}
     for arm, (name, keys) in enumerate(ARMS.items()):
+        if arm not in args.arms:
+            continue
         n_critic = int(keys[0].split("=")[1])
         steps = args.g_steps * n_critic
         for seed in args.seeds:
             run = root / "runs" / f"stargan-{arm}-{seed}"
             t = time.perf_counter()
-            cli(["train", "stargan", "--data", str(data), "--run", str(run), *_net(sizes, seed, sizes.gan_hidden),
-                 *_schedule(steps), *keys, "loss.mouth=viseme", f"loss.lambda_cyc={sizes.lambda_cyc}",
-                 f"loss.lambda_cls={sizes.lambda_cls}", f"viseme_checkpoint={viseme.resolve()}",
-                 f"style_checkpoint={style.resolve()}", "threads=1"])
+            cli(["train", "stargan", "--data", str(data), "--run", str(run),
+                 *_net(sizes, seed, "stargan.toml", sizes.gan_hidden), *_schedule(steps), *keys,
+                 "loss.mouth=viseme", f"viseme_checkpoint={viseme.resolve()}", f"style_checkpoint={style.resolve()}",
+                 "threads=1"])
             results.setdefault(name, []).append((time.perf_counter() - t, last_val(run)))
     base = identity_row(data, style.resolve(), viseme.resolve(), args.seeds[0])
-    title = (f"StarGAN hidden {sizes.gan_hidden}, batch {sizes.batch}, {args.g_steps} G steps per run, "
+    title = (f"StarGAN (recipes/stargan.toml) hidden {sizes.gan_hidden or sizes.hidden}, batch {sizes.batch}, "
+             f"{args.g_steps} G steps per run, "
              f"seeds {' '.join(map(str, args.seeds))}, 1 thread; metrics: final validation, mean over seeds")
     lines = [title, "",
              "| arm | D steps | wall s (median) | " + " | ".join(COLUMNS) + " |",

@@ -40,6 +40,7 @@ from bench_train import synthetic_store
 from facts.datasets.store import open_dataset
 from facts.train.checkpoint import save_checkpoint
 from facts.train.config import load_config
+from facts.train.losses import gradient_penalty
 from facts.train.networks import NetSpec, VisemeClassifier
 from facts.train.train_stargan import StarGANTrainer
 from facts.train.trainer import Env, data_info
@@ -141,19 +142,101 @@ def compare(trainer: StarGANTrainer, naive: Callable[[int], None], steps: int,
     return rates
 
 
+def _cpu_ms(fn: Callable[[], object], reps: int) -> float:
+    """Median CPU milliseconds of ``fn()`` over ``reps`` calls (after one warm-up call)."""
+    fn()
+    times = []
+    for _ in range(reps):
+        c = time.process_time()
+        fn()
+        times.append(time.process_time() - c)
+    return 1e3 * statistics.median(times)
+
+
+def phase_table(trainer: StarGANTrainer, reps: int) -> list[tuple[str, float]]:
+    """CPU ms per D step of each phase of facts' step (the G step's share divided by n_critic).
+
+    Phases are timed as nested prefixes of the step on one batch (e.g. D forward, then D
+    forward + backward) and reported as differences, so they add up to the whole step.
+    """
+    G, D = trainer.nets["generator"], trainer.nets["discriminator"]
+    batch = trainer.sampler.sample()
+    x, code = batch.controls, trainer._code(batch.styles)
+    with torch.no_grad():
+        fake, _ = G(x, code)
+    opt = trainer.opts["discriminator"]
+
+    def d_pass(backward: bool) -> None:
+        with trainer.autocast():
+            critic, logits = D(torch.cat([x, fake]))
+        if backward:
+            (critic.float().sum() + logits.float().sum()).backward()
+
+    def penalty(backward: bool) -> None:
+        gp = gradient_penalty(trainer.penalty_critic, x, fake, trainer.gp_gen)
+        if backward:
+            gp.backward()
+
+    def g_nograd() -> None:
+        with torch.no_grad(), trainer.autocast():
+            G(x, code)
+
+    def adam() -> None:
+        opt.step()
+
+    n = trainer.cfg.gan.n_critic
+    k = iter(range(10**6))
+    t = {
+        "G forward, no grad (fake for D)": _cpu_ms(g_nograd, reps),
+        "D forward, real + fake (2B windows)": _cpu_ms(lambda: d_pass(False), reps),
+        "D forward + backward": _cpu_ms(lambda: d_pass(True), reps),
+        "penalty: D forward + input gradient": _cpu_ms(lambda: penalty(False), reps),
+        "penalty: all": _cpu_ms(lambda: penalty(True), reps),
+        "Adam step (D)": _cpu_ms(adam, reps),
+        "D step (train_step)": _cpu_ms(lambda: trainer.train_step(n * next(k) + 1), reps),
+        "D + G step (train_step)": _cpu_ms(lambda: trainer.train_step(n * next(k) + n - 1), reps),
+    }
+    d_fwd, pen_fwd = t["D forward, real + fake (2B windows)"], t["penalty: D forward + input gradient"]
+    rows = [
+        ("G forward, no grad (the fake windows)", t["G forward, no grad (fake for D)"]),
+        ("D forward, real + fake", d_fwd),
+        ("D backward of the critic and style terms", t["D forward + backward"] - d_fwd),
+        ("penalty: D forward + input gradient (create_graph)", pen_fwd),
+        ("penalty: double backward", t["penalty: all"] - pen_fwd),
+        ("Adam step (D)", t["Adam step (D)"]),
+    ]
+    rest = t["D step (train_step)"] - sum(v for _, v in rows)
+    rows.append(("rest of the D step (sampling, losses, zero_grad)", rest))
+    rows.append((f"G step / {n} (G, D, G, V, V forwards, backward, Adam)",
+                 (t["D + G step (train_step)"] - t["D step (train_step)"]) / n))
+    return rows
+
+
 def profile_step(trainer: StarGANTrainer, steps: int) -> None:
-    """Print where facts' training step spends its CPU time (top ops, per step)."""
+    """Print where facts' training step spends its CPU time: by phase, then the top ops."""
     from torch.profiler import ProfilerActivity, profile
 
+    rows = phase_table(trainer, max(3, steps))
+    total = sum(v for _, v in rows)
+    print(f"by phase (CPU ms per D step, medians; total {total:.0f} ms, load {_load()}):")
+    for name, ms in rows:
+        print(f"  {name:56s} {ms:7.1f} ms {100 * ms / total:5.1f} %")
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for i in range(steps):
             trainer.train_step(i)
     events = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
     total = sum(e.self_cpu_time_total for e in events) / steps / 1e3
-    print(f"profiled: {total:.0f} ms of op self time per step, {sum(e.count for e in events) / steps:.0f} ops/step")
+    gemm = sum(e.self_cpu_time_total for e in events if e.key in GEMM_OPS) / steps / 1e3
+    print(f"by op (profiler): {total:.0f} ms of op self time per step, {sum(e.count for e in events) / steps:.0f} "
+          f"ops/step; matrix products {gemm:.0f} ms ({100 * gemm / total:.0f} %), the rest elementwise, copies "
+          "and autograd/dispatch overhead")
     for e in events[:20]:
         ms = e.self_cpu_time_total / steps / 1e3
         print(f"  {e.key[:44]:44s} {ms:7.1f} ms/step {100 * ms / total:5.1f} %  {e.count / steps:7.1f} calls/step")
+
+
+#: The profiler's names of dense matrix products.
+GEMM_OPS = frozenset({"aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::matmul", "aten::linear"})
 
 
 def main() -> None:
@@ -177,7 +260,8 @@ def main() -> None:
                                  f"viseme_checkpoint={vpath}", "precision=fp32", *args.set])
         for threads in args.threads:
             torch.set_num_threads(threads)
-            trainer = StarGANTrainer(cfg, store, Path(tmp) / f"run{threads}", Env(device=torch.device("cpu")))
+            env = Env(device=torch.device("cpu"), amp=cfg.precision == "bf16")
+            trainer = StarGANTrainer(cfg, store, Path(tmp) / f"run{threads}", env)
             for net in trainer.nets.values():
                 net.train()
             naive = naive_setup(52, 3, args.hidden, args.batch)

@@ -105,6 +105,11 @@ class GanConfig:
     step's cost; see bench/bench_vs_naive.py."""
     gp_gru: str = "auto"
     """GRU kernel in the penalty pass: auto, native, unrolled, cudnn_off (see gru.py)."""
+    gp_precision: str = "fp32"
+    """Precision of the penalty pass: ``fp32`` (autocast off in it, the default) or ``amp``: the
+    same bf16 autocast as the rest of the step (with ``precision=bf16`` on the CPU, or on
+    CUDA), which lets the CPU's bf16 matrix units run the penalty's double backward too
+    (about half a D step); its effect on quality: bench/bench_objective_options.py."""
     target_axes: list[str] = field(default_factory=list)
     """Style axes the generator learns to change (empty: all)."""
     target_mode: str = "one"
@@ -188,6 +193,10 @@ class TrainConfig:
     """``auto`` (bf16 autocast on CUDA, fp32 elsewhere), ``bf16`` or ``fp32``."""
     compile: bool = False
     """Wrap the networks in ``torch.compile``."""
+    gru_kernel: str = "fused"
+    """GRU of the training passes differentiated once, on the CPU: ``fused`` (one autograd node
+    per sequence, :mod:`facts.train.fused_gru`; the same numbers up to rounding) or
+    ``native`` (``nn.GRU``). The penalty pass follows ``gan.gp_gru``; CUDA always runs cuDNN."""
     viseme_checkpoint: str = ""
     """Trained viseme classifier, needed by the ``viseme`` mouth loss."""
     style_checkpoint: str = ""
@@ -206,6 +215,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "precision": ("auto", "bf16", "fp32"),
     "loss.mouth": ("viseme", "cosine", "none"),
     "gan.gp_gru": ("auto", "native", "unrolled", "cudnn_off"),
+    "gan.gp_precision": ("fp32", "amp"),
+    "gru_kernel": ("fused", "native"),
     "gan.target_mode": ("one", "all"),
     "gan.shift_init": ("zero", "data"),
     "ckpt.best_mode": ("max", "min"),

@@ -116,7 +116,7 @@ class Trunk(nn.Module):
         self.decoder = nn.Sequential(*[ResidualBlock(h, p, a) for _ in range(spec.dec_blocks)])
 
     def forward(
-        self, x: torch.Tensor, h0: torch.Tensor | None = None, gru_mode: str = "native"
+        self, x: torch.Tensor, h0: torch.Tensor | None = None, gru_mode: str | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         z = self.encoder(self.inp(x))
         z, h_n = self.gru(z, h0, gru_mode)
@@ -191,7 +191,7 @@ class Discriminator(nn.Module):
         self.critic = nn.Linear(spec.hidden, 1)
         self.classify = nn.Linear(spec.hidden, max(spec.n_styles, 1))
 
-    def forward(self, x: torch.Tensor, gru_mode: str = "native") -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, gru_mode: str | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``x [B, T, N]`` -> ``(critic [B], style_logits [B, C])`` (features mean-pooled over time).
 
         ``gru_mode`` selects the GRU kernel (:mod:`facts.train.gru`); the penalty pass passes

@@ -39,6 +39,7 @@ unknown style axes, or a rig without a mouth group (``cosine``).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from typing import Any
 
@@ -51,7 +52,7 @@ from facts.toolkit.errors import FactsError
 from .checkpoint import build_model, check_controls, frozen_classifier, load_checkpoint
 from .ema import EMA
 from .foreign_classifier import load_foreign_viseme, viseme_source_line
-from .gru import resolve_gp_mode
+from .gru import resolve_gp_mode, set_gru_kernel
 from .losses import (
     LossWeights,
     discriminator_loss,
@@ -162,6 +163,9 @@ class StarGANTrainer(Trainer):
             self._say(viseme_source_line(cfg.viseme_checkpoint, self.store))
         self.style = (load_classifier(cfg.style_checkpoint, "style", self.store, self.device, "style_checkpoint")
                       if cfg.style_checkpoint else None)
+        for classifier in (self.viseme, self.style):
+            if classifier is not None:
+                set_gru_kernel(classifier, cfg.gru_kernel)
         self.viseme_weights = viseme_weight_vector(lc.viseme_weights, self.device)
         self.mouth = _mouth_columns(self.store) if lc.mouth == "cosine" else []
         self.motion = (motion_columns(self.store.rig, self.store.control_names, lc.motion_group)
@@ -183,6 +187,12 @@ class StarGANTrainer(Trainer):
     def _code(self, styles: torch.Tensor) -> torch.Tensor:
         return one_hot(styles, self.axes)
 
+    def penalty_critic(self, z: torch.Tensor) -> torch.Tensor:
+        """D's critic score of ``z`` for the penalty: twice differentiable (``gan.gp_gru``), in
+        fp32 or, with ``gan.gp_precision=amp``, under the step's autocast."""
+        with self.autocast() if self.cfg.gan.gp_precision == "amp" else contextlib.nullcontext():
+            return self.nets["discriminator"](z, self.gp_mode)[0].float()
+
     def _weights_at(self, step: int) -> LossWeights:
         """The loss weights of ``step`` (the cycle weight ramps up over ``loss.cyc_warmup_steps``)."""
         ramp = self.cfg.loss.cyc_warmup_steps
@@ -202,7 +212,6 @@ class StarGANTrainer(Trainer):
         s_trg = sample_target_styles(s, self.axis_sizes, self.change, self.cfg.gan.target_mode, self.target_gen)
         c_org, c_trg = self._code(s), self._code(s_trg)
         G, D = self.fwd["generator"], self.fwd["discriminator"]
-        d_raw = self.nets["discriminator"]
 
         # Critic step: real and fake windows in one forward pass.
         with self.autocast():
@@ -212,7 +221,7 @@ class StarGANTrainer(Trainer):
         b = x.shape[0]
         lazy = self.cfg.gan.gp_every
         if step % lazy == 0:
-            penalty = gradient_penalty(lambda z: d_raw(z, self.gp_mode)[0], x, x_fake, self.gp_gen)
+            penalty = gradient_penalty(self.penalty_critic, x, x_fake, self.gp_gen)
             self._last_gp = penalty.detach()
         else:
             penalty = critic.new_zeros(())
