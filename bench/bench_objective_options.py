@@ -5,8 +5,9 @@ Builds the ablation's synthetic corpus and dataset (``facts synth``, ``align``,
 seed with the same data, sizes and number of G steps (``--g-steps``; D steps = G steps x
 n_critic): the paper's schedule (``gan.n_critic=5``, penalty every step) against lazy
 regularisation (``gan.gp_every=4``), fewer critic steps (``gan.n_critic=2``) and bf16
-autocast on the CPU (``precision=bf16``, not an objective change but a precision one). Prints, per
-arm, the median wall time of the StarGAN run and the final validation metrics (mean over
+autocast on the CPU (``precision=bf16``, not an objective change but a precision one; with
+``gan.gp_precision=amp`` the penalty's passes too). Prints, per
+arm, the median wall time of the StarGAN run and the final validation metrics (mean and min..max over
 seeds): ``style_acc`` (E's accuracy on the target style), ``viseme_agreement``, ``score``,
 ``cycle``, ``jitter_ratio``; and the unchanged input as the baseline row (its style accuracy
 is E's rate of calling the source the target, its viseme agreement 1 by definition).
@@ -39,6 +40,8 @@ ARMS: dict[str, list[str]] = {
     "gan.gp_every=4": ["gan.n_critic=5", "gan.gp_every=4"],
     "gan.n_critic=2": ["gan.n_critic=2", "gan.gp_every=1"],
     "precision=bf16 (CPU autocast, penalty fp32)": ["gan.n_critic=5", "gan.gp_every=1", "precision=bf16"],
+    "precision=bf16 gan.gp_precision=amp (penalty bf16 too)": ["gan.n_critic=5", "gan.gp_every=1", "precision=bf16",
+                                                              "gan.gp_precision=amp"],
 }
 COLUMNS = ("style_acc", "viseme_agreement", "score", "cycle", "jitter_ratio")
 
@@ -69,6 +72,13 @@ def identity_row(data: Path, style: Path, viseme: Path, seed: int) -> dict[str, 
     trainer.deployed_generator = lambda: Identity()
     with torch.no_grad():
         return trainer.validate()
+
+
+def _spread(values: list[float]) -> str:
+    """``mean (min..max)`` of ``values`` (just the value for one)."""
+    if len(values) == 1:
+        return f"{values[0]:.3f}"
+    return f"{statistics.mean(values):.3f} ({min(values):.3f}..{max(values):.3f})"
 
 
 def main() -> int:
@@ -103,16 +113,16 @@ def main() -> int:
     base = identity_row(data, style.resolve(), viseme.resolve(), args.seeds[0])
     title = (f"StarGAN (recipes/stargan.toml) hidden {sizes.gan_hidden or sizes.hidden}, batch {sizes.batch}, "
              f"{args.g_steps} G steps per run, "
-             f"seeds {' '.join(map(str, args.seeds))}, 1 thread; metrics: final validation, mean over seeds")
+             f"seeds {' '.join(map(str, args.seeds))}, 1 thread; metrics: final validation, mean (min..max) over seeds")
     lines = [title, "",
              "| arm | D steps | wall s (median) | " + " | ".join(COLUMNS) + " |",
              "| --- | ---: | ---: | " + " | ".join("---:" for _ in COLUMNS) + " |"]
     lines.append("| unchanged input | | | " + " | ".join(f"{base.get(c, float('nan')):.3f}" for c in COLUMNS) + " |")
     for name, runs in results.items():
         n_critic = int(ARMS[name][0].split("=")[1])
-        means = {c: statistics.mean(v[c] for _, v in runs) for c in COLUMNS}
+        cells = [_spread([v[c] for _, v in runs]) for c in COLUMNS]
         lines.append(f"| {name} | {args.g_steps * n_critic} | {statistics.median(w for w, _ in runs):.0f} | "
-                     + " | ".join(f"{means[c]:.3f}" for c in COLUMNS) + " |")
+                     + " | ".join(cells) + " |")
     print("\n" + "\n".join(lines))
     (root / "options.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     return 0
