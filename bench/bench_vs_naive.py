@@ -5,17 +5,21 @@ of yunjey/stargan's solver): G, D and V as residual MLP + ``nn.GRU`` nets with `
 a WGAN-GP critic step every step, and every ``n_critic``-th step a G step with adversarial,
 style, L2 cycle and viseme terms. It is timed against
 :meth:`facts.train.train_stargan.StarGANTrainer.train_step` on ``bench_train.py``'s synthetic
-store at the paper's configuration (hidden 256, batch 32, T 30, n_critic 5, viseme loss). The
-two loops alternate in blocks of ``--steps`` D steps, ``--repeats`` times, so both see the same
-machine load; it prints the median D steps/s of each, the median of the per-repeat ratios of
-wall-clock rates and of CPU-time rates (this process's CPU seconds, steadier than the wall clock
-on a loaded machine) and the load average before and after. ``--set`` passes config overrides to facts only (e.g. the
-objective-changing options ``gan.gp_every=4`` or ``gan.n_critic=2``); the G steps/s column
-shows what such an option does to generator updates.
+store at the paper's configuration (hidden 256, batch 32, T 30, n_critic 5, viseme loss), for
+each facts configuration of :data:`CONFIGS` (the step before this work, the default fp32 step,
+bf16 autocast with the penalty in fp32, and in bf16 as well): each repeat times ``--steps`` plain
+D steps, each configuration's block, and the plain loop again, and pairs each configuration with
+the plain blocks around it, so all see the same machine load. It prints one markdown table: the
+median D steps/s of each, the median (min..max) over repeats of the facts/plain ratio of
+wall-clock rates and of CPU-time rates (this process's CPU seconds, steadier on a loaded
+machine), and the load average before and after. ``--set`` adds a row with config overrides
+for facts (e.g. the objective-changing ``gan.gp_every=4`` or ``gan.n_critic=2``; ``--only``
+times just that row); ``--profile`` prints where that configuration's step spends its CPU time
+(by phase, then the top ops and the share of matrix products).
 
-    python bench/bench_vs_naive.py                          # 1 and 2 threads
-    python bench/bench_vs_naive.py --threads 1 --set gan.gp_every=4
-    python bench/bench_vs_naive.py --profile                # where facts' step spends its time
+    python bench/bench_vs_naive.py --threads 1,2                  # the table, about 5 minutes
+    python bench/bench_vs_naive.py --threads 1 --only --set gan.gp_every=4
+    python bench/bench_vs_naive.py --threads 1 --profile --set precision=bf16 gan.gp_precision=amp
 """
 
 from __future__ import annotations
@@ -129,16 +133,27 @@ def _time(fn: Callable[[int], None], start: int, steps: int) -> tuple[float, flo
     return steps / (time.perf_counter() - t), steps / (time.process_time() - c)
 
 
-def compare(trainer: StarGANTrainer, naive: Callable[[int], None], steps: int,
-            repeats: int) -> list[tuple[tuple[float, float], tuple[float, float]]]:
-    """``repeats`` pairs of (facts, naive) rates (wall, CPU), each from a block of ``steps`` D steps."""
-    rates = []
+def compare(trainers: dict[str, StarGANTrainer], naive: Callable[[int], None], steps: int,
+            repeats: int) -> dict[str, list[tuple[tuple[float, float], tuple[float, float]]]]:
+    """Per facts configuration, ``repeats`` pairs of (facts, plain) rates (wall, CPU).
+
+    Each repeat runs a block of ``steps`` plain D steps, then each configuration's block, then
+    the plain loop again; a configuration is paired with the mean of the two plain blocks
+    around it in time (ABA), so a change of machine load during a repeat cancels out.
+    """
+    rates: dict[str, list[tuple[tuple[float, float], tuple[float, float]]]] = {k: [] for k in trainers}
     k = 0
     for _ in range(repeats):
-        rf = _time(trainer.train_step, k, steps)
-        rn = _time(naive, k, steps)
-        rates.append((rf, rn))
+        before = _time(naive, k, steps)
+        facts = {}
+        for name, trainer in trainers.items():
+            facts[name] = _time(trainer.train_step, k, steps)
         k += steps
+        after = _time(naive, k, steps)
+        k += steps
+        plain = ((before[0] + after[0]) / 2, (before[1] + after[1]) / 2)
+        for name, r in facts.items():
+            rates[name].append((r, plain))
     return rates
 
 
@@ -239,53 +254,83 @@ def profile_step(trainer: StarGANTrainer, steps: int) -> None:
 GEMM_OPS = frozenset({"aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::matmul", "aten::linear"})
 
 
+#: The facts configurations the table compares with the plain loop (``--set`` adds one).
+CONFIGS: dict[str, list[str]] = {
+    "before: fp32, nn.GRU (gru_kernel=native)": ["precision=fp32", "gru_kernel=native"],
+    "fp32, fused GRU (the default)": ["precision=fp32"],
+    "precision=bf16 (penalty fp32)": ["precision=bf16"],
+    "precision=bf16 gan.gp_precision=amp": ["precision=bf16", "gan.gp_precision=amp"],
+}
+
+
+def _spread(values: list[float]) -> str:
+    return f"{statistics.median(values):.2f} ({min(values):.2f}..{max(values):.2f})"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--threads", default="1,2", help="comma-separated thread counts")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--hidden", type=int, default=256)
     ap.add_argument("--steps", type=int, default=5, help="D steps per timed block (a multiple of n_critic)")
-    ap.add_argument("--repeats", type=int, default=8)
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides for facts only")
-    ap.add_argument("--profile", action="store_true", help="profile facts' step instead of timing")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="config overrides for one more facts row (e.g. gan.gp_every=4 or gan.n_critic=2)")
+    ap.add_argument("--only", action="store_true", help="time only the --set row (and the plain loop)")
+    ap.add_argument("--profile", action="store_true", help="profile facts' step (with --set) instead of timing")
     args = ap.parse_args()
     os.environ.setdefault("FACTS_NO_PROGRESS", "1")
-    torch.manual_seed(0)
+    configs = {} if args.only or args.profile else dict(CONFIGS)
+    if args.set or args.only or args.profile:
+        configs[" ".join(args.set) or "defaults"] = list(args.set)
+    lines = [f"facts StarGANTrainer.train_step against the plain PyTorch loop, same process, hidden {args.hidden}, "
+             f"batch {args.batch}, T 30, n_critic 5, viseme loss; D steps/s are medians of {args.repeats} repeats "
+             f"of {args.steps} steps; ratios: median (min..max) over repeats, each against the plain blocks "
+             "just before and after it", "",
+             "| threads | facts | facts D steps/s | plain D steps/s | facts/plain (wall) | facts/plain (CPU time) "
+             "| load before, after |",
+             "| ---: | --- | ---: | ---: | ---: | ---: | --- |"]
     with tempfile.TemporaryDirectory() as tmp:
         store = open_dataset(synthetic_store(Path(tmp) / "ds", 52))
         spec = NetSpec("viseme", 52, (3,), hidden=args.hidden)
         vpath = save_checkpoint(Path(tmp) / "v.safetensors", "viseme", {"viseme": VisemeClassifier(spec)},
                                 data_info(store), {}, 0)
-        cfg = load_config(None, [f"batch_size={args.batch}", f"net.hidden={args.hidden}",
-                                 f"viseme_checkpoint={vpath}", "precision=fp32", *args.set])
-        for threads in args.threads:
+        for threads in [int(t) for t in args.threads.split(",")]:
             torch.set_num_threads(threads)
-            env = Env(device=torch.device("cpu"), amp=cfg.precision == "bf16")
-            trainer = StarGANTrainer(cfg, store, Path(tmp) / f"run{threads}", env)
-            for net in trainer.nets.values():
-                net.train()
+            trainers = {}
+            for name, keys in configs.items():
+                torch.manual_seed(0)
+                cfg = load_config(None, [f"batch_size={args.batch}", f"net.hidden={args.hidden}",
+                                         f"viseme_checkpoint={vpath}", "precision=fp32", *keys])
+                env = Env(device=torch.device("cpu"), amp=cfg.precision == "bf16")
+                trainer = StarGANTrainer(cfg, store, Path(tmp) / f"run{threads}-{len(trainers)}", env)
+                for net in trainer.nets.values():
+                    net.train()
+                for i in range(5):
+                    trainer.train_step(i)
+                trainers[name] = trainer
+            torch.manual_seed(0)
             naive = naive_setup(52, 3, args.hidden, args.batch)
             for i in range(5):
-                trainer.train_step(i)
                 naive(i)
             if args.profile:
                 print(f"threads {threads}, facts {' '.join(args.set) or 'defaults'}")
-                profile_step(trainer, args.steps)
+                profile_step(next(iter(trainers.values())), args.steps)
                 continue
             before = _load()
-            rates = compare(trainer, naive, args.steps, args.repeats)
+            rates = compare(trainers, naive, args.steps, args.repeats)
             after = _load()
             med = statistics.median
-            rf, rn = med(f[0] for f, _ in rates), med(n[0] for _, n in rates)
-            wall = [f[0] / n[0] for f, n in rates]
-            cpu = [f[1] / n[1] for f, n in rates]
-            options = " ".join(args.set) or "defaults"
-            print(f"threads {threads} batch {args.batch} hidden {args.hidden} facts[{options}]: "
-                  f"facts {rf:.2f} D steps/s ({rf / cfg.gan.n_critic:.2f} G steps/s, {rf * args.batch:.0f} windows/s), "
-                  f"naive {rn:.2f} D steps/s ({rn / 5:.2f} G steps/s); facts/naive wall {med(wall):.2f} "
-                  f"(per repeat {' '.join(f'{r:.2f}' for r in wall)}), CPU time {med(cpu):.2f} "
-                  f"(per repeat {' '.join(f'{r:.2f}' for r in cpu)}); medians of {args.repeats} x {args.steps} "
-                  f"steps, load {before} -> {after}", flush=True)
+            for name, rows in rates.items():
+                rf, rn = med(f[0] for f, _ in rows), med(n[0] for _, n in rows)
+                wall = [f[0] / n[0] for f, n in rows]
+                cpu = [f[1] / n[1] for f, n in rows]
+                lines.append(f"| {threads} | {name} | {rf:.2f} | {rn:.2f} | {_spread(wall)} | {_spread(cpu)} "
+                             f"| {before}, {after} |")
+            print("\n".join(lines[-len(rates):]), flush=True)
+    if not args.profile:
+        print("\n" + "\n".join(lines))
+
 
 if __name__ == "__main__":
     main()

@@ -4,15 +4,17 @@
 #   bash bench/gpu_check.sh            # from the repository root; logs under $OUT or /tmp/facts-gpu-check
 #
 # 1. the CUDA tests (tests/test_cuda.py: unrolled and cudnn_off GRU penalties against the CPU
-#    kernel, the fast layers on CUDA, a StarGAN with bf16 autocast) and the CPU fast-path tests;
+#    kernel, the fast layers on CUDA, a StarGAN with bf16 autocast, also with the penalty in
+#    bf16) and the CPU fast-path tests (fast layers, fused GRU);
 # 2. bench/bench_train.py --device cuda at batches 32, 256 and 1024 (paper configuration: hidden
-#    256, T 30, n_critic 5, viseme loss, bf16 autocast, unrolled GRU in the penalty), then the
-#    same with the lazy penalty (gan.gp_every=4);
+#    256, T 30, n_critic 5, viseme loss, bf16 autocast, unrolled GRU in the penalty), then
+#    the lazy penalty (gan.gp_every=4) at 1024 and the bf16 penalty (gan.gp_precision=amp) at
+#    32 and 1024;
 # 3. bench/gpu_export_parity.py: a paper-size generator exported to ONNX, run in PyTorch on
 #    CUDA, on the CPU and in onnxruntime (CUDA execution provider when present);
 # and prints one table. Works with the repository installed (pip install -e .) or not: without
 # it, the checkout is put on PYTHONPATH as the package `facts`. Each stage has its own timeout
-# (180 + 150 + 90 + 60 s), so a hung stage shows as a failed row, not a hung script.
+# (150 + 150 + 45 + 75 + 50 s), so a hung stage shows as a failed row, not a hung script.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -27,13 +29,15 @@ start=$(date +%s)
 "$PY" -c "import torch, facts.train; assert torch.cuda.is_available(), 'no CUDA device'; \
 print('torch', torch.__version__, torch.cuda.get_device_name(0))" 2>&1 | tee "$LOG/env.log" || exit 1
 
-timeout 180 "$PY" -m pytest -q -p no:cacheprovider tests/test_cuda.py tests/test_train_speed.py \
-    tests/test_train_networks.py 2>&1 | tee "$LOG/tests.log"
+timeout 150 "$PY" -m pytest -q -p no:cacheprovider tests/test_cuda.py tests/test_train_speed.py \
+    tests/test_train_networks.py tests/test_fused_gru.py 2>&1 | tee "$LOG/tests.log"
 timeout 150 "$PY" bench/bench_train.py --device cuda --threads 4 --batches 32 256 1024 --steps 20 2>&1 \
     | tee "$LOG/bench_paper.log"
-timeout 90 "$PY" bench/bench_train.py --device cuda --threads 4 --batches 32 1024 --steps 20 \
+timeout 45 "$PY" bench/bench_train.py --device cuda --threads 4 --batches 1024 --steps 20 \
     --set gan.gp_every=4 2>&1 | tee "$LOG/bench_lazy.log"
-timeout 60 "$PY" bench/gpu_export_parity.py --device cuda 2>&1 | tee "$LOG/parity.log"
+timeout 75 "$PY" bench/bench_train.py --device cuda --threads 4 --batches 32 1024 --steps 20 \
+    --set gan.gp_precision=amp 2>&1 | tee "$LOG/bench_amp.log"
+timeout 50 "$PY" bench/gpu_export_parity.py --device cuda 2>&1 | tee "$LOG/parity.log"
 
 "$PY" - "$LOG" "$(( $(date +%s) - start ))" <<'EOF'
 import re, sys
@@ -46,7 +50,8 @@ def text(name):
 rows = [("device", text("env.log").strip().splitlines()[-1] if text("env.log").strip() else "?")]
 m = re.findall(r"(\d+ (?:passed|failed|skipped|error)\w*)", text("tests.log"))
 rows.append(("CUDA + fast-path tests", ", ".join(m) if m else "did not finish (see tests.log)"))
-for name, what in (("bench_paper.log", "paper"), ("bench_lazy.log", "gp_every=4")):
+for name, what in (("bench_paper.log", "paper"), ("bench_lazy.log", "gp_every=4"),
+                   ("bench_amp.log", "gp_precision=amp")):
     found = re.findall(r"^\s*(\d+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s*$", text(name), re.M)
     for b, rate, windows, _ in found:
         rows.append((f"train step, {what}, batch {b}", f"{float(rate):.1f} D steps/s, {float(windows):.0f} windows/s"))

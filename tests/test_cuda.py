@@ -3,7 +3,8 @@
 - The critic's penalty with the ``unrolled`` and ``cudnn_off`` GRU kernels on CUDA gives the
   CPU kernel's gradients (the penalty differentiates twice, which cuDNN's RNN cannot).
 - The fast layers fall back to ``torch.nn`` on CUDA and keep their gradients.
-- A StarGAN trains a few steps on CUDA with bf16 autocast (``precision=auto``) to finite losses.
+- A StarGAN trains a few steps on CUDA with bf16 autocast (``precision=auto``) to finite losses,
+  also with the penalty under autocast (``gan.gp_precision=amp``, the unrolled GRU in bf16).
 """
 
 from __future__ import annotations
@@ -76,3 +77,21 @@ def test_stargan_trains_on_cuda_with_bf16_autocast(tmp_path):
             assert torch.isfinite(v).all(), k
     val = trainer.validate()
     assert val and all(math.isfinite(v) for v in val.values())
+
+
+def test_stargan_bf16_penalty_on_cuda(tmp_path):
+    from facts.datasets.store import open_dataset
+
+    store = open_dataset(write_synthetic_store(tmp_path / "ds"))
+    env = Env(device=CUDA, amp=True)
+    VisemeTrainer(load_config(None, TINY + ["steps=3", "device=cuda"]), store, tmp_path / "v", env).fit()
+    cfg = load_config(None, TINY + ["steps=4", "device=cuda", "gan.n_critic=2", "gan.gp_precision=amp",
+                                    f"viseme_checkpoint={tmp_path / 'v' / 'final.safetensors'}"])
+    trainer = StarGANTrainer(cfg, store, tmp_path / "g", env)
+    x = next(iter(trainer.val_batches())).controls
+    assert trainer.penalty_critic(x).dtype == torch.float32
+    # The fused GRU is a CPU kernel: on CUDA every pass stays on cuDNN / the unrolled penalty GRU.
+    assert not trainer.nets["discriminator"].trunk.gru._fused_applies(x)
+    for s in range(4):
+        for k, v in trainer.train_step(s).items():
+            assert torch.isfinite(v).all(), k

@@ -5,6 +5,8 @@
 - :class:`facts.train.layers.LeakyReLU`: values, gradients and the critic's double-backward
   penalty gradients equal to ``nn.LeakyReLU``'s (native and unrolled GRU penalty paths).
 - ``gan.gp_every``: the penalty runs on every k-th D step only, weighted by k.
+- ``gan.gp_precision``: the penalty's critic in fp32 (the default, also under bf16 autocast)
+  or under the step's bf16 autocast (``amp``); ``gru_kernel`` reaches every GRU of the step.
 """
 
 from __future__ import annotations
@@ -177,3 +179,38 @@ def test_gp_every_runs_the_penalty_every_kth_step_weighted_by_k(small_store, tmp
     assert len(calls) == 3  # steps 0, 3 and 6
     assert weights == [30.0] * 7
     assert [float(m["d_gp"]) for m in metrics] == [calls[0]] * 3 + [calls[1]] * 3 + [calls[2]]
+
+
+def _bf16_trainer(store, tmp_path, *keys):
+    VisemeTrainer(load_config(None, TINY + ["steps=2"]), store, tmp_path / "v", Env(torch.device("cpu"))).fit()
+    cfg = load_config(None, TINY + [f"viseme_checkpoint={Path(tmp_path / 'v' / 'final.safetensors')}",
+                                    "precision=bf16", *keys])
+    return StarGANTrainer(cfg, store, tmp_path / "g", Env(torch.device("cpu"), amp=True))
+
+
+def test_gp_precision_amp_runs_the_penalty_critic_in_bf16(small_store, tmp_path):
+    torch.manual_seed(0)
+    trainer = _bf16_trainer(small_store, tmp_path, "gan.gp_precision=amp", "net.dropout=0")
+    d = trainer.nets["discriminator"]
+    seen = []
+    d.critic.register_forward_pre_hook(lambda _, args: seen.append(args[0].dtype))
+    x = next(iter(trainer.val_batches())).controls
+    score = trainer.penalty_critic(x)
+    assert seen == [torch.bfloat16] and score.dtype == torch.float32
+    trainer.cfg.gan.gp_precision = "fp32"
+    with trainer.autocast():
+        exact = trainer.penalty_critic(x)
+    assert seen[-1] == torch.float32
+    torch.testing.assert_close(exact, d(x, "native")[0], rtol=0, atol=0)  # autocast off inside
+    assert (score - exact).abs().max() < 0.05 * exact.abs().max() + 1e-3
+    for s in range(3):
+        assert all(torch.isfinite(v).all() for v in trainer.train_step(s).values())
+
+
+def test_gru_kernel_reaches_every_gru_of_the_step(small_store, tmp_path):
+    trainer = _bf16_trainer(small_store, tmp_path, "gru_kernel=native")
+    nets = [*trainer.nets.values(), trainer.viseme]
+    grus = [m for net in nets for m in net.modules() if hasattr(m, "kernel")]
+    assert len(grus) == 3 and all(m.kernel == "native" for m in grus)
+    with pytest.raises(ConfigError, match="gru_kernel"):
+        load_config(None, ["gru_kernel=cudnn"])

@@ -39,7 +39,6 @@ unknown style axes, or a rig without a mouth group (``cosine``).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 from typing import Any
 
@@ -190,8 +189,9 @@ class StarGANTrainer(Trainer):
     def penalty_critic(self, z: torch.Tensor) -> torch.Tensor:
         """D's critic score of ``z`` for the penalty: twice differentiable (``gan.gp_gru``), in
         fp32 or, with ``gan.gp_precision=amp``, under the step's autocast."""
-        with self.autocast() if self.cfg.gan.gp_precision == "amp" else contextlib.nullcontext():
-            return self.nets["discriminator"](z, self.gp_mode)[0].float()
+        amp = self.cfg.gan.gp_precision == "amp"
+        with self.autocast() if amp else torch.autocast(device_type=self.device.type, enabled=False):
+            return self.nets["discriminator"](z.float(), self.gp_mode)[0].float()
 
     def _weights_at(self, step: int) -> LossWeights:
         """The loss weights of ``step`` (the cycle weight ramps up over ``loss.cyc_warmup_steps``)."""
