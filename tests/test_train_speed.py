@@ -7,6 +7,7 @@
 - ``gan.gp_every``: the penalty runs on every k-th D step only, weighted by k.
 - ``gan.gp_precision``: the penalty's critic in fp32 (the default, also under bf16 autocast)
   or under the step's bf16 autocast (``amp``); ``gru_kernel`` reaches every GRU of the step.
+- The trainers' CPU Adam is the fused one and updates as the per-tensor one does.
 """
 
 from __future__ import annotations
@@ -214,3 +215,21 @@ def test_gru_kernel_reaches_every_gru_of_the_step(small_store, tmp_path):
     assert len(grus) == 3 and all(m.kernel == "native" for m in grus)
     with pytest.raises(ConfigError, match="gru_kernel"):
         load_config(None, ["gru_kernel=cudnn"])
+
+
+def test_cpu_adam_is_fused_and_updates_like_the_plain_one(small_store, tmp_path):
+    trainer = _bf16_trainer(small_store, tmp_path)
+    assert all(o.param_groups[0]["fused"] for o in trainer.opts.values())
+    torch.manual_seed(0)
+    nets = [nn.Linear(7, 5), nn.Linear(7, 5)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    opts = [trainer.make_adam(nets[0]), torch.optim.Adam(nets[1].parameters(), **{
+        k: trainer.opts["generator"].param_groups[0][k] for k in ("lr", "betas", "weight_decay")})]
+    for _ in range(5):
+        x = torch.randn(3, 7)
+        for net, opt in zip(nets, opts):
+            opt.zero_grad()
+            net(x).square().sum().backward()
+            opt.step()
+    for a, b in zip(nets[0].parameters(), nets[1].parameters()):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-7)

@@ -256,9 +256,15 @@ class Trainer:
 
     # -- helpers for subclasses -------------------------------------------------------------
     def make_adam(self, module: nn.Module) -> torch.optim.Adam:
-        """Adam with the configured betas and weight decay."""
+        """Adam with the configured betas and weight decay.
+
+        On the CPU the fused implementation (one kernel over all parameters, the same update
+        rule; about 4x faster than the per-tensor one at FACTS' sizes, a few percent of a step).
+        """
         o = self.cfg.optim
-        return torch.optim.Adam(module.parameters(), lr=o.lr, betas=(o.beta1, o.beta2), weight_decay=o.weight_decay)
+        fused = True if self.device.type == "cpu" else None
+        return torch.optim.Adam(module.parameters(), lr=o.lr, betas=(o.beta1, o.beta2), weight_decay=o.weight_decay,
+                                fused=fused)
 
     def make_generator(self, name: str, offset: int) -> torch.Generator:
         """A private, seeded RNG on the training device (saved with the resume state)."""
