@@ -7,11 +7,12 @@ that autograd differentiates twice. The WGAN-GP penalty needs that second deriva
 cuDNN's fused RNN kernel does not have (``the derivative for '_cudnn_rnn_backward' is not
 implemented``); the CPU kernel has it.
 
-Passes differentiated at most once (every forward of training but the penalty's) run, by
-default, :func:`facts.train.fused_gru.fused_gru` on the CPU in training mode: the same
-numbers up to rounding, with one autograd node per sequence instead of a dozen per time
-step (``GRU.kernel = "native"`` turns it off; the trainers set it from ``gru_kernel``). In
-eval mode, on CUDA (cuDNN) and for an ONNX export the plain ``nn.GRU`` runs.
+Passes called without a mode (every forward of training but the penalty's) run, by default,
+:func:`facts.train.fused_gru.fused_gru` on the CPU in training mode or with gradients on (a
+frozen classifier the generator learns through): the same numbers up to rounding, with one
+autograd node per sequence instead of a dozen per time step (``GRU.kernel = "native"`` turns
+it off; the trainers set it from ``gru_kernel``). Under ``no_grad`` in eval mode (validation,
+inference), on CUDA (cuDNN) and while tracing or exporting to ONNX the plain ``nn.GRU`` runs.
 
 The ways the penalty pass can run the GRU (:data:`GP_GRU_MODES`):
 
