@@ -241,10 +241,13 @@ def profile_step(trainer: StarGANTrainer, steps: int) -> None:
             trainer.train_step(i)
     events = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
     total = sum(e.self_cpu_time_total for e in events) / steps / 1e3
-    gemm = sum(e.self_cpu_time_total for e in events if e.key in GEMM_OPS) / steps / 1e3
-    print(f"by op (profiler): {total:.0f} ms of op self time per step, {sum(e.count for e in events) / steps:.0f} "
-          f"ops/step; matrix products {gemm:.0f} ms ({100 * gemm / total:.0f} %), the rest elementwise, copies "
-          "and autograd/dispatch overhead")
+    shares: dict[str, float] = {}
+    for e in events:
+        kind = _op_kind(e.key)
+        shares[kind] = shares.get(kind, 0.0) + e.self_cpu_time_total / steps / 1e3
+    print(f"by op (profiler, which slows ops down): {total:.0f} ms of self time per step, "
+          f"{sum(e.count for e in events) / steps:.0f} recorded calls/step; by kind: "
+          + "; ".join(f"{k} {100 * v / total:.0f} %" for k, v in sorted(shares.items(), key=lambda kv: -kv[1])))
     for e in events[:20]:
         ms = e.self_cpu_time_total / steps / 1e3
         print(f"  {e.key[:44]:44s} {ms:7.1f} ms/step {100 * ms / total:5.1f} %  {e.count / steps:7.1f} calls/step")
@@ -252,6 +255,17 @@ def profile_step(trainer: StarGANTrainer, steps: int) -> None:
 
 #: The profiler's names of dense matrix products.
 GEMM_OPS = frozenset({"aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::matmul", "aten::linear"})
+
+
+def _op_kind(key: str) -> str:
+    """The kind of a profiler row: matrix products, other tensor ops, autograd bookkeeping, Python."""
+    if key in GEMM_OPS:
+        return "matrix products"
+    if key.startswith("autograd::") or "Backward" in key:
+        return "autograd nodes and engine"
+    if key.startswith("aten::"):
+        return "other tensor ops (elementwise, copies, reductions, views)"
+    return "Python-level (custom Functions' own code, optimizer, module calls)"
 
 
 #: The facts configurations the table compares with the plain loop (``--set`` adds one).
