@@ -61,8 +61,9 @@ def identity_row(data: Path, style: Path, viseme: Path, seed: int) -> dict[str, 
     from facts.train.train_stargan import StarGANTrainer
     from facts.train.trainer import Env
 
-    cfg = load_config(None, [*_net(ABLATION, seed, "stargan.toml", ABLATION.gan_hidden), f"viseme_checkpoint={viseme}",
-                             f"style_checkpoint={style}", "precision=fp32"])
+    net = _net(ABLATION, seed, "stargan.toml", ABLATION.gan_hidden)  # ["--config", recipe, key=value...]
+    cfg = load_config(net[1], [*net[2:], f"viseme_checkpoint={viseme}", f"style_checkpoint={style}",
+                               "precision=fp32"])
     trainer = StarGANTrainer(cfg, open_dataset(data), data.parent / "identity-run", Env(device=torch.device("cpu")))
 
     class Identity(torch.nn.Module):
@@ -88,14 +89,20 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--arms", type=int, nargs="+", default=list(range(len(ARMS))),
                     help="which arms to run, by position (0: the paper's)")
+    ap.add_argument("--report", action="store_true",
+                    help="print the table from the runs already under --out (no training; wall times unknown)")
     args = ap.parse_args()
-    if args.out.exists():
-        shutil.rmtree(args.out)
     root = args.out.resolve()
-    root.mkdir(parents=True)
     sizes = replace(ABLATION)
-    _, data = make_dataset(root, sizes, 0)
-    viseme, style = train_classifiers(root, data, sizes, 0)
+    if args.report:
+        data, runs = root / "dataset", root / "runs"
+        viseme, style = runs / "viseme" / "best.safetensors", runs / "style" / "best.safetensors"
+    else:
+        if args.out.exists():
+            shutil.rmtree(args.out)
+        root.mkdir(parents=True)
+        _, data = make_dataset(root, sizes, 0)
+        viseme, style = train_classifiers(root, data, sizes, 0)
     results: dict[str, list[tuple[float, dict[str, float]]]] = {}
     for arm, (name, keys) in enumerate(ARMS.items()):
         if arm not in args.arms:
@@ -104,6 +111,9 @@ def main() -> int:
         steps = args.g_steps * n_critic
         for seed in args.seeds:
             run = root / "runs" / f"stargan-{arm}-{seed}"
+            if args.report:
+                results.setdefault(name, []).append((float("nan"), last_val(run)))
+                continue
             t = time.perf_counter()
             cli(["train", "stargan", "--data", str(data), "--run", str(run),
                  *_net(sizes, seed, "stargan.toml", sizes.gan_hidden), *_schedule(steps), *keys,
