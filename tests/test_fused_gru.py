@@ -73,7 +73,7 @@ def test_bf16_autocast_stays_close_to_fp32():
 def test_the_layer_picks_fused_for_training_and_nn_gru_for_inference(monkeypatch):
     calls = []
     monkeypatch.setattr("facts.train.gru.fused_gru", lambda *a: calls.append(1) or fused_gru(*a))
-    layer = GRU(4, 5).train()
+    layer = GRU(4, 5, kernel="fused").train()
     x = torch.randn(2, 3, 4)
     layer(x)
     assert calls == [1]
@@ -93,7 +93,7 @@ def test_discriminator_gradients_equal_with_either_kernel():
     spec = NetSpec("discriminator", 6, (3,), hidden=8, dropout=0.0)
     fused, native = Discriminator(spec).double().train(), Discriminator(spec).double().train()
     native.load_state_dict(fused.state_dict())
-    set_gru_kernel(native, "native")
+    set_gru_kernel(fused, "fused")
     x = torch.randn(3, 9, 6, dtype=torch.double)
     for net in (fused, native):
         critic, logits = net(x)

@@ -209,10 +209,10 @@ def test_gp_precision_amp_runs_the_penalty_critic_in_bf16(small_store, tmp_path)
 
 
 def test_gru_kernel_reaches_every_gru_of_the_step(small_store, tmp_path):
-    trainer = _bf16_trainer(small_store, tmp_path, "gru_kernel=native")
+    trainer = _bf16_trainer(small_store, tmp_path, "gru_kernel=fused")
     nets = [*trainer.nets.values(), trainer.viseme]
     grus = [m for net in nets for m in net.modules() if hasattr(m, "kernel")]
-    assert len(grus) == 3 and all(m.kernel == "native" for m in grus)
+    assert len(grus) == 3 and all(m.kernel == "fused" for m in grus)
     with pytest.raises(ConfigError, match="gru_kernel"):
         load_config(None, ["gru_kernel=cudnn"])
 

@@ -193,10 +193,11 @@ class TrainConfig:
     """``auto`` (bf16 autocast on CUDA, fp32 elsewhere), ``bf16`` or ``fp32``."""
     compile: bool = False
     """Wrap the networks in ``torch.compile``."""
-    gru_kernel: str = "fused"
-    """GRU of the training passes differentiated once, on the CPU: ``fused`` (one autograd node
-    per sequence, :mod:`facts.train.fused_gru`; the same numbers up to rounding) or
-    ``native`` (``nn.GRU``). The penalty pass follows ``gan.gp_gru``; CUDA always runs cuDNN."""
+    gru_kernel: str = "native"
+    """GRU of the training passes differentiated once, on the CPU: ``native`` (``nn.GRU``) or
+    ``fused`` (one autograd node per sequence, :mod:`facts.train.fused_gru`; the same numbers
+    up to rounding, within noise of ``native`` in speed on the reference machine, see
+    bench/bench_vs_naive.py). The penalty pass follows ``gan.gp_gru``; CUDA always runs cuDNN."""
     viseme_checkpoint: str = ""
     """Trained viseme classifier, needed by the ``viseme`` mouth loss."""
     style_checkpoint: str = ""
@@ -216,7 +217,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "loss.mouth": ("viseme", "cosine", "none"),
     "gan.gp_gru": ("auto", "native", "unrolled", "cudnn_off"),
     "gan.gp_precision": ("fp32", "amp"),
-    "gru_kernel": ("fused", "native"),
+    "gru_kernel": ("native", "fused"),
     "gan.target_mode": ("one", "all"),
     "gan.shift_init": ("zero", "data"),
     "ckpt.best_mode": ("max", "min"),

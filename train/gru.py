@@ -7,12 +7,13 @@ that autograd differentiates twice. The WGAN-GP penalty needs that second deriva
 cuDNN's fused RNN kernel does not have (``the derivative for '_cudnn_rnn_backward' is not
 implemented``); the CPU kernel has it.
 
-Passes called without a mode (every forward of training but the penalty's) run, by default,
+Passes called without a mode (every forward of training but the penalty's) run ``nn.GRU``,
+or with ``GRU.kernel = "fused"`` (the trainers set it from ``gru_kernel``)
 :func:`facts.train.fused_gru.fused_gru` on the CPU in training mode or with gradients on (a
 frozen classifier the generator learns through): the same numbers up to rounding, with one
-autograd node per sequence instead of a dozen per time step (``GRU.kernel = "native"`` turns
-it off; the trainers set it from ``gru_kernel``). Under ``no_grad`` in eval mode (validation,
-inference), on CUDA (cuDNN) and while tracing or exporting to ONNX the plain ``nn.GRU`` runs.
+autograd node per sequence instead of a dozen per time step. Under ``no_grad`` in eval mode
+(validation, inference), on CUDA (cuDNN) and while tracing or exporting to ONNX the plain
+``nn.GRU`` runs either way.
 
 The ways the penalty pass can run the GRU (:data:`GP_GRU_MODES`):
 
@@ -36,7 +37,7 @@ from torch import nn
 from .fused_gru import fused_gru
 
 GP_GRU_MODES: tuple[str, ...] = ("auto", "native", "unrolled", "cudnn_off")
-GRU_KERNELS: tuple[str, ...] = ("fused", "native")
+GRU_KERNELS: tuple[str, ...] = ("native", "fused")
 
 
 def unrolled_gru(
@@ -88,7 +89,7 @@ def resolve_gp_mode(mode: str, device: torch.device) -> str:
 class GRU(nn.Module):
     """Single-layer batch-first GRU; ``forward(x, h0, mode)`` picks the kernel (see module doc)."""
 
-    def __init__(self, input_size: int, hidden_size: int, kernel: str = "fused") -> None:
+    def __init__(self, input_size: int, hidden_size: int, kernel: str = "native") -> None:
         super().__init__()
         self.rnn = nn.GRU(input_size, hidden_size, num_layers=1, batch_first=True)
         self.kernel = kernel
