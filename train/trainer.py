@@ -6,7 +6,8 @@ validation pass. The machinery:
 
 - seeding (``seed + rank``), the CPU thread count (``threads``), device choice
   (:func:`resolve_device`: CUDA, then MPS, then CPU, or the config's ``device``), bf16
-  autocast on CUDA (``precision``), optional ``torch.compile``;
+  autocast (``precision``: by default on CUDA; on the CPU with ``precision=bf16``, where
+  AMX or AVX512-BF16 matrix units run it several times faster), optional ``torch.compile``;
 - the learning rate as a pure function of the step (:mod:`facts.train.schedule`), gradient
   clipping (:meth:`Trainer.backward_and_step`);
 - validation every ``val.every`` steps and at the end, run with the global RNG saved and
@@ -56,6 +57,7 @@ from facts.toolkit.progress import Progress
 
 from .checkpoint import DataInfo, check_controls, load_checkpoint, save_checkpoint
 from .config import TrainConfig, config_to_dict, config_to_toml
+from .gru import set_gru_kernel
 from .metrics_log import MetricsLog, truncate_metrics
 from .networks import NetSpec
 from .run_dir import RunDir, load_state, save_state
@@ -116,8 +118,8 @@ def setup_env(cfg: TrainConfig) -> Env:
     else:
         device = resolve_device(cfg.device)
     amp = cfg.precision == "bf16" or (cfg.precision == "auto" and device.type == "cuda")
-    if amp and device.type != "cuda":
-        raise FactsError(f"precision=bf16 needs a CUDA device (running on {device})")
+    if amp and device.type not in ("cuda", "cpu"):
+        raise FactsError(f"precision=bf16 needs a CUDA device or the CPU (running on {device})")
     return Env(device=device, rank=rank, world=world, amp=amp)
 
 
@@ -223,6 +225,8 @@ class Trainer:
         self.opts: dict[str, torch.optim.Optimizer] = {}
         self.generators: dict[str, torch.Generator] = {}
         self.build()
+        for net in self.nets.values():
+            set_gru_kernel(net, cfg.gru_kernel)
         self._broadcast_initial_weights()
         self.fwd = {k: (torch.compile(m) if cfg.compile else m) for k, m in self.nets.items()}
 
@@ -252,9 +256,15 @@ class Trainer:
 
     # -- helpers for subclasses -------------------------------------------------------------
     def make_adam(self, module: nn.Module) -> torch.optim.Adam:
-        """Adam with the configured betas and weight decay."""
+        """Adam with the configured betas and weight decay.
+
+        On the CPU the fused implementation (one kernel over all parameters, the same update
+        rule; about 4x faster than the per-tensor one at FACTS' sizes, a few percent of a step).
+        """
         o = self.cfg.optim
-        return torch.optim.Adam(module.parameters(), lr=o.lr, betas=(o.beta1, o.beta2), weight_decay=o.weight_decay)
+        fused = True if self.device.type == "cpu" else None
+        return torch.optim.Adam(module.parameters(), lr=o.lr, betas=(o.beta1, o.beta2), weight_decay=o.weight_decay,
+                                fused=fused)
 
     def make_generator(self, name: str, offset: int) -> torch.Generator:
         """A private, seeded RNG on the training device (saved with the resume state)."""
@@ -264,9 +274,9 @@ class Trainer:
         return gen
 
     def autocast(self) -> contextlib.AbstractContextManager:
-        """bf16 autocast on CUDA when mixed precision is on, else a no-op."""
+        """bf16 autocast (CUDA, or the CPU with ``precision=bf16``) when mixed precision is on, else a no-op."""
         if self.env.amp:
-            return torch.autocast(device_type="cuda", dtype=torch.bfloat16)
+            return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
     def backward_and_step(self, loss: torch.Tensor, name: str) -> None:
