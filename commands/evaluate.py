@@ -24,7 +24,9 @@ measure the result, beside the same measurements of the real takes ("captured"):
               per-control difference between the styles on the training split
 
 MODEL is a StarGAN checkpoint (run in PyTorch) or an exported generator .onnx (run in
-onnxruntime). V and E default to the checkpoints the StarGAN was trained with. Writes
+onnxruntime). V and E default to the checkpoints the StarGAN was trained with; they
+may come from another dataset of the same rig and frame rate (e.g. a V from a facts synth
+corpus for takes without audio): their controls are found by name. Writes
 REPORT_DIR/metrics.json (schema facts.metrics v1), REPORT_DIR/report.md with curve,
 training, confusion and face-preview pictures, and REPORT_DIR/report.html, the same page
 for a browser with videos of a few held-out takes (source | transferred | true target,
@@ -68,8 +70,9 @@ def run(args: argparse.Namespace) -> int:
     controls = tuple(store.control_names)
     v_path = default_classifier(args.viseme, mut.config, "viseme_checkpoint")
     e_path = default_classifier(args.style_classifier, mut.config, "style_checkpoint")
-    viseme = Classifier(v_path, "viseme", controls) if v_path else None
-    style = Classifier(e_path, "style", controls) if e_path else None
+    rig, fps = str(store.rig), float(store.fps)
+    viseme = Classifier(v_path, "viseme", controls, rig, fps) if v_path else None
+    style = Classifier(e_path, "style", controls, rig, fps) if e_path else None
     mesh = BlendshapeMesh.load(args.mesh) if args.mesh else None
     result = evaluate(mut.generator, store, args.split, viseme, style, mesh, args.max_takes)
     report = write_report(args.out, result.metrics, result, run_dir_of(mut.checkpoint), not args.no_pictures)

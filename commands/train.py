@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 NAME = "train"
 HELP = "train the viseme classifier, the style classifier or the StarGAN"
@@ -52,6 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="TOML configuration file (see the keys in RUN/config.toml)")
     parser.add_argument("--resume", action="store_true", help="continue the run from its latest checkpoint")
     parser.add_argument("--resume-from", metavar="CKPT", help="continue the run from this step checkpoint")
+    parser.add_argument("--mesh", metavar="MESH_DIR",
+                        help="face mesh for loss.lambda_closure's lip gap (default: the bundled ARKit face)")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="configuration overrides, e.g. optim.lr=3e-4")
     _collect_overrides_anywhere(parser)
 
@@ -98,7 +101,10 @@ def run(args: argparse.Namespace) -> int:
                          "or choose another --run")
     store = open_dataset(args.data)
     cls = {"viseme": VisemeTrainer, "stargan": StarGANTrainer, "style-classifier": StyleTrainer}[args.model]
-    trainer = cls(cfg, store, run_dir.path)
+    if args.model == "stargan":
+        trainer = cls(cfg, store, run_dir.path, lip_gap=_lip_gap(cfg, store, args.mesh))
+    else:
+        trainer = cls(cfg, store, run_dir.path)
     if resuming:
         resumed = trainer.resume(Path(args.resume_from) if args.resume_from else None)
         if trainer.env.is_main:
@@ -111,3 +117,19 @@ def run(args: argparse.Namespace) -> int:
         elif run_dir.best.is_file():
             print(f"best checkpoint: {run_dir.best} (no validation metric: a copy of the final checkpoint)")
     return 0
+
+
+def _lip_gap(cfg: Any, store: Any, mesh_dir: str | None) -> Any:
+    """The face mesh's linear lip gap for ``store``'s controls when ``loss.lambda_closure`` needs it, else None.
+
+    Computed here because ``train`` sits below ``render`` and ``evaluation``.
+    """
+    if cfg.loss.lambda_closure <= 0:
+        return None
+    from facts.evaluation.metrics import lip_gap_model
+    from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
+    from facts.train.closure_loss import LipGapCoefficients
+
+    names = tuple(store.control_names)
+    gap = lip_gap_model(BlendshapeMesh.load(mesh_dir or default_mesh_dir()), names)
+    return LipGapCoefficients(names, float(gap.offset), tuple(float(c) for c in gap.coef), gap.source)

@@ -8,12 +8,13 @@
 - :class:`Classifier` wraps a viseme classifier V or style classifier E checkpoint: raw
   controls in, logits out, normalised with the classifier's own training statistics, run on
   non-overlapping windows of the classifier's training length (the condition it was
-  trained under).
+  trained under); its controls are picked from the model's by name, so a V trained on another
+  dataset of the same rig (:mod:`facts.train.foreign_classifier`) can judge takes without audio.
 - :func:`default_classifier` picks V / E from the StarGAN run's configuration when the user
   gives none.
 
-Raises :class:`~facts.toolkit.errors.FactsError` for a checkpoint of the wrong kind or with
-other controls than the model's.
+Raises :class:`~facts.toolkit.errors.FactsError` for a checkpoint of the wrong kind, or of
+another rig or frame rate, or reading controls the model lacks.
 """
 
 from __future__ import annotations
@@ -79,15 +80,22 @@ def run_dir_of(checkpoint: Path | None) -> Path | None:
 class Classifier:
     """V or E from a checkpoint, on raw controls (see the module doc)."""
 
-    def __init__(self, path: str | Path, kind: str, controls: tuple[str, ...]) -> None:
+    def __init__(self, path: str | Path, kind: str, controls: tuple[str, ...], rig: str | None = None,
+                 fps: float | None = None) -> None:
         import torch
 
-        from facts.train.checkpoint import build_model, check_controls, load_checkpoint
+        from facts.train.checkpoint import build_model, load_checkpoint
+        from facts.train.foreign_classifier import column_map
 
         ckpt = load_checkpoint(path)
         if ckpt.kind != kind:
             raise FactsError(f"{path}: expected a {kind} checkpoint, this one is a {ckpt.kind}")
-        check_controls(ckpt, controls, "the model under test")
+        controls = tuple(controls)
+        # Controls are found by name, so a classifier trained on another dataset of the same rig
+        # (a foreign V) reads the takes as training fed it; rig and fps are checked when given.
+        index = column_map(ckpt, controls, ckpt.data.rig if rig is None else rig,
+                           float(ckpt.data.fps) if fps is None else float(fps), "the model under test")
+        self.index = None if index == list(range(len(controls))) else np.asarray(index, np.int64)
         self.path = Path(path)
         self.kind = kind
         self.net = build_model(ckpt)
@@ -98,9 +106,13 @@ class Classifier:
         self._torch = torch
 
     def windows(self, values: np.ndarray) -> np.ndarray:
-        """``values [F, N]`` cut into non-overlapping windows ``[W, T, N]`` (the tail dropped)."""
+        """``values [F, N]`` (the model's controls) cut into non-overlapping windows of the
+        classifier's own controls ``[W, T, M]`` (the tail dropped)."""
         n = values.shape[0] // self.window
-        return np.asarray(values[: n * self.window], np.float32).reshape(n, self.window, -1)
+        values = np.asarray(values[: n * self.window], np.float32)
+        if self.index is not None:
+            values = values[:, self.index]
+        return values.reshape(n, self.window, -1)
 
     def logits(self, windows: np.ndarray) -> np.ndarray:
         """Logits for raw ``windows [W, T, N]``: ``[W, T, 16]`` for V, ``[W, C]`` for E."""

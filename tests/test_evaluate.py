@@ -229,3 +229,55 @@ def test_wrong_classifier_kind_is_an_error(corpus: dict[str, Path]) -> None:
     store = open_dataset(corpus["data"])
     with pytest.raises(FactsError, match="expected a style checkpoint"):
         Classifier(corpus["v"], "style", store.control_names)
+
+
+def _foreign_viseme(path: Path, store, controls: tuple[str, ...],
+                    rig: str | None = None) -> tuple[Path, torch.nn.Module]:
+    """A V of another dataset of the same rig: other controls (a subset, reordered), its own statistics."""
+    import dataclasses
+
+    torch.manual_seed(5)
+    net = build_network(NetSpec(kind="viseme", n_controls=len(controls), hidden=8, enc_blocks=1, dec_blocks=1))
+    n = len(controls)
+    info = dataclasses.replace(data_info(store), controls=controls, rig=rig or str(store.rig),
+                               mean=np.linspace(0.0, 0.2, n, dtype=np.float32),
+                               std=np.linspace(0.1, 0.3, n, dtype=np.float32),
+                               minimum=np.zeros(n, np.float32), maximum=np.ones(n, np.float32))
+    return save_checkpoint(path, "viseme", {"viseme": net.eval()}, info, {"window": 30}, step=1), net.eval()
+
+
+def test_evaluate_feeds_a_foreign_viseme_classifier_by_name(corpus: dict[str, Path], tmp_path: Path) -> None:
+    store = open_dataset(corpus["data"])
+    names = tuple(store.control_names)
+    theirs = tuple(reversed(names[: len(names) // 2]))
+    path, net = _foreign_viseme(tmp_path / "v-foreign.safetensors", store, theirs)
+    v = Classifier(path, "viseme", names, str(store.rig), float(store.fps))
+    row = int(store.takes.in_split("val")[0])
+    lo, n = int(store.takes.offset[row]), int(store.takes.length[row]) // 30 * 30
+    x = np.asarray(store.frames[lo : lo + n], np.float32)
+    cols = [names.index(c) for c in theirs]
+    own = (x[:, cols] - np.linspace(0.0, 0.2, len(cols), dtype=np.float32)) / np.linspace(0.1, 0.3, len(cols),
+                                                                                          dtype=np.float32)
+    with torch.no_grad():
+        expected = net(torch.from_numpy(own.reshape(-1, 30, len(cols))))[0].argmax(-1).reshape(-1).numpy()
+    np.testing.assert_array_equal(v.viseme_ids(x), expected)
+    res = evaluate(open_model(corpus["identity"]).generator, store, "val", v, None, max_takes=1)
+    assert res.metrics["transferred"]["viseme_agreement"] == pytest.approx(1.0, abs=0.02)
+    out = tmp_path / "rep"
+    assert main(["evaluate", str(corpus["identity"]), str(corpus["data"]), "--viseme", str(path), "--max-takes", "1",
+                 "--no-pictures", "-o", str(out)]) == 0
+    assert read_metrics(out / "metrics.json")["viseme_classifier"] == str(path)
+
+
+@pytest.mark.parametrize("controls, rig, message", [
+    (("jawOpen", "cheekWobble"), None,
+     r"the model under test lacks 1 control\(s\) this viseme classifier reads: cheekWobble$"),
+    (("jawOpen",), "metahuman", r"this viseme classifier reads rig 'metahuman' \(1 controls\)"),
+])
+def test_evaluate_refuses_a_viseme_classifier_that_does_not_fit_in_one_line(
+        corpus: dict[str, Path], tmp_path: Path, controls, rig, message) -> None:
+    store = open_dataset(corpus["data"])
+    path, _ = _foreign_viseme(tmp_path / "v-bad.safetensors", store, controls, rig)
+    with pytest.raises(FactsError, match=message) as e:
+        Classifier(path, "viseme", tuple(store.control_names), str(store.rig), float(store.fps))
+    assert "\n" not in str(e.value)

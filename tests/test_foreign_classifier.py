@@ -160,3 +160,73 @@ def test_motion_loss_counts_excursions_outside_the_exported_range():
     assert motion_loss(x, x - 0.5, [0], low, high).item() == pytest.approx(0.0, abs=1e-9)
     below = motion_loss(x, x - 2.0, [0], low, high).item()  # motion kept, but the export would clamp it away
     assert below == pytest.approx(((x[0, :, 0] - 2.0 + 1.0).clamp_max(0) ** 2).mean().item(), rel=1e-5)
+
+
+# -- the closure-keeping term (facts.train.closure_loss) -------------------------------------
+
+def _gap_coefficients():
+    from facts.train.closure_loss import LipGapCoefficients
+
+    # gap = 0.044 (jawOpen - mouthClose), the bundled ARKit face's two main terms
+    coef = tuple(0.044 if c == "jawOpen" else -0.044 if c == "mouthClose" else 0.0 for c in CONTROLS)
+    return LipGapCoefficients(CONTROLS, 0.0, coef, "face")
+
+
+def test_closure_loss_is_zero_when_closures_are_kept_and_grows_as_they_open():
+    from facts.train.closure_loss import closure_loss, lip_gap
+
+    g = _gap_coefficients()
+    coef = g.for_controls(CONTROLS)
+    n = len(CONTROLS)
+    mean, std = torch.full((n,), 0.1), torch.full((n,), 0.05)
+    jaw = CONTROLS.index("jawOpen")
+    torch.manual_seed(0)
+    raw = torch.full((2, 30, n), 0.1)
+    raw[..., jaw] = 0.1 + 0.2 * (torch.rand(2, 30) > 0.5)  # half the frames open (8.8 mm), half closed (0)
+    x = (raw - mean) / std
+    closed_in = lip_gap(x, mean, std, 0.0, coef) < 0.003
+    assert 0 < int(closed_in.sum()) < 60
+    assert closure_loss(x, x, mean, std, 0.0, coef, 0.003).item() == 0.0  # the input itself keeps them
+    # opening every frame costs; opening more costs more; frames open in the input are free to close
+    losses = []
+    for extra in (0.05, 0.1, 0.2):
+        y = x.clone()
+        y[..., jaw] += extra / 0.05
+        losses.append(closure_loss(x, y, mean, std, 0.0, coef, 0.003).item())
+    assert 0 < losses[0] < losses[1] < losses[2]
+    shut = x.clone()
+    shut[..., jaw] = (0.1 - 0.1) / 0.05
+    assert closure_loss(x, shut, mean, std, 0.0, coef, 0.003).item() == 0.0
+    y = x.clone().requires_grad_(True)
+    z = y.clone()
+    z[..., jaw] = z[..., jaw] + 3.0
+    closure_loss(x, z, mean, std, 0.0, coef, 0.003).backward()
+    assert y.grad[..., jaw][closed_in].gt(0).all() and y.grad[..., jaw][~closed_in].eq(0).all()
+
+
+def test_closure_loss_without_closed_input_frames_is_zero_and_coefficients_must_fit():
+    from facts.train.closure_loss import closure_loss
+
+    g = _gap_coefficients()
+    n = len(CONTROLS)
+    x = torch.zeros(1, 10, n)
+    x[..., CONTROLS.index("jawOpen")] = 5.0  # wide open everywhere
+    y = x + 1.0
+    y.requires_grad_(True)
+    loss = closure_loss(x, y, torch.zeros(n), torch.ones(n), 0.0, g.for_controls(CONTROLS), 0.003)
+    assert loss.item() == 0.0 and loss.requires_grad
+    with pytest.raises(FactsError, match=r"lip-gap coefficients are for other controls \(6\) than the dataset's \(3\)"):
+        g.for_controls(CONTROLS[:3])
+
+
+def test_stargan_closure_term_needs_the_lip_gap_and_logs_it(tmp_path):
+    store = open_dataset(write_synthetic_store(tmp_path / "ds"))
+    cfg = load_config(None, TINY + ["steps=2", "gan.n_critic=1", "val.every=2", "ckpt.every=2", "loss.mouth=none",
+                                    "loss.lambda_closure=5"])
+    with pytest.raises(FactsError, match="loss.lambda_closure needs the face mesh's lip gap"):
+        StarGANTrainer(cfg, store, tmp_path / "run", env=CPU)
+    trainer = StarGANTrainer(cfg, store, tmp_path / "run", env=CPU, lip_gap=_gap_coefficients())
+    trainer.fit()
+    rows = read_training_log(tmp_path / "run" / "metrics.jsonl")
+    assert any("g_closure" in r for r in rows if r["phase"] == "train")
+    assert "closures_kept" in [r for r in rows if r["phase"] == "val"][-1]

@@ -46,6 +46,10 @@ class NetConfig:
     style_scale: bool = False
     """With ``style_to_output``: each label also scales the controls (a learned log-gain per
     label), so G starts from per-control moment matching between source and target style."""
+    source_pool: str = "frame"
+    """With ``style_to_output``: G's recognition of the source style, per ``frame`` (the
+    default; streams) or pooled over the whole ``sequence`` (one shift and gain per take, so
+    the speech's motion passes through unchanged; offline only: no ``--streaming`` export)."""
 
 
 @dataclass
@@ -90,6 +94,12 @@ class LossConfig:
     0: off): keeps the frame-to-frame motion of ``motion_group``, not its level."""
     motion_group: str = "mouth"
     """Rig control group whose motion that term keeps (``mouth``, ``jaw``, ``lips``, ... or ``all``)."""
+    lambda_closure: float = 0.0
+    """Weight of the closure-keeping term (:mod:`facts.train.closure_loss`; not in the paper,
+    0: off): input frames whose lips are closed on the face mesh stay closed in the output."""
+    closure_gap: float = 0.003
+    """Lip gap (mesh units; metres on the bundled ARKit face) under which lips are closed, the
+    evaluation's threshold; the term pushes those frames' output under half of it."""
 
 
 @dataclass
@@ -208,6 +218,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "gan.gp_gru": ("auto", "native", "unrolled", "cudnn_off"),
     "gan.target_mode": ("one", "all"),
     "gan.shift_init": ("zero", "data"),
+    "net.source_pool": ("frame", "sequence"),
     "ckpt.best_mode": ("max", "min"),
 }
 
@@ -239,6 +250,8 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "loss.lambda_gp": _AT_LEAST_0,
     "loss.lambda_mouth": _AT_LEAST_0,
     "loss.lambda_motion": _AT_LEAST_0,
+    "loss.lambda_closure": _AT_LEAST_0,
+    "loss.closure_gap": _POSITIVE,
     "loss.lambda_id": _AT_LEAST_0,
     "loss.lambda_src": _AT_LEAST_0,
     "loss.cyc_warmup_steps": _AT_LEAST_0,

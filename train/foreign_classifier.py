@@ -14,7 +14,8 @@ dataset has no visemes of its own).
 
 Raises :class:`~facts.toolkit.errors.FactsError`, in one line naming the checkpoint, for a
 checkpoint that is not a viseme classifier, another rig, another frame rate, or controls V
-reads that the dataset lacks.
+reads that the dataset lacks. :func:`column_map` (those checks) also serves ``facts
+evaluate``, which feeds V and E by name in the same way.
 """
 
 from __future__ import annotations
@@ -47,19 +48,21 @@ class ForeignInput(nn.Module):
 
 
 def column_map(ckpt: Checkpoint, controls: tuple[str, ...], rig: str, fps: float, where: str) -> list[int]:
-    """The dataset column of each control V reads, in V's order (a one-line FactsError if V does not fit)."""
+    """The column of ``controls`` for each control the classifier reads, in its order (a
+    one-line FactsError naming the checkpoint if it does not fit)."""
+    what = f"this {ckpt.kind} classifier"
     if ckpt.data.rig != rig:
-        raise FactsError(f"{ckpt.path}: this viseme classifier reads rig {ckpt.data.rig!r} "
+        raise FactsError(f"{ckpt.path}: {what} reads rig {ckpt.data.rig!r} "
                          f"({len(ckpt.data.controls)} controls), {where} is rig {rig!r}; "
-                         "train V on a dataset of the same rig (e.g. facts synth for ARKit)")
+                         "train it on a dataset of the same rig (e.g. facts synth for ARKit)")
     if abs(float(ckpt.data.fps) - float(fps)) > _FPS_TOLERANCE:
-        raise FactsError(f"{ckpt.path}: this viseme classifier was trained at {ckpt.data.fps:g} fps, "
+        raise FactsError(f"{ckpt.path}: {what} was trained at {ckpt.data.fps:g} fps, "
                          f"{where} is at {fps:g} fps; build the dataset with --fps {ckpt.data.fps:g}")
     where_col = {name: i for i, name in enumerate(controls)}
     missing = [c for c in ckpt.data.controls if c not in where_col]
     if missing:
         more = f" and {len(missing) - 6} more" if len(missing) > 6 else ""
-        raise FactsError(f"{ckpt.path}: {where} lacks {len(missing)} control(s) this viseme classifier reads: "
+        raise FactsError(f"{ckpt.path}: {where} lacks {len(missing)} control(s) {what} reads: "
                          f"{', '.join(missing[:6])}{more}")
     return [where_col[c] for c in ckpt.data.controls]
 

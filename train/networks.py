@@ -17,7 +17,11 @@ layer except the GRU and the output heads. They run on any sequence length.
   ``extra["style_scale"]`` as well, each label also has a log-gain vector ``A``:
   ``y = B s' + exp(A (s' - q)) * (x - B q) + decoder(...)`` (the exponent clamped to
   [-1, 1]), per-control moment matching
-  between the recognised source style and the target as the starting point.
+  between the recognised source style and the target as the starting point. With
+  ``extra["source_pool"] = "sequence"`` the source logits are averaged over the whole input
+  before the softmax, so one source estimate (one shift and gain) holds for a whole take:
+  the map from input to output is then affine per control and keeps the speech's motion
+  exactly; such a G sees the whole take at once (no streaming chunks).
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -44,6 +48,8 @@ from .gru import GRU
 from .layers import Dropout, LeakyReLU
 
 NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
+#: How G's source-style head pools over time: per ``frame`` (causal, streams) or over the ``sequence``.
+SOURCE_POOLS: tuple[str, ...] = ("frame", "sequence")
 
 
 @dataclass(frozen=True)
@@ -145,6 +151,9 @@ class Generator(nn.Module):
             self.style_shift = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_shift.weight)
         self.style_scale = self.style_out and bool(spec.extra.get("style_scale", False))
+        self.source_pool = str(spec.extra.get("source_pool", "frame")) if self.style_out else "frame"
+        if self.source_pool not in SOURCE_POOLS:
+            raise ValueError(f"unknown source_pool {self.source_pool!r}; known: {', '.join(SOURCE_POOLS)}")
         if self.style_scale:
             self.style_log_gain = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_log_gain.weight)
@@ -173,6 +182,10 @@ class Generator(nn.Module):
         if not self.style_out:
             return y, h_n, None
         logits = self.recognise(z)
+        if self.source_pool == "sequence":
+            # One source estimate for the whole sequence: a per-frame one wobbles on unseen takes,
+            # and the shift B q and gain then wobble with it, adding motion the input never had.
+            logits = logits.mean(dim=1, keepdim=True).expand_as(logits)
         q = torch.cat([torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)], dim=-1)
         if not self.style_scale:
             return y + self.style_shift(s - q), h_n, logits

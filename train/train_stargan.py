@@ -14,7 +14,8 @@ Validation (deterministic: fixed targets, networks in eval mode) reports
 ``d_style_acc``/``style_acc`` (D's / the style classifier E's recognition of the target style
 on the axes that changed; E from ``style_checkpoint``), ``viseme_agreement`` (frames where V
 gives G(x, s') the same top viseme as x), ``cycle`` (L2 of G(G(x, s'), s) - x), ``jitter``
-and ``jitter_ratio`` (generated over real mean squared acceleration) and
+and ``jitter_ratio`` (generated over real mean squared acceleration), ``closures_kept`` (with
+``loss.lambda_closure``: input frames with closed lips that stay closed) and
 ``score = style accuracy x viseme agreement``, which ``best.safetensors`` follows.
 
 Training rows also carry D's style accuracy on real windows (``d_acc_real``) and on the
@@ -32,7 +33,8 @@ A classifier trained on a dataset with the same controls but other normalisation
 is used through an exact affine re-normalisation; V may also come from another dataset of the
 same rig (:mod:`facts.train.foreign_classifier`: controls mapped by name, V's own
 normalisation), which is how takes without audio get the viseme term. ``loss.lambda_motion``
-adds the motion-keeping term of :mod:`facts.train.motion_loss`. Raises
+adds the motion-keeping term of :mod:`facts.train.motion_loss`, ``loss.lambda_closure`` the
+closure-keeping term of :mod:`facts.train.closure_loss`. Raises
 :class:`~facts.toolkit.errors.FactsError` for a missing or mismatched classifier checkpoint,
 unknown style axes, or a rig without a mouth group (``cosine``).
 """
@@ -49,6 +51,7 @@ from facts.datasets.styles import one_hot
 from facts.toolkit.errors import FactsError
 
 from .checkpoint import build_model, check_controls, frozen_classifier, load_checkpoint
+from .closure_loss import LipGapCoefficients, closure_loss, lip_gap
 from .ema import EMA
 from .foreign_classifier import load_foreign_viseme, viseme_source_line
 from .gru import resolve_gp_mode
@@ -117,16 +120,27 @@ def _mouth_columns(store: Any) -> list[int]:
 
 
 class StarGANTrainer(Trainer):
-    """Trains G and D with the FACTS objective."""
+    """Trains G and D with the FACTS objective.
+
+    ``lip_gap`` (the face mesh's linear lip gap, :class:`LipGapCoefficients`) is needed by
+    ``loss.lambda_closure``; ``facts train stargan`` computes it from the mesh.
+    """
 
     kind = "stargan"
     default_best = ("score", "max")
+
+    def __init__(self, cfg: Any, store: Any, run_dir: Any, env: Any = None,
+                 lip_gap: LipGapCoefficients | None = None) -> None:
+        self.lip_gap = lip_gap
+        super().__init__(cfg, store, run_dir, env)
 
     def build(self) -> None:
         cfg = self.cfg
         g_spec = net_spec("generator", cfg, self.store)
         if cfg.net.style_to_output:
             extra = {**g_spec.extra, "style_to_output": True, **({"style_scale": True} if cfg.net.style_scale else {})}
+            if cfg.net.source_pool != "frame":
+                extra["source_pool"] = cfg.net.source_pool
             g_spec = dataclasses.replace(g_spec, extra=extra)
         self.nets["generator"] = Generator(g_spec).to(self.device)
         if cfg.net.style_to_output and cfg.gan.shift_init == "data":
@@ -171,6 +185,12 @@ class StarGANTrainer(Trainer):
         # The training range in normalised units: what an export clamps G's output to.
         self.low = (torch.as_tensor(self.store.min, device=self.device) - self.mean) / self.std
         self.high = (torch.as_tensor(self.store.max, device=self.device) - self.mean) / self.std
+        self.closure_coef = None
+        if lc.lambda_closure > 0:
+            if self.lip_gap is None:
+                raise FactsError("loss.lambda_closure needs the face mesh's lip gap (facts train stargan computes it "
+                                 "from the bundled ARKit face, or from --mesh)")
+            self.closure_coef = self.lip_gap.for_controls(tuple(self.store.control_names)).to(self.device)
         self._g_metrics: dict[str, torch.Tensor] = {}
         self._last_gp = torch.zeros((), device=self.device)
 
@@ -242,6 +262,11 @@ class StarGANTrainer(Trainer):
                     motion = motion_loss(x, x_fake, self.motion, self.low, self.high)
                     terms["motion"] = self.cfg.loss.lambda_motion * motion
                     g_metrics["g_motion"] = motion.detach()
+                if self.closure_coef is not None:
+                    shut = closure_loss(x, x_fake, self.mean, self.std, self.lip_gap.offset, self.closure_coef,
+                                        self.cfg.loss.closure_gap)
+                    terms["closure"] = self.cfg.loss.lambda_closure * shut
+                    g_metrics["g_closure"] = shut.detach()
                 loss_g = sum(terms.values())
             if self.cfg.gan.diagnostics:
                 same = {"id": terms.pop("id")} if "id" in terms else {}
@@ -282,6 +307,11 @@ class StarGANTrainer(Trainer):
                 real_v, _ = self.viseme(x)
                 fake_v, _ = self.viseme(x_fake)
                 tally.add("viseme_agreement", *agreement_stats(fake_v, real_v))
+            if self.closure_coef is not None:
+                closed = self.cfg.loss.closure_gap
+                shut = lip_gap(x, self.mean, self.std, self.lip_gap.offset, self.closure_coef) < closed
+                kept = lip_gap(x_fake, self.mean, self.std, self.lip_gap.offset, self.closure_coef) < closed
+                tally.add("closures_kept", (shut & kept).sum(), shut.sum())
             tally.add_mean("cycle", torch.mean((x_cycle.float() - x.float()) ** 2), b)
             tally.add_mean("jitter", jitter(x_fake), b)
             tally.add_mean("jitter_real", jitter(x), b)

@@ -1,0 +1,68 @@
+"""``net.source_pool = "sequence"``: one source-style estimate per take, so G's shift and gain are
+constant over a take and the speech's motion passes through an affine map unchanged."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from test_train_trainer import CPU, TINY, write_synthetic_store
+
+from facts.datasets.store import open_dataset
+from facts.export.onnx_export import export_onnx
+from facts.toolkit.errors import FactsError
+from facts.train.config import ConfigError, load_config
+from facts.train.networks import Generator, NetSpec
+from facts.train.train_stargan import StarGANTrainer
+
+N, AXES = 5, (3,)
+
+
+def _generator(pool: str, seed: int = 0) -> Generator:
+    torch.manual_seed(seed)
+    spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
+                   dropout=0.0, extra={"style_to_output": True, "style_scale": True, "source_pool": pool})
+    g = Generator(spec).eval()
+    with torch.no_grad():
+        g.out.weight.zero_()  # no trunk residual: what is left is the per-label shift and gain
+        g.out.bias.zero_()
+        g.style_shift.weight.normal_()
+        g.style_log_gain.weight.normal_(std=0.3)
+        g.recognise.weight.normal_(std=2.0)  # a recognition that changes its mind from frame to frame
+    return g
+
+
+def _corr(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float(torch.corrcoef(torch.stack([a, b]))[0, 1])
+
+
+def test_pooled_source_maps_each_control_affinely_over_the_whole_take():
+    x = torch.randn(1, 200, N).cumsum(1) * 0.1
+    code = torch.tensor([[0.0, 0.0, 1.0]])
+    with torch.no_grad():
+        pooled = _generator("sequence")(x, code)[0][0]
+        per_frame = _generator("frame")(x, code)[0][0]
+    for c in range(N):
+        assert _corr(x[0, :, c], pooled[:, c]) == pytest.approx(1.0, abs=1e-5)
+    # the same weights with per-frame recognition wobble with the frame's own estimate
+    assert min(abs(_corr(x[0, :, c], per_frame[:, c])) for c in range(N)) < 0.99
+
+
+def test_pooled_source_is_the_paper_generator_without_style_to_output_and_refuses_unknown_pools():
+    g = Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=8,
+                          extra={"source_pool": "sequence"}))
+    assert g.source_pool == "frame" and not g.style_out
+    with pytest.raises(ValueError, match="unknown source_pool 'take'"):
+        Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=8,
+                          extra={"style_to_output": True, "source_pool": "take"}))
+    with pytest.raises(ConfigError, match="net.source_pool: expected one of frame, sequence"):
+        load_config(None, ["net.source_pool=take"])
+
+
+def test_a_pooled_generator_trains_exports_offline_and_refuses_a_streaming_export(tmp_path):
+    store = open_dataset(write_synthetic_store(tmp_path / "ds"))
+    cfg = load_config(None, TINY + ["steps=2", "gan.n_critic=1", "val.every=2", "ckpt.every=2", "loss.mouth=none",
+                                    "net.style_to_output=true", "net.source_pool=sequence"])
+    final = StarGANTrainer(cfg, store, tmp_path / "run", env=CPU).fit()
+    assert export_onnx(final, tmp_path / "g.onnx").path.is_file()
+    with pytest.raises(FactsError, match="no streaming variant, export it without --streaming"):
+        export_onnx(final, tmp_path / "gs.onnx", streaming=True)
