@@ -50,6 +50,10 @@ class NetConfig:
     """With ``style_to_output``: G's recognition of the source style, per ``frame`` (the
     default; streams) or pooled over the whole ``sequence`` (one shift and gain per take, so
     the speech's motion passes through unchanged; offline only: no ``--streaming`` export)."""
+    affine_group: str = ""
+    """A rig control group (e.g. ``jaw``) that G's trunk residual does not reach: those controls
+    keep the input's motion exactly, changed only by the per-label shift and gain with
+    ``style_to_output`` (empty: none, the paper's)."""
 
 
 @dataclass

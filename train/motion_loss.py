@@ -33,8 +33,9 @@ from facts.toolkit.rigs import custom_rig, get_rig
 _EPS = 1e-6
 
 
-def motion_columns(rig: str, names: Sequence[str], group: str) -> list[int]:
-    """Column indices of ``group``'s controls among ``names`` (``all``: every column)."""
+def motion_columns(rig: str, names: Sequence[str], group: str, key: str = "loss.motion_group") -> list[int]:
+    """Column indices of ``group``'s controls among ``names`` (``all``: every column); ``key``
+    names the setting in the error."""
     names = tuple(names)
     if group == "all":
         return list(range(len(names)))
@@ -46,7 +47,7 @@ def motion_columns(rig: str, names: Sequence[str], group: str) -> list[int]:
     idx = [i for i, name in enumerate(names) if name in members]
     if not idx:
         known = ", ".join(sorted(g for g, m in profile.groups.items() if m))
-        raise FactsError(f"loss.motion_group={group!r}: no control of rig {rig!r} is in that group "
+        raise FactsError(f"{key}={group!r}: no control of rig {rig!r} is in that group "
                          f"(groups: {known}, or all)")
     return idx
 

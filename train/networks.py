@@ -21,7 +21,9 @@ layer except the GRU and the output heads. They run on any sequence length.
   ``extra["source_pool"] = "sequence"`` the source logits are averaged over the whole input
   before the softmax, so one source estimate (one shift and gain) holds for a whole take:
   the map from input to output is then affine per control and keeps the speech's motion
-  exactly; such a G sees the whole take at once (no streaming chunks).
+  exactly; such a G sees the whole take at once (no streaming chunks). ``extra["affine_columns"]``
+  lists controls the trunk's residual ``decoder(...)`` does not reach: they keep only the
+  skip connection (and the per-label shift and gain), so their motion passes through.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -151,6 +153,13 @@ class Generator(nn.Module):
             self.style_shift = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_shift.weight)
         self.style_scale = self.style_out and bool(spec.extra.get("style_scale", False))
+        affine = [int(c) for c in spec.extra.get("affine_columns", ())]
+        if any(not 0 <= c < spec.n_controls for c in affine):
+            raise ValueError(f"affine_columns {affine} outside the {spec.n_controls} controls")
+        # Columns the trunk's residual does not reach (persistent=False: rebuilt from the spec).
+        mask = torch.ones(spec.n_controls)
+        mask[affine] = 0.0
+        self.register_buffer("residual_mask", mask if affine else None, persistent=False)
         self.source_pool = str(spec.extra.get("source_pool", "frame")) if self.style_out else "frame"
         if self.source_pool not in SOURCE_POOLS:
             raise ValueError(f"unknown source_pool {self.source_pool!r}; known: {', '.join(SOURCE_POOLS)}")
@@ -178,7 +187,8 @@ class Generator(nn.Module):
         code = style.to(x.dtype)
         s = code.unsqueeze(1).expand(-1, x.shape[1], -1)
         z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
-        y = x + self.out(z)
+        residual = self.out(z) if self.residual_mask is None else self.out(z) * self.residual_mask
+        y = x + residual
         if not self.style_out:
             return y, h_n, None
         logits = self.recognise(z)
@@ -191,7 +201,7 @@ class Generator(nn.Module):
             return y + self.style_shift(s - q), h_n, logits
         # Bounded to a factor of e either way: a control nearly constant in one style must not explode.
         gain = torch.exp(self.style_log_gain(s - q).clamp(-1.0, 1.0))
-        return self.style_shift(s) + gain * (x - self.style_shift(q)) + self.out(z), h_n, logits
+        return self.style_shift(s) + gain * (x - self.style_shift(q)) + residual, h_n, logits
 
 
 class Discriminator(nn.Module):

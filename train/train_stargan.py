@@ -25,7 +25,9 @@ gradient norm of each weighted term of G's objective at G's output (``gn_*``).
 Departures from the paper, each a config key whose default is the paper's value:
 ``net.style_to_output`` (the style code also reaches G's output layer),
 ``loss.lambda_id`` (identity term), ``loss.cyc_warmup_steps`` (cycle weight ramped up),
-``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``.
+``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``,
+``net.source_pool`` (one source-style estimate per take) and ``net.affine_group`` (controls
+G's trunk residual does not reach).
 With ``net.style_to_output`` G's source-style head learns the real windows' labels
 (``loss.lambda_src``, logged as ``g_src``).
 
@@ -142,6 +144,9 @@ class StarGANTrainer(Trainer):
             if cfg.net.source_pool != "frame":
                 extra["source_pool"] = cfg.net.source_pool
             g_spec = dataclasses.replace(g_spec, extra=extra)
+        if cfg.net.affine_group:
+            columns = motion_columns(self.store.rig, self.store.control_names, cfg.net.affine_group, "net.affine_group")
+            g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, "affine_columns": columns})
         self.nets["generator"] = Generator(g_spec).to(self.device)
         if cfg.net.style_to_output and cfg.gan.shift_init == "data":
             shifts, log_gains = label_statistics(self.store)

@@ -1,5 +1,7 @@
-"""``net.source_pool = "sequence"``: one source-style estimate per take, so G's shift and gain are
-constant over a take and the speech's motion passes through an affine map unchanged."""
+"""The generator options that keep a take's speech: ``net.source_pool = "sequence"`` (one
+source-style estimate per take, so G's shift and gain are constant over a take and the speech's
+motion passes through an affine map) and ``net.affine_group`` (controls the trunk's residual
+does not reach)."""
 
 from __future__ import annotations
 
@@ -66,3 +68,32 @@ def test_a_pooled_generator_trains_exports_offline_and_refuses_a_streaming_expor
     assert export_onnx(final, tmp_path / "g.onnx").path.is_file()
     with pytest.raises(FactsError, match="no streaming variant, export it without --streaming"):
         export_onnx(final, tmp_path / "gs.onnx", streaming=True)
+
+
+def test_affine_columns_get_no_residual_and_keep_their_motion_exactly():
+    torch.manual_seed(1)
+    spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
+                   dropout=0.0, extra={"style_to_output": True, "style_scale": True, "source_pool": "sequence",
+                                       "affine_columns": [0, 3]})
+    g = Generator(spec).eval()
+    with torch.no_grad():
+        g.out.bias.fill_(0.5)  # a residual that moves every other column
+        g.style_shift.weight.normal_()
+    x = torch.randn(1, 120, N).cumsum(1) * 0.1
+    with torch.no_grad():
+        y = g(x, torch.tensor([[1.0, 0.0, 0.0]]))[0][0]
+    for c in (0, 3):
+        assert _corr(x[0, :, c], y[:, c]) == pytest.approx(1.0, abs=1e-5)
+    assert "residual_mask" not in g.state_dict()  # rebuilt from the spec, so checkpoints stay as they were
+    with pytest.raises(ValueError, match="affine_columns"):
+        Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=8, extra={"affine_columns": [N]}))
+
+
+def test_affine_group_names_a_rig_group(tmp_path):
+    store = open_dataset(write_synthetic_store(tmp_path / "ds"))
+    cfg = load_config(None, TINY + ["steps=1", "loss.mouth=none", "net.affine_group=jaw"])
+    trainer = StarGANTrainer(cfg, store, tmp_path / "run", env=CPU)
+    assert trainer.nets["generator"].spec.extra["affine_columns"] == [0]  # jawOpen
+    bad = load_config(None, TINY + ["steps=1", "loss.mouth=none", "net.affine_group=tongue"])
+    with pytest.raises(FactsError, match="net.affine_group='tongue': no control"):
+        StarGANTrainer(bad, store, tmp_path / "run2", env=CPU)
