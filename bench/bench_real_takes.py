@@ -26,7 +26,8 @@ and measured for content against its input with ``facts evaluate``'s functions
 jawOpen moves), mouth-group correlation (per control that moves), lip closures kept (input
 frames with the lips closed on the bundled ARKit face, under 3 mm, that stay closed) and the
 jitter ratio (mean absolute second difference, output over input, summed over transfers).
-Prints one table per run and the sum over runs; writes ``results.json``.
+Prints one table per run, the sum over runs and the sum per target emotion; writes
+``results.json``.
 
     .venv/bin/python bench/bench_real_takes.py --data /work/shared/data/real-emotion \\
         [-o out/bench-real] [--recipe recipes/real-emotion.toml] [--splits 0,1] [--seeds 0,1] [--jobs 4]
@@ -294,6 +295,21 @@ def table(summary: dict[str, dict]) -> list[str]:
     return lines
 
 
+def target_table(rows: list[dict]) -> list[str]:
+    """The summary per target emotion: where each method gains or loses (e.g. closures in fearful)."""
+    def f(v: float | None) -> str:
+        return "n/a" if v is None else f"{v:.3f}"
+
+    lines = ["| target | method | judged target | jawOpen corr | lip closures kept | jitter ratio |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for target in sorted({r["target"] for r in rows}):
+        for method, s in summarise([r for r in rows if r["target"] == target]).items():
+            if method != "unchanged":
+                lines.append(f"| {target} | {method} | {s['hits']}/{s['transfers']} | {f(s['jaw_corr'])} | "
+                             f"{f(s['closures_kept'])} | {f(s['jitter_ratio'])} |")
+    return lines
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, required=True, help="folder with manifest.csv (take, animation, emotion)")
@@ -336,6 +352,8 @@ def main() -> int:
     print(f"\nall {len(runs)} runs (splits {args.splits}, seeds {args.seeds}, recipe {args.recipe.name}"
           + (f", {' '.join(args.overrides)}" if args.overrides else "") + f"), {time.perf_counter() - t:.0f} s:")
     print("\n".join(table(total)))
+    print("\nper target emotion:")
+    print("\n".join(target_table([r for run in runs for r in run["rows"]])))
     with atomic_file(work / "results.json") as tmp:
         tmp.write_text(json.dumps({"recipe": str(args.recipe), "overrides": args.overrides, "runs": runs,
                                    "summary": total}, indent=1), encoding="utf-8")

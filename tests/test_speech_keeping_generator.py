@@ -97,3 +97,45 @@ def test_affine_group_names_a_rig_group(tmp_path):
     bad = load_config(None, TINY + ["steps=1", "loss.mouth=none", "net.affine_group=tongue"])
     with pytest.raises(FactsError, match="net.affine_group='tongue': no control"):
         StarGANTrainer(bad, store, tmp_path / "run2", env=CPU)
+
+
+def test_affine_rest_scales_about_the_rest_pose_so_rest_frames_stay_at_rest():
+    rest = -1.5  # the normalised value of raw 0
+    torch.manual_seed(2)
+    spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
+                   dropout=0.0, extra={"style_to_output": True, "style_scale": True, "source_pool": "sequence",
+                                       "affine_columns": [1], "affine_rest": [rest]})
+    g = Generator(spec).eval()
+    with torch.no_grad():
+        g.style_shift.weight.normal_(std=2.0)  # a shift the rest-pivoted column must not take
+        g.style_log_gain.weight.normal_(std=0.5)
+    x = torch.randn(1, 80, N)
+    x[0, ::4, 1] = rest  # every fourth frame at rest (a closed jaw)
+    with torch.no_grad():
+        y = g(x, torch.tensor([[0.0, 1.0, 0.0]]))[0][0]
+    torch.testing.assert_close(y[::4, 1], torch.full((20,), rest))
+    ratio = (y[:, 1] - rest) / (x[0, :, 1] - rest)
+    moving = (x[0, :, 1] - rest).abs() > 1e-3
+    assert float(ratio[moving].std()) < 1e-4 and float(ratio[moving].mean()) > 0  # one gain for the whole take
+    with pytest.raises(ValueError, match="affine_rest needs style_scale"):
+        Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=8,
+                          extra={"style_to_output": True, "affine_columns": [1], "affine_rest": [0.0]}))
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["net.affine_pivot=rest"], "applies to net.affine_group's controls"),
+    (["net.affine_pivot=rest", "net.affine_group=jaw", "net.style_to_output=true"], "needs net.style_to_output and"),
+])
+def test_affine_pivot_rest_needs_its_group_and_the_gain(tmp_path, overrides, message):
+    store = open_dataset(write_synthetic_store(tmp_path / "ds"))
+    cfg = load_config(None, TINY + ["steps=1", "loss.mouth=none", *overrides])
+    with pytest.raises(FactsError, match=message):
+        StarGANTrainer(cfg, store, tmp_path / "run", env=CPU)
+
+
+def test_affine_pivot_rest_is_raw_zero_of_the_group(tmp_path):
+    store = open_dataset(write_synthetic_store(tmp_path / "ds"))
+    cfg = load_config(None, TINY + ["steps=1", "loss.mouth=none", "net.style_to_output=true", "net.style_scale=true",
+                                    "net.affine_group=jaw", "net.affine_pivot=rest"])
+    extra = StarGANTrainer(cfg, store, tmp_path / "run", env=CPU).nets["generator"].spec.extra
+    assert extra["affine_rest"] == pytest.approx([-store.mean[0] / store.std[0]])

@@ -54,6 +54,11 @@ class NetConfig:
     """A rig control group (e.g. ``jaw``) that G's trunk residual does not reach: those controls
     keep the input's motion exactly, changed only by the per-label shift and gain with
     ``style_to_output`` (empty: none, the paper's)."""
+    affine_pivot: str = "mean"
+    """How the per-label gain scales the ``affine_group``'s controls (with ``style_scale``):
+    about the source style's ``mean`` with the label's shift (moment matching), or about the
+    ``rest`` pose (raw 0, a closed jaw) with no shift, so closures stay closed and no clamp at
+    the range's end flattens the motion."""
 
 
 @dataclass
@@ -223,6 +228,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "gan.target_mode": ("one", "all"),
     "gan.shift_init": ("zero", "data"),
     "net.source_pool": ("frame", "sequence"),
+    "net.affine_pivot": ("mean", "rest"),
     "ckpt.best_mode": ("max", "min"),
 }
 

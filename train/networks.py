@@ -23,7 +23,9 @@ layer except the GRU and the output heads. They run on any sequence length.
   the map from input to output is then affine per control and keeps the speech's motion
   exactly; such a G sees the whole take at once (no streaming chunks). ``extra["affine_columns"]``
   lists controls the trunk's residual ``decoder(...)`` does not reach: they keep only the
-  skip connection (and the per-label shift and gain), so their motion passes through.
+  skip connection (and the per-label shift and gain), so their motion passes through. With
+  ``extra["affine_rest"]`` (their rest pose, normalised; needs ``style_scale``) those controls
+  are only scaled, about the rest pose: ``y = r + exp(A (s' - q)) * (x - r)``.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -160,6 +162,15 @@ class Generator(nn.Module):
         mask = torch.ones(spec.n_controls)
         mask[affine] = 0.0
         self.register_buffer("residual_mask", mask if affine else None, persistent=False)
+        rest = spec.extra.get("affine_rest")
+        if rest is not None and (not self.style_scale or len(rest) != len(affine)):
+            raise ValueError("affine_rest needs style_scale and one rest value per affine column")
+        # The rest pose (normalised) of the affine columns, which their gain scales about.
+        pivot = None
+        if rest is not None:
+            pivot = torch.zeros(spec.n_controls)
+            pivot[affine] = torch.as_tensor([float(r) for r in rest], dtype=torch.float32)
+        self.register_buffer("affine_pivot", pivot, persistent=False)
         self.source_pool = str(spec.extra.get("source_pool", "frame")) if self.style_out else "frame"
         if self.source_pool not in SOURCE_POOLS:
             raise ValueError(f"unknown source_pool {self.source_pool!r}; known: {', '.join(SOURCE_POOLS)}")
@@ -201,7 +212,13 @@ class Generator(nn.Module):
             return y + self.style_shift(s - q), h_n, logits
         # Bounded to a factor of e either way: a control nearly constant in one style must not explode.
         gain = torch.exp(self.style_log_gain(s - q).clamp(-1.0, 1.0))
-        return self.style_shift(s) + gain * (x - self.style_shift(q)) + residual, h_n, logits
+        y = self.style_shift(s) + gain * (x - self.style_shift(q)) + residual
+        if self.affine_pivot is not None:
+            # Scaled about the rest pose and not shifted, a control that rests at 0 (a closed jaw)
+            # keeps its closures and stays inside its range, so no clamp cuts its motion.
+            about_rest = self.affine_pivot + gain * (x - self.affine_pivot)
+            y = torch.where(self.residual_mask > 0, y, about_rest)
+        return y, h_n, logits
 
 
 class Discriminator(nn.Module):

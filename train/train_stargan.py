@@ -26,8 +26,8 @@ Departures from the paper, each a config key whose default is the paper's value:
 ``net.style_to_output`` (the style code also reaches G's output layer),
 ``loss.lambda_id`` (identity term), ``loss.cyc_warmup_steps`` (cycle weight ramped up),
 ``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``,
-``net.source_pool`` (one source-style estimate per take) and ``net.affine_group`` (controls
-G's trunk residual does not reach).
+``net.source_pool`` (one source-style estimate per take), ``net.affine_group`` (controls
+G's trunk residual does not reach) and ``net.affine_pivot`` (their gain about the rest pose).
 With ``net.style_to_output`` G's source-style head learns the real windows' labels
 (``loss.lambda_src``, logged as ``g_src``).
 
@@ -144,9 +144,18 @@ class StarGANTrainer(Trainer):
             if cfg.net.source_pool != "frame":
                 extra["source_pool"] = cfg.net.source_pool
             g_spec = dataclasses.replace(g_spec, extra=extra)
+        if cfg.net.affine_pivot == "rest" and not cfg.net.affine_group:
+            raise FactsError("net.affine_pivot=rest applies to net.affine_group's controls: name a group (e.g. jaw)")
         if cfg.net.affine_group:
             columns = motion_columns(self.store.rig, self.store.control_names, cfg.net.affine_group, "net.affine_group")
-            g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, "affine_columns": columns})
+            extra = {**g_spec.extra, "affine_columns": columns}
+            if cfg.net.affine_pivot == "rest":
+                if not (cfg.net.style_to_output and cfg.net.style_scale):
+                    raise FactsError("net.affine_pivot=rest scales about the rest pose with the per-label gain: "
+                                     "it needs net.style_to_output and net.style_scale")
+                mean, std = self.store.mean, self.store.std
+                extra["affine_rest"] = [float(-mean[c] / std[c]) for c in columns]  # raw 0, normalised
+            g_spec = dataclasses.replace(g_spec, extra=extra)
         self.nets["generator"] = Generator(g_spec).to(self.device)
         if cfg.net.style_to_output and cfg.gan.shift_init == "data":
             shifts, log_gains = label_statistics(self.store)
