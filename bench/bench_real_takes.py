@@ -25,7 +25,8 @@ and measured for content against its input with ``facts evaluate``'s functions
 (:mod:`facts.evaluation.metrics`): jawOpen correlation (over the transfers whose input's
 jawOpen moves), mouth-group correlation (per control that moves), lip closures kept (input
 frames with the lips closed on the bundled ARKit face, under 3 mm, that stay closed) and the
-jitter ratio (mean absolute second difference, output over input, summed over transfers).
+jitter ratio (mean absolute second difference, output over input, summed over transfers; and
+the same of the squared second difference, which weights spikes as training's jitter does).
 Prints one table per run, the sum over runs and the sum per target emotion; writes
 ``results.json``.
 
@@ -167,6 +168,11 @@ class Baselines:
         return np.clip(z * self.std[tgt] + self.mean[tgt], 0.0, 1.0)
 
 
+def jitter_squared(x: np.ndarray) -> float:
+    """Mean squared second difference over time of ``x [T, N]``: like training's jitter, weighting spikes."""
+    return float(np.square(np.diff(x, n=2, axis=0)).mean()) if x.shape[0] >= 3 else 0.0
+
+
 def content(x: np.ndarray, y: np.ndarray, names: tuple[str, ...], gap) -> dict:
     """Content metrics of output ``y`` against input ``x`` (raw ARKit values), as ``facts evaluate`` has them."""
     shut = closures_kept(gap.gap(x), gap.gap(y))
@@ -177,6 +183,8 @@ def content(x: np.ndarray, y: np.ndarray, names: tuple[str, ...], gap) -> dict:
         "closed_kept": shut[0],
         "jitter": jitter_abs(y),
         "jitter_in": jitter_abs(x),
+        "jitter_sq": jitter_squared(y),
+        "jitter_sq_in": jitter_squared(x),
     }
 
 
@@ -279,6 +287,7 @@ def summarise(rows: list[dict]) -> dict[str, dict]:
             "mouth_corr": float(np.mean(mouth)) if mouth else None,
             "closures_kept": sum(x["closed_kept"] for x in r) / closed if closed else None,
             "jitter_ratio": sum(x["jitter"] for x in r) / max(sum(x["jitter_in"] for x in r), 1e-12),
+            "jitter_sq_ratio": sum(x["jitter_sq"] for x in r) / max(sum(x["jitter_sq_in"] for x in r), 1e-12),
         }
     return out
 
@@ -287,11 +296,12 @@ def table(summary: dict[str, dict]) -> list[str]:
     def f(v: float | None) -> str:
         return "n/a" if v is None else f"{v:.3f}"
 
-    lines = ["| method | judged target | jawOpen corr | mouth corr | lip closures kept | jitter ratio |",
-             "| --- | --- | --- | --- | --- | --- |"]
+    lines = ["| method | judged target | jawOpen corr | mouth corr | lip closures kept | jitter ratio "
+             "| squared jitter ratio |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for method, s in summary.items():
         lines.append(f"| {method} | {s['hits']}/{s['transfers']} | {f(s['jaw_corr'])} (n={s['jaw_n']}) | "
-                     f"{f(s['mouth_corr'])} | {f(s['closures_kept'])} | {f(s['jitter_ratio'])} |")
+                     f"{f(s['mouth_corr'])} | {f(s['closures_kept'])} | {f(s['jitter_ratio'])} | "
+                     f"{f(s['jitter_sq_ratio'])} |")
     return lines
 
 
