@@ -59,6 +59,7 @@ from facts.toolkit.atomic import atomic_file
 from facts.toolkit.formats import read_clip, write_clip
 from facts.toolkit.manifest import read_manifest, write_manifest
 from facts.toolkit.rigs import get_rig, mouth_indices
+from facts.train.config import config_to_dict, load_config
 
 HERE = Path(__file__).resolve().parent.parent
 RECIPE = HERE / "recipes" / "real-emotion.toml"
@@ -216,8 +217,10 @@ def run_one(work: Path, data: Path, k: int, seed: int, recipe: Path, viseme: Pat
     e_run = root / f"judge-seed{seed}"
     if not (e_run / "final.safetensors").is_file():
         facts(["train", "style-classifier", "--data", str(ds), "--run", str(e_run), f"seed={seed + 1000}", *JUDGE], log)
-    # One folder per recipe text and overrides, so variants of a recipe never share a run.
-    key = hashlib.sha256((recipe.read_text(encoding="utf-8") + "\0".join(extra)).encode()).hexdigest()[:8]
+    # One folder per resolved configuration: variants never share a run, while a comment edited
+    # in the recipe, or a key moved between the recipe and the overrides, trains nothing again.
+    cfg = config_to_dict(load_config(recipe, extra))
+    key = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:8]
     g_run = root / f"g-{key}-seed{seed}"
     t0 = time.perf_counter()
     if not (g_run / "final.safetensors").is_file():

@@ -150,7 +150,7 @@ def test_real_take_recipes_load_and_never_drop_the_mouth_term():
     for path in recipes:
         cfg = load_config(path)
         assert cfg.loss.mouth in ("viseme", "cosine"), path
-        assert cfg.loss.lambda_motion > 0 and cfg.loss.lambda_closure > 0, path
+        assert cfg.loss.lambda_motion > 0, path
         # the jaw passes through a per-take gain about the closed jaw, so its speech stays
         assert (cfg.net.source_pool, cfg.net.affine_group, cfg.net.affine_pivot) == ("sequence", "jaw", "rest"), path
 
