@@ -34,7 +34,8 @@ Prints one table per run, the sum over runs and the sum per target emotion; writ
         [-o out/bench-real] [--recipe recipes/real-emotion.toml] [--splits 0,1] [--seeds 0,1] [--jobs 4]
 
 A work folder is reused: finished stages (their outputs exist) are not run again, so a second
-call with more seeds only trains what is new; ``--fresh`` starts over.
+call with more seeds only trains what is new; G's runs are keyed by the resolved configuration
+(recipe and overrides), so an edited comment trains nothing again; ``--fresh`` starts over.
 """
 
 from __future__ import annotations
