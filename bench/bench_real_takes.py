@@ -25,14 +25,17 @@ and measured for content against its input with ``facts evaluate``'s functions
 (:mod:`facts.evaluation.metrics`): jawOpen correlation (over the transfers whose input's
 jawOpen moves), mouth-group correlation (per control that moves), lip closures kept (input
 frames with the lips closed on the bundled ARKit face, under 3 mm, that stay closed) and the
-jitter ratio (mean absolute second difference, output over input, summed over transfers).
-Prints one table per run and the sum over runs; writes ``results.json``.
+jitter ratio (mean absolute second difference, output over input, summed over transfers; and
+the same of the squared second difference, which weights spikes as training's jitter does).
+Prints one table per run, the sum over runs and the sum per target emotion; writes
+``results.json``.
 
     .venv/bin/python bench/bench_real_takes.py --data /work/shared/data/real-emotion \\
         [-o out/bench-real] [--recipe recipes/real-emotion.toml] [--splits 0,1] [--seeds 0,1] [--jobs 4]
 
 A work folder is reused: finished stages (their outputs exist) are not run again, so a second
-call with more seeds only trains what is new; ``--fresh`` starts over.
+call with more seeds only trains what is new; G's runs are keyed by the resolved configuration
+(recipe and overrides), so an edited comment trains nothing again; ``--fresh`` starts over.
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ from facts.toolkit.atomic import atomic_file
 from facts.toolkit.formats import read_clip, write_clip
 from facts.toolkit.manifest import read_manifest, write_manifest
 from facts.toolkit.rigs import get_rig, mouth_indices
+from facts.train.config import config_to_dict, load_config
 
 HERE = Path(__file__).resolve().parent.parent
 RECIPE = HERE / "recipes" / "real-emotion.toml"
@@ -166,6 +170,11 @@ class Baselines:
         return np.clip(z * self.std[tgt] + self.mean[tgt], 0.0, 1.0)
 
 
+def jitter_squared(x: np.ndarray) -> float:
+    """Mean squared second difference over time of ``x [T, N]``: like training's jitter, weighting spikes."""
+    return float(np.square(np.diff(x, n=2, axis=0)).mean()) if x.shape[0] >= 3 else 0.0
+
+
 def content(x: np.ndarray, y: np.ndarray, names: tuple[str, ...], gap) -> dict:
     """Content metrics of output ``y`` against input ``x`` (raw ARKit values), as ``facts evaluate`` has them."""
     shut = closures_kept(gap.gap(x), gap.gap(y))
@@ -176,6 +185,8 @@ def content(x: np.ndarray, y: np.ndarray, names: tuple[str, ...], gap) -> dict:
         "closed_kept": shut[0],
         "jitter": jitter_abs(y),
         "jitter_in": jitter_abs(x),
+        "jitter_sq": jitter_squared(y),
+        "jitter_sq_in": jitter_squared(x),
     }
 
 
@@ -207,8 +218,10 @@ def run_one(work: Path, data: Path, k: int, seed: int, recipe: Path, viseme: Pat
     e_run = root / f"judge-seed{seed}"
     if not (e_run / "final.safetensors").is_file():
         facts(["train", "style-classifier", "--data", str(ds), "--run", str(e_run), f"seed={seed + 1000}", *JUDGE], log)
-    # One folder per recipe text and overrides, so variants of a recipe never share a run.
-    key = hashlib.sha256((recipe.read_text(encoding="utf-8") + "\0".join(extra)).encode()).hexdigest()[:8]
+    # One folder per resolved configuration: variants never share a run, while a comment edited
+    # in the recipe, or a key moved between the recipe and the overrides, trains nothing again.
+    cfg = config_to_dict(load_config(recipe, extra))
+    key = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:8]
     g_run = root / f"g-{key}-seed{seed}"
     t0 = time.perf_counter()
     if not (g_run / "final.safetensors").is_file():
@@ -278,6 +291,7 @@ def summarise(rows: list[dict]) -> dict[str, dict]:
             "mouth_corr": float(np.mean(mouth)) if mouth else None,
             "closures_kept": sum(x["closed_kept"] for x in r) / closed if closed else None,
             "jitter_ratio": sum(x["jitter"] for x in r) / max(sum(x["jitter_in"] for x in r), 1e-12),
+            "jitter_sq_ratio": sum(x["jitter_sq"] for x in r) / max(sum(x["jitter_sq_in"] for x in r), 1e-12),
         }
     return out
 
@@ -286,11 +300,27 @@ def table(summary: dict[str, dict]) -> list[str]:
     def f(v: float | None) -> str:
         return "n/a" if v is None else f"{v:.3f}"
 
-    lines = ["| method | judged target | jawOpen corr | mouth corr | lip closures kept | jitter ratio |",
-             "| --- | --- | --- | --- | --- | --- |"]
+    lines = ["| method | judged target | jawOpen corr | mouth corr | lip closures kept | jitter ratio "
+             "| squared jitter ratio |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for method, s in summary.items():
         lines.append(f"| {method} | {s['hits']}/{s['transfers']} | {f(s['jaw_corr'])} (n={s['jaw_n']}) | "
-                     f"{f(s['mouth_corr'])} | {f(s['closures_kept'])} | {f(s['jitter_ratio'])} |")
+                     f"{f(s['mouth_corr'])} | {f(s['closures_kept'])} | {f(s['jitter_ratio'])} | "
+                     f"{f(s['jitter_sq_ratio'])} |")
+    return lines
+
+
+def target_table(rows: list[dict]) -> list[str]:
+    """The summary per target emotion: where each method gains or loses (e.g. closures in fearful)."""
+    def f(v: float | None) -> str:
+        return "n/a" if v is None else f"{v:.3f}"
+
+    lines = ["| target | method | judged target | jawOpen corr | lip closures kept | jitter ratio |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for target in sorted({r["target"] for r in rows}):
+        for method, s in summarise([r for r in rows if r["target"] == target]).items():
+            if method != "unchanged":
+                lines.append(f"| {target} | {method} | {s['hits']}/{s['transfers']} | {f(s['jaw_corr'])} | "
+                             f"{f(s['closures_kept'])} | {f(s['jitter_ratio'])} |")
     return lines
 
 
@@ -336,6 +366,8 @@ def main() -> int:
     print(f"\nall {len(runs)} runs (splits {args.splits}, seeds {args.seeds}, recipe {args.recipe.name}"
           + (f", {' '.join(args.overrides)}" if args.overrides else "") + f"), {time.perf_counter() - t:.0f} s:")
     print("\n".join(table(total)))
+    print("\nper target emotion:")
+    print("\n".join(target_table([r for run in runs for r in run["rows"]])))
     with atomic_file(work / "results.json") as tmp:
         tmp.write_text(json.dumps({"recipe": str(args.recipe), "overrides": args.overrides, "runs": runs,
                                    "summary": total}, indent=1), encoding="utf-8")

@@ -54,6 +54,19 @@ class NetConfig:
     """Frames of the future V's output at frame t may read (the paper's V is causal: 0). The
     synthetic styles move the lips a frame or two later or earlier than the audio; a causal V
     then reads the style's timing as a change of viseme."""
+    source_pool: str = "frame"
+    """With ``style_to_output``: G's recognition of the source style, per ``frame`` (the
+    default; streams) or pooled over the whole ``sequence`` (one shift and gain per take, so
+    the speech's motion passes through unchanged; offline only: no ``--streaming`` export)."""
+    affine_group: str = ""
+    """A rig control group (e.g. ``jaw``) that G's trunk residual does not reach: those controls
+    keep the input's motion exactly, changed only by the per-label shift and gain with
+    ``style_to_output`` (empty: none, the paper's)."""
+    affine_pivot: str = "mean"
+    """How the per-label gain scales the ``affine_group``'s controls (with ``style_scale``):
+    about the source style's ``mean`` with the label's shift (moment matching), or about the
+    ``rest`` pose (raw 0, a closed jaw) with no shift, so closures stay closed and no clamp at
+    the range's end flattens the motion."""
 
 
 @dataclass
@@ -100,6 +113,12 @@ class LossConfig:
     """Rig control group whose motion that term keeps (``mouth``, ``jaw``, ``lips``, ... or ``all``)."""
     viseme_smoothing: float = 0.0
     """Label smoothing of the viseme classifier's targets: ``(1 - e) p + e / 16`` (0: the paper)."""
+    lambda_closure: float = 0.0
+    """Weight of the closure-keeping term (:mod:`facts.train.closure_loss`; not in the paper,
+    0: off): input frames whose lips are closed on the face mesh stay closed in the output."""
+    closure_gap: float = 0.003
+    """Lip gap (mesh units; metres on the bundled ARKit face) under which lips are closed, the
+    evaluation's threshold; the term pushes those frames' output under half of it."""
 
 
 @dataclass
@@ -238,6 +257,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "gru_kernel": ("native", "fused"),
     "gan.target_mode": ("one", "all"),
     "gan.shift_init": ("zero", "data"),
+    "net.source_pool": ("frame", "sequence"),
+    "net.affine_pivot": ("mean", "rest"),
     "ckpt.best_mode": ("max", "min"),
 }
 
@@ -269,6 +290,8 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "loss.lambda_gp": _AT_LEAST_0,
     "loss.lambda_mouth": _AT_LEAST_0,
     "loss.lambda_motion": _AT_LEAST_0,
+    "loss.lambda_closure": _AT_LEAST_0,
+    "loss.closure_gap": _POSITIVE,
     "loss.lambda_id": _AT_LEAST_0,
     "loss.lambda_src": _AT_LEAST_0,
     "loss.cyc_warmup_steps": _AT_LEAST_0,

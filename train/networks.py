@@ -17,7 +17,15 @@ layer except the GRU and the output heads. They run on any sequence length.
   ``extra["style_scale"]`` as well, each label also has a log-gain vector ``A``:
   ``y = B s' + exp(A (s' - q)) * (x - B q) + decoder(...)`` (the exponent clamped to
   [-1, 1]), per-control moment matching
-  between the recognised source style and the target as the starting point.
+  between the recognised source style and the target as the starting point. With
+  ``extra["source_pool"] = "sequence"`` the source logits are averaged over the whole input
+  before the softmax, so one source estimate (one shift and gain) holds for a whole take:
+  the map from input to output is then affine per control and keeps the speech's motion
+  exactly; such a G sees the whole take at once (no streaming chunks). ``extra["affine_columns"]``
+  lists controls the trunk's residual ``decoder(...)`` does not reach: they keep only the
+  skip connection (and the per-label shift and gain), so their motion passes through. With
+  ``extra["affine_rest"]`` (their rest pose, normalised; needs ``style_scale``) those controls
+  are only scaled, about the rest pose: ``y = r + exp(A (s' - q)) * (x - r)``.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -45,6 +53,8 @@ from .gru import GRU
 from .layers import Dropout, LeakyReLU
 
 NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
+#: How G's source-style head pools over time: per ``frame`` (causal, streams) or over the ``sequence``.
+SOURCE_POOLS: tuple[str, ...] = ("frame", "sequence")
 
 
 @dataclass(frozen=True)
@@ -146,6 +156,25 @@ class Generator(nn.Module):
             self.style_shift = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_shift.weight)
         self.style_scale = self.style_out and bool(spec.extra.get("style_scale", False))
+        affine = [int(c) for c in spec.extra.get("affine_columns", ())]
+        if any(not 0 <= c < spec.n_controls for c in affine):
+            raise ValueError(f"affine_columns {affine} outside the {spec.n_controls} controls")
+        # Columns the trunk's residual does not reach (persistent=False: rebuilt from the spec).
+        mask = torch.ones(spec.n_controls)
+        mask[affine] = 0.0
+        self.register_buffer("residual_mask", mask if affine else None, persistent=False)
+        rest = spec.extra.get("affine_rest")
+        if rest is not None and (not self.style_scale or len(rest) != len(affine)):
+            raise ValueError("affine_rest needs style_scale and one rest value per affine column")
+        # The rest pose (normalised) of the affine columns, which their gain scales about.
+        pivot = None
+        if rest is not None:
+            pivot = torch.zeros(spec.n_controls)
+            pivot[affine] = torch.as_tensor([float(r) for r in rest], dtype=torch.float32)
+        self.register_buffer("affine_pivot", pivot, persistent=False)
+        self.source_pool = str(spec.extra.get("source_pool", "frame")) if self.style_out else "frame"
+        if self.source_pool not in SOURCE_POOLS:
+            raise ValueError(f"unknown source_pool {self.source_pool!r}; known: {', '.join(SOURCE_POOLS)}")
         if self.style_scale:
             self.style_log_gain = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_log_gain.weight)
@@ -170,16 +199,27 @@ class Generator(nn.Module):
         code = style.to(x.dtype)
         s = code.unsqueeze(1).expand(-1, x.shape[1], -1)
         z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
-        y = x + self.out(z)
+        residual = self.out(z) if self.residual_mask is None else self.out(z) * self.residual_mask
+        y = x + residual
         if not self.style_out:
             return y, h_n, None
         logits = self.recognise(z)
+        if self.source_pool == "sequence":
+            # One source estimate for the whole sequence: a per-frame one wobbles on unseen takes,
+            # and the shift B q and gain then wobble with it, adding motion the input never had.
+            logits = logits.mean(dim=1, keepdim=True).expand_as(logits)
         q = torch.cat([torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)], dim=-1)
         if not self.style_scale:
             return y + self.style_shift(s - q), h_n, logits
         # Bounded to a factor of e either way: a control nearly constant in one style must not explode.
         gain = torch.exp(self.style_log_gain(s - q).clamp(-1.0, 1.0))
-        return self.style_shift(s) + gain * (x - self.style_shift(q)) + self.out(z), h_n, logits
+        y = self.style_shift(s) + gain * (x - self.style_shift(q)) + residual
+        if self.affine_pivot is not None:
+            # Scaled about the rest pose and not shifted, a control that rests at 0 (a closed jaw)
+            # keeps its closures and stays inside its range, so no clamp cuts its motion.
+            about_rest = self.affine_pivot + gain * (x - self.affine_pivot)
+            y = torch.where(self.residual_mask > 0, y, about_rest)
+        return y, h_n, logits
 
 
 class Discriminator(nn.Module):
