@@ -15,7 +15,7 @@ average, since the machine may be shared). ``--stargan-recipe recipes/stargan-pa
 gives the same table for the paper's settings.
 
     .venv/bin/python bench/bench_recipe.py [-o out/bench-recipe] [--seeds 0,1,2] [--minutes 10]
-        [--stargan-recipe PATH] [--set KEY=VALUE ...] [--reuse]
+        [--stargan-recipe PATH] [--set KEY=VALUE ...] [--reuse] [--tag NAME]
     .venv/bin/python bench/bench_recipe.py --merge out/b0 out/b1 out/b2   (one table from runs made apart)
 """
 
@@ -103,7 +103,7 @@ def run_seed(root: Path, seed: int, args: argparse.Namespace) -> dict[str, Any]:
                 shutil.rmtree(runs / name)
         _train("viseme", data, runs / "viseme", Path(args.viseme_recipe), seed, [], log)
         _train("style-classifier", data, runs / "style", Path(args.style_recipe), seed, [], log)
-    g_name = "stargan-" + Path(args.stargan_recipe).stem
+    g_name = "stargan-" + Path(args.stargan_recipe).stem + (f"-{args.tag}" if args.tag else "")
     if (runs / g_name).exists():
         import shutil
 
@@ -182,6 +182,7 @@ def main() -> int:
     ap.add_argument("--style-recipe", default=str(RECIPES / "style.toml"))
     ap.add_argument("--stargan-recipe", default=str(RECIPES / "stargan.toml"))
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="extra StarGAN override")
+    ap.add_argument("--tag", default="", help="suffix of the generator's run and report folders (keeps earlier ones)")
     ap.add_argument("--reuse", action="store_true", help="keep each seed's dataset, V and E when present")
     ap.add_argument("--merge", nargs="+", type=Path, metavar="DIR", help="print one table from earlier -o folders")
     args = ap.parse_args()

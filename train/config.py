@@ -46,6 +46,9 @@ class NetConfig:
     style_scale: bool = False
     """With ``style_to_output``: each label also scales the controls (a learned log-gain per
     label), so G starts from per-control moment matching between source and target style."""
+    style_combos: bool = False
+    """With ``style_to_output``: the shift (and gain) are per combination of labels (e.g. actor x
+    emotion) rather than per label, added over the axes (false)."""
 
 
 @dataclass

@@ -17,7 +17,11 @@ layer except the GRU and the output heads. They run on any sequence length.
   ``extra["style_scale"]`` as well, each label also has a log-gain vector ``A``:
   ``y = B s' + exp(A (s' - q)) * (x - B q) + decoder(...)`` (the exponent clamped to
   [-1, 1]), per-control moment matching
-  between the recognised source style and the target as the starting point.
+  between the recognised source style and the target as the starting point. With
+  ``extra["style_combos"]`` too, ``B`` and ``A`` have one vector per *combination* of labels
+  (:func:`combination_code`, the outer product of the axes' codes) instead of one per label,
+  so an actor's sadness can differ from another's: started from each combination's moments
+  this is exactly per-control moment matching between the styles' training moments.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -145,8 +149,13 @@ class Generator(nn.Module):
             self.style_shift = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_shift.weight)
         self.style_scale = self.style_out and bool(spec.extra.get("style_scale", False))
+        # Shift and gain per combination of labels (one per style of the product of the axes).
+        self.combos = self.style_out and bool(spec.extra.get("style_combos", False))
+        if self.combos:
+            self.style_shift = nn.Linear(n_combinations(spec.axis_sizes), spec.n_controls, bias=False)
+            nn.init.zeros_(self.style_shift.weight)
         if self.style_scale:
-            self.style_log_gain = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
+            self.style_log_gain = nn.Linear(self.style_shift.in_features, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_log_gain.weight)
 
     def forward(
@@ -173,7 +182,11 @@ class Generator(nn.Module):
         if not self.style_out:
             return y, h_n, None
         logits = self.recognise(z)
-        q = torch.cat([torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)], dim=-1)
+        probs = [torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)]
+        if self.combos:
+            q, s = combination_code(probs), combination_code(split_axes(s, self.spec.axis_sizes))
+        else:
+            q = torch.cat(probs, dim=-1)
         if not self.style_scale:
             return y + self.style_shift(s - q), h_n, logits
         # Bounded to a factor of e either way: a control nearly constant in one style must not explode.
@@ -252,6 +265,24 @@ def build_network(spec: NetSpec) -> nn.Module:
     except KeyError:
         raise ValueError(f"unknown network kind {spec.kind!r}; known: {', '.join(NETWORK_KINDS)}") from None
     return cls(spec)
+
+
+def n_combinations(axis_sizes: tuple[int, ...]) -> int:
+    """How many label combinations the axes make (the product of their sizes)."""
+    n = 1
+    for size in axis_sizes:
+        n *= int(size)
+    return n
+
+
+def combination_code(per_axis: list[torch.Tensor]) -> torch.Tensor:
+    """Per-axis codes ``[..., C_a]`` (one-hot or probabilities) -> the code of their label
+    combinations ``[..., prod C_a]``, the outer product (first axis slowest); it sums to 1
+    when each axis does, so blended codes blend the combinations."""
+    out = per_axis[0]
+    for p in per_axis[1:]:
+        out = (out.unsqueeze(-1) * p.unsqueeze(-2)).flatten(-2)
+    return out
 
 
 def split_axes(logits: torch.Tensor, axis_sizes: tuple[int, ...]) -> list[torch.Tensor]:

@@ -24,7 +24,8 @@ gradient norm of each weighted term of G's objective at G's output (``gn_*``).
 Departures from the paper, each a config key whose default is the paper's value:
 ``net.style_to_output`` (the style code also reaches G's output layer),
 ``loss.lambda_id`` (identity term), ``loss.cyc_warmup_steps`` (cycle weight ramped up),
-``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``.
+``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``,
+``net.style_combos`` (the output's shift and gain per combination of labels).
 With ``net.style_to_output`` G's source-style head learns the real windows' labels
 (``loss.lambda_src``, logged as ``g_src``).
 
@@ -126,11 +127,12 @@ class StarGANTrainer(Trainer):
         cfg = self.cfg
         g_spec = net_spec("generator", cfg, self.store)
         if cfg.net.style_to_output:
-            extra = {**g_spec.extra, "style_to_output": True, **({"style_scale": True} if cfg.net.style_scale else {})}
+            extra = {**g_spec.extra, "style_to_output": True, **({"style_scale": True} if cfg.net.style_scale else {}),
+                     **({"style_combos": True} if cfg.net.style_combos else {})}
             g_spec = dataclasses.replace(g_spec, extra=extra)
         self.nets["generator"] = Generator(g_spec).to(self.device)
         if cfg.net.style_to_output and cfg.gan.shift_init == "data":
-            shifts, log_gains = label_statistics(self.store)
+            shifts, log_gains = (combination_statistics if cfg.net.style_combos else label_statistics)(self.store)
             with torch.no_grad():
                 self.nets["generator"].style_shift.weight.copy_(shifts.T.to(self.device))
                 if cfg.net.style_scale:
@@ -328,6 +330,43 @@ def label_statistics(store: Any) -> tuple[torch.Tensor, torch.Tensor]:
         gains.append(np.clip(sd_a - sd_a.mean(0, keepdims=True), -0.5, 0.5))
     return (torch.as_tensor(np.concatenate(shifts), dtype=torch.float32),
             torch.as_tensor(np.concatenate(gains), dtype=torch.float32))
+
+
+def combination_statistics(store: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(means [K, N], log_sds [K, N])`` per combination of style labels (K of them, in the
+    order of :func:`~facts.train.networks.combination_code`): the training split's mean
+    normalised controls of its frames and the log of their standard deviations. A combination
+    without training frames gets the sum over the axes of :func:`label_statistics`."""
+    import itertools
+
+    import numpy as np
+
+    takes = store.takes
+    n = len(store.control_names)
+    mean, std = np.asarray(store.mean, np.float64), np.asarray(store.std, np.float64)
+    sizes = [len(labels) for _, labels in store.style_axes]
+    acc: dict[tuple[int, ...], list] = {}
+    for r in takes.in_split("train"):
+        key = tuple(int(v) for v in takes.styles[r])
+        lo, length = int(takes.offset[r]), int(takes.length[r])
+        z = (np.asarray(store.frames[lo : lo + length], np.float64) - mean) / std
+        a = acc.setdefault(key, [np.zeros(n), np.zeros(n), 0])
+        a[0], a[1], a[2] = a[0] + z.sum(0), a[1] + (z * z).sum(0), a[2] + length
+    shifts, gains = (t.numpy().astype(np.float64) for t in label_statistics(store))
+    offsets = np.cumsum([0, *sizes[:-1]])
+    means, log_sds = [], []
+    for key in itertools.product(*(range(s) for s in sizes)):
+        if key in acc and acc[key][2] > 0:
+            s1, s2, count = acc[key]
+            m = s1 / count
+            means.append(m)
+            log_sds.append(0.5 * np.log(np.maximum(s2 / count - m * m, 1e-6)))
+        else:
+            rows = [int(o) + k for o, k in zip(offsets, key)]
+            means.append(shifts[rows].sum(0))
+            log_sds.append(gains[rows].sum(0))
+    return (torch.as_tensor(np.stack(means), dtype=torch.float32),
+            torch.as_tensor(np.stack(log_sds), dtype=torch.float32))
 
 
 def _changed_hits(

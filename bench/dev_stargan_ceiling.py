@@ -1,0 +1,266 @@
+"""Development measurement: where a trained StarGAN generator loses to moment matching, and a ceiling.
+
+Works on one seed's folder of ``bench/bench_recipe.py`` (its ``dataset/`` and a generator
+checkpoint) and prints, per changed axis (actor pairs, emotion pairs) and per control group
+(mouth = jaw + lips + tongue, eyes, brows, the rest), the paired error (mean absolute error to
+the true take of the target style, frame-matched through the stored warps, raw ARKit units) of:
+
+- the unchanged input, the mean shift and moment matching (training-split statistics);
+- the generator ``G`` as trained, and its moment-matching path alone (the trunk's ``out(z)``
+  removed: ``B s' + exp(A (s' - q)) * (x - B q)``);
+- ``ceiling``: the same generator architecture trained *supervised* on the paired training
+  sentences (L1 to the true target take), with ``--ceiling-steps``; real users have no pairs,
+  so this is only an upper bound of what the architecture can do on this corpus;
+- ``oracle-eyes``: moment matching, except that the eye controls are the true target take's
+  (how much of the error is the target's own blinks and gaze, which on actor pairs come from
+  another random stream than the input's).
+
+Everything is measured on the held-out sentences (split ``val``), as ``facts evaluate`` does.
+
+    .venv/bin/python bench/dev_stargan_ceiling.py out/bench-recipe/seed0 \
+        --generator out/bench-recipe/seed0/runs/stargan-stargan/final.safetensors [--ceiling-steps 3000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from facts.datasets.store import open_dataset
+from facts.datasets.styles import one_hot
+from facts.evaluation.baselines import StyleStats
+from facts.evaluation.paired import Pairs
+from facts.toolkit.rigs import classify_control
+from facts.train.checkpoint import build_model, load_checkpoint
+from facts.train.losses import source_style_loss
+from facts.train.networks import Generator, combination_code, split_axes
+from facts.train.train_stargan import combination_statistics, label_statistics
+
+GROUP_OF = {"jaw": "mouth", "lips": "mouth", "tongue": "mouth", "eyes": "eyes", "brows": "brows"}
+
+
+def transfers(store: Any, pairs: Pairs, split: str) -> list[dict[str, Any]]:
+    """Every (take, changed axis, target label) of ``split`` that has a true partner take."""
+    takes = store.takes
+    sizes = [len(labels) for _, labels in store.style_axes]
+    out = []
+    for r in takes.in_split(split):
+        src = np.asarray(takes.styles[r], np.int64)
+        lo, n = int(takes.offset[r]), int(takes.length[r])
+        x = np.asarray(store.frames[lo : lo + n], np.float32)
+        for a, size in enumerate(sizes):
+            for j in range(size):
+                if j == src[a]:
+                    continue
+                tgt = src.copy()
+                tgt[a] = j
+                p = pairs.partner(int(r), tgt)
+                idx = pairs.frames(int(r), p) if p is not None else None
+                if idx is None:
+                    continue
+                plo = int(takes.offset[p])
+                out.append({"axis": a, "src": src, "tgt": tgt, "x": x,
+                            "truth": np.asarray(store.frames[plo + idx], np.float32)})
+    return out
+
+
+def error_table(items: list[dict[str, Any]], fn: Callable[[dict[str, Any]], np.ndarray], groups: dict[str, list[int]],
+                axis_names: list[str]) -> dict[str, dict[str, float]]:
+    """``{axis or 'all': {group or 'face': MAE}}`` of ``fn``'s outputs against the truth."""
+    sums: dict[tuple[str, str], list[float]] = {}
+    for it in items:
+        err = np.abs(fn(it).astype(np.float64) - it["truth"])
+        n = len(err)
+        for axis in ("all", axis_names[it["axis"]]):
+            for g, cols in [("face", list(range(err.shape[1])))] + list(groups.items()):
+                acc = sums.setdefault((axis, g), [0.0, 0])
+                acc[0] += float(err[:, cols].mean(1).sum())
+                acc[1] += n
+    out: dict[str, dict[str, float]] = {}
+    for (axis, g), (total, n) in sums.items():
+        out.setdefault(axis, {})[g] = total / n
+    return out
+
+
+class GeneratorRunner:
+    """A generator checkpoint's network run on raw takes (normalised in, raw out, clamped like an export)."""
+
+    def __init__(self, net: Generator, store: Any) -> None:
+        self.net = net.eval()
+        self.axes = [(n, tuple(labels)) for n, labels in store.style_axes]
+        self.mean = torch.as_tensor(store.mean, dtype=torch.float32)
+        self.std = torch.as_tensor(store.std, dtype=torch.float32)
+        self.lo = torch.as_tensor(store.min, dtype=torch.float32)
+        self.hi = torch.as_tensor(store.max, dtype=torch.float32)
+
+    def __call__(self, it: dict[str, Any]) -> np.ndarray:
+        with torch.no_grad():
+            x = (torch.from_numpy(it["x"])[None] - self.mean) / self.std
+            y, _ = self.net(x, one_hot(torch.from_numpy(it["tgt"])[None], self.axes))
+            return torch.clamp(y[0] * self.std + self.mean, self.lo, self.hi).numpy()
+
+
+def without_trunk(net: Generator) -> Generator:
+    """A copy of ``net`` whose trunk adds nothing to the output (its ``out`` layer zeroed; ``q`` kept)."""
+    bare = copy.deepcopy(net)
+    with torch.no_grad():
+        bare.out.weight.zero_()
+        bare.out.bias.zero_()
+    return bare
+
+
+def data_init_path(store: Any, combos: bool = False) -> Callable[[dict[str, Any]], np.ndarray]:
+    """G's moment-matching path as ``gan.shift_init = "data"`` starts it, with the true source labels for ``q``
+    (``combos``: as ``net.style_combos`` has it)."""
+    stats = combination_statistics if combos else label_statistics
+    shifts, gains = (t.numpy().astype(np.float64) for t in stats(store))
+    axes = [(n, tuple(labels)) for n, labels in store.style_axes]
+    sizes = tuple(len(labels) for _, labels in axes)
+
+    def code(idx: np.ndarray) -> np.ndarray:
+        c = one_hot(torch.from_numpy(idx)[None], axes)
+        return (combination_code(split_axes(c, sizes)) if combos else c).numpy()[0].astype(np.float64)
+    mean, std = np.asarray(store.mean, np.float64), np.asarray(store.std, np.float64)
+    lo, hi = np.asarray(store.min, np.float64), np.asarray(store.max, np.float64)
+
+    def run(it: dict[str, Any]) -> np.ndarray:
+        s_src, s_tgt = code(it["src"]), code(it["tgt"])
+        x = (it["x"] - mean) / std
+        gain = np.exp(np.clip((s_tgt - s_src) @ gains, -1.0, 1.0))
+        y = s_tgt @ shifts + gain * (x - s_src @ shifts)
+        return np.clip(y * std + mean, lo, hi)
+    return run
+
+
+def train_ceiling(store: Any, spec: Any, steps: int, window: int, batch: int, lr: float, seed: int) -> Generator:
+    """The generator architecture trained supervised (L1 in raw units) on the training split's pairs."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    items = [it for it in transfers(store, Pairs(store), "train") if len(it["x"]) >= window]
+    net = Generator(spec)
+    if net.style_out:
+        shifts, gains = label_statistics(store)
+        with torch.no_grad():
+            net.style_shift.weight.copy_(shifts.T)
+            if net.style_scale:
+                net.style_log_gain.weight.copy_(gains.T)
+    run = GeneratorRunner(net, store)
+    axes = run.axes
+    opt = torch.optim.Adam(net.parameters(), lr=lr, betas=(0.9, 0.999))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, 2.0 * (1.0 - s / steps)))
+    net.train()
+    t0 = time.perf_counter()
+    for step in range(steps):
+        picks = rng.integers(0, len(items), batch)
+        xs, ys, src, tgt = [], [], [], []
+        for i in picks:
+            it = items[i]
+            t = int(rng.integers(0, len(it["x"]) - window + 1))
+            xs.append(it["x"][t : t + window])
+            ys.append(it["truth"][t : t + window])
+            src.append(it["src"])
+            tgt.append(it["tgt"])
+        x = (torch.from_numpy(np.stack(xs)) - run.mean) / run.std
+        truth = torch.from_numpy(np.stack(ys))
+        s_src = torch.from_numpy(np.stack(src))
+        y, _, logits = net.forward_with_source(x, one_hot(torch.from_numpy(np.stack(tgt)), axes))
+        out = torch.clamp(y * run.std + run.mean, run.lo, run.hi)
+        loss = (out - truth).abs().mean()
+        if logits is not None:
+            loss = loss + 0.01 * source_style_loss(logits, s_src, spec.axis_sizes)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % 500 == 0 or step == steps - 1:
+            print(f"  ceiling step {step}/{steps} L1 {loss.item():.4f} ({time.perf_counter() - t0:.0f} s)", flush=True)
+    return net.eval()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("root", type=Path, help="a seed folder of bench/bench_recipe.py (holds dataset/)")
+    ap.add_argument("--generator", type=Path, action="append", default=[], help="G checkpoint(s) to diagnose")
+    ap.add_argument("--ceiling-steps", type=int, default=3000, help="supervised steps (0: no ceiling)")
+    ap.add_argument("--ceiling-hidden", type=int, default=0, help="ceiling's hidden size (0: the first G's)")
+    ap.add_argument("--ceiling-blocks", type=int, default=0, help="ceiling's blocks (0: the first G's)")
+    ap.add_argument("--ceiling-dropout", type=float, default=-1.0, help="ceiling's dropout (<0: the first G's)")
+    ap.add_argument("--window", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path, help="also write the tables here")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    store = open_dataset(args.root / "dataset")
+    pairs = Pairs(store)
+    items = transfers(store, pairs, "val")
+    axis_names = [n for n, _ in store.style_axes]
+    groups: dict[str, list[int]] = {}
+    for i, name in enumerate(store.control_names):
+        groups.setdefault(GROUP_OF.get(classify_control(name), "rest"), []).append(i)
+    stats = StyleStats.from_store(store)
+    eyes = groups.get("eyes", [])
+
+    def oracle_eyes(it: dict[str, Any]) -> np.ndarray:
+        y = stats.moment_match(it["x"], it["src"], it["tgt"]).astype(np.float32)
+        y[:, eyes] = it["truth"][:, eyes]
+        return y
+
+    pooled = StyleStats.from_store(store)
+    pooled.combo = {}  # each changed axis alone: the moments per label, pooled over the other axis
+    init_path = data_init_path(store)
+    methods: dict[str, Callable[[dict[str, Any]], np.ndarray]] = {
+        "unchanged": lambda it: it["x"],
+        "mean shift": lambda it: stats.outputs(it["x"], it["src"], it["tgt"])["mean_shift"],
+        "moment matching": lambda it: stats.moment_match(it["x"], it["src"], it["tgt"]),
+        "moment matching, per-axis pooled moments": lambda it: pooled.moment_match(it["x"], it["src"], it["tgt"]),
+        "G's MM path at its data init, true source": init_path,
+        "same with net.style_combos": data_init_path(store, combos=True),
+        "oracle-eyes (MM + true eyes)": oracle_eyes,
+    }
+    spec = None
+    for path in args.generator:
+        ckpt = load_checkpoint(path)
+        net = build_model(ckpt)
+        spec = spec or net.spec
+        label = path.parent.name
+        methods[f"G {label}"] = GeneratorRunner(net, store)
+        if getattr(net, "style_out", False):
+            methods[f"G {label} MM path only"] = GeneratorRunner(without_trunk(net), store)
+    if args.ceiling_steps and spec is not None:
+        import dataclasses
+
+        c_spec = dataclasses.replace(
+            spec, hidden=args.ceiling_hidden or spec.hidden,
+            enc_blocks=args.ceiling_blocks or spec.enc_blocks, dec_blocks=args.ceiling_blocks or spec.dec_blocks,
+            dropout=spec.dropout if args.ceiling_dropout < 0 else args.ceiling_dropout)
+        print(f"ceiling: hidden {c_spec.hidden}, blocks {c_spec.enc_blocks}, dropout {c_spec.dropout}, "
+              f"{args.ceiling_steps} steps, window {args.window}", flush=True)
+        ceil = train_ceiling(store, c_spec, args.ceiling_steps, args.window, 32, 1e-3, args.seed)
+        methods["ceiling (supervised on training pairs)"] = GeneratorRunner(ceil, store)
+        methods["ceiling MM path only"] = GeneratorRunner(without_trunk(ceil), store)
+    tables = {name: error_table(items, fn, groups, axis_names) for name, fn in methods.items()}
+    cols = [(axis, g) for axis in ["all", *axis_names] for g in ["face", "mouth", "eyes", "brows", "rest"]]
+    print(f"\n{len(items)} held-out transfers; groups: " + ", ".join(f"{g} {len(c)}" for g, c in groups.items()))
+    print("| method | " + " | ".join(f"{a} {g}" for a, g in cols) + " |")
+    print("| --- |" + " ---: |" * len(cols))
+    mm = tables["moment matching"]
+    for name, t in tables.items():
+        print(f"| {name} | " + " | ".join(f"{t[a].get(g, float('nan')):.4f}" for a, g in cols) + " |")
+    print("\nratio to moment matching (face): " + ", ".join(
+        f"{name} {t['all']['face'] / mm['all']['face']:.3f}" for name, t in tables.items()))
+    if args.json:
+        args.json.write_text(json.dumps(tables, indent=1) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

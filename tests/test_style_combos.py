@@ -1,0 +1,117 @@
+"""``net.style_combos``: G's output shift and gain per combination of style labels (off by default).
+
+Started from the training split's moments per combination and with the source recognised, the
+generator without its trunk is per-control moment matching between the two styles' moments; the
+option changes the network, exports, and the default leaves the per-label network as it was.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
+
+from facts.datasets.store import open_dataset
+from facts.train.config import TrainConfig, load_config
+from facts.train.networks import Generator, NetSpec, combination_code, n_combinations
+from facts.train.train_stargan import StarGANTrainer, combination_statistics
+
+N, AXES = 7, (3, 2)
+
+
+def _code(b: int, labels: tuple[int, int]) -> torch.Tensor:
+    code = torch.zeros(b, 5)
+    code[:, labels[0]] = 1
+    code[:, 3 + labels[1]] = 1
+    return code
+
+
+def _spec(**extra) -> NetSpec:
+    return NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
+                   extra={"style_to_output": True, "style_scale": True, **extra})
+
+
+def test_combination_code_is_the_outer_product():
+    a, b = torch.tensor([[0.0, 1.0, 0.0]]), torch.tensor([[0.25, 0.75]])
+    code = combination_code([a, b])
+    assert n_combinations(AXES) == 6 and code.shape == (1, 6)
+    torch.testing.assert_close(code, torch.tensor([[0.0, 0.0, 0.25, 0.75, 0.0, 0.0]]))
+    assert combination_code([a]) is a
+
+
+def test_default_keeps_the_per_label_network():
+    assert TrainConfig().net.style_combos is False
+    torch.manual_seed(0)
+    per_label = Generator(_spec())
+    torch.manual_seed(0)
+    same = Generator(_spec(style_combos=False))
+    assert per_label.style_shift.weight.shape == (N, 5)
+    for p, q in zip(per_label.state_dict().values(), same.state_dict().values(), strict=True):
+        assert torch.equal(p, q)
+    assert Generator(_spec(style_combos=True)).style_shift.weight.shape == (N, 6)
+
+
+def test_combos_are_moment_matching_between_combinations():
+    g = Generator(_spec(style_combos=True)).eval()
+    src, tgt = (0, 1), (2, 0)
+    means, log_sds = torch.randn(6, N), 0.3 * torch.randn(6, N)
+    with torch.no_grad():
+        g.out.weight.zero_()
+        g.out.bias.zero_()
+        g.style_shift.weight.copy_(means.T)
+        g.style_log_gain.weight.copy_(log_sds.T)
+        g.recognise.weight.zero_()
+        g.recognise.bias.copy_(_code(1, src)[0] * 50.0)
+    x = torch.randn(2, 9, N)
+    with torch.no_grad():
+        y, _ = g(x, _code(2, tgt))
+        y2, _ = g(x, _code(2, (2, 1)))
+    ks, kt = src[0] * 2 + src[1], tgt[0] * 2 + tgt[1]
+    ratio = torch.exp((log_sds[kt] - log_sds[ks]).clamp(-1.0, 1.0))
+    torch.testing.assert_close(y, means[kt] + ratio * (x - means[ks]), atol=1e-4, rtol=1e-4)
+    # Another target combination on the same axis gives another output: the combination matters.
+    assert float((y2 - y).abs().max()) > 1e-2
+
+
+def test_trainer_starts_combos_at_the_combination_moments(tmp_path):
+    store = open_dataset(write_synthetic_store(tmp_path / "ds"))
+    means, log_sds = combination_statistics(store)
+    sizes = tuple(len(labels) for _, labels in store.style_axes)
+    assert means.shape == log_sds.shape == (n_combinations(sizes), len(store.control_names))
+    assert bool(torch.isfinite(means).all()) and bool(torch.isfinite(log_sds).all())
+    cfg = load_config(None, TINY + ["steps=2", "val.every=2", "ckpt.every=2", "loss.mouth=none",
+                                    "net.style_to_output=true", "net.style_scale=true", "net.style_combos=true",
+                                    "gan.shift_init=data"])
+    with single_thread():
+        trainer = StarGANTrainer(cfg, store, tmp_path / "g", CPU)
+        torch.testing.assert_close(trainer.nets["generator"].style_shift.weight, means.T)
+        torch.testing.assert_close(trainer.nets["generator"].style_log_gain.weight, log_sds.T)
+        trainer.fit()
+    assert Path(tmp_path / "g" / "final.safetensors").is_file()
+
+
+def test_combos_generator_exports_to_onnx(tmp_path):
+    from tiny_models import data_info
+
+    from facts.export.onnx_export import export_onnx
+    from facts.train.checkpoint import save_checkpoint
+    from facts.train.networks import build_network
+
+    info = data_info()
+    sizes = tuple(len(labels) for _, labels in info.style_axes)
+    spec = NetSpec(kind="generator", n_controls=len(info.controls), axis_sizes=sizes, hidden=16, enc_blocks=1,
+                   dec_blocks=1, extra={"style_to_output": True, "style_scale": True, "style_combos": True})
+    torch.manual_seed(0)
+    net = build_network(spec)
+    with torch.no_grad():
+        net.style_shift.weight.normal_(0.0, 0.5)
+    ckpt = save_checkpoint(tmp_path / "g.safetensors", "stargan", {"generator": net}, info, {"test": True}, step=1)
+    result = export_onnx(ckpt, tmp_path / "g.onnx", streaming=True)
+    assert Path(result.path).is_file()
+
+
+@pytest.mark.parametrize("flag", ["true", "false"])
+def test_config_key_parses(flag):
+    assert load_config(None, [f"net.style_combos={flag}"]).net.style_combos is (flag == "true")
