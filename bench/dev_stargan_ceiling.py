@@ -118,11 +118,17 @@ def without_trunk(net: Generator) -> Generator:
     return bare
 
 
-def data_init_path(store: Any, combos: bool = False) -> Callable[[dict[str, Any]], np.ndarray]:
+def data_init_path(
+    store: Any, combos: bool = False, net: Generator | None = None
+) -> Callable[[dict[str, Any]], np.ndarray]:
     """G's moment-matching path as ``gan.shift_init = "data"`` starts it, with the true source labels for ``q``
-    (``combos``: as ``net.style_combos`` has it)."""
-    stats = combination_statistics if combos else label_statistics
-    shifts, gains = (t.numpy().astype(np.float64) for t in stats(store))
+    (``combos``: as ``net.style_combos`` has it); with ``net``, that trained network's shift and gain."""
+    if net is not None:
+        shifts = net.style_shift.weight.detach().numpy().T.astype(np.float64)
+        gains = net.style_log_gain.weight.detach().numpy().T.astype(np.float64)
+    else:
+        stats = combination_statistics if combos else label_statistics
+        shifts, gains = (t.numpy().astype(np.float64) for t in stats(store))
     axes = [(n, tuple(labels)) for n, labels in store.style_axes]
     sizes = tuple(len(labels) for _, labels in axes)
 
@@ -235,6 +241,8 @@ def main() -> int:
         methods[f"G {label}"] = GeneratorRunner(net, store)
         if getattr(net, "style_out", False):
             methods[f"G {label} MM path only"] = GeneratorRunner(without_trunk(net), store)
+            if net.style_scale:
+                methods[f"G {label} MM path, true source"] = data_init_path(store, net.combos, net)
     if args.ceiling_steps and spec is not None:
         import dataclasses
 

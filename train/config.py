@@ -49,6 +49,9 @@ class NetConfig:
     style_combos: bool = False
     """With ``style_to_output``: the shift (and gain) are per combination of labels (e.g. actor x
     emotion) rather than per label, added over the axes (false)."""
+    zero_out: bool = False
+    """G's output layer (the trunk's change) starts at zero, so G starts as its skip connection
+    and style path alone (false: PyTorch's default initialisation, the paper's)."""
 
 
 @dataclass

@@ -22,6 +22,8 @@ layer except the GRU and the output heads. They run on any sequence length.
   (:func:`combination_code`, the outer product of the axes' codes) instead of one per label,
   so an actor's sadness can differ from another's: started from each combination's moments
   this is exactly per-control moment matching between the styles' training moments.
+  With ``extra["zero_out"]`` the trunk's output layer starts at zero, so G starts as its skip
+  connection (and style path) alone instead of adding the random trunk's change.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -142,6 +144,10 @@ class Generator(nn.Module):
         self.spec = spec
         self.trunk = Trunk(spec.n_controls + spec.n_styles, spec)
         self.out = nn.Linear(spec.hidden, spec.n_controls)
+        if spec.extra.get("zero_out", False):
+            # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
+            nn.init.zeros_(self.out.weight)
+            nn.init.zeros_(self.out.bias)
         self.style_out = bool(spec.extra.get("style_to_output", False))
         if self.style_out:
             self.recognise = nn.Linear(spec.hidden, spec.n_styles)

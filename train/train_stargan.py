@@ -25,7 +25,8 @@ Departures from the paper, each a config key whose default is the paper's value:
 ``net.style_to_output`` (the style code also reaches G's output layer),
 ``loss.lambda_id`` (identity term), ``loss.cyc_warmup_steps`` (cycle weight ramped up),
 ``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``,
-``net.style_combos`` (the output's shift and gain per combination of labels).
+``net.style_combos`` (the output's shift and gain per combination of labels), ``net.zero_out``
+(G's output layer starts at zero).
 With ``net.style_to_output`` G's source-style head learns the real windows' labels
 (``loss.lambda_src``, logged as ``g_src``).
 
@@ -130,6 +131,8 @@ class StarGANTrainer(Trainer):
             extra = {**g_spec.extra, "style_to_output": True, **({"style_scale": True} if cfg.net.style_scale else {}),
                      **({"style_combos": True} if cfg.net.style_combos else {})}
             g_spec = dataclasses.replace(g_spec, extra=extra)
+        if cfg.net.zero_out:
+            g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, "zero_out": True})
         self.nets["generator"] = Generator(g_spec).to(self.device)
         if cfg.net.style_to_output and cfg.gan.shift_init == "data":
             shifts, log_gains = (combination_statistics if cfg.net.style_combos else label_statistics)(self.store)

@@ -1,8 +1,10 @@
-"""``net.style_combos``: G's output shift and gain per combination of style labels (off by default).
+"""Generator options of the recipe, each off by default (the paper's network).
 
-Started from the training split's moments per combination and with the source recognised, the
-generator without its trunk is per-control moment matching between the two styles' moments; the
-option changes the network, exports, and the default leaves the per-label network as it was.
+``net.style_combos``: G's output shift and gain per combination of style labels. Started from
+the training split's moments per combination and with the source recognised, the generator
+without its trunk is per-control moment matching between the two styles' moments; the option
+changes the network, exports, and the default leaves the per-label network as it was.
+``net.zero_out``: G's output layer starts at zero, so G starts as its skip connection.
 """
 
 from __future__ import annotations
@@ -83,11 +85,12 @@ def test_trainer_starts_combos_at_the_combination_moments(tmp_path):
     assert bool(torch.isfinite(means).all()) and bool(torch.isfinite(log_sds).all())
     cfg = load_config(None, TINY + ["steps=2", "val.every=2", "ckpt.every=2", "loss.mouth=none",
                                     "net.style_to_output=true", "net.style_scale=true", "net.style_combos=true",
-                                    "gan.shift_init=data"])
+                                    "gan.shift_init=data", "net.zero_out=true"])
     with single_thread():
         trainer = StarGANTrainer(cfg, store, tmp_path / "g", CPU)
         torch.testing.assert_close(trainer.nets["generator"].style_shift.weight, means.T)
         torch.testing.assert_close(trainer.nets["generator"].style_log_gain.weight, log_sds.T)
+        assert not trainer.nets["generator"].out.weight.any()
         trainer.fit()
     assert Path(tmp_path / "g" / "final.safetensors").is_file()
 
@@ -113,5 +116,22 @@ def test_combos_generator_exports_to_onnx(tmp_path):
 
 
 @pytest.mark.parametrize("flag", ["true", "false"])
-def test_config_key_parses(flag):
-    assert load_config(None, [f"net.style_combos={flag}"]).net.style_combos is (flag == "true")
+def test_config_keys_parse(flag):
+    net = load_config(None, [f"net.style_combos={flag}", f"net.zero_out={flag}"]).net
+    assert net.style_combos is net.zero_out is (flag == "true")
+
+
+def test_zero_out_starts_the_paper_generator_as_the_identity():
+    assert TrainConfig().net.zero_out is False
+    paper = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1)
+    x, code = torch.randn(2, 9, N), _code(2, (1, 0))
+    torch.manual_seed(0)
+    plain = Generator(paper).eval()
+    torch.manual_seed(0)
+    zeroed = Generator(NetSpec(**{**paper.__dict__, "extra": {"zero_out": True}})).eval()
+    with torch.no_grad():
+        assert float((plain(x, code)[0] - x).abs().max()) > 1e-3
+        torch.testing.assert_close(zeroed(x, code)[0], x)
+    # Only the output layer differs from the default initialisation.
+    for (name, p), q in zip(plain.state_dict().items(), zeroed.state_dict().values(), strict=True):
+        assert torch.equal(p, q) != name.startswith("out."), name
