@@ -5,6 +5,8 @@ the training split's moments per combination and with the source recognised, the
 without its trunk is per-control moment matching between the two styles' moments; the option
 changes the network, exports, and the default leaves the per-label network as it was.
 ``net.zero_out``: G's output layer starts at zero, so G starts as its skip connection.
+``net.source_detach``: G's other terms no longer reach its source-style recognition through
+the output path; the forward pass is unchanged.
 """
 
 from __future__ import annotations
@@ -117,8 +119,28 @@ def test_combos_generator_exports_to_onnx(tmp_path):
 
 @pytest.mark.parametrize("flag", ["true", "false"])
 def test_config_keys_parse(flag):
-    net = load_config(None, [f"net.style_combos={flag}", f"net.zero_out={flag}"]).net
-    assert net.style_combos is net.zero_out is (flag == "true")
+    net = load_config(None, [f"net.style_combos={flag}", f"net.zero_out={flag}", f"net.source_detach={flag}"]).net
+    assert net.style_combos is net.zero_out is net.source_detach is (flag == "true")
+
+
+@pytest.mark.parametrize("combos", [False, True])
+def test_source_detach_keeps_the_output_and_cuts_the_recognition_gradient(combos):
+    assert TrainConfig().net.source_detach is False
+    x, code = torch.randn(2, 9, N), _code(2, (2, 1))
+    nets = {}
+    for detach in (False, True):
+        torch.manual_seed(0)
+        g = Generator(_spec(style_combos=combos, source_detach=detach))
+        with torch.no_grad():
+            g.style_shift.weight.normal_(0.0, 0.5)
+        y, _, logits = g.forward_with_source(x, code)
+        y.square().sum().backward()
+        nets[detach] = (y.detach(), logits.detach(), g.recognise.weight.grad)
+    torch.testing.assert_close(nets[True][0], nets[False][0])
+    torch.testing.assert_close(nets[True][1], nets[False][1])
+    # Through the output the recognition head gets a gradient only without the detach.
+    assert float(nets[False][2].abs().max()) > 1e-4
+    assert nets[True][2] is None or not nets[True][2].any()
 
 
 def test_zero_out_starts_the_paper_generator_as_the_identity():

@@ -49,6 +49,11 @@ class NetConfig:
     style_combos: bool = False
     """With ``style_to_output``: the shift (and gain) are per combination of labels (e.g. actor x
     emotion) rather than per label, added over the axes (false)."""
+    source_detach: bool = False
+    """With ``style_to_output``: G's output path uses its recognised source style ``q`` without
+    gradient, so only ``loss.lambda_src``'s cross-entropy trains the recognition; otherwise the
+    adversarial term also moves ``q`` and uses it as a second style knob (measured: the emotion
+    axis recognised at 0.667 on held-out takes with ``style_combos``). False: gradients flow."""
     zero_out: bool = False
     """G's output layer (the trunk's change) starts at zero, so G starts as its skip connection
     and style path alone (false: PyTorch's default initialisation, the paper's)."""

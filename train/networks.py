@@ -24,6 +24,9 @@ layer except the GRU and the output heads. They run on any sequence length.
   this is exactly per-control moment matching between the styles' training moments.
   With ``extra["zero_out"]`` the trunk's output layer starts at zero, so G starts as its skip
   connection (and style path) alone instead of adding the random trunk's change.
+  With ``extra["source_detach"]`` the output path uses ``q`` without its gradient: only the
+  source-style cross-entropy trains the recognition, so G's other terms cannot use ``q`` as a
+  second style knob (the forward pass is unchanged).
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -157,6 +160,7 @@ class Generator(nn.Module):
         self.style_scale = self.style_out and bool(spec.extra.get("style_scale", False))
         # Shift and gain per combination of labels (one per style of the product of the axes).
         self.combos = self.style_out and bool(spec.extra.get("style_combos", False))
+        self.source_detach = self.style_out and bool(spec.extra.get("source_detach", False))
         if self.combos:
             self.style_shift = nn.Linear(n_combinations(spec.axis_sizes), spec.n_controls, bias=False)
             nn.init.zeros_(self.style_shift.weight)
@@ -189,6 +193,8 @@ class Generator(nn.Module):
             return y, h_n, None
         logits = self.recognise(z)
         probs = [torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)]
+        if self.source_detach:
+            probs = [p.detach() for p in probs]
         if self.combos:
             q, s = combination_code(probs), combination_code(split_axes(s, self.spec.axis_sizes))
         else:

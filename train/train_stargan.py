@@ -26,7 +26,8 @@ Departures from the paper, each a config key whose default is the paper's value:
 ``loss.lambda_id`` (identity term), ``loss.cyc_warmup_steps`` (cycle weight ramped up),
 ``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``,
 ``net.style_combos`` (the output's shift and gain per combination of labels), ``net.zero_out``
-(G's output layer starts at zero).
+(G's output layer starts at zero), ``net.source_detach`` (only the source-style cross-entropy
+trains G's recognition of the source style).
 With ``net.style_to_output`` G's source-style head learns the real windows' labels
 (``loss.lambda_src``, logged as ``g_src``).
 
@@ -129,7 +130,8 @@ class StarGANTrainer(Trainer):
         g_spec = net_spec("generator", cfg, self.store)
         if cfg.net.style_to_output:
             extra = {**g_spec.extra, "style_to_output": True, **({"style_scale": True} if cfg.net.style_scale else {}),
-                     **({"style_combos": True} if cfg.net.style_combos else {})}
+                     **({"style_combos": True} if cfg.net.style_combos else {}),
+                     **({"source_detach": True} if cfg.net.source_detach else {})}
             g_spec = dataclasses.replace(g_spec, extra=extra)
         if cfg.net.zero_out:
             g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, "zero_out": True})
