@@ -13,7 +13,11 @@ the true take of the target style, frame-matched through the stored warps, raw A
   so this is only an upper bound of what the architecture can do on this corpus;
 - ``oracle-eyes``: moment matching, except that the eye controls are the true target take's
   (how much of the error is the target's own blinks and gaze, which on actor pairs come from
-  another random stream than the input's).
+  another random stream than the input's);
+- ``median blinks``: moment matching with the blink and squint controls held at the target
+  style's training median, an unpaired output without blinks: the paired L1 error rewards
+  dropping events the input cannot predict (what a supervised L1 model learns, and what an
+  adversarial objective, which wants realistic blinks, forbids).
 
 Everything is measured on the held-out sentences (split ``val``), as ``facts evaluate`` does.
 
@@ -71,6 +75,17 @@ def transfers(store: Any, pairs: Pairs, split: str) -> list[dict[str, Any]]:
                 out.append({"axis": a, "src": src, "tgt": tgt, "x": x,
                             "truth": np.asarray(store.frames[plo + idx], np.float32)})
     return out
+
+
+def style_medians(store: Any, split: str = "train") -> dict[tuple[int, ...], np.ndarray]:
+    """Per style (label tuple) the per-control median of ``split``'s frames."""
+    takes = store.takes
+    frames: dict[tuple[int, ...], list[np.ndarray]] = {}
+    for r in takes.in_split(split):
+        lo, n = int(takes.offset[r]), int(takes.length[r])
+        key = tuple(int(v) for v in takes.styles[r])
+        frames.setdefault(key, []).append(np.asarray(store.frames[lo : lo + n], np.float32))
+    return {k: np.median(np.concatenate(v), axis=0) for k, v in frames.items()}
 
 
 def error_table(items: list[dict[str, Any]], fn: Callable[[dict[str, Any]], np.ndarray], groups: dict[str, list[int]],
@@ -220,6 +235,14 @@ def main() -> int:
         y[:, eyes] = it["truth"][:, eyes]
         return y
 
+    blink = [i for i in eyes if any(k in store.control_names[i] for k in ("Blink", "Squint"))]
+    medians = style_medians(store)
+
+    def median_blinks(it: dict[str, Any]) -> np.ndarray:
+        y = stats.moment_match(it["x"], it["src"], it["tgt"]).astype(np.float32)
+        y[:, blink] = medians[tuple(int(v) for v in it["tgt"])][blink]
+        return y
+
     pooled = StyleStats.from_store(store)
     pooled.combo = {}  # each changed axis alone: the moments per label, pooled over the other axis
     init_path = data_init_path(store)
@@ -231,6 +254,7 @@ def main() -> int:
         "G's MM path at its data init, true source": init_path,
         "same with net.style_combos": data_init_path(store, combos=True),
         "oracle-eyes (MM + true eyes)": oracle_eyes,
+        "median blinks (MM, blinks and squints at the target's median)": median_blinks,
     }
     spec = None
     for path in args.generator:

@@ -6,7 +6,8 @@ without its trunk is per-control moment matching between the two styles' moments
 changes the network, exports, and the default leaves the per-label network as it was.
 ``net.zero_out``: G's output layer starts at zero, so G starts as its skip connection.
 ``net.source_detach``: G's other terms no longer reach its source-style recognition through
-the output path; the forward pass is unchanged.
+the output path; the forward pass is unchanged. ``gan.freeze_style_path``: the shift and gain
+stay at the moments they start from while the rest of G trains.
 """
 
 from __future__ import annotations
@@ -95,6 +96,28 @@ def test_trainer_starts_combos_at_the_combination_moments(tmp_path):
         assert not trainer.nets["generator"].out.weight.any()
         trainer.fit()
     assert Path(tmp_path / "g" / "final.safetensors").is_file()
+
+
+def test_freeze_style_path_keeps_the_moments_while_the_trunk_trains(tmp_path):
+    assert TrainConfig().gan.freeze_style_path is False
+    store = open_dataset(write_synthetic_store(tmp_path / "ds"))
+    means, log_sds = combination_statistics(store)
+    base = TINY + ["steps=4", "val.every=4", "ckpt.every=4", "loss.mouth=none", "gan.n_critic=1",
+                   "net.style_to_output=true", "net.style_scale=true", "net.style_combos=true",
+                   "gan.shift_init=data", "net.source_detach=true"]
+    moved = {}
+    for freeze in (False, True):
+        cfg = load_config(None, base + [f"gan.freeze_style_path={str(freeze).lower()}"])
+        with single_thread():
+            trainer = StarGANTrainer(cfg, store, tmp_path / f"g{freeze}", CPU)
+            trunk0 = trainer.nets["generator"].trunk.inp[0].weight.detach().clone()
+            trainer.fit()
+        g = trainer.nets["generator"]
+        moved[freeze] = float((g.style_shift.weight.detach() - means.T).abs().max())
+        assert float((g.trunk.inp[0].weight.detach() - trunk0).abs().max()) > 0.0
+        if freeze:
+            torch.testing.assert_close(g.style_log_gain.weight, log_sds.T)
+    assert moved[True] == 0.0 and moved[False] > 0.0
 
 
 def test_combos_generator_exports_to_onnx(tmp_path):

@@ -131,6 +131,10 @@ class GanConfig:
     training split's mean controls for that label minus the axis's mean over labels (and,
     with ``net.style_scale``, its log-gain at the log of its standard deviations, centred the
     same way)."""
+    freeze_style_path: bool = False
+    """With ``net.style_to_output``: the output's per-style shift and gain keep their initial
+    values (with ``shift_init = "data"``: the training moments, i.e. moment matching) and only
+    the trunk and the recognition learn; false (trained with the rest) is the default."""
     diagnostics: bool = False
     """Log, at each G step, the gradient norm of each weighted loss term at G's output
     (``gn_adv``, ``gn_cls``, ``gn_cyc``, ``gn_mouth``, ``gn_id``); costs a few extra backward passes."""

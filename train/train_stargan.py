@@ -27,7 +27,8 @@ Departures from the paper, each a config key whose default is the paper's value:
 ``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``,
 ``net.style_combos`` (the output's shift and gain per combination of labels), ``net.zero_out``
 (G's output layer starts at zero), ``net.source_detach`` (only the source-style cross-entropy
-trains G's recognition of the source style).
+trains G's recognition of the source style), ``gan.freeze_style_path`` (the output's shift and
+gain stay at their initial moments).
 With ``net.style_to_output`` G's source-style head learns the real windows' labels
 (``loss.lambda_src``, logged as ``g_src``).
 
@@ -142,6 +143,10 @@ class StarGANTrainer(Trainer):
                 self.nets["generator"].style_shift.weight.copy_(shifts.T.to(self.device))
                 if cfg.net.style_scale:
                     self.nets["generator"].style_log_gain.weight.copy_(log_gains.T.to(self.device))
+        if cfg.net.style_to_output and cfg.gan.freeze_style_path:
+            g = self.nets["generator"]
+            for layer in (g.style_shift, *([g.style_log_gain] if cfg.net.style_scale else [])):
+                layer.weight.requires_grad_(False)
         self.nets["discriminator"] = Discriminator(net_spec("discriminator", cfg, self.store)).to(self.device)
         self.opts["generator"] = self.make_adam(self.nets["generator"])
         self.opts["discriminator"] = self.make_adam(self.nets["discriminator"])
