@@ -7,7 +7,8 @@ changes the network, exports, and the default leaves the per-label network as it
 ``net.zero_out``: G's output layer starts at zero, so G starts as its skip connection.
 ``net.source_detach``: G's other terms no longer reach its source-style recognition through
 the output path; the forward pass is unchanged. ``gan.freeze_style_path``: the shift and gain
-stay at the moments they start from while the rest of G trains.
+stay at the moments they start from while the rest of G trains. ``net.code_after_gru``: the
+style code joins after G's GRU, so the source-style head does not depend on the target code.
 """
 
 from __future__ import annotations
@@ -142,8 +143,9 @@ def test_combos_generator_exports_to_onnx(tmp_path):
 
 @pytest.mark.parametrize("flag", ["true", "false"])
 def test_config_keys_parse(flag):
-    net = load_config(None, [f"net.style_combos={flag}", f"net.zero_out={flag}", f"net.source_detach={flag}"]).net
-    assert net.style_combos is net.zero_out is net.source_detach is (flag == "true")
+    keys = ("style_combos", "zero_out", "source_detach", "code_after_gru")
+    net = load_config(None, [f"net.{k}={flag}" for k in keys]).net
+    assert net.style_combos is net.zero_out is net.source_detach is net.code_after_gru is (flag == "true")
 
 
 @pytest.mark.parametrize("combos", [False, True])
@@ -180,3 +182,25 @@ def test_zero_out_starts_the_paper_generator_as_the_identity():
     # Only the output layer differs from the default initialisation.
     for (name, p), q in zip(plain.state_dict().items(), zeroed.state_dict().values(), strict=True):
         assert torch.equal(p, q) != name.startswith("out."), name
+
+
+def test_code_after_gru_recognises_the_source_whatever_the_target():
+    assert TrainConfig().net.code_after_gru is False
+    x = torch.randn(2, 9, N)
+    late = Generator(_spec(code_after_gru=True)).eval()
+    early = Generator(_spec()).eval()
+    with torch.no_grad():
+        for g in (late, early):
+            g.style_shift.weight.normal_(0.0, 0.5)
+            g.out.weight.normal_(0.0, 0.5)
+        outs = {k: late.forward_with_source(x, _code(2, k)) for k in ((0, 0), (2, 1))}
+        early_logits = [early.forward_with_source(x, _code(2, k))[2] for k in ((0, 0), (2, 1))]
+    torch.testing.assert_close(outs[(0, 0)][2], outs[(2, 1)][2])
+    assert float((outs[(0, 0)][0] - outs[(2, 1)][0]).abs().max()) > 1e-2
+    assert float((early_logits[0] - early_logits[1]).abs().max()) > 1e-4
+    # It still streams: two chunks with the state carried give the one-pass result.
+    with torch.no_grad():
+        whole, _ = late(x, _code(2, (1, 1)))
+        first, h = late(x[:, :4], _code(2, (1, 1)))
+        second, _ = late(x[:, 4:], _code(2, (1, 1)), h)
+    torch.testing.assert_close(torch.cat([first, second], dim=1), whole)

@@ -49,6 +49,12 @@ class NetConfig:
     style_combos: bool = False
     """With ``style_to_output``: the shift (and gain) are per combination of labels (e.g. actor x
     emotion) rather than per label, added over the axes (false)."""
+    code_after_gru: bool = False
+    """G's style code joins the GRU's output (a fusing linear layer before the decoder) instead
+    of G's input, and with ``style_to_output`` the source-style head reads the GRU's output,
+    which never sees the target code (measured: with the code at the input, the actor was
+    recognised on 0.87 of held-out frames when the target actor differed, 1.00 otherwise).
+    False: the paper's G, the code at the input."""
     source_detach: bool = False
     """With ``style_to_output``: G's output path uses its recognised source style ``q`` without
     gradient, so only ``loss.lambda_src``'s cross-entropy trains the recognition; otherwise the

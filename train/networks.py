@@ -24,6 +24,9 @@ layer except the GRU and the output heads. They run on any sequence length.
   this is exactly per-control moment matching between the styles' training moments.
   With ``extra["zero_out"]`` the trunk's output layer starts at zero, so G starts as its skip
   connection (and style path) alone instead of adding the random trunk's change.
+  With ``extra["code_after_gru"]`` the style code joins the GRU's output instead of the input
+  (one linear layer fuses them before the decoder) and ``q`` reads the GRU's output, which
+  then never sees the target code: the source is recognised alike whatever the target.
   With ``extra["source_detach"]`` the output path uses ``q`` without its gradient: only the
   source-style cross-entropy trains the recognition, so G's other terms cannot use ``q`` as a
   second style knob (the forward pass is unchanged).
@@ -145,7 +148,11 @@ class Generator(nn.Module):
         if spec.n_styles < 1:
             raise ValueError("the generator needs at least one style code entry")
         self.spec = spec
-        self.trunk = Trunk(spec.n_controls + spec.n_styles, spec)
+        self.late_code = bool(spec.extra.get("code_after_gru", False))
+        self.trunk = Trunk(spec.n_controls + (0 if self.late_code else spec.n_styles), spec)
+        if self.late_code:
+            self.fuse = nn.Sequential(nn.Linear(spec.hidden + spec.n_styles, spec.hidden), LeakyReLU(spec.leaky_slope),
+                                      Dropout(spec.dropout))
         self.out = nn.Linear(spec.hidden, spec.n_controls)
         if spec.extra.get("zero_out", False):
             # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
@@ -187,11 +194,17 @@ class Generator(nn.Module):
         _check_input(x, self.spec.n_controls, "the generator")
         code = style.to(x.dtype)
         s = code.unsqueeze(1).expand(-1, x.shape[1], -1)
-        z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
+        if self.late_code:
+            t = self.trunk
+            seen, h_n = t.gru(t.encoder(t.inp(x)), h0)
+            z = t.decoder(self.fuse(torch.cat([seen, s], dim=-1)))
+        else:
+            z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
+            seen = z
         y = x + self.out(z)
         if not self.style_out:
             return y, h_n, None
-        logits = self.recognise(z)
+        logits = self.recognise(seen)
         probs = [torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)]
         if self.source_detach:
             probs = [p.detach() for p in probs]

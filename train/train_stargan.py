@@ -26,7 +26,8 @@ Departures from the paper, each a config key whose default is the paper's value:
 ``loss.lambda_id`` (identity term), ``loss.cyc_warmup_steps`` (cycle weight ramped up),
 ``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``,
 ``net.style_combos`` (the output's shift and gain per combination of labels), ``net.zero_out``
-(G's output layer starts at zero), ``net.source_detach`` (only the source-style cross-entropy
+(G's output layer starts at zero), ``net.code_after_gru`` (G's style code joins after its GRU),
+``net.source_detach`` (only the source-style cross-entropy
 trains G's recognition of the source style), ``gan.freeze_style_path`` (the output's shift and
 gain stay at their initial moments).
 With ``net.style_to_output`` G's source-style head learns the real windows' labels
@@ -134,8 +135,9 @@ class StarGANTrainer(Trainer):
                      **({"style_combos": True} if cfg.net.style_combos else {}),
                      **({"source_detach": True} if cfg.net.source_detach else {})}
             g_spec = dataclasses.replace(g_spec, extra=extra)
-        if cfg.net.zero_out:
-            g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, "zero_out": True})
+        for key in ("zero_out", "code_after_gru"):
+            if getattr(cfg.net, key):
+                g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, key: True})
         self.nets["generator"] = Generator(g_spec).to(self.device)
         if cfg.net.style_to_output and cfg.gan.shift_init == "data":
             shifts, log_gains = (combination_statistics if cfg.net.style_combos else label_statistics)(self.store)
