@@ -121,7 +121,8 @@ def test_freeze_style_path_keeps_the_moments_while_the_trunk_trains(tmp_path):
     assert moved[True] == 0.0 and moved[False] > 0.0
 
 
-def test_combos_generator_exports_to_onnx(tmp_path):
+@pytest.mark.parametrize("late", [False, True])
+def test_combos_generator_exports_to_onnx(tmp_path, late):
     from tiny_models import data_info
 
     from facts.export.onnx_export import export_onnx
@@ -131,7 +132,8 @@ def test_combos_generator_exports_to_onnx(tmp_path):
     info = data_info()
     sizes = tuple(len(labels) for _, labels in info.style_axes)
     spec = NetSpec(kind="generator", n_controls=len(info.controls), axis_sizes=sizes, hidden=16, enc_blocks=1,
-                   dec_blocks=1, extra={"style_to_output": True, "style_scale": True, "style_combos": True})
+                   dec_blocks=1, extra={"style_to_output": True, "style_scale": True, "style_combos": True,
+                                                   "code_after_gru": late})
     torch.manual_seed(0)
     net = build_network(spec)
     with torch.no_grad():
