@@ -68,7 +68,7 @@ def test_shipped_recipes_load(name):
     if name == "stargan.toml":
         assert cfg.net.style_to_output and cfg.loss.mouth == "viseme"
         assert cfg.net.style_combos and cfg.net.zero_out and cfg.net.source_detach and cfg.gan.freeze_style_path
-        assert (cfg.loss.lambda_id, cfg.loss.lambda_src, cfg.gan.shift_init) == (10.0, 10.0, "data")
+        assert (cfg.loss.lambda_id, cfg.loss.lambda_src, cfg.gan.shift_init) == (30.0, 10.0, "data")
 
 
 def test_style_to_output_starts_as_the_paper_network():
