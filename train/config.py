@@ -67,6 +67,23 @@ class NetConfig:
     about the source style's ``mean`` with the label's shift (moment matching), or about the
     ``rest`` pose (raw 0, a closed jaw) with no shift, so closures stay closed and no clamp at
     the range's end flattens the motion."""
+    style_combos: bool = False
+    """With ``style_to_output``: the shift (and gain) are per combination of labels (e.g. actor x
+    emotion) rather than per label, added over the axes (false)."""
+    code_after_gru: bool = False
+    """G's style code joins the GRU's output (a fusing linear layer before the decoder) instead
+    of G's input, and with ``style_to_output`` the source-style head reads the GRU's output,
+    which never sees the target code (measured: with the code at the input, the actor was
+    recognised on 0.87 of held-out frames when the target actor differed, 1.00 otherwise).
+    False: the paper's G, the code at the input."""
+    source_detach: bool = False
+    """With ``style_to_output``: G's output path uses its recognised source style ``q`` without
+    gradient, so only ``loss.lambda_src``'s cross-entropy trains the recognition; otherwise the
+    adversarial term also moves ``q`` and uses it as a second style knob (measured: the emotion
+    axis recognised at 0.667 on held-out takes with ``style_combos``). False: gradients flow."""
+    zero_out: bool = False
+    """G's output layer (the trunk's change) starts at zero, so G starts as its skip connection
+    and style path alone (false: PyTorch's default initialisation, the paper's)."""
 
 
 @dataclass
@@ -154,6 +171,10 @@ class GanConfig:
     training split's mean controls for that label minus the axis's mean over labels (and,
     with ``net.style_scale``, its log-gain at the log of its standard deviations, centred the
     same way)."""
+    freeze_style_path: bool = False
+    """With ``net.style_to_output``: the output's per-style shift and gain keep their initial
+    values (with ``shift_init = "data"``: the training moments, i.e. moment matching) and only
+    the trunk and the recognition learn; false (trained with the rest) is the default."""
     diagnostics: bool = False
     """Log, at each G step, the gradient norm of each weighted loss term at G's output
     (``gn_adv``, ``gn_cls``, ``gn_cyc``, ``gn_mouth``, ``gn_id``); costs a few extra backward passes."""

@@ -18,7 +18,19 @@ layer except the GRU and the output heads. They run on any sequence length.
   ``y = B s' + exp(A (s' - q)) * (x - B q) + decoder(...)`` (the exponent clamped to
   [-1, 1]), per-control moment matching
   between the recognised source style and the target as the starting point. With
-  ``extra["source_pool"] = "sequence"`` the source logits are averaged over the whole input
+  ``extra["style_combos"]`` too, ``B`` and ``A`` have one vector per *combination* of labels
+  (:func:`combination_code`, the outer product of the axes' codes) instead of one per label,
+  so an actor's sadness can differ from another's: started from each combination's moments
+  this is exactly per-control moment matching between the styles' training moments.
+  With ``extra["zero_out"]`` the trunk's output layer starts at zero, so G starts as its skip
+  connection (and style path) alone instead of adding the random trunk's change.
+  With ``extra["code_after_gru"]`` the style code joins the GRU's output instead of the input
+  (one linear layer fuses them before the decoder) and ``q`` reads the GRU's output, which
+  then never sees the target code: the source is recognised alike whatever the target.
+  With ``extra["source_detach"]`` the output path uses ``q`` without its gradient: only the
+  source-style cross-entropy trains the recognition, so G's other terms cannot use ``q`` as a
+  second style knob (the forward pass is unchanged).
+  With ``extra["source_pool"] = "sequence"`` the source logits are averaged over the whole input
   before the softmax, so one source estimate (one shift and gain) holds for a whole take:
   the map from input to output is then affine per control and keeps the speech's motion
   exactly; such a G sees the whole take at once (no streaming chunks). ``extra["affine_columns"]``
@@ -147,8 +159,16 @@ class Generator(nn.Module):
         if spec.n_styles < 1:
             raise ValueError("the generator needs at least one style code entry")
         self.spec = spec
-        self.trunk = Trunk(spec.n_controls + spec.n_styles, spec)
+        self.late_code = bool(spec.extra.get("code_after_gru", False))
+        self.trunk = Trunk(spec.n_controls + (0 if self.late_code else spec.n_styles), spec)
+        if self.late_code:
+            self.fuse = nn.Sequential(nn.Linear(spec.hidden + spec.n_styles, spec.hidden), LeakyReLU(spec.leaky_slope),
+                                      Dropout(spec.dropout))
         self.out = nn.Linear(spec.hidden, spec.n_controls)
+        if spec.extra.get("zero_out", False):
+            # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
+            nn.init.zeros_(self.out.weight)
+            nn.init.zeros_(self.out.bias)
         self.style_out = bool(spec.extra.get("style_to_output", False))
         if self.style_out:
             self.recognise = nn.Linear(spec.hidden, spec.n_styles)
@@ -175,8 +195,14 @@ class Generator(nn.Module):
         self.source_pool = str(spec.extra.get("source_pool", "frame")) if self.style_out else "frame"
         if self.source_pool not in SOURCE_POOLS:
             raise ValueError(f"unknown source_pool {self.source_pool!r}; known: {', '.join(SOURCE_POOLS)}")
+        # Shift and gain per combination of labels (one per style of the product of the axes).
+        self.combos = self.style_out and bool(spec.extra.get("style_combos", False))
+        self.source_detach = self.style_out and bool(spec.extra.get("source_detach", False))
+        if self.combos:
+            self.style_shift = nn.Linear(n_combinations(spec.axis_sizes), spec.n_controls, bias=False)
+            nn.init.zeros_(self.style_shift.weight)
         if self.style_scale:
-            self.style_log_gain = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
+            self.style_log_gain = nn.Linear(self.style_shift.in_features, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_log_gain.weight)
 
     def forward(
@@ -198,17 +224,29 @@ class Generator(nn.Module):
         _check_input(x, self.spec.n_controls, "the generator")
         code = style.to(x.dtype)
         s = code.unsqueeze(1).expand(-1, x.shape[1], -1)
-        z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
+        if self.late_code:
+            t = self.trunk
+            seen, h_n = t.gru(t.encoder(t.inp(x)), h0)
+            z = t.decoder(self.fuse(torch.cat([seen, s], dim=-1)))
+        else:
+            z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
+            seen = z
         residual = self.out(z) if self.residual_mask is None else self.out(z) * self.residual_mask
         y = x + residual
         if not self.style_out:
             return y, h_n, None
-        logits = self.recognise(z)
+        logits = self.recognise(seen)
         if self.source_pool == "sequence":
             # One source estimate for the whole sequence: a per-frame one wobbles on unseen takes,
             # and the shift B q and gain then wobble with it, adding motion the input never had.
             logits = logits.mean(dim=1, keepdim=True).expand_as(logits)
-        q = torch.cat([torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)], dim=-1)
+        probs = [torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)]
+        if self.source_detach:
+            probs = [p.detach() for p in probs]
+        if self.combos:
+            q, s = combination_code(probs), combination_code(split_axes(s, self.spec.axis_sizes))
+        else:
+            q = torch.cat(probs, dim=-1)
         if not self.style_scale:
             return y + self.style_shift(s - q), h_n, logits
         # Bounded to a factor of e either way: a control nearly constant in one style must not explode.
@@ -317,6 +355,24 @@ def build_network(spec: NetSpec) -> nn.Module:
     except KeyError:
         raise ValueError(f"unknown network kind {spec.kind!r}; known: {', '.join(NETWORK_KINDS)}") from None
     return cls(spec)
+
+
+def n_combinations(axis_sizes: tuple[int, ...]) -> int:
+    """How many label combinations the axes make (the product of their sizes)."""
+    n = 1
+    for size in axis_sizes:
+        n *= int(size)
+    return n
+
+
+def combination_code(per_axis: list[torch.Tensor]) -> torch.Tensor:
+    """Per-axis codes ``[..., C_a]`` (one-hot or probabilities) -> the code of their label
+    combinations ``[..., prod C_a]``, the outer product (first axis slowest); it sums to 1
+    when each axis does, so blended codes blend the combinations."""
+    out = per_axis[0]
+    for p in per_axis[1:]:
+        out = (out.unsqueeze(-1) * p.unsqueeze(-2)).flatten(-2)
+    return out
 
 
 def split_axes(logits: torch.Tensor, axis_sizes: tuple[int, ...]) -> list[torch.Tensor]:
