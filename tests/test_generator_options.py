@@ -123,23 +123,13 @@ def test_freeze_style_path_keeps_the_moments_while_the_trunk_trains(tmp_path):
 
 @pytest.mark.parametrize("late", [False, True])
 def test_combos_generator_exports_to_onnx(tmp_path, late):
-    from tiny_models import data_info
+    from tiny_models import style_generator_checkpoint
 
     from facts.export.onnx_export import export_onnx
-    from facts.train.checkpoint import save_checkpoint
-    from facts.train.networks import build_network
 
-    info = data_info()
-    sizes = tuple(len(labels) for _, labels in info.style_axes)
-    spec = NetSpec(kind="generator", n_controls=len(info.controls), axis_sizes=sizes, hidden=16, enc_blocks=1,
-                   dec_blocks=1, extra={"style_to_output": True, "style_scale": True, "style_combos": True,
-                                                   "code_after_gru": late})
-    torch.manual_seed(0)
-    net = build_network(spec)
-    with torch.no_grad():
-        net.style_shift.weight.normal_(0.0, 0.5)
-    ckpt = save_checkpoint(tmp_path / "g.safetensors", "stargan", {"generator": net}, info, {"test": True}, step=1)
-    result = export_onnx(ckpt, tmp_path / "g.onnx", streaming=True)
+    extra = {"style_scale": True, "style_combos": True, "code_after_gru": late}
+    result = export_onnx(style_generator_checkpoint(tmp_path / "g.safetensors", extra), tmp_path / "g.onnx",
+                         streaming=True)
     assert Path(result.path).is_file()
 
 

@@ -188,20 +188,10 @@ def test_viseme_style_augmentation_is_seeded_and_changes_windows(store, tmp_path
 
 
 def test_style_to_output_generator_exports_to_onnx_with_parity(tmp_path):
-    from tiny_models import data_info
+    from tiny_models import style_generator_checkpoint
 
     from facts.export.onnx_export import export_onnx
-    from facts.train.checkpoint import save_checkpoint
-    from facts.train.networks import build_network
 
-    info = data_info()
-    sizes = tuple(len(labels) for _, labels in info.style_axes)
-    spec = NetSpec(kind="generator", n_controls=len(info.controls), axis_sizes=sizes, hidden=16, enc_blocks=1,
-                   dec_blocks=1, extra={"style_to_output": True})
-    torch.manual_seed(0)
-    net = build_network(spec)
-    with torch.no_grad():
-        net.style_shift.weight.normal_(0.0, 0.5)
-    ckpt = save_checkpoint(tmp_path / "g.safetensors", "stargan", {"generator": net}, info, {"test": True}, step=1)
+    ckpt = style_generator_checkpoint(tmp_path / "g.safetensors", {})
     result = export_onnx(ckpt, tmp_path / "g.onnx", streaming=True)
     assert Path(result.path).is_file()

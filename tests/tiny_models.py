@@ -37,3 +37,17 @@ def make_checkpoint(path: Path, kind: str = "stargan", hidden: int = 16, blocks:
     net = build_network(spec)
     part = {"stargan": "generator", "viseme": "viseme", "style": "style"}[kind]
     return save_checkpoint(path, kind, {part: net}, info, {"test": True}, step=7)
+
+
+def style_generator_checkpoint(path: Path, extra: dict) -> Path:
+    """A random-weight generator checkpoint with the style path of ``extra`` (``style_to_output``
+    and what goes with it), its per-label shift nonzero so that export parity tests that path."""
+    torch.manual_seed(0)
+    info = data_info()
+    sizes = tuple(len(labels) for _, labels in info.style_axes)
+    spec = NetSpec(kind="generator", n_controls=len(info.controls), axis_sizes=sizes, hidden=16, enc_blocks=1,
+                   dec_blocks=1, extra={"style_to_output": True, **extra})
+    net = build_network(spec)
+    with torch.no_grad():
+        net.style_shift.weight.normal_(0.0, 0.5)
+    return save_checkpoint(path, "stargan", {"generator": net}, info, {"test": True}, step=1)
