@@ -33,19 +33,33 @@ from facts.train.trainer import Env
 os.environ.setdefault("FACTS_NO_PROGRESS", "1")
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize("p", [0.1, 0.4, 0.9])
-def test_dropout_keeps_each_element_with_probability_one_minus_p(p):
+def test_dropout_keeps_each_element_with_probability_one_minus_p(p, dtype):
     torch.manual_seed(0)
     n = 400_000
-    y = layers.Dropout(p).train()(torch.ones(n))
+    y = layers.Dropout(p).train()(torch.ones(n, dtype=dtype))
+    assert y.dtype == dtype
     kept = y > 0
     sigma = math.sqrt(p * (1 - p) / n)
     assert abs(kept.float().mean().item() - (1 - p)) < 5 * sigma
     assert torch.equal(y[kept], torch.full_like(y[kept], 1.0 / (1.0 - p)))
-    # Neighbours (the two 32-bit halves of one random word) are independent.
+    # Neighbours (the 32- or 16-bit parts of one random word) are independent.
     k = kept.float()
-    corr = torch.corrcoef(torch.stack([k[0::2], k[1::2]]))[0, 1].item()
-    assert abs(corr) < 5 / math.sqrt(n / 2)
+    for lag in (1, 2, 3):
+        corr = torch.corrcoef(torch.stack([k[:-lag], k[lag:]]))[0, 1].item()
+        assert abs(corr) < 5 / math.sqrt(n)
+
+
+@pytest.mark.parametrize("bits", [16, 32])
+def test_keep_mask_is_zero_or_the_scale_and_refuses_other_widths(bits):
+    p = 0.4
+    torch.manual_seed(0)
+    mask = layers.keep_mask(torch.Size([1000]), p, bits=bits)
+    assert mask.dtype == torch.float32
+    assert set(mask.unique().tolist()) == {0.0, torch.tensor(1.0 / (1.0 - p)).item()}
+    with pytest.raises(ValueError, match="16 or 32"):
+        layers.keep_mask(torch.Size([4]), p, bits=8)
 
 
 def test_dropout_is_seeded_and_plain_in_eval_mode():

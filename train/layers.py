@@ -10,7 +10,10 @@ itself) are unchanged.
   when 32 random bits from torch's CPU generator (one ``random_`` over half as many int64
   words) are at least ``-2**31 + round(p * 2**32)``: the same Bernoulli(1 - p) keep mask and
   ``1 / (1 - p)`` scaling, the keep probability exact to 1e-8, about three times faster. It is
-  seeded, saved and restored with torch's global generator like the mask it replaces.
+  seeded, saved and restored with torch's global generator like the mask it replaces. On
+  bfloat16 activations (``precision=bf16``) it draws 16 bits per element instead, half the
+  random words, the keep probability exact to ``2**-17`` (8e-6), far inside bf16's own
+  rounding of every value it scales (``2**-9``); float32 training keeps the 32-bit mask.
   Elsewhere (CUDA, MPS, eval mode, ``p`` of 0 or 1, ``inplace``) it is ``nn.Dropout``.
 - :class:`LeakyReLU`: the same values and first derivative, but its backward treats the
   activation mask as a constant (its derivative is zero almost everywhere). Autograd's own
@@ -29,20 +32,24 @@ import torch
 from torch import nn
 
 
-def keep_mask(shape: torch.Size, p: float, device: torch.device | None = None) -> torch.Tensor:
+def keep_mask(shape: torch.Size, p: float, device: torch.device | None = None, bits: int = 32) -> torch.Tensor:
     """A float32 tensor of ``shape``: ``1 / (1 - p)`` with probability ``1 - p``, else 0.
 
-    The random bits come from torch's default generator for ``device`` (``0 < p < 1``).
+    The random bits, ``bits`` (32 or 16) per element, come from torch's default generator for
+    ``device`` (``0 < p < 1``); the keep probability is exact to ``2**-(bits + 1)``.
     """
+    if bits not in (16, 32):
+        raise ValueError(f"keep_mask draws 16 or 32 random bits per element, not {bits}")
     n = 1
     for d in shape:
         n *= int(d)
-    words = torch.empty((n + 1) // 2, dtype=torch.int64, device=device).random_(-(2**63), None)
-    bits = words.view(torch.int32)[:n].view(shape).float()
-    # bits >= threshold, as 0/1 without a bool tensor (bool ops are several times slower on the
+    per_word = 64 // bits
+    words = torch.empty((n + per_word - 1) // per_word, dtype=torch.int64, device=device).random_(-(2**63), None)
+    draws = words.view(torch.int32 if bits == 32 else torch.int16)[:n].view(shape).float()
+    # draws >= threshold, as 0/1 without a bool tensor (bool ops are several times slower on the
     # CPU): two distinct integer-valued floats differ by at least 1, so the clamp gives 0 or 1.
-    threshold = float(-(2**31) + round(p * 2**32))
-    return bits.sub_(threshold).clamp_(0.0, 1.0).mul_(1.0 / (1.0 - p))
+    threshold = float(-(2 ** (bits - 1)) + round(p * 2**bits))
+    return draws.sub_(threshold).clamp_(0.0, 1.0).mul_(1.0 / (1.0 - p))
 
 
 class Dropout(nn.Dropout):
@@ -51,7 +58,8 @@ class Dropout(nn.Dropout):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training or self.inplace or not 0.0 < self.p < 1.0 or x.device.type != "cpu":
             return super().forward(x)
-        return x * keep_mask(x.shape, self.p, x.device).to(x.dtype)
+        bits = 16 if x.dtype == torch.bfloat16 else 32
+        return x * keep_mask(x.shape, self.p, x.device, bits).to(x.dtype)
 
 
 class _LeakyReLUFn(torch.autograd.Function):
