@@ -7,7 +7,7 @@ the true take of the target style, frame-matched through the stored warps, raw A
 
 - the unchanged input, the mean shift and moment matching (training-split statistics);
 - the generator ``G`` as trained, and its moment-matching path alone (the trunk's ``out(z)``
-  removed: ``B s' + exp(A (s' - q)) * (x - B q)``);
+  removed: ``B s' + exp(A (s' - q)) * (x - B q)``, with ``net.viseme_path`` its viseme map too);
 - ``ceiling``: the same generator architecture trained *supervised* on the paired training
   sentences (L1 to the true target take), with ``--ceiling-steps``; real users have no pairs,
   so this is only an upper bound of what the architecture can do on this corpus;
@@ -265,7 +265,8 @@ def main() -> int:
         methods[f"G {label}"] = GeneratorRunner(net, store)
         if getattr(net, "style_out", False):
             methods[f"G {label} MM path only"] = GeneratorRunner(without_trunk(net), store)
-            if net.style_scale:
+            if net.style_scale and getattr(net, "reader", None) is None:
+                # (a viseme path's map is not in this re-computation: its path is "MM path only" above)
                 methods[f"G {label} MM path, true source"] = data_init_path(store, net.combos, net)
     if args.ceiling_steps and spec is not None:
         import dataclasses

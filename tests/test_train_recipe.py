@@ -64,11 +64,12 @@ def test_shipped_recipes_load(name):
         assert (cfg.optim.lr, cfg.gan.n_critic, cfg.loss.lambda_cyc, cfg.loss.lambda_cls) == (1e-4, 5, 10.0, 1.0)
         assert not cfg.net.style_to_output
         assert not (cfg.net.style_combos or cfg.net.zero_out or cfg.net.source_detach or cfg.gan.freeze_style_path)
-        assert cfg.loss.lambda_id == 0.0
+        assert cfg.loss.lambda_id == 0.0 and cfg.net.viseme_path == ""
     if name == "stargan.toml":
         assert cfg.net.style_to_output and cfg.loss.mouth == "viseme"
         assert cfg.net.style_combos and cfg.net.zero_out and cfg.net.source_detach and cfg.gan.freeze_style_path
-        assert (cfg.loss.lambda_id, cfg.loss.lambda_src, cfg.gan.shift_init) == (30.0, 10.0, "data")
+        assert (cfg.loss.lambda_id, cfg.loss.lambda_src, cfg.gan.shift_init) == (100.0, 10.0, "data")
+        assert cfg.net.viseme_path == "mouth" and cfg.net.viseme_context == 4
 
 
 def test_style_to_output_starts_as_the_paper_network():

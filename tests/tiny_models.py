@@ -41,7 +41,8 @@ def make_checkpoint(path: Path, kind: str = "stargan", hidden: int = 16, blocks:
 
 def style_generator_checkpoint(path: Path, extra: dict) -> Path:
     """A random-weight generator checkpoint with the style path of ``extra`` (``style_to_output``
-    and what goes with it), its per-label shift nonzero so that export parity tests that path."""
+    and what goes with it), its per-label shift (and any viseme map) nonzero so that export parity
+    tests that path."""
     torch.manual_seed(0)
     info = data_info()
     sizes = tuple(len(labels) for _, labels in info.style_axes)
@@ -50,4 +51,6 @@ def style_generator_checkpoint(path: Path, extra: dict) -> Path:
     net = build_network(spec)
     with torch.no_grad():
         net.style_shift.weight.normal_(0.0, 0.5)
+        if getattr(net, "reader", None) is not None:
+            net.viseme_map.weight.normal_(0.0, 0.2)
     return save_checkpoint(path, "stargan", {"generator": net}, info, {"test": True}, step=1)

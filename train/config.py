@@ -67,6 +67,16 @@ class NetConfig:
     about the source style's ``mean`` with the label's shift (moment matching), or about the
     ``rest`` pose (raw 0, a closed jaw) with no shift, so closures stay closed and no clamp at
     the range's end flattens the motion."""
+    viseme_path: str = ""
+    """With ``style_combos`` (and ``viseme_checkpoint``): a rig control group (``mouth``) whose
+    style shift depends on the visemes V reads in the input: per combination of labels, a linear
+    map of V's probabilities around each frame, started from the training split, so G's style
+    path is viseme-conditioned moment matching (:mod:`facts.train.viseme_path`; measured on the
+    synthetic corpus: paired mouth error 0.0086 against moment matching's 0.0120). G then holds a
+    frozen copy of V and reads ``viseme_context`` frames ahead: no ``--streaming`` export. Empty:
+    off (the paper's G)."""
+    viseme_context: int = 4
+    """With ``viseme_path``: frames either side of each frame whose visemes the map reads."""
     style_combos: bool = False
     """With ``style_to_output``: the shift (and gain) are per combination of labels (e.g. actor x
     emotion) rather than per label, added over the axes (false)."""
@@ -298,6 +308,7 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "net.enc_blocks": _AT_LEAST_0,
     "net.dec_blocks": _AT_LEAST_0,
     "net.dropout": _FRACTION,
+    "net.viseme_context": _AT_LEAST_0,
     "net.leaky_slope": _AT_LEAST_0,
     "optim.lr": _POSITIVE,
     "optim.beta1": _FRACTION,

@@ -38,6 +38,10 @@ layer except the GRU and the output heads. They run on any sequence length.
   skip connection (and the per-label shift and gain), so their motion passes through. With
   ``extra["affine_rest"]`` (their rest pose, normalised; needs ``style_scale``) those controls
   are only scaled, about the rest pose: ``y = r + exp(A (s' - q)) * (x - r)``.
+  With ``extra["viseme_path"]`` (needs ``style_combos``; :mod:`facts.train.viseme_path`) the
+  shift also depends on the visemes a frozen copy of V reads in the input: per combination, a
+  linear map of V's probabilities around each frame to a group of controls (the mouth), so the
+  path starts as viseme-conditioned moment matching; such a G reads frames ahead (no streaming).
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -63,6 +67,7 @@ from facts.phonemes.visemes import N_VISEMES
 
 from .gru import GRU
 from .layers import Dropout, LeakyReLU
+from .viseme_path import context_features, smooth_probs
 
 NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
 #: How G's source-style head pools over time: per ``frame`` (causal, streams) or over the ``sequence``.
@@ -204,6 +209,53 @@ class Generator(nn.Module):
         if self.style_scale:
             self.style_log_gain = nn.Linear(self.style_shift.in_features, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_log_gain.weight)
+        self.reader: VisemeClassifier | None = None
+        path = spec.extra.get("viseme_path")
+        if path is not None:
+            self._build_viseme_path(dict(path))
+
+    def _build_viseme_path(self, path: dict[str, Any]) -> None:
+        """The frozen viseme reader and the per-combination viseme map (see the module doc)."""
+        spec = self.spec
+        if not (self.combos and self.style_scale):
+            raise ValueError("viseme_path needs style_to_output, style_scale and style_combos")
+        self.reader = VisemeClassifier(NetSpec.from_json(dict(path["reader"]))).eval()
+        for p in self.reader.parameters():
+            p.requires_grad_(False)
+        self.viseme_context = int(path["context"])
+        if self.viseme_context < 0:
+            raise ValueError(f"viseme_path context must be >= 0 frames, got {self.viseme_context}")
+        index = [int(i) for i in path["index"]]
+        if len(index) != self.reader.spec.n_controls or any(not 0 <= i < spec.n_controls for i in index):
+            raise ValueError("viseme_path index must give a column of G's controls for each control V reads")
+        columns = torch.zeros(spec.n_controls)
+        columns[[int(c) for c in path["columns"]]] = 1.0
+        # From the spec, not the weights (persistent=False): how V reads G's normalised controls.
+        self.register_buffer("reader_index", torch.as_tensor(index, dtype=torch.long), persistent=False)
+        self.register_buffer("reader_scale", torch.as_tensor(path["scale"], dtype=torch.float32), persistent=False)
+        self.register_buffer("reader_shift", torch.as_tensor(path["shift"], dtype=torch.float32), persistent=False)
+        self.register_buffer("viseme_columns", columns, persistent=False)
+        features = self.reader.spec.n_visemes * (2 * self.viseme_context + 1)
+        self.viseme_map = nn.Linear(features, self.style_shift.in_features * spec.n_controls, bias=False)
+        nn.init.zeros_(self.viseme_map.weight)
+
+    def train(self, mode: bool = True) -> "Generator":
+        """As :meth:`nn.Module.train`, but the viseme reader stays in eval mode (it is frozen)."""
+        super().train(mode)
+        if self.reader is not None:
+            self.reader.eval()
+        return self
+
+    def viseme_features(self, x: torch.Tensor) -> torch.Tensor:
+        """The viseme map's input for normalised controls ``x [B, T, N]``: the reader's viseme
+        probabilities (smoothed) at each frame and ``viseme_context`` frames either side, without
+        gradient."""
+        if self.reader is None:
+            raise ValueError("this generator has no viseme path")
+        with torch.no_grad():
+            logits, _ = self.reader(x.index_select(-1, self.reader_index) * self.reader_scale + self.reader_shift)
+            probs = torch.softmax(logits.float(), dim=-1).to(x.dtype)
+        return context_features(smooth_probs(probs), self.viseme_context)
 
     def forward(
         self, x: torch.Tensor, style: torch.Tensor, h0: torch.Tensor | None = None
@@ -222,6 +274,8 @@ class Generator(nn.Module):
         """:meth:`forward` plus the per-frame source-style logits ``[B, T, C]`` (None without
         ``style_to_output``), which training teaches to recognise the input's own style."""
         _check_input(x, self.spec.n_controls, "the generator")
+        if self.reader is not None and h0 is not None:
+            raise ValueError("a generator with a viseme path reads frames ahead; it cannot stream from a state")
         code = style.to(x.dtype)
         s = code.unsqueeze(1).expand(-1, x.shape[1], -1)
         if self.late_code:
@@ -251,7 +305,13 @@ class Generator(nn.Module):
             return y + self.style_shift(s - q), h_n, logits
         # Bounded to a factor of e either way: a control nearly constant in one style must not explode.
         gain = torch.exp(self.style_log_gain(s - q).clamp(-1.0, 1.0))
-        y = self.style_shift(s) + gain * (x - self.style_shift(q)) + residual
+        target_mean, source_mean = self.style_shift(s), self.style_shift(q)
+        if self.reader is not None:
+            per_combo = self.viseme_map(self.viseme_features(x)).unflatten(-1, (q.shape[-1], self.spec.n_controls))
+            per_combo = per_combo * self.viseme_columns.to(per_combo.dtype)
+            target_mean = target_mean + (s.unsqueeze(-1) * per_combo).sum(-2)
+            source_mean = source_mean + (q.unsqueeze(-1) * per_combo).sum(-2)
+        y = target_mean + gain * (x - source_mean) + residual
         if self.affine_pivot is not None:
             # Scaled about the rest pose and not shifted, a control that rests at 0 (a closed jaw)
             # keeps its closures and stays inside its range, so no clamp cuts its motion.

@@ -32,7 +32,8 @@ G's trunk residual does not reach), ``net.affine_pivot`` (their gain about the r
 (G's output layer starts at zero), ``net.code_after_gru`` (G's style code joins after its GRU),
 ``net.source_detach`` (only the source-style cross-entropy
 trains G's recognition of the source style), ``gan.freeze_style_path`` (the output's shift and
-gain stay at their initial moments).
+gain stay at their initial moments), ``net.viseme_path`` (the shift of a control group depends
+on the visemes a frozen copy of V reads in the input, :mod:`facts.train.viseme_path`).
 With ``net.style_to_output`` G's source-style head learns the real windows' labels
 (``loss.lambda_src``, logged as ``g_src``).
 
@@ -79,6 +80,7 @@ from .seeding import VALIDATION_STREAM
 from .train_viseme import viseme_weight_vector
 from .trainer import Trainer, frozen, net_spec
 from .validation import Tally, agreement_stats, jitter
+from .viseme_path import fit_viseme_path, reader_input_map
 
 
 class Renormalised(nn.Module):
@@ -166,16 +168,29 @@ class StarGANTrainer(Trainer):
         for key in ("zero_out", "code_after_gru"):
             if getattr(cfg.net, key):
                 g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, key: True})
-        self.nets["generator"] = Generator(g_spec).to(self.device)
+        reader = None
+        if cfg.net.viseme_path:
+            g_spec, reader = self._viseme_path_spec(g_spec)
+        g = self.nets["generator"] = Generator(g_spec).to(self.device)
+        if reader is not None:
+            g.reader.load_state_dict(reader.state_dict())
         if cfg.net.style_to_output and cfg.gan.shift_init == "data":
             shifts, log_gains = (combination_statistics if cfg.net.style_combos else label_statistics)(self.store)
+            maps = None
+            if reader is not None:
+                intercepts, maps, sds, present = fit_viseme_path(self.store, g)
+                shifts[present], log_gains[present] = intercepts[present], sds[present]
             with torch.no_grad():
-                self.nets["generator"].style_shift.weight.copy_(shifts.T.to(self.device))
+                g.style_shift.weight.copy_(shifts.T.to(self.device))
                 if cfg.net.style_scale:
-                    self.nets["generator"].style_log_gain.weight.copy_(log_gains.T.to(self.device))
+                    g.style_log_gain.weight.copy_(log_gains.T.to(self.device))
+                if maps is not None:
+                    # [K, F, N] -> the map's [K * N, F] weight (its output is combination-major).
+                    g.viseme_map.weight.copy_(maps.permute(0, 2, 1).reshape(-1, maps.shape[1]).to(self.device))
         if cfg.net.style_to_output and cfg.gan.freeze_style_path:
-            g = self.nets["generator"]
-            for layer in (g.style_shift, *([g.style_log_gain] if cfg.net.style_scale else [])):
+            layers = (g.style_shift, *([g.style_log_gain] if cfg.net.style_scale else []),
+                      *([g.viseme_map] if reader is not None else []))
+            for layer in layers:
                 layer.weight.requires_grad_(False)
         self.nets["discriminator"] = Discriminator(net_spec("discriminator", cfg, self.store)).to(self.device)
         self.opts["generator"] = self.make_adam(self.nets["generator"])
@@ -224,6 +239,24 @@ class StarGANTrainer(Trainer):
             self.closure_coef = self.lip_gap.for_controls(tuple(self.store.control_names)).to(self.device)
         self._g_metrics: dict[str, torch.Tensor] = {}
         self._last_gp = torch.zeros((), device=self.device)
+
+    def _viseme_path_spec(self, g_spec: Any) -> tuple[Any, nn.Module]:
+        """G's spec with ``net.viseme_path`` (a frozen copy of the loss's V), and that V."""
+        cfg = self.cfg
+        if not (cfg.net.style_to_output and cfg.net.style_scale and cfg.net.style_combos):
+            raise FactsError("net.viseme_path conditions the per-combination style path: it needs "
+                             "net.style_to_output, net.style_scale and net.style_combos")
+        if not cfg.viseme_checkpoint:
+            raise FactsError("net.viseme_path reads the input's visemes with V: give viseme_checkpoint=PATH")
+        ckpt = load_checkpoint(cfg.viseme_checkpoint)
+        if ckpt.kind != "viseme":
+            raise FactsError(f"{cfg.viseme_checkpoint}: viseme_checkpoint must be a viseme checkpoint, "
+                             f"this one is a {ckpt.kind}")
+        index, scale, shift = reader_input_map(ckpt, self.store)
+        columns = motion_columns(self.store.rig, self.store.control_names, cfg.net.viseme_path, "net.viseme_path")
+        path = {"reader": ckpt.specs[ckpt.default_part()].to_json(), "context": cfg.net.viseme_context,
+                "index": index, "scale": scale, "shift": shift, "columns": columns}
+        return dataclasses.replace(g_spec, extra={**g_spec.extra, "viseme_path": path}), build_model(ckpt)
 
     def checkpoint_parts(self) -> dict[str, nn.Module]:
         parts = dict(self.nets)
