@@ -17,6 +17,7 @@ import itertools
 import numpy as np
 import pytest
 import torch
+from test_generator_options import _code
 from test_train_trainer import CPU, TINY, single_thread, store, viseme_ckpt  # noqa: F401 (fixtures)
 
 from facts.toolkit.errors import FactsError
@@ -60,13 +61,6 @@ def _path_generator(context: int = 1) -> Generator:
     spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
                    extra={"style_to_output": True, "style_scale": True, "style_combos": True, "viseme_path": path})
     return Generator(spec)
-
-
-def _code(b: int, labels: tuple[int, int]) -> torch.Tensor:
-    code = torch.zeros(b, 5)
-    code[:, labels[0]] = 1
-    code[:, 3 + labels[1]] = 1
-    return code
 
 
 def test_generator_path_is_viseme_conditioned_moment_matching():

@@ -15,7 +15,8 @@ dataset has no visemes of its own).
 Raises :class:`~facts.toolkit.errors.FactsError`, in one line naming the checkpoint, for a
 checkpoint that is not a viseme classifier, another rig, another frame rate, or controls V
 reads that the dataset lacks. :func:`column_map` (those checks) also serves ``facts
-evaluate``, which feeds V and E by name in the same way.
+evaluate``, which feeds V and E by name in the same way; :func:`input_map` (the affine map
+alone) also serves G's viseme path (:mod:`facts.train.viseme_path`).
 """
 
 from __future__ import annotations
@@ -67,11 +68,9 @@ def column_map(ckpt: Checkpoint, controls: tuple[str, ...], rig: str, fps: float
     return [where_col[c] for c in ckpt.data.controls]
 
 
-def load_foreign_viseme(path: str, store: Any, device: torch.device) -> nn.Module:
-    """V from ``path``, frozen, fed from ``store``'s normalised windows (see the module doc)."""
-    ckpt = load_checkpoint(path)
-    if ckpt.kind != "viseme":
-        raise FactsError(f"{path}: viseme_checkpoint must be a viseme checkpoint, this one is a {ckpt.kind}")
+def input_map(ckpt: Checkpoint, store: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """``(index, scale, shift)`` with which V reads ``store``'s normalised controls ``x`` as
+    ``V(x[..., index] * scale + shift)``; None when V's controls and statistics are the store's."""
     controls = tuple(store.control_names)
     index = column_map(ckpt, controls, str(store.rig), float(store.fps), f"dataset {store.path}")
     idx = torch.as_tensor(index, dtype=torch.long)
@@ -79,10 +78,21 @@ def load_foreign_viseme(path: str, store: Any, device: torch.device) -> nn.Modul
     std_d = torch.as_tensor(store.std, dtype=torch.float32)[idx]
     mean_v = torch.as_tensor(ckpt.data.mean, dtype=torch.float32)
     std_v = torch.as_tensor(ckpt.data.std, dtype=torch.float32)
+    if index == list(range(len(controls))) and torch.equal(mean_d, mean_v) and torch.equal(std_d, std_v):
+        return None
+    # x_raw = x * std_d + mean_d; V wants (x_raw - mean_v) / std_v.
+    return idx, std_d / std_v, (mean_d - mean_v) / std_v
+
+
+def load_foreign_viseme(path: str, store: Any, device: torch.device) -> nn.Module:
+    """V from ``path``, frozen, fed from ``store``'s normalised windows (see the module doc)."""
+    ckpt = load_checkpoint(path)
+    if ckpt.kind != "viseme":
+        raise FactsError(f"{path}: viseme_checkpoint must be a viseme checkpoint, this one is a {ckpt.kind}")
     net: nn.Module = build_model(ckpt)
-    if not (index == list(range(len(controls))) and torch.equal(mean_d, mean_v) and torch.equal(std_d, std_v)):
-        # x_raw = x * std_d + mean_d; V wants (x_raw - mean_v) / std_v.
-        net = ForeignInput(net, idx, std_d / std_v, (mean_d - mean_v) / std_v)
+    mapping = input_map(ckpt, store)
+    if mapping is not None:
+        net = ForeignInput(net, *mapping)
     return frozen_classifier(net, device)
 
 

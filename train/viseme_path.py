@@ -63,14 +63,16 @@ def context_features(probs: torch.Tensor, context: int) -> torch.Tensor:
 
 def reader_input_map(ckpt: Any, store: Any) -> tuple[list[int], list[float], list[float]]:
     """``(index, scale, shift)`` with which V reads ``store``'s normalised controls ``x``:
-    ``V(x[..., index] * scale + shift)`` (V's controls picked by name, V's normalisation)."""
-    from .foreign_classifier import column_map
+    ``V(x[..., index] * scale + shift)`` (V's controls picked by name, V's normalisation), as
+    plain lists for G's spec."""
+    from .foreign_classifier import input_map  # here: foreign_classifier -> checkpoint -> networks -> us
 
-    index = column_map(ckpt, tuple(store.control_names), str(store.rig), float(store.fps), f"dataset {store.path}")
-    mean_d = np.asarray(store.mean, np.float64)[index]
-    std_d = np.asarray(store.std, np.float64)[index]
-    mean_v, std_v = np.asarray(ckpt.data.mean, np.float64), np.asarray(ckpt.data.std, np.float64)
-    return index, (std_d / std_v).tolist(), ((mean_d - mean_v) / std_v).tolist()
+    mapping = input_map(ckpt, store)
+    if mapping is None:
+        n = len(store.control_names)
+        return list(range(n)), [1.0] * n, [0.0] * n
+    index, scale, shift = mapping
+    return index.tolist(), scale.tolist(), shift.tolist()
 
 
 def fit_viseme_path(store: Any, generator: Any, log_sd_floor: float = 1e-6
