@@ -132,8 +132,9 @@ def table(results: list[dict[str, Any]]) -> list[str]:
     first = results[0]["metrics"]
     axes = list((first["transferred"].get("style_acc_per_axis") or {}).keys())
     baselines = [k for k in (first.get("paired") or {}) if k not in ("pairs", "model")]
+    parts = list((first.get("paired") or {}).get("model") or {"face": 0, "mouth": 0})
     cols = [f"E acc. {a}" for a in axes] + ["V(G(x)) vs V(x)", "bilabial closure", "jitter ratio",
-                                            "paired face err.", "paired mouth err."]
+                                            *(f"paired {p} err." for p in parts)]
     lines = ["| | " + " | ".join(cols) + " |", "| --- |" + " ---: |" * len(cols)]
 
     def block(r: dict[str, Any], key: str) -> dict[str, Any]:
@@ -146,7 +147,7 @@ def table(results: list[dict[str, Any]]) -> list[str]:
         cells += [_stat([block(r, key).get(k) for r in results], "{:.3f}")
                   for k in ("viseme_agreement", "bilabial_closure", "jitter_ratio")]
         cells += [_stat([((r["metrics"].get("paired") or {}).get(key) or {}).get(part) for r in results], "{:.4f}")
-                  for part in ("face", "mouth")]
+                  for part in parts]
         return f"| {label} | " + " | ".join(cells) + " |"
 
     lines.append(row("model", "model"))

@@ -125,11 +125,18 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
     if paired:
         lines.append("")
         lines.append(f"error to the true target-style take (MAE, {paired['pairs']} pairs):")
-        lines.append(f"{'':<{w}}  {'face':>10}  {'mouth':>11}")
+        parts = _paired_parts(paired)
+        lines.append(f"{'':<{w}}" + "".join(f"  {p:>10}" for p in parts))
         for what, label in PAIRED_ROWS:
             e = paired.get(what) or {}
-            lines.append(f"{label:<{w}}  {_fmt('{:.4f}', e.get('face')):>10}  {_fmt('{:.4f}', e.get('mouth')):>11}")
+            lines.append(f"{label:<{w}}" + "".join(f"  {_fmt('{:.4f}', e.get(p)):>10}" for p in parts))
     return lines
+
+
+def _paired_parts(paired: dict[str, Any]) -> list[str]:
+    """The parts of the face the paired errors cover (``face``, ``mouth``, then eyes and brows
+    where the rig has them), in the model row's order."""
+    return list((paired.get("model") or {}).keys()) or ["face", "mouth"]
 
 
 def _columns(metrics: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
@@ -186,11 +193,12 @@ def _markdown_table(metrics: dict[str, Any]) -> list[str]:
     paired = metrics.get("paired")
     if paired:
         title = f"Error to the true take in the target style (mean absolute, raw units, {paired['pairs']} pairs):"
-        out += ["", title, "",
-                "| | whole face | mouth |", "| --- | ---: | ---: |"]
+        parts = _paired_parts(paired)
+        heads = ["whole face" if p == "face" else p for p in parts]
+        out += ["", title, "", "| | " + " | ".join(heads) + " |", "| --- |" + " ---: |" * len(parts)]
         for what, label in PAIRED_ROWS:
             e = paired.get(what) or {}
-            out.append(f"| {label} | {_fmt('{:.4f}', e.get('face'))} | {_fmt('{:.4f}', e.get('mouth'))} |")
+            out.append(f"| {label} | " + " | ".join(_fmt("{:.4f}", e.get(p)) for p in parts) + " |")
     return out
 
 

@@ -17,7 +17,7 @@ back to its own style for the cycle. Measured, over all (take, target) pairs:
   correlation of the mouth group's moving controls, and lip closures kept (input frames with
   the lips closed on the mesh that stay closed);
 - with paired ground truth (:mod:`facts.evaluation.paired`): the mean absolute error to the
-  true take in the target style, whole face and mouth.
+  true take in the target style, whole face, mouth, and eyes and brows where the rig has them.
 
 The unpaired baselines of :mod:`facts.evaluation.baselines` (the unchanged input, the input
 plus the training split's mean style difference, per-control moment matching) are measured
@@ -141,6 +141,10 @@ class _Context:
     style: Any
     pairs: Pairs
     stats: StyleStats | None
+    #: Control groups whose paired error is reported beside the face's: the mouth, and the
+    #: eyes and brows where the rig has them (their blinks and bursts are events the input
+    #: may not predict, so a reader sees where the face's error lies).
+    paired_groups: dict[str, list[int]]
 
     def G(self, x: np.ndarray, idx: np.ndarray) -> np.ndarray:
         from facts.datasets.styles import one_hot
@@ -263,7 +267,8 @@ def _measure_paired(ctx: _Context, s: _Sums, t: _Take, tgt: np.ndarray,
     n = len(t.x)
     for what, pred_v in outputs.items():
         s.add(f"paired_{what}_face", mae(pred_v, truth) * n, n)
-        s.add(f"paired_{what}_mouth", mae(pred_v[:, ctx.mouth], truth[:, ctx.mouth]) * n, n)
+        for group, cols in ctx.paired_groups.items():
+            s.add(f"paired_{what}_{group}", mae(pred_v[:, cols], truth[:, cols]) * n, n)
     s.add("paired_pairs", 1, 1)
     return truth
 
@@ -344,15 +349,27 @@ def _confusion(tables: _Tables, axes: list) -> dict[str, Any]:
     return out
 
 
-def _paired_block(s: _Sums) -> dict[str, Any] | None:
+def _paired_block(s: _Sums, groups: list[str]) -> dict[str, Any] | None:
     pairs = int(s.total.get("paired_pairs", 0))
     if not pairs:
         return None
     out: dict[str, Any] = {"pairs": pairs}
     for what in ("model", *BASELINES):
         if f"paired_{what}_face" in s.total:
-            out[what] = {"face": s.mean(f"paired_{what}_face"), "mouth": s.mean(f"paired_{what}_mouth")}
+            out[what] = {part: s.mean(f"paired_{what}_{part}") for part in ("face", *groups)}
     return out
+
+
+def _paired_groups(names: tuple[str, ...], mouth: list[int]) -> dict[str, list[int]]:
+    from facts.toolkit.rigs import classify_control
+
+    kinds = [classify_control(n) for n in names]
+    groups = {"mouth": mouth}
+    for group in ("eyes", "brows"):
+        cols = [i for i, k in enumerate(kinds) if k == group]
+        if cols:
+            groups[group] = cols
+    return groups
 
 
 def evaluate(
@@ -388,8 +405,9 @@ def evaluate(
         stats = None
         notes.append(f"no baselines but the unchanged input: {e}")
     gap_model = lip_gap_model(mesh or BlendshapeMesh.load(default_mesh_dir()), names)
-    ctx = _Context(model, store, axes, [len(labels) for _, labels in axes], names, mouth_indices(store.rig, names),
-                   jaw_column(names), gap_model, viseme, style, Pairs(store), stats)
+    mouth = mouth_indices(store.rig, names)
+    ctx = _Context(model, store, axes, [len(labels) for _, labels in axes], names, mouth,
+                   jaw_column(names), gap_model, viseme, style, Pairs(store), stats, _paired_groups(names, mouth))
     s = _Sums()
     tables = _Tables.empty(ctx.sizes)
     example: Example | None = None
@@ -427,7 +445,7 @@ def evaluate(
         "transferred": _output_block(s, "", axes, cycle=True),
         "baselines": {b: _output_block(s, f"{b}_", axes, cycle=False) for b in BASELINES if f"{b}_jitter" in s.total},
         "confusion": _confusion(tables, axes) if style is not None else None,
-        "paired": _paired_block(s),
+        "paired": _paired_block(s, list(ctx.paired_groups)),
     }
     if viseme is None:
         notes.append("no viseme classifier: viseme agreement left out (give --viseme)")

@@ -171,6 +171,12 @@ def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path
     assert paired["model"]["face"] == pytest.approx(paired["unchanged"]["face"], abs=1e-3)
     assert paired["mean_shift"]["face"] != pytest.approx(paired["unchanged"]["face"])
     assert paired["moment_matching"]["face"] != pytest.approx(paired["unchanged"]["face"])
+    # the face's error, and where it lies: mouth (28 ARKit controls), eyes (14), brows (5)
+    assert list(paired["model"]) == ["face", "mouth", "eyes", "brows"]
+    for what in ("unchanged", "moment_matching"):
+        e = paired[what]
+        assert min(e["mouth"], e["eyes"], e["brows"]) > 0
+        assert 28 * e["mouth"] + 14 * e["eyes"] + 5 * e["brows"] <= 52 * e["face"] + 1e-9
     # content kept: the identity keeps it all, as does the unchanged-input baseline
     assert (tr["jaw_correlation"] == pytest.approx(1.0, abs=1e-3)
             and tr["mouth_correlation"] == pytest.approx(1.0, abs=1e-3))
