@@ -11,7 +11,10 @@ then the mean and min..max of every cell over the seeds. The figures are from
 short runs of small networks (see commands/_ablation.py for the columns).
 
     .venv/bin/python bench/ablation.py [-o out/ablation] [--minutes 2] [--actors 2] [--steps 600]
-        [--viseme-steps 1000] [--seeds 0,1,2]
+        [--viseme-steps 1000] [--seeds 0,1,2] [--set KEY=VALUE ...]
+
+``--set`` changes every arm's G recipe alike (for example ``--set loss.lambda_id=0``: the arms
+with a free trunk), recorded in the title and in each seed's ``ablation.json``.
 """
 
 from __future__ import annotations
@@ -37,6 +40,8 @@ def main() -> int:
     ap.add_argument("--viseme-steps", type=int, default=ABLATION.viseme_steps, help="steps of V and of the judge V")
     ap.add_argument("--hidden", type=int, default=ABLATION.gan_hidden or ABLATION.hidden, help="StarGAN hidden width")
     ap.add_argument("--seeds", default="0", help="comma-separated seeds (default 0)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override of the G recipe for every arm alike (repeatable)")
     args = ap.parse_args()
     sizes = replace(ABLATION, minutes=args.minutes, actors=args.actors, stargan_steps=args.steps,
                     viseme_steps=args.viseme_steps, gan_hidden=args.hidden)
@@ -45,7 +50,8 @@ def main() -> int:
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
     t = time.perf_counter()
-    docs = [run_ablation((args.out / f"seed{seed}").resolve(), sizes, seed) for seed in seeds]
+    docs = [run_ablation((args.out / f"seed{seed}").resolve(), sizes, seed, overrides=tuple(args.set))
+            for seed in seeds]
     lines: list[str] = []
     for seed, doc in zip(seeds, docs):
         lines += [f"seed {seed}:", "", *table_lines(doc), ""]
@@ -54,7 +60,8 @@ def main() -> int:
     first = next(iter(docs[0]["results"].values()))
     title = (f"Ablation: {sizes.minutes:g} min, {sizes.actors} actors x {','.join(sizes.emotions)}; "
              f"{first['takes']} held-out takes, {first['transfers']} transfers per arm; recipes/stargan.toml "
-             f"at StarGAN hidden {sizes.gan_hidden or sizes.hidden}, {sizes.stargan_steps} steps, seeds {args.seeds}; "
+             f"at StarGAN hidden {sizes.gan_hidden or sizes.hidden}, {sizes.stargan_steps} steps, seeds {args.seeds}"
+             + (f", overrides {' '.join(args.set)}" if args.set else "") + "; "
              f"{time.perf_counter() - t:.0f} s in all.")
     header = [title, ""]
     with atomic_file(args.out / "ablation.md") as tmp:

@@ -128,9 +128,12 @@ def mean_table_lines(docs: list[dict[str, Any]]) -> list[str]:
 
 
 def run_ablation(
-    root: Path, sizes: Sizes, seed: int = 0, losses: tuple[str, ...] = ("none", "cosine", "viseme")
+    root: Path, sizes: Sizes, seed: int = 0, losses: tuple[str, ...] = ("none", "cosine", "viseme"),
+    overrides: tuple[str, ...] = (),
 ) -> dict[str, Any]:
-    """Run the whole ablation under ``root``; write and return ``ablation.json``'s content."""
+    """Run the whole ablation under ``root``; write and return ``ablation.json``'s content.
+
+    ``overrides`` (``key=value``) change every arm's G recipe alike (they are recorded)."""
     start = time.perf_counter()
     log: list[tuple[str, float]] = []
     _, data = make_dataset(root, sizes, seed, log)
@@ -142,7 +145,8 @@ def run_ablation(
     results: dict[str, dict[str, Any]] = {}
     judged: dict[str, dict[str, Any]] = {}
     for loss in losses:
-        ckpt = train_stargan(root / "runs" / f"stargan-{loss}", data, sizes, viseme, style, loss, seed, log)
+        ckpt = train_stargan(root / "runs" / f"stargan-{loss}", data, sizes, viseme, style, loss, seed, log,
+                             overrides)
         report = root / "reports" / loss
         cli(["evaluate", str(ckpt), str(data), "-o", str(report), "--no-pictures"], log)
         results[loss] = read_metrics(report / "metrics.json")
@@ -151,6 +155,7 @@ def run_ablation(
         judged[loss] = read_metrics(Path(str(report) + "-judge") / "metrics.json")
     doc = {
         "schema": SCHEMA, "version": VERSION, "seed": seed, "sizes": {k: v for k, v in sizes.__dict__.items()},
+        "overrides": list(overrides),
         "seconds": round(time.perf_counter() - start, 1),
         "stages": [{"stage": s, "seconds": round(t, 1)} for s, t in log],
         "results": results,

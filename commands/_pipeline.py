@@ -102,10 +102,11 @@ def train_classifiers(
 
 
 def train_stargan(run: Path, data: Path, sizes: Sizes, viseme: Path, style: Path, mouth: str = "viseme",
-                  seed: int = 0, log: list | None = None) -> Path:
-    """Train G and D (``recipes/stargan.toml``) with mouth loss ``mouth``; return the final checkpoint."""
+                  seed: int = 0, log: list | None = None, overrides: tuple[str, ...] = ()) -> Path:
+    """Train G and D (``recipes/stargan.toml``, then ``overrides``: ``key=value``) with mouth loss
+    ``mouth``; return the final checkpoint."""
     cli(["train", "stargan", "--data", str(data), "--run", str(run),
          *_net(sizes, seed, "stargan.toml", sizes.gan_hidden),
          *_schedule(sizes.stargan_steps), f"loss.mouth={mouth}", f"viseme_checkpoint={viseme.resolve()}",
-         f"style_checkpoint={style.resolve()}"], log)
+         f"style_checkpoint={style.resolve()}", *overrides], log)
     return run / "final.safetensors"
