@@ -21,7 +21,7 @@ from test_generator_options import _code
 from test_train_trainer import CPU, TINY, single_thread, store, viseme_ckpt  # noqa: F401 (fixtures)
 
 from facts.toolkit.errors import FactsError
-from facts.train.checkpoint import build_model, load_checkpoint
+from facts.train.checkpoint import build_model, describe, load_checkpoint
 from facts.train.config import TrainConfig, load_config
 from facts.train.networks import Generator, NetSpec, combination_code
 from facts.train.train_stargan import StarGANTrainer, combination_statistics
@@ -156,6 +156,8 @@ def test_trainer_starts_from_the_ridge_fit_and_freezes_it(store, viseme_ckpt, tm
     assert all(v == 0.0 for k, v in moved.items() if k.startswith("reader."))
     assert moved["trunk.inp.0.weight"] > 0.0
     ckpt = load_checkpoint(tmp_path / "g" / "final.safetensors")
+    info = describe(tmp_path / "g" / "final.safetensors")
+    assert any("viseme path" in line and "4 controls" in line and "+-2 frames" in line for line in info), info
     rebuilt = build_model(ckpt, "generator")
     x, code = torch.randn(1, 40, n), torch.tensor([[0.0, 0.0, 1.0]])
     with torch.no_grad():

@@ -309,6 +309,11 @@ def describe(path: str | Path) -> list[str]:
     for name, spec in header.get("parts", {}).items():
         lines.append(f"part {name}: {spec['kind']} network, hidden {spec['hidden']}, "
                      f"blocks {spec['enc_blocks']}+{spec['dec_blocks']}, dropout {spec['dropout']}")
+        path = (spec.get("extra") or {}).get("viseme_path")
+        if path:
+            lines.append(f"  viseme path: a frozen V (hidden {path['reader']['hidden']}) reads the input; "
+                         f"{len(path['columns'])} controls shift with its visemes, +-{path['context']} frames "
+                         "(offline only: no --streaming export)")
     if header.get("metrics"):
         lines.append("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in sorted(header["metrics"].items())))
     return lines
