@@ -132,7 +132,7 @@ def table(results: list[dict[str, Any]]) -> list[str]:
     first = results[0]["metrics"]
     axes = list((first["transferred"].get("style_acc_per_axis") or {}).keys())
     baselines = [k for k in (first.get("paired") or {}) if k not in ("pairs", "model")]
-    parts = list((first.get("paired") or {}).get("model") or {"face": 0, "mouth": 0})
+    parts = [k for k in ((first.get("paired") or {}).get("model") or {"face": 0, "mouth": 0}) if k != "face_by_axis"]
     cols = [f"E acc. {a}" for a in axes] + ["V(G(x)) vs V(x)", "bilabial closure", "jitter ratio",
                                             *(f"paired {p} err." for p in parts)]
     lines = ["| | " + " | ".join(cols) + " |", "| --- |" + " ---: |" * len(cols)]
@@ -159,6 +159,12 @@ def table(results: list[dict[str, Any]]) -> list[str]:
         best = min(p[b]["face"] for b in baselines if b != "unchanged" and p.get(b, {}).get("face") is not None)
         ratios.append(p["model"]["face"] / best)
     lines += ["", f"model paired face error / better unpaired baseline: {_stat(ratios, '{:.3f}')} (target <= 0.8)"]
+    for axis in axes:
+        by = [((r["metrics"].get("paired") or {}).get(k) or {}).get("face_by_axis", {}).get(axis)
+              for r in results for k in ("model", "moment_matching")]
+        if all(v is not None for v in by):
+            lines.append(f"  {axis} changed: model / moment matching "
+                         f"{_stat([m / b for m, b in zip(by[::2], by[1::2])], '{:.3f}')}")
     inv = [r["invariance"] for r in results]
     lines.append("V on true paired takes of two styles (held out): top-viseme agreement "
                  f"{_stat([i['v_pair_agreement'] for i in inv], '{:.3f}')}, audio labels' agreement "

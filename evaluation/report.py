@@ -130,13 +130,26 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
         for what, label in PAIRED_ROWS:
             e = paired.get(what) or {}
             lines.append(f"{label:<{w}}" + "".join(f"  {_fmt('{:.4f}', e.get(p)):>10}" for p in parts))
+        lines += ["whole face by the axis that changed:", *(f"  {line}" for line in _by_axis_lines(paired))]
     return lines
 
 
 def _paired_parts(paired: dict[str, Any]) -> list[str]:
     """The parts of the face the paired errors cover (``face``, ``mouth``, then eyes and brows
     where the rig has them), in the model row's order."""
-    return list((paired.get("model") or {}).keys()) or ["face", "mouth"]
+    return [k for k in (paired.get("model") or {}) if k != "face_by_axis"] or ["face", "mouth"]
+
+
+def _by_axis_lines(paired: dict[str, Any]) -> list[str]:
+    """One line per changed axis: the face's paired error of the model and each baseline."""
+    axes = list(((paired.get("model") or {}).get("face_by_axis") or {}))
+    out = []
+    for axis in axes:
+        cells = [f"{label.split(' (')[0].replace('baseline: ', '')} "
+                 f"{_fmt('{:.4f}', ((paired.get(what) or {}).get('face_by_axis') or {}).get(axis))}"
+                 for what, label in PAIRED_ROWS]
+        out.append(f"{axis} changed: " + ", ".join(cells))
+    return out
 
 
 def _columns(metrics: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
@@ -199,6 +212,7 @@ def _markdown_table(metrics: dict[str, Any]) -> list[str]:
         for what, label in PAIRED_ROWS:
             e = paired.get(what) or {}
             out.append(f"| {label} | " + " | ".join(_fmt("{:.4f}", e.get(p)) for p in parts) + " |")
+        out += ["", "Whole face by the axis that changed:", "", *(f"- {line}" for line in _by_axis_lines(paired))]
     return out
 
 

@@ -17,7 +17,8 @@ back to its own style for the cycle. Measured, over all (take, target) pairs:
   correlation of the mouth group's moving controls, and lip closures kept (input frames with
   the lips closed on the mesh that stay closed);
 - with paired ground truth (:mod:`facts.evaluation.paired`): the mean absolute error to the
-  true take in the target style, whole face, mouth, and eyes and brows where the rig has them.
+  true take in the target style, whole face, mouth, and eyes and brows where the rig has them,
+  and the face's by the axis that changed.
 
 The unpaired baselines of :mod:`facts.evaluation.baselines` (the unchanged input, the input
 plus the training split's mean style difference, per-control moment matching) are measured
@@ -253,7 +254,7 @@ def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarra
     return pred
 
 
-def _measure_paired(ctx: _Context, s: _Sums, t: _Take, tgt: np.ndarray,
+def _measure_paired(ctx: _Context, s: _Sums, t: _Take, axis: int, tgt: np.ndarray,
                     outputs: dict[str, np.ndarray]) -> np.ndarray | None:
     """Errors of each output to the true take in style ``tgt`` (None: no ground truth for it)."""
     if not ctx.pairs.available:
@@ -267,6 +268,7 @@ def _measure_paired(ctx: _Context, s: _Sums, t: _Take, tgt: np.ndarray,
     n = len(t.x)
     for what, pred_v in outputs.items():
         s.add(f"paired_{what}_face", mae(pred_v, truth) * n, n)
+        s.add(f"paired_{what}_axis_{ctx.axes[axis][0]}", mae(pred_v, truth) * n, n)
         for group, cols in ctx.paired_groups.items():
             s.add(f"paired_{what}_{group}", mae(pred_v[:, cols], truth[:, cols]) * n, n)
     s.add("paired_pairs", 1, 1)
@@ -293,7 +295,7 @@ def _measure_transfer(ctx: _Context, s: _Sums, t: _Take, axis: int, tgt: np.ndar
             outputs[name] = out
     else:
         outputs["unchanged"] = t.x
-    return y, _measure_paired(ctx, s, t, tgt, outputs)
+    return y, _measure_paired(ctx, s, t, axis, tgt, outputs)
 
 
 def _output_block(s: _Sums, prefix: str, axes: list, cycle: bool) -> dict[str, Any]:
@@ -349,7 +351,7 @@ def _confusion(tables: _Tables, axes: list) -> dict[str, Any]:
     return out
 
 
-def _paired_block(s: _Sums, groups: list[str]) -> dict[str, Any] | None:
+def _paired_block(s: _Sums, groups: list[str], axes: list) -> dict[str, Any] | None:
     pairs = int(s.total.get("paired_pairs", 0))
     if not pairs:
         return None
@@ -357,6 +359,10 @@ def _paired_block(s: _Sums, groups: list[str]) -> dict[str, Any] | None:
     for what in ("model", *BASELINES):
         if f"paired_{what}_face" in s.total:
             out[what] = {part: s.mean(f"paired_{what}_{part}") for part in ("face", *groups)}
+            # The face's error by the axis that changed (an actor's blinks are another actor's
+            # random stream; an emotion of the same actor keeps them).
+            out[what]["face_by_axis"] = {name: s.mean(f"paired_{what}_axis_{name}") for name, _ in axes
+                                         if f"paired_{what}_axis_{name}" in s.total}
     return out
 
 
@@ -445,7 +451,7 @@ def evaluate(
         "transferred": _output_block(s, "", axes, cycle=True),
         "baselines": {b: _output_block(s, f"{b}_", axes, cycle=False) for b in BASELINES if f"{b}_jitter" in s.total},
         "confusion": _confusion(tables, axes) if style is not None else None,
-        "paired": _paired_block(s, list(ctx.paired_groups)),
+        "paired": _paired_block(s, list(ctx.paired_groups), ctx.axes),
     }
     if viseme is None:
         notes.append("no viseme classifier: viseme agreement left out (give --viseme)")

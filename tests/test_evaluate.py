@@ -172,9 +172,12 @@ def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path
     assert paired["mean_shift"]["face"] != pytest.approx(paired["unchanged"]["face"])
     assert paired["moment_matching"]["face"] != pytest.approx(paired["unchanged"]["face"])
     # the face's error, and where it lies: mouth (28 ARKit controls), eyes (14), brows (5)
-    assert list(paired["model"]) == ["face", "mouth", "eyes", "brows"]
+    assert list(paired["model"]) == ["face", "mouth", "eyes", "brows", "face_by_axis"]
     for what in ("unchanged", "moment_matching"):
         e = paired[what]
+        # one transfer per take on each axis, so the face's error is the mean of the two axes'
+        assert set(e["face_by_axis"]) == {"actor", "emotion"}
+        assert e["face"] == pytest.approx(sum(e["face_by_axis"].values()) / 2)
         assert min(e["mouth"], e["eyes"], e["brows"]) > 0
         assert 28 * e["mouth"] + 14 * e["eyes"] + 5 * e["brows"] <= 52 * e["face"] + 1e-9
     # content kept: the identity keeps it all, as does the unchanged-input baseline
