@@ -203,6 +203,7 @@ def test_cli_writes_metrics_and_report(corpus: dict[str, Path], tmp_path: Path, 
     assert main(["evaluate", str(corpus["random"]), str(corpus["data"]), "-o", str(out), "--no-pictures"]) == 0
     printed = capsys.readouterr().out
     assert "style accuracy (E)" in printed and "baseline: unchanged input" in printed
+    assert "whole face by the axis that changed:" in printed and "  emotion changed: model 0." in printed
     m = read_metrics(out / "metrics.json")
     assert m["schema"] == "facts.metrics" and m["version"] == 2
     assert m["viseme_classifier"] == str(corpus["v"])  # found through the run's configuration
