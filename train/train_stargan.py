@@ -178,6 +178,9 @@ class StarGANTrainer(Trainer):
             shifts, log_gains = (combination_statistics if cfg.net.style_combos else label_statistics)(self.store)
             maps = None
             if reader is not None:
+                n_train = len(self.store.takes.in_split("train"))
+                self._say(f"net.viseme_path: fitting the viseme map of {len(g.viseme_columns.nonzero())} controls "
+                          f"to V's visemes on {n_train} training takes")
                 intercepts, maps, sds, present = fit_viseme_path(self.store, g)
                 shifts[present], log_gains[present] = intercepts[present], sds[present]
             with torch.no_grad():

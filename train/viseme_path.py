@@ -75,14 +75,15 @@ def reader_input_map(ckpt: Any, store: Any) -> tuple[list[int], list[float], lis
     return index.tolist(), scale.tolist(), shift.tolist()
 
 
-def fit_viseme_path(store: Any, generator: Any, log_sd_floor: float = 1e-6
+def fit_viseme_path(store: Any, generator: Any, var_floor: float = 1e-6
                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The viseme path's start from ``store``'s training split, for ``generator`` (which holds V).
 
-    Returns ``(intercepts [K, N], maps [K, F, N], log_sds [K, N], present [K])`` per combination of labels (in
-    :func:`~facts.train.networks.combination_code` order), in normalised units: the ridge fit of
-    the combination's frames on ``[context_features(p), 1]`` for the path's columns (other
-    columns: map 0, intercept the mean), and the log spread of what it leaves. ``present`` is
+    Returns ``(intercepts [K, N], maps [K, F, N], log_sds [K, N], present [K])`` per combination
+    of labels (in :func:`~facts.train.networks.combination_code` order), in normalised units:
+    the ridge fit of the combination's frames on ``[context_features(p), 1]`` for the path's
+    columns (other columns: map 0, intercept the mean), and the log spread of what it leaves
+    (variances floored at ``var_floor``, as ``combination_statistics`` does). ``present`` is
     False for a combination without training frames (all zeros here: the caller falls back).
     """
     takes = store.takes
@@ -129,7 +130,7 @@ def fit_viseme_path(store: Any, generator: Any, log_sd_floor: float = 1e-6
                + np.einsum("fc,fg,gc->c", w_c, ff, w_c)) / count
         res_mean = (s1[columns] - ff[-1] @ w_c) / count  # ff's last row is the frames' feature sum
         var[columns] = res - res_mean * res_mean
-        log_sds[k] = 0.5 * np.log(np.maximum(var, log_sd_floor))
+        log_sds[k] = 0.5 * np.log(np.maximum(var, var_floor))
     present = torch.ones(n_combos, dtype=torch.bool)
     present[missing] = False
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
