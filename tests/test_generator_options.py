@@ -59,10 +59,8 @@ def test_default_keeps_the_per_label_network():
     assert Generator(_spec(style_combos=True)).style_shift.weight.shape == (N, 6)
 
 
-def test_combos_are_moment_matching_between_combinations():
-    g = Generator(_spec(style_combos=True)).eval()
-    src, tgt = (0, 1), (2, 0)
-    means, log_sds = torch.randn(6, N), 0.3 * torch.randn(6, N)
+def _path_only(g: Generator, src: tuple[int, int], means: torch.Tensor, log_sds: torch.Tensor) -> None:
+    """No trunk, the shift and gain given, and the source recognised as ``src`` on every frame."""
     with torch.no_grad():
         g.out.weight.zero_()
         g.out.bias.zero_()
@@ -70,6 +68,13 @@ def test_combos_are_moment_matching_between_combinations():
         g.style_log_gain.weight.copy_(log_sds.T)
         g.recognise.weight.zero_()
         g.recognise.bias.copy_(_code(1, src)[0] * 50.0)
+
+
+def test_combos_are_moment_matching_between_combinations():
+    g = Generator(_spec(style_combos=True)).eval()
+    src, tgt = (0, 1), (2, 0)
+    means, log_sds = torch.randn(6, N), 0.3 * torch.randn(6, N)
+    _path_only(g, src, means, log_sds)
     x = torch.randn(2, 9, N)
     with torch.no_grad():
         y, _ = g(x, _code(2, tgt))

@@ -17,7 +17,7 @@ import itertools
 import numpy as np
 import pytest
 import torch
-from test_generator_options import _code
+from test_generator_options import _code, _path_only
 from test_train_trainer import CPU, TINY, single_thread, store, viseme_ckpt  # noqa: F401 (fixtures)
 
 from facts.toolkit.errors import FactsError
@@ -68,14 +68,9 @@ def test_generator_path_is_viseme_conditioned_moment_matching():
     g = _path_generator().eval()
     src, tgt = (0, 1), (2, 0)
     means, log_sds = torch.randn(6, N), 0.3 * torch.randn(6, N)
+    _path_only(g, src, means, log_sds)
     with torch.no_grad():
-        g.out.weight.zero_()
-        g.out.bias.zero_()
-        g.style_shift.weight.copy_(means.T)
-        g.style_log_gain.weight.copy_(log_sds.T)
         g.viseme_map.weight.normal_(0.0, 0.5)
-        g.recognise.weight.zero_()
-        g.recognise.bias.copy_(_code(1, src)[0] * 50.0)
         x = torch.randn(2, 9, N)
         y, _ = g(x, _code(2, tgt))
         same, _ = g(x, _code(2, src))
