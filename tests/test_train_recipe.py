@@ -172,6 +172,7 @@ def test_recipe_departures_train_and_log_diagnostics(store, tmp_path):
     for key in ("d_acc_real", "d_acc_fake", "g_src", "g_id", "gn_adv", "gn_cls", "gn_cyc", "gn_id"):
         assert np.isfinite(train[-1][key]), key
     assert train[-1]["gn_cyc"] > 0
+    assert "gn_src" not in train[-1]  # the source term does not act on G's output
 
 
 def test_viseme_style_augmentation_is_seeded_and_changes_windows(store, tmp_path):

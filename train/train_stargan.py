@@ -343,7 +343,8 @@ class StarGANTrainer(Trainer):
                 loss_g = sum(terms.values())
             if self.cfg.gan.diagnostics:
                 same = {"id": terms.pop("id")} if "id" in terms else {}
-                norms = gradient_norms_at(terms, x_fake)
+                # The source-style term trains G's recognition head, not its output: no norm there.
+                norms = gradient_norms_at({k: v for k, v in terms.items() if k != "src"}, x_fake)
                 if same:
                     norms.update(gradient_norms_at(same, x_same))
                 g_metrics.update({f"gn_{k}": v for k, v in norms.items()})
