@@ -61,15 +61,20 @@ def test_fast_layers_on_cuda():
     torch.testing.assert_close(x.grad, torch.where(x > 0, 1.0, 0.2).to(x.dtype))
 
 
-def test_stargan_trains_on_cuda_with_bf16_autocast(tmp_path):
+def _cuda_stargan(tmp_path, keys: list[str]) -> StarGANTrainer:
+    """A StarGAN trainer on CUDA with bf16 autocast (``keys`` added), its V trained there first."""
     from facts.datasets.store import open_dataset
 
     store = open_dataset(write_synthetic_store(tmp_path / "ds"))
     env = Env(device=CUDA, amp=True)
     VisemeTrainer(load_config(None, TINY + ["steps=3", "device=cuda"]), store, tmp_path / "v", env).fit()
-    cfg = load_config(None, TINY + ["steps=6", "device=cuda", "gan.n_critic=2", "gan.gp_every=2",
+    cfg = load_config(None, TINY + ["device=cuda", "gan.n_critic=2", *keys,
                                     f"viseme_checkpoint={tmp_path / 'v' / 'final.safetensors'}"])
-    trainer = StarGANTrainer(cfg, store, tmp_path / "g", env)
+    return StarGANTrainer(cfg, store, tmp_path / "g", env)
+
+
+def test_stargan_trains_on_cuda_with_bf16_autocast(tmp_path):
+    trainer = _cuda_stargan(tmp_path, ["steps=6", "gan.gp_every=2"])
     assert trainer.gp_mode == "unrolled"
     metrics = [trainer.train_step(s) for s in range(4)]
     for m in metrics:
@@ -80,14 +85,7 @@ def test_stargan_trains_on_cuda_with_bf16_autocast(tmp_path):
 
 
 def test_stargan_bf16_penalty_on_cuda(tmp_path):
-    from facts.datasets.store import open_dataset
-
-    store = open_dataset(write_synthetic_store(tmp_path / "ds"))
-    env = Env(device=CUDA, amp=True)
-    VisemeTrainer(load_config(None, TINY + ["steps=3", "device=cuda"]), store, tmp_path / "v", env).fit()
-    cfg = load_config(None, TINY + ["steps=4", "device=cuda", "gan.n_critic=2", "gan.gp_precision=amp",
-                                    f"viseme_checkpoint={tmp_path / 'v' / 'final.safetensors'}"])
-    trainer = StarGANTrainer(cfg, store, tmp_path / "g", env)
+    trainer = _cuda_stargan(tmp_path, ["steps=4", "gan.gp_precision=amp"])
     x = next(iter(trainer.val_batches())).controls
     assert trainer.penalty_critic(x).dtype == torch.float32
     # The fused GRU is a CPU kernel: on CUDA every pass stays on cuDNN / the unrolled penalty GRU.

@@ -109,15 +109,22 @@ def test_style_moments_are_the_training_splits_normalised_moments(store):
         np.testing.assert_allclose(sds[k].numpy(), z.std(0), atol=1e-4)
 
 
-def test_moment_match_augmentation_maps_each_window_to_some_style(store, tmp_path):
-    cfg = load_config(None, TINY + ["steps=2", "aug.moment_match=1"])
+def _augmented_twice(store, tmp_path, key: str):
+    """Two trainers with augmentation ``key``: the second's first batch, its augmented controls
+    and the trainer; the two augmented copies must agree (the augmentation is seeded)."""
+    cfg = load_config(None, TINY + ["steps=2", key])
     outs = []
     for k in range(2):
-        trainer = VisemeTrainer(cfg, store, tmp_path / f"v{k}", CPU)
+        trainer = VisemeTrainer(cfg, store, tmp_path / f"a{k}", CPU)
         batch = trainer.sampler.sample()
         outs.append(trainer._augment(batch.controls, batch.styles))
-    torch.testing.assert_close(outs[0], outs[1])  # seeded
-    x, out = batch.controls, outs[1]
+    torch.testing.assert_close(outs[0], outs[1])
+    return batch, outs[1], trainer
+
+
+def test_moment_match_augmentation_maps_each_window_to_some_style(store, tmp_path):
+    batch, out, trainer = _augmented_twice(store, tmp_path, "aug.moment_match=1")
+    x = batch.controls
     mean, sd, combos = trainer.style_mean, trainer.style_sd, trainer.style_combo
     moved = 0
     for b in range(x.shape[0]):
@@ -153,14 +160,8 @@ def test_smooth_passes_low_pass_each_window_its_own_number_of_times():
 
 
 def test_smooth_augmentation_is_seeded_and_leaves_labels(store, tmp_path):
-    cfg = load_config(None, TINY + ["steps=2", "aug.smooth=3"])
-    outs = []
-    for k in range(2):
-        trainer = VisemeTrainer(cfg, store, tmp_path / f"s{k}", CPU)
-        batch = trainer.sampler.sample()
-        outs.append(trainer._augment(batch.controls, batch.styles))
-    torch.testing.assert_close(outs[0], outs[1])
-    x, out = batch.controls, outs[1]
+    batch, out, _ = _augmented_twice(store, tmp_path, "aug.smooth=3")
+    x = batch.controls
     changed = (out - x).abs().amax(dim=(1, 2)) > 1e-6
     assert changed.any() and not changed.all()  # 0 to 3 passes per window: some untouched
     torch.testing.assert_close(out.mean(1), x.mean(1), atol=0.05, rtol=0)
