@@ -14,6 +14,12 @@ the true take of the target style, frame-matched through the stored warps, raw A
 - ``oracle-eyes``: moment matching, except that the eye controls are the true target take's
   (how much of the error is the target's own blinks and gaze, which on actor pairs come from
   another random stream than the input's);
+- ``ideal``: the synthetic corpus's renderer run again for the target style with the source
+  take's motion plan (its random draws of blinks, glances and brow choices): a perfect
+  transfer that keeps the performance's events. On emotion pairs it is the true take (an
+  actor's emotions share a plan); on actor pairs its events are independent of the truth's,
+  as any unpaired output's must be, so its error there is the floor for a realistic
+  generator (needs the seed folder's ``corpus/``);
 - ``median blinks``: moment matching with the blink and squint controls held at the target
   style's training median, an unpaired output without blinks: the paired L1 error rewards
   dropping events the input cannot predict (what a supervised L1 model learns, and what an
@@ -43,6 +49,8 @@ from facts.datasets.store import open_dataset
 from facts.datasets.styles import one_hot
 from facts.evaluation.baselines import StyleStats
 from facts.evaluation.paired import Pairs
+from facts.synth.animate import CONTROL_NAMES
+from facts.synth.corpus import rerender_take
 from facts.toolkit.rigs import classify_control
 from facts.train.checkpoint import build_model, load_checkpoint
 from facts.train.losses import source_style_loss
@@ -72,7 +80,8 @@ def transfers(store: Any, pairs: Pairs, split: str) -> list[dict[str, Any]]:
                 if idx is None:
                     continue
                 plo = int(takes.offset[p])
-                out.append({"axis": a, "src": src, "tgt": tgt, "x": x,
+                out.append({"axis": a, "src": src, "tgt": tgt, "x": x, "idx": idx,
+                            "src_take": takes.take[r], "tgt_take": takes.take[p],
                             "truth": np.asarray(store.frames[plo + idx], np.float32)})
     return out
 
@@ -256,6 +265,15 @@ def main() -> int:
         "oracle-eyes (MM + true eyes)": oracle_eyes,
         "median blinks (MM, blinks and squints at the target's median)": median_blinks,
     }
+    corpus = args.root / "corpus"
+    if (corpus / "corpus.json").is_file():
+        cols = [CONTROL_NAMES.index(name) for name in store.control_names]
+
+        def ideal(it: dict[str, Any]) -> np.ndarray:
+            y = rerender_take(corpus, it["tgt_take"], plan_of=it["src_take"])[:, cols][it["idx"]]
+            return np.clip(y, stats.low, stats.high).astype(np.float32)
+
+        methods["ideal (the target style rendered with the source's motion plan)"] = ideal
     spec = None
     for path in args.generator:
         ckpt = load_checkpoint(path)

@@ -31,6 +31,11 @@ warps (:func:`facts.synth.timewarp.corresponding_frames`). Non-speech motion is 
 are rendered in a process pool (``workers``) when there are several sentences, with identical
 output. Raises :class:`~facts.toolkit.errors.FactsError` for bad options or an existing
 ``out_dir`` without ``overwrite``.
+
+:func:`read_corpus_info` reads ``corpus.json`` back (refusing another schema or an unknown
+version with :class:`~facts.toolkit.errors.FormatError`); :func:`rerender_take` renders one
+take again, optionally with the motion plan of another take of its sentence (the ideal
+output of a transfer that keeps the performance's blinks and glances, for benchmarks).
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ import numpy as np
 from facts.phonemes.textgrid import Interval, TextGrid, write_textgrid
 from facts.toolkit.atomic import atomic_dir, atomic_file
 from facts.toolkit.clip import Clip
-from facts.toolkit.errors import FactsError
+from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.formats import write_clip
 from facts.toolkit.manifest import write_manifest
 from facts.toolkit.progress import Progress
@@ -56,11 +61,11 @@ from facts.toolkit.wav import write_wav
 
 from .animate import CONTROL_NAMES, FPS, render_take
 from .espeak import PITCH_RANGE, RATE_RANGE, Speech, close_host, speak
-from .motion import plan_motion
-from .phonemap import default_mapper, tokens_for_phones
+from .motion import MotionPlan, plan_motion
+from .phonemap import PhoneMapper, default_mapper, tokens_for_phones
 from .sentences import choose_sentences
 from .styles import DEFAULT_STYLES, Actor, Emotion, get_emotion, make_actors
-from .timewarp import build_warp, write_warp
+from .timewarp import Warp, build_warp, write_warp
 
 SCHEMA = "facts.synth-corpus"
 VERSION = 2  # v2: the style set ("styles") and the content-dependent style fields
@@ -108,6 +113,22 @@ def _textgrid(speech: Speech, spans: list, tokens: tuple[str, ...]) -> TextGrid:
     return TextGrid(0.0, speech.duration, {"phones": phones, "words": words})
 
 
+def _plan(canonical: Speech, actor: Actor, seed: int, index: int, actor_index: int) -> MotionPlan:
+    """The motion plan of one actor's takes of sentence ``index`` (shared by its emotions)."""
+    return plan_motion(canonical.duration, len(canonical.words), actor,
+                       np.random.default_rng([seed, index, actor_index]))
+
+
+def _render_style(text: str, group: str, canonical: Speech, actor: Actor, emotion: Emotion, plan: MotionPlan,
+                  mapper: PhoneMapper) -> tuple[Speech, Warp, list, np.ndarray]:
+    """One style's speech, warp to canonical time, phone spans and animation ``[frames, controls]``."""
+    speech = speak(text, **style_voice(actor, emotion)).padded(LEAD_S, TAIL_S)
+    warp = build_warp(speech.phones, speech.duration, canonical.phones, canonical.duration, FPS, group)
+    spans = tokens_for_phones(speech.phones, mapper)
+    values = render_take(spans, speech.phones, len(speech.words), mapper, warp, plan, actor, emotion)
+    return speech, warp, spans, values
+
+
 def _render_sentence(task: _Task) -> list[dict[str, object]]:
     """Synthesise and write every style of one sentence; return its manifest rows."""
     mapper = default_mapper()
@@ -116,13 +137,9 @@ def _render_sentence(task: _Task) -> list[dict[str, object]]:
     folder = Path(task.folder)
     rows: list[dict[str, object]] = []
     for a, actor in enumerate(task.actors):
-        plan = plan_motion(canonical.duration, len(canonical.words), actor,
-                           np.random.default_rng([task.seed, task.index, a]))
+        plan = _plan(canonical, actor, task.seed, task.index, a)
         for emotion in task.emotions:
-            speech = speak(task.text, **style_voice(actor, emotion)).padded(LEAD_S, TAIL_S)
-            warp = build_warp(speech.phones, speech.duration, canonical.phones, canonical.duration, FPS, group)
-            spans = tokens_for_phones(speech.phones, mapper)
-            values = render_take(spans, speech.phones, len(speech.words), mapper, warp, plan, actor, emotion)
+            speech, warp, spans, values = _render_style(task.text, group, canonical, actor, emotion, plan, mapper)
             tid = take_id(group, actor, emotion)
             write_clip(Clip(values, CONTROL_NAMES, FPS), folder / f"{tid}.csv", format="livelinkface")
             write_wav(folder / f"{tid}.wav", resample_audio(speech.samples, speech.rate, AUDIO_RATE), AUDIO_RATE)
@@ -250,3 +267,75 @@ def build_corpus(
         with atomic_file(tmp / "corpus.json") as f:
             f.write_text(json.dumps(info, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
     return out / manifest.name
+
+
+@dataclass(frozen=True)
+class CorpusInfo:
+    """What ``corpus.json`` records: the seed, the style set's actors and emotions, the sentences."""
+
+    seed: int
+    styles: str
+    actors: tuple[Actor, ...]
+    emotions: tuple[Emotion, ...]
+    sentences: dict[str, str]  # pair group -> text
+
+
+KNOWN_VERSIONS = (VERSION,)
+
+
+def read_corpus_info(corpus_dir: str | os.PathLike[str]) -> CorpusInfo:
+    """Read ``corpus_dir/corpus.json``; :class:`FormatError` for another schema, an unknown version or bad fields."""
+    path = Path(corpus_dir) / "corpus.json"
+    if not path.is_file():
+        raise FactsError(f"{path}: no such file (is {corpus_dir} a folder written by facts synth?)")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(path, f"not JSON: {exc}") from None
+    found = doc.get("schema") if isinstance(doc, dict) else None
+    if found != SCHEMA:
+        raise FormatError(path, f"not a {SCHEMA} file (schema {found!r})")
+    if doc.get("version") not in KNOWN_VERSIONS:
+        raise FormatError(path, f"{SCHEMA} version {doc.get('version')!r} is not known to this facts "
+                                f"(known: {', '.join(map(str, KNOWN_VERSIONS))})")
+    try:
+        actors = tuple(Actor(**a) for a in doc["actors"])
+        emotions = tuple(Emotion(**{**e, "offsets": tuple((str(n), float(v)) for n, v in e["offsets"])})
+                         for e in doc["emotions"])
+        sentences = {str(s["pair_group"]): str(s["text"]) for s in doc["sentences"]}
+        return CorpusInfo(int(doc["seed"]), str(doc["styles"]), actors, emotions, sentences)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise FormatError(path, f"bad or missing field: {exc!r}") from None
+
+
+def _style_of(info: CorpusInfo, take: str) -> tuple[str, int, Emotion]:
+    group = take.split("_", 1)[0]
+    for a, actor in enumerate(info.actors):
+        for emotion in info.emotions:
+            if group in info.sentences and take_id(group, actor, emotion) == take:
+                return group, a, emotion
+    raise FactsError(f"take {take!r} is not in this corpus (takes are <pair group>_<actor>_<emotion>)")
+
+
+def rerender_take(corpus_dir: str | os.PathLike[str], take: str, plan_of: str | None = None) -> np.ndarray:
+    """Render ``take`` of a corpus again, ``[frames, len(CONTROL_NAMES)]`` (the bytes ``build_corpus`` wrote).
+
+    With ``plan_of`` (another take of the same sentence) the non-speech motion (blinks, glances,
+    brow choices, head) comes from that take's motion plan instead of the take's own: the style
+    of ``take`` performed with the random events of ``plan_of``. That is the ideal output of a
+    transfer from ``plan_of``'s style to ``take``'s that keeps the performance's events.
+    Raises :class:`FactsError` for a take not in the corpus or of another sentence.
+    """
+    info = read_corpus_info(corpus_dir)
+    group, a, emotion = _style_of(info, take)
+    plan_actor = a
+    if plan_of is not None:
+        other_group, plan_actor, _ = _style_of(info, plan_of)
+        if other_group != group:
+            raise FactsError(f"plan_of take {plan_of!r} is of sentence {other_group}, not {group} like {take!r}")
+    text = info.sentences[group]
+    canonical = speak(text, **CANONICAL_VOICE).padded(LEAD_S, TAIL_S)
+    actor = info.actors[a]
+    # the plan's random stream is the plan actor's; its blink rate and habits are this take's actor's
+    plan = _plan(canonical, actor, info.seed, int(group[1:]), plan_actor)
+    return _render_style(text, group, canonical, actor, emotion, plan, default_mapper())[3]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -17,11 +18,12 @@ from facts.phonemes.sources.textgrid_source import intervals_from_textgrid
 from facts.phonemes.textgrid import read_textgrid
 from facts.phonemes.viseme_map import token_visemes
 from facts.phonemes.visemes import BILABIAL, VISEMES
-from facts.synth.corpus import build_corpus
+from facts.synth.animate import CONTROL_NAMES
+from facts.synth.corpus import build_corpus, read_corpus_info, rerender_take
 from facts.synth.espeak import speak
 from facts.synth.timewarp import corresponding_frames, read_warp
 from facts.synth.visemes_pose import OPEN_VISEMES
-from facts.toolkit.errors import FactsError
+from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.formats import read_clip
 from facts.toolkit.manifest import read_manifest
 from facts.toolkit.wav import read_audio
@@ -212,3 +214,38 @@ def test_existing_folder_is_refused_and_cli_writes_a_corpus(corpus, tmp_path):
     assert [r.take for r in read_manifest(tmp_path / "c" / "manifest.csv").rows] == ["s0000_ava_happy"]
     assert cli_main(["synth", "-o", str(tmp_path / "d"), "--emotions", "bored", "--sentences", "1"]) == 1
     assert not (tmp_path / "d").exists()
+
+
+def test_rerender_gives_the_written_take_and_another_plan_changes_only_the_events(corpus, takes):
+    folder = corpus.parent
+    info = read_corpus_info(folder)
+    assert info.seed == 0 and [e.name for e in info.emotions] == list(EMOTIONS) and len(info.actors) == 2
+    clip = takes["s0001_ben_sad"][1]
+    ours = {n.lower(): i for i, n in enumerate(CONTROL_NAMES)}  # Live Link Face capitalises the names
+    shared = [i for i, n in enumerate(clip.names) if n.lower() in ours]
+    assert len(shared) >= 52
+    order = [ours[clip.names[i].lower()] for i in shared]
+    again = rerender_take(folder, "s0001_ben_sad")
+    assert again.shape == (clip.n_frames, len(CONTROL_NAMES))
+    np.testing.assert_allclose(again[:, order], clip.values[:, shared], atol=1e-4)  # the CSV keeps 6 decimals
+    # an actor's emotions share a plan: the happy take's plan renders the sad take unchanged
+    np.testing.assert_array_equal(rerender_take(folder, "s0001_ben_sad", plan_of="s0001_ben_happy"), again)
+    other = rerender_take(folder, "s0001_ben_sad", plan_of="s0001_ava_neutral")
+    changed = np.abs(other - again).max(axis=0) > 1e-6
+    assert changed[CONTROL_NAMES.index("eyeBlinkLeft")]
+    assert not changed[CONTROL_NAMES.index("jawOpen")] and not changed[CONTROL_NAMES.index("mouthClose")]
+
+
+def test_rerender_refuses_unknown_takes_and_corpus_versions(corpus, tmp_path):
+    folder = corpus.parent
+    with pytest.raises(FactsError, match="not in this corpus"):
+        rerender_take(folder, "s0001_zed_sad")
+    with pytest.raises(FactsError, match="of sentence s0000, not s0001"):
+        rerender_take(folder, "s0001_ben_sad", plan_of="s0000_ben_sad")
+    doc = json.loads((folder / "corpus.json").read_text())
+    (tmp_path / "corpus.json").write_text(json.dumps({**doc, "version": 99}))
+    with pytest.raises(FormatError, match="version 99 is not known"):
+        read_corpus_info(tmp_path)
+    (tmp_path / "corpus.json").write_text(json.dumps({**doc, "schema": "other"}))
+    with pytest.raises(FormatError, match="not a facts.synth-corpus file"):
+        read_corpus_info(tmp_path)
