@@ -10,8 +10,10 @@ V reads the same under every style.
 
 Prints one table: the model beside the unchanged input and every baseline ``facts evaluate``
 reports (mean, and the spread min..max over seeds), the ratio of the model's paired error to
-the better baseline, and the time (wall and CPU seconds of this process, with the load
-average, since the machine may be shared). ``--stargan-recipe recipes/stargan-paper.toml``
+the better baseline, the same error of the ideal transfer (the corpus's renderer run for the
+target style with the source take's motion plan: how far a realistic output can go), and the
+time (wall and CPU seconds of this process, with the load average, since the machine may be
+shared). ``--stargan-recipe recipes/stargan-paper.toml``
 gives the same table for the paper's settings.
 
     .venv/bin/python bench/bench_recipe.py [-o out/bench-recipe] [--seeds 0,1,2] [--minutes 10]
@@ -76,6 +78,28 @@ def viseme_invariance(data: Path, viseme_ckpt: Path, split: str = "val") -> dict
             "v_frame_acc": float(np.mean(acc))}
 
 
+def ideal_error(root: Path) -> dict[str, Any] | None:
+    """Paired error of the ideal transfer on the held-out takes (``bench/dev_stargan_ceiling.py``): the
+    target style rendered by the corpus's own renderer with the source take's motion plan, i.e. a
+    perfect transfer that keeps the performance's blinks, glances and brow choices. It says how far
+    a realistic output can go on this corpus; None without the seed's corpus."""
+    if not (root / "corpus" / "corpus.json").is_file():
+        return None
+    from dev_stargan_ceiling import control_groups, error_table, ideal_transfer, transfers
+
+    from facts.datasets.store import open_dataset
+    from facts.evaluation.baselines import StyleStats
+    from facts.evaluation.paired import Pairs
+
+    store = open_dataset(root / "dataset")
+    items = transfers(store, Pairs(store), "val")
+    axis_names = [n for n, _ in store.style_axes]
+    tables = error_table(items, ideal_transfer(root / "corpus", store, StyleStats.from_store(store)),
+                         control_groups(store), axis_names)
+    return {"face": tables["all"]["face"], "mouth": tables["all"]["mouth"],
+            "face_by_axis": {a: tables[a]["face"] for a in axis_names if a in tables}}
+
+
 def _train(model: str, data: Path, run: Path, recipe: Path, seed: int, extra: list[str], log: list) -> Path:
     cli(["train", model, "--data", str(data), "--run", str(run), "--config", str(recipe), f"seed={seed}",
          "device=cpu", "log.tensorboard=false", *extra], log)
@@ -114,7 +138,7 @@ def run_seed(root: Path, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     report = root / "reports" / g_name
     cli(["evaluate", str(g_ckpt), str(data), "-o", str(report), "--no-pictures"], log)
     metrics = json.loads((report / "metrics.json").read_text(encoding="utf-8"))
-    return {"seed": seed, "metrics": metrics, "invariance": viseme_invariance(data, v_ckpt),
+    return {"seed": seed, "metrics": metrics, "invariance": viseme_invariance(data, v_ckpt), "ideal": ideal_error(root),
             "data_s": t1 - t0, "train_wall_s": t2 - t1, "train_cpu_s": c2 - c1, "data_cpu_s": c1 - c0,
             "load": os.getloadavg(), "stages": log}
 
@@ -153,11 +177,10 @@ def table(results: list[dict[str, Any]]) -> list[str]:
     lines.append(row("model", "model"))
     for b in baselines:
         lines.append(row(b.replace("_", " "), b))
-    ratios = []
-    for r in results:
-        p = r["metrics"].get("paired") or {}
-        best = min(p[b]["face"] for b in baselines if b != "unchanged" and p.get(b, {}).get("face") is not None)
-        ratios.append(p["model"]["face"] / best)
+    paired = [r["metrics"].get("paired") or {} for r in results]
+    best = [min(p[b]["face"] for b in baselines if b != "unchanged" and p.get(b, {}).get("face") is not None)
+            for p in paired]
+    ratios = [p["model"]["face"] / b for p, b in zip(paired, best)]
     lines += ["", f"model paired face error / better unpaired baseline: {_stat(ratios, '{:.3f}')} (target <= 0.8)"]
     for axis in axes:
         by = [((r["metrics"].get("paired") or {}).get(k) or {}).get("face_by_axis", {}).get(axis)
@@ -165,6 +188,12 @@ def table(results: list[dict[str, Any]]) -> list[str]:
         if all(v is not None for v in by):
             lines.append(f"  {axis} changed: model / moment matching "
                          f"{_stat([m / b for m, b in zip(by[::2], by[1::2])], '{:.3f}')}")
+    ideal = [r.get("ideal") for r in results]
+    if all(ideal):
+        lines.append("ideal transfer (the target style rendered with the source's motion plan): paired face err. "
+                     f"{_stat([i['face'] for i in ideal], '{:.4f}')}, mouth "
+                     f"{_stat([i['mouth'] for i in ideal], '{:.4f}')}; / better unpaired baseline "
+                     f"{_stat([i['face'] / b for i, b in zip(ideal, best)], '{:.3f}')}")
     inv = [r["invariance"] for r in results]
     lines.append("V on true paired takes of two styles (held out): top-viseme agreement "
                  f"{_stat([i['v_pair_agreement'] for i in inv], '{:.3f}')}, audio labels' agreement "

@@ -86,6 +86,26 @@ def transfers(store: Any, pairs: Pairs, split: str) -> list[dict[str, Any]]:
     return out
 
 
+def ideal_transfer(corpus: Path, store: Any, stats: StyleStats) -> Callable[[dict[str, Any]], np.ndarray]:
+    """The ideal output of a :func:`transfers` item: the corpus renderer run for the target style with
+    the source take's motion plan (:func:`facts.synth.corpus.rerender_take`), clipped like the baselines."""
+    cols = [CONTROL_NAMES.index(name) for name in store.control_names]
+
+    def run(it: dict[str, Any]) -> np.ndarray:
+        y = rerender_take(corpus, it["tgt_take"], plan_of=it["src_take"])[:, cols][it["idx"]]
+        return np.clip(y, stats.low, stats.high).astype(np.float32)
+
+    return run
+
+
+def control_groups(store: Any) -> dict[str, list[int]]:
+    """Column indices per control group (mouth = jaw + lips + tongue, eyes, brows, the rest)."""
+    groups: dict[str, list[int]] = {}
+    for i, name in enumerate(store.control_names):
+        groups.setdefault(GROUP_OF.get(classify_control(name), "rest"), []).append(i)
+    return groups
+
+
 def style_medians(store: Any, split: str = "train") -> dict[tuple[int, ...], np.ndarray]:
     """Per style (label tuple) the per-control median of ``split``'s frames."""
     takes = store.takes
@@ -233,9 +253,7 @@ def main() -> int:
     pairs = Pairs(store)
     items = transfers(store, pairs, "val")
     axis_names = [n for n, _ in store.style_axes]
-    groups: dict[str, list[int]] = {}
-    for i, name in enumerate(store.control_names):
-        groups.setdefault(GROUP_OF.get(classify_control(name), "rest"), []).append(i)
+    groups = control_groups(store)
     stats = StyleStats.from_store(store)
     eyes = groups.get("eyes", [])
 
@@ -267,13 +285,8 @@ def main() -> int:
     }
     corpus = args.root / "corpus"
     if (corpus / "corpus.json").is_file():
-        cols = [CONTROL_NAMES.index(name) for name in store.control_names]
-
-        def ideal(it: dict[str, Any]) -> np.ndarray:
-            y = rerender_take(corpus, it["tgt_take"], plan_of=it["src_take"])[:, cols][it["idx"]]
-            return np.clip(y, stats.low, stats.high).astype(np.float32)
-
-        methods["ideal (the target style rendered with the source's motion plan)"] = ideal
+        methods["ideal (the target style rendered with the source's motion plan)"] = ideal_transfer(corpus, store,
+                                                                                                   stats)
     spec = None
     for path in args.generator:
         ckpt = load_checkpoint(path)
