@@ -10,8 +10,9 @@ For each split and seed, through the real CLI:
 2. the viseme classifier V comes from a synthetic ARKit corpus (``facts synth``, ``facts
    align --source textgrid``, ``facts build-dataset``, ``facts train viseme``), built once, or
    from ``--viseme``;
-3. the judge E: ``facts train style-classifier`` on the training takes only (its final
-   checkpoint, so nothing held out chooses it), with a seed and width other than G's;
+3. the judges E: ``facts train style-classifier`` on the training takes only (final
+   checkpoints, so nothing held out chooses them), with seeds other than G's: a small one
+   (hidden 48) and a wide one (hidden 128, two blocks, 60-frame windows) for a second opinion;
 4. G: ``facts train stargan --config RECIPE viseme_checkpoint=V``; ``facts export-onnx`` of its
    final checkpoint; ``facts transfer`` of every held-out take to every other emotion;
    ``facts evaluate`` of the export on the held-out takes (viseme agreement of V, cycle);
@@ -20,7 +21,8 @@ For each split and seed, through the real CLI:
    per-control moment matching (each control's training mean and standard deviation per
    emotion, mapped from source to target, clipped to [0, 1]).
 
-Every transfer is judged by E (the emotion whose mean softmax over E's windows is highest)
+Every transfer is judged by each E (the emotion whose mean softmax over E's windows is highest;
+"judged target" is the small judge's, the wide judge's count has a column of its own)
 and measured for content against its input with ``facts evaluate``'s functions
 (:mod:`facts.evaluation.metrics`): jawOpen correlation (over the transfers whose input's
 jawOpen moves), mouth-group correlation (per control that moves), lip closures kept (input
@@ -64,9 +66,13 @@ from facts.train.config import config_to_dict, load_config
 
 HERE = Path(__file__).resolve().parent.parent
 RECIPE = HERE / "recipes" / "real-emotion.toml"
-# The judge: small, trained on the training takes only, another seed than G's.
-JUDGE = ["net.hidden=48", "net.enc_blocks=1", "net.dec_blocks=1", "optim.lr=1e-3", "steps=800",
-         "val.every=800", "ckpt.every=800", "log.every=100", "threads=1"]
+# The judges, trained on the training takes only, with seeds other than G's: a small one and a
+# wider, deeper one that reads windows twice as long (a second opinion of another make).
+_JUDGE_RUN = ["optim.lr=1e-3", "steps=800", "val.every=800", "ckpt.every=800", "log.every=100", "threads=1"]
+JUDGES = {
+    "small": (1000, ["net.hidden=48", "net.enc_blocks=1", "net.dec_blocks=1", *_JUDGE_RUN]),
+    "wide": (2000, ["net.hidden=128", "net.enc_blocks=2", "net.dec_blocks=2", "window=60", *_JUDGE_RUN]),
+}
 # V on a synthetic ARKit corpus with audio: 3 actors x 4 emotions.
 SYNTH = ["--actors", "3", "--emotions", "neutral,happy,sad,angry", "--sentences", "8", "--seed", "0"]
 VISEME_TRAIN = ["net.hidden=64", "net.enc_blocks=1", "net.dec_blocks=1", "optim.lr=1e-3", "steps=2000",
@@ -215,9 +221,12 @@ def run_one(work: Path, data: Path, k: int, seed: int, recipe: Path, viseme: Pat
 
     root = work / f"split{k}"
     held, ds = prepare(data, root, k, log)
-    e_run = root / f"judge-seed{seed}"
-    if not (e_run / "final.safetensors").is_file():
-        facts(["train", "style-classifier", "--data", str(ds), "--run", str(e_run), f"seed={seed + 1000}", *JUDGE], log)
+    e_runs = {name: root / (f"judge-seed{seed}" if name == "small" else f"judge-{name}-seed{seed}") for name in JUDGES}
+    for name, (offset, overrides) in JUDGES.items():
+        if not (e_runs[name] / "final.safetensors").is_file():
+            facts(["train", "style-classifier", "--data", str(ds), "--run", str(e_runs[name]), f"seed={seed + offset}",
+                   *overrides], log)
+    e_run = e_runs["small"]
     # One folder per resolved configuration: variants never share a run, while a comment edited
     # in the recipe, or a key moved between the recipe and the overrides, trains nothing again.
     cfg = config_to_dict(load_config(recipe, extra))
@@ -243,7 +252,8 @@ def run_one(work: Path, data: Path, k: int, seed: int, recipe: Path, viseme: Pat
     names = tuple(store.control_names)
     labels = store.style_axes[0][1]
     base = Baselines(store)
-    e = Classifier(e_run / "final.safetensors", "style", names)
+    judges = {name: Classifier(run / "final.safetensors", "style", names) for name, run in e_runs.items()}
+    e = judges["small"]
     gap = lip_gap_model(BlendshapeMesh.load(default_mesh_dir()), names)
     out_dir = g_run / "transfers"
     for target in labels:
@@ -256,7 +266,7 @@ def run_one(work: Path, data: Path, k: int, seed: int, recipe: Path, viseme: Pat
     captured = []
     for h in held:
         x = arkit_values(h["path"]).astype(np.float64)
-        captured.append(judge(e, x)[0] == h["emotion"])
+        captured.append({name: judge(j, x)[0] == h["emotion"] for name, j in judges.items()})
         for target in labels:
             if target == h["emotion"]:
                 continue
@@ -268,10 +278,13 @@ def run_one(work: Path, data: Path, k: int, seed: int, recipe: Path, viseme: Pat
             }
             for method, y in outs.items():
                 said, share = judge(e, y)
+                others = {name: judge(j, y)[0] == target for name, j in judges.items()}
                 rows.append({"take": h["take"], "source": h["emotion"], "target": target, "method": method,
-                             "judged": said, "hit": said == target, "share": share, **content(x, y, names, gap)})
+                             "judged": said, "hit": said == target, "share": share, "hit_by": others,
+                             **content(x, y, names, gap)})
     return {"split": k, "seed": seed, "train_seconds": train_s, "held_out": [h["take"] for h in held],
-            "judge_on_captured": f"{sum(captured)}/{len(captured)}", "rows": rows,
+            "judge_on_captured": {name: f"{sum(c[name] for c in captured)}/{len(captured)}" for name in judges},
+            "rows": rows,
             "evaluate": {key: evaluated["transferred"].get(key) for key in
                          ("style_acc", "viseme_agreement", "jaw_correlation", "closures_kept", "cycle_error",
                           "jitter_ratio")}}
@@ -287,6 +300,7 @@ def summarise(rows: list[dict]) -> dict[str, dict]:
         closed = sum(x["closed"] for x in r)
         out[method] = {
             "hits": sum(x["hit"] for x in r), "transfers": len(r),
+            "hits_by": {name: sum(x.get("hit_by", {}).get(name, False) for x in r) for name in JUDGES},
             "jaw_corr": float(np.mean(jaw)) if jaw else None, "jaw_n": len(jaw),
             "mouth_corr": float(np.mean(mouth)) if mouth else None,
             "closures_kept": sum(x["closed_kept"] for x in r) / closed if closed else None,
@@ -300,10 +314,14 @@ def table(summary: dict[str, dict]) -> list[str]:
     def f(v: float | None) -> str:
         return "n/a" if v is None else f"{v:.3f}"
 
-    lines = ["| method | judged target | jawOpen corr | mouth corr | lip closures kept | jitter ratio "
-             "| squared jitter ratio |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    second = [name for name in JUDGES if name != "small"]
+    lines = ["| method | judged target | " + "".join(f"{name} judge | " for name in second)
+             + "jawOpen corr | mouth corr | lip closures kept | jitter ratio | squared jitter ratio |",
+             "| --- | --- |" + " --- |" * len(second) + " --- | --- | --- | --- | --- |"]
     for method, s in summary.items():
-        lines.append(f"| {method} | {s['hits']}/{s['transfers']} | {f(s['jaw_corr'])} (n={s['jaw_n']}) | "
+        lines.append(f"| {method} | {s['hits']}/{s['transfers']} | "
+                     + "".join(f"{s['hits_by'][name]}/{s['transfers']} | " for name in second)
+                     + f"{f(s['jaw_corr'])} (n={s['jaw_n']}) | "
                      f"{f(s['mouth_corr'])} | {f(s['closures_kept'])} | {f(s['jitter_ratio'])} | "
                      f"{f(s['jitter_sq_ratio'])} |")
     return lines
@@ -359,8 +377,9 @@ def main() -> int:
         runs = list(pool.map(one, jobs))
     for (k, seed), run in zip(jobs, runs):
         print(f"\nsplit {k} (held out: {', '.join(run['held_out'])}), seed {seed}: G trained in "
-              f"{run['train_seconds']:.0f} s; judge E on the unchanged held-out takes: {run['judge_on_captured']}; "
-              f"facts evaluate: " + ", ".join(f"{k2} {v:.3f}" for k2, v in run["evaluate"].items() if v is not None))
+              f"{run['train_seconds']:.0f} s; judges on the unchanged held-out takes: "
+              + ", ".join(f"{n} {v}" for n, v in run["judge_on_captured"].items()) + "; "
+              "facts evaluate: " + ", ".join(f"{k2} {v:.3f}" for k2, v in run["evaluate"].items() if v is not None))
         print("\n".join(table(summarise(run["rows"]))), flush=True)
     total = summarise([r for run in runs for r in run["rows"]])
     print(f"\nall {len(runs)} runs (splits {args.splits}, seeds {args.seeds}, recipe {args.recipe.name}"
