@@ -52,5 +52,6 @@ def style_generator_checkpoint(path: Path, extra: dict) -> Path:
     with torch.no_grad():
         net.style_shift.weight.normal_(0.0, 0.5)
         if getattr(net, "reader", None) is not None:
-            net.viseme_map.weight.normal_(0.0, 0.2)
+            for param in net.viseme_map.parameters():
+                param.normal_(0.0, 0.2)
     return save_checkpoint(path, "stargan", {"generator": net}, info, {"test": True}, step=1)

@@ -312,8 +312,9 @@ def describe(path: str | Path) -> list[str]:
         path = (spec.get("extra") or {}).get("viseme_path")
         if path:
             lines.append(f"  viseme path: a frozen V (hidden {path['reader']['hidden']}) reads the input; "
-                         f"{len(path['columns'])} controls shift with its visemes, +-{path['context']} frames "
-                         "(offline only: no --streaming export)")
+                         f"{len(path['columns'])} controls shift with its visemes, +-{path['context']} frames, "
+                         + (f"an MLP of width {path['hidden']} " if path.get("hidden") else "a linear map ")
+                         + "(offline only: no --streaming export)")
     if header.get("metrics"):
         lines.append("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in sorted(header["metrics"].items())))
     return lines

@@ -77,6 +77,11 @@ class NetConfig:
     off (the paper's G)."""
     viseme_context: int = 4
     """With ``viseme_path``: frames either side of each frame whose visemes the map reads."""
+    viseme_map_hidden: int = 0
+    """With ``viseme_path``: 0, a linear map per combination (ridge fit); ``H`` > 0, that map plus
+    an MLP correction (two GELU layers of width ``H`` shared by the combinations, a linear head
+    each) fitted with L1 and dropout to what it leaves, kept only as far as it lowers the error on
+    held-out training takes (:class:`facts.train.viseme_path.VisemeMap`)."""
     style_combos: bool = False
     """With ``style_to_output``: the shift (and gain) are per combination of labels (e.g. actor x
     emotion) rather than per label, added over the axes (false)."""
@@ -309,6 +314,7 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "net.dec_blocks": _AT_LEAST_0,
     "net.dropout": _FRACTION,
     "net.viseme_context": _AT_LEAST_0,
+    "net.viseme_map_hidden": _AT_LEAST_0,
     "net.leaky_slope": _AT_LEAST_0,
     "optim.lr": _POSITIVE,
     "optim.beta1": _FRACTION,

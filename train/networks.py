@@ -40,8 +40,9 @@ layer except the GRU and the output heads. They run on any sequence length.
   are only scaled, about the rest pose: ``y = r + exp(A (s' - q)) * (x - r)``.
   With ``extra["viseme_path"]`` (needs ``style_combos``; :mod:`facts.train.viseme_path`) the
   shift also depends on the visemes a frozen copy of V reads in the input: per combination, a
-  linear map of V's probabilities around each frame to a group of controls (the mouth), so the
-  path starts as viseme-conditioned moment matching; such a G reads frames ahead (no streaming).
+  linear map of V's probabilities around each frame to a group of controls (the mouth; with
+  ``viseme_path["hidden"]`` a shared MLP with a head per combination), so the path starts as
+  viseme-conditioned moment matching; such a G reads frames ahead (no streaming).
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -67,7 +68,7 @@ from facts.phonemes.visemes import N_VISEMES
 
 from .gru import GRU
 from .layers import Dropout, LeakyReLU
-from .viseme_path import context_features, smooth_probs
+from .viseme_path import VisemeMap, context_features, smooth_probs
 
 NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
 #: How G's source-style head pools over time: per ``frame`` (causal, streams) or over the ``sequence``.
@@ -236,8 +237,16 @@ class Generator(nn.Module):
         self.register_buffer("reader_shift", torch.as_tensor(path["shift"], dtype=torch.float32), persistent=False)
         self.register_buffer("viseme_columns", columns, persistent=False)
         features = self.reader.spec.n_visemes * (2 * self.viseme_context + 1)
-        self.viseme_map = nn.Linear(features, self.style_shift.in_features * spec.n_controls, bias=False)
-        nn.init.zeros_(self.viseme_map.weight)
+        outputs = self.style_shift.in_features * spec.n_controls
+        hidden = int(path.get("hidden", 0))
+        if hidden < 0:
+            raise ValueError(f"viseme_path hidden must be >= 0 (0: a linear map), got {hidden}")
+        self.viseme_map: nn.Module
+        if hidden:
+            self.viseme_map = VisemeMap(features, hidden, outputs)
+        else:
+            self.viseme_map = nn.Linear(features, outputs, bias=False)
+            nn.init.zeros_(self.viseme_map.weight)
 
     def train(self, mode: bool = True) -> "Generator":
         """As :meth:`nn.Module.train`, but the viseme reader stays in eval mode (it is frozen)."""

@@ -176,25 +176,24 @@ class StarGANTrainer(Trainer):
             g.reader.load_state_dict(reader.state_dict())
         if cfg.net.style_to_output and cfg.gan.shift_init == "data":
             shifts, log_gains = (combination_statistics if cfg.net.style_combos else label_statistics)(self.store)
-            maps = None
             if reader is not None:
                 n_train = len(self.store.takes.in_split("train"))
-                self._say(f"net.viseme_path: fitting the viseme map of {len(g.viseme_columns.nonzero())} controls "
-                          f"to V's visemes on {n_train} training takes")
-                intercepts, maps, sds, present = fit_viseme_path(self.store, g)
+                kind = (f"a linear map and an MLP correction (width {cfg.net.viseme_map_hidden})"
+                        if cfg.net.viseme_map_hidden else "a linear map")
+                self._say(f"net.viseme_path: fitting {kind} of V's visemes to {len(g.viseme_columns.nonzero())} "
+                          f"controls on {n_train} training takes")
+                intercepts, sds, present = fit_viseme_path(self.store, g, seed=cfg.seed, say=self._say)
                 shifts[present], log_gains[present] = intercepts[present], sds[present]
             with torch.no_grad():
                 g.style_shift.weight.copy_(shifts.T.to(self.device))
                 if cfg.net.style_scale:
                     g.style_log_gain.weight.copy_(log_gains.T.to(self.device))
-                if maps is not None:
-                    # [K, F, N] -> the map's [K * N, F] weight (its output is combination-major).
-                    g.viseme_map.weight.copy_(maps.permute(0, 2, 1).reshape(-1, maps.shape[1]).to(self.device))
         if cfg.net.style_to_output and cfg.gan.freeze_style_path:
             layers = (g.style_shift, *([g.style_log_gain] if cfg.net.style_scale else []),
                       *([g.viseme_map] if reader is not None else []))
             for layer in layers:
-                layer.weight.requires_grad_(False)
+                for p in layer.parameters():
+                    p.requires_grad_(False)
         self.nets["discriminator"] = Discriminator(net_spec("discriminator", cfg, self.store)).to(self.device)
         self.opts["generator"] = self.make_adam(self.nets["generator"])
         self.opts["discriminator"] = self.make_adam(self.nets["discriminator"])
@@ -258,7 +257,8 @@ class StarGANTrainer(Trainer):
         index, scale, shift = reader_input_map(ckpt, self.store)
         columns = motion_columns(self.store.rig, self.store.control_names, cfg.net.viseme_path, "net.viseme_path")
         path = {"reader": ckpt.specs[ckpt.default_part()].to_json(), "context": cfg.net.viseme_context,
-                "index": index, "scale": scale, "shift": shift, "columns": columns}
+                "index": index, "scale": scale, "shift": shift, "columns": columns,
+                **({"hidden": cfg.net.viseme_map_hidden} if cfg.net.viseme_map_hidden else {})}
         return dataclasses.replace(g_spec, extra={**g_spec.extra, "viseme_path": path}), build_model(ckpt)
 
     def checkpoint_parts(self) -> dict[str, nn.Module]:
