@@ -35,6 +35,7 @@ Raises :class:`~facts.toolkit.errors.FactsError` when V's rig, frame rate or con
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -166,11 +167,11 @@ def _fit_correction(vmap: VisemeMap, data: dict, keys: list, columns: list[int],
     """Fit ``vmap``'s MLP correction (in place) to what its linear map leaves, with L1 on ``columns``.
 
     A combination's last training take and every :data:`MAP_HOLD_OUT`-th before it are held out
-    (none of a combination with one take), and the correction
-    kept is the one of the check (every :data:`MAP_CHECK_EVERY` steps, step 0 included: no
-    correction) with the lowest held-out error, so it never does worse there than the linear
-    map. Returns ``(steps kept, held-out L1 of the linear map, of the map kept)``; without
-    held-out takes the correction stays zero."""
+    (none of a combination with one take). The correction kept is the one of the check (every
+    :data:`MAP_CHECK_EVERY` steps, step 0 included: no correction) with the lowest held-out
+    error, so it never does worse there than the linear map. Returns ``(steps kept, held-out L1
+    of the linear map, of the map kept)``; without held-out takes the correction stays zero and
+    both errors are NaN."""
     device = vmap.head.weight.device
     cols = torch.as_tensor(columns, dtype=torch.long, device=device)
     k_of = {key: k for k, key in enumerate(keys)}
@@ -236,8 +237,8 @@ def _fit_correction(vmap: VisemeMap, data: dict, keys: list, columns: list[int],
     return best_step, linear_error, best_error
 
 
-def fit_viseme_path(store: Any, generator: Any, var_floor: float = 1e-6, seed: int = 0, say: Any = None
-                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def fit_viseme_path(store: Any, generator: Any, var_floor: float = 1e-6, seed: int = 0,
+                    say: Callable[[str], None] | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Fit ``generator``'s viseme map (in place) to ``store``'s training split; return the path's start.
 
     The linear map is each combination's ridge fit of its frames on ``[context_features(p), 1]``
