@@ -244,7 +244,7 @@ def test_mlp_map_fits_the_mouth_deterministically_and_leaves_the_random_state(st
         start = {k: v.detach().clone() for k, v in g.viseme_map.state_dict().items()}
         trainer.fit()
     assert all(torch.equal(v, start[k]) for k, v in g.viseme_map.state_dict().items())  # frozen
-    assert any("an MLP of width 16" in line for line in describe(tmp_path / "g" / "final.safetensors"))
+    assert any("an MLP correction of width 16" in line for line in describe(tmp_path / "g" / "final.safetensors"))
     rebuilt = build_model(load_checkpoint(tmp_path / "g" / "final.safetensors"), "generator")
     x, code = torch.randn(1, 40, len(mean)), torch.tensor([[0.0, 1.0, 0.0]])
     with torch.no_grad():

@@ -313,7 +313,8 @@ def describe(path: str | Path) -> list[str]:
         if path:
             lines.append(f"  viseme path: a frozen V (hidden {path['reader']['hidden']}) reads the input; "
                          f"{len(path['columns'])} controls shift with its visemes, +-{path['context']} frames, "
-                         + (f"an MLP of width {path['hidden']} " if path.get("hidden") else "a linear map ")
+                         + (f"a linear map and an MLP correction of width {path['hidden']} " if path.get("hidden")
+                            else "a linear map ")
                          + "(offline only: no --streaming export)")
     if header.get("metrics"):
         lines.append("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in sorted(header["metrics"].items())))
