@@ -318,7 +318,7 @@ def _style_of(info: CorpusInfo, take: str) -> tuple[str, int, Emotion]:
 
 
 def rerender_take(corpus_dir: str | os.PathLike[str], take: str, plan_of: str | None = None) -> np.ndarray:
-    """Render ``take`` of a corpus again, ``[frames, len(CONTROL_NAMES)]`` (the bytes ``build_corpus`` wrote).
+    """Render ``take`` of a corpus again, ``[frames, len(CONTROL_NAMES)]`` (the values ``build_corpus`` wrote).
 
     With ``plan_of`` (another take of the same sentence) the non-speech motion (blinks, glances,
     brow choices, head) comes from that take's motion plan instead of the take's own: the style
