@@ -20,6 +20,12 @@ the true take of the target style, frame-matched through the stored warps, raw A
   actor's emotions share a plan); on actor pairs its events are independent of the truth's,
   as any unpaired output's must be, so its error there is the floor for a realistic
   generator (needs the seed folder's ``corpus/``);
+- ``frame map``: a per-frame MLP trained *supervised* on the paired training sentences (L1 to the
+  true target take) from the source take's controls and V's viseme probabilities over
+  ``--frame-map-context`` frames either side and the source and target style codes, with
+  ``--frame-map-steps``; and each generator with its mouth replaced by the frame map's. An
+  upper bound of what a map from these inputs can do (the second row keeps G's realistic eyes
+  and brows, which the L1-trained map shrinks);
 - ``median blinks``: moment matching with the blink and squint controls held at the target
   style's training median, an unpaired output without blinks: the paired L1 error rewards
   dropping events the input cannot predict (what a supervised L1 model learns, and what an
@@ -28,7 +34,8 @@ the true take of the target style, frame-matched through the stored warps, raw A
 Everything is measured on the held-out sentences (split ``val``), as ``facts evaluate`` does.
 
     .venv/bin/python bench/dev_stargan_ceiling.py out/bench-recipe/seed0 \
-        --generator out/bench-recipe/seed0/runs/stargan-stargan/final.safetensors [--ceiling-steps 3000]
+        --generator out/bench-recipe/seed0/runs/stargan-stargan/final.safetensors [--ceiling-steps 3000] \
+        [--frame-map-steps 6000]
 """
 
 from __future__ import annotations
@@ -56,6 +63,7 @@ from facts.train.checkpoint import build_model, load_checkpoint
 from facts.train.losses import source_style_loss
 from facts.train.networks import Generator, combination_code, split_axes
 from facts.train.train_stargan import combination_statistics, label_statistics
+from facts.train.viseme_path import reader_input_map
 
 GROUP_OF = {"jaw": "mouth", "lips": "mouth", "tongue": "mouth", "eyes": "eyes", "brows": "brows"}
 
@@ -236,6 +244,75 @@ def train_ceiling(store: Any, spec: Any, steps: int, window: int, batch: int, lr
     return net.eval()
 
 
+def train_frame_map(store: Any, items: list[dict[str, Any]], viseme: Path, context: int, steps: int,
+                    seed: int) -> Callable[[dict[str, Any]], np.ndarray]:
+    """A per-frame MLP (two GELU layers of 512, dropout 0.1) trained with L1 in raw units on
+    ``items`` (training-split :func:`transfers`) from the source's normalised controls and V's
+    viseme probabilities at each frame and ``context`` frames either side, with the source and
+    target style codes; returns it as a method on :func:`transfers` items (clipped like the
+    baselines)."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    ckpt = load_checkpoint(viseme)
+    reader = build_model(ckpt).eval()
+    index, scale, shift = (np.asarray(v) for v in reader_input_map(ckpt, store))
+    mean, std = np.asarray(store.mean, np.float32), np.asarray(store.std, np.float32)
+    axes = [(n, tuple(labels)) for n, labels in store.style_axes]
+    stats = StyleStats.from_store(store)
+    probs: dict[str, np.ndarray] = {}
+
+    def features(it: dict[str, Any]) -> np.ndarray:
+        x = (it["x"] - mean) / std
+        if it["src_take"] not in probs:
+            with torch.no_grad():
+                logits, _ = reader(torch.from_numpy((x[:, index] * scale + shift).astype(np.float32))[None])
+            probs[it["src_take"]] = torch.softmax(logits[0], -1).numpy()
+        frame = np.concatenate([x, probs[it["src_take"]]], 1)
+        n = len(frame)
+        padded = np.pad(frame, ((context, context), (0, 0)), mode="edge")
+        codes = np.concatenate([one_hot(it["src"][None], axes)[0], one_hot(it["tgt"][None], axes)[0]])
+        return np.concatenate([padded[k : k + n] for k in range(2 * context + 1)]
+                              + [np.tile(codes, (n, 1))], 1).astype(np.float32)
+
+    xs = torch.from_numpy(np.concatenate([features(it) for it in items]))
+    ys = torch.from_numpy(np.concatenate([(it["truth"] - mean) / std for it in items]).astype(np.float32))
+    net = torch.nn.Sequential(torch.nn.Linear(xs.shape[1], 512), torch.nn.GELU(), torch.nn.Dropout(0.1),
+                              torch.nn.Linear(512, 512), torch.nn.GELU(), torch.nn.Dropout(0.1),
+                              torch.nn.Linear(512, ys.shape[1]))
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, 2.0 * (1.0 - s / steps)))
+    raw = torch.from_numpy(std)
+    t0 = time.perf_counter()
+    for step in range(steps):
+        pick = torch.from_numpy(rng.integers(0, len(xs), 512))
+        loss = ((net(xs[pick]) - ys[pick]).abs() * raw).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % 1000 == 0 or step == steps - 1:
+            print(f"  frame map step {step}/{steps} L1 {loss.item():.4f} ({time.perf_counter() - t0:.0f} s)",
+                  flush=True)
+    net.eval()
+
+    def run(it: dict[str, Any]) -> np.ndarray:
+        with torch.no_grad():
+            y = net(torch.from_numpy(features(it))).numpy()
+        return np.clip(y * std + mean, stats.low, stats.high).astype(np.float32)
+
+    return run
+
+
+def with_group(base: Callable[[dict[str, Any]], np.ndarray], donor: Callable[[dict[str, Any]], np.ndarray],
+               cols: list[int]) -> Callable[[dict[str, Any]], np.ndarray]:
+    """``base``'s output with the columns ``cols`` taken from ``donor``'s."""
+    def run(it: dict[str, Any]) -> np.ndarray:
+        y = np.array(base(it), np.float32)
+        y[:, cols] = donor(it)[:, cols]
+        return y
+    return run
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("root", type=Path, help="a seed folder of bench/bench_recipe.py (holds dataset/)")
@@ -244,6 +321,9 @@ def main() -> int:
     ap.add_argument("--ceiling-hidden", type=int, default=0, help="ceiling's hidden size (0: the first G's)")
     ap.add_argument("--ceiling-blocks", type=int, default=0, help="ceiling's blocks (0: the first G's)")
     ap.add_argument("--ceiling-dropout", type=float, default=-1.0, help="ceiling's dropout (<0: the first G's)")
+    ap.add_argument("--frame-map-steps", type=int, default=0, help="supervised frame map's steps (0: none)")
+    ap.add_argument("--frame-map-context", type=int, default=4, help="frame map's frames either side")
+    ap.add_argument("--viseme", type=Path, help="V for the frame map (default: ROOT/runs/viseme/best.safetensors)")
     ap.add_argument("--window", type=int, default=60)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, help="also write the tables here")
@@ -311,6 +391,14 @@ def main() -> int:
         ceil = train_ceiling(store, c_spec, args.ceiling_steps, args.window, 32, 1e-3, args.seed)
         methods["ceiling (supervised on training pairs)"] = GeneratorRunner(ceil, store)
         methods["ceiling MM path only"] = GeneratorRunner(without_trunk(ceil), store)
+    if args.frame_map_steps:
+        print(f"frame map: +-{args.frame_map_context} frames, {args.frame_map_steps} steps", flush=True)
+        frame_map = train_frame_map(store, transfers(store, pairs, "train"),
+                                    args.viseme or args.root / "runs/viseme/best.safetensors",
+                                    args.frame_map_context, args.frame_map_steps, args.seed)
+        methods["frame map (supervised on training pairs)"] = frame_map
+        for name in [n for n in methods if n.startswith("G ") and " MM path" not in n]:
+            methods[f"{name} with the frame map's mouth"] = with_group(methods[name], frame_map, groups["mouth"])
     tables = {name: error_table(items, fn, groups, axis_names) for name, fn in methods.items()}
     cols = [(axis, g) for axis in ["all", *axis_names] for g in ["face", "mouth", "eyes", "brows", "rest"]]
     print(f"\n{len(items)} held-out transfers; groups: " + ", ".join(f"{g} {len(c)}" for g, c in groups.items()))
