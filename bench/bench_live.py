@@ -17,7 +17,11 @@ runs the relay and the receiving thread under ``SCHED_FIFO`` (Linux, as root; wh
 ``chrt -f 10 facts live ...`` gives the real relay), so they are not queued behind other
 processes.
 
-    .venv/bin/python bench/bench_live.py [--seconds 60] [--hidden 256] [--realtime]
+``--checkpoint CKPT`` measures a trained StarGAN checkpoint's streaming export instead of the
+random paper-size one (for example a recipe G with a causal viseme path, ``net.viseme_causal``,
+whose state also carries V's and the map's).
+
+    .venv/bin/python bench/bench_live.py [--seconds 60] [--hidden 256] [--realtime] [--checkpoint CKPT]
 """
 
 from __future__ import annotations
@@ -45,8 +49,6 @@ from facts.export.onnx_export import OPSET, export_onnx  # noqa: E402
 from facts.toolkit.curve_resample import resample_clip  # noqa: E402
 from facts.toolkit.formats import read_clip  # noqa: E402
 from facts.toolkit.livelink_udp import encode  # noqa: E402
-
-STYLE = {"emotion": "happy", "actor": "A"}
 
 
 def identity_model(like: Path, out: Path) -> Path:
@@ -82,7 +84,9 @@ def _relay_process(model: str, core: int, send_port: int, seconds: float, realti
     from facts.export.backends import open_streaming
     from facts.export.live import Relay, serve
 
-    relay = Relay(open_streaming(model, threads=1), STYLE)
+    gen = open_streaming(model, threads=1)
+    # the first label of every axis (the random model's: emotion=happy, actor=A)
+    relay = Relay(gen, {name: labels[0] for name, labels in gen.generator.style_axes})
     sock = open_socket(("127.0.0.1", 0))
     conn.send(sock.getsockname()[1])
     serve(relay, sock, ("127.0.0.1", send_port), duration=seconds)
@@ -153,6 +157,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--hidden", type=int, default=256, help="network width (the paper's: 256)")
     ap.add_argument("--realtime", action="store_true", help="relay and receiver under SCHED_FIFO (root)")
+    ap.add_argument("--checkpoint", type=Path, default=None,
+                    help="a trained StarGAN checkpoint to export and measure (default: random weights, --hidden)")
     args = ap.parse_args()
     fps = 60.0
     core = sorted(os.sched_getaffinity(0))[-1]
@@ -163,11 +169,12 @@ def main() -> None:
     take = clip.replace(values=values, extras={})
     packets = clip_packets(take, "bench")
     with tempfile.TemporaryDirectory() as d:
-        ckpt = make_checkpoint(Path(d) / "g.safetensors", hidden=args.hidden, blocks=2)
+        ckpt = args.checkpoint or make_checkpoint(Path(d) / "g.safetensors", hidden=args.hidden, blocks=2)
         model = export_onnx(ckpt, Path(d) / "stream.onnx", streaming=True).path
         ident = identity_model(model, Path(d) / "identity.onnx")
+        what = f"{args.checkpoint}" if args.checkpoint else f"random weights, hidden {args.hidden}"
         print(f"{n} frames ({args.seconds:g} s at {fps:g} fps) over 127.0.0.1; relay pinned to core {core} "
-              f"with 1 onnxruntime thread, sender and receiver unpinned; hidden {args.hidden}; "
+              f"with 1 onnxruntime thread, sender and receiver unpinned; {what}; "
               f"{'SCHED_FIFO' if args.realtime else 'normal priority'}; load average {os.getloadavg()[0]:.1f}")
         results = {name: measure(path, packets, fps, args.seconds, core, args.realtime)
                    for name, path in (("identity", ident), ("generator", model))}

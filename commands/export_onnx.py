@@ -21,7 +21,10 @@ ONNX metadata_props.
   generator         inputs controls [B,T,N], style [B,C]; output controls_out [B,T,N]
   viseme            input controls; output viseme_logits [B,T,16]
   style-classifier  input controls; output style_logits [B,C]
-  --streaming       adds state_in / state_out [1,B,H] (GRU state) to feed a few frames at a time
+  --streaming       adds state_in / state_out [1,B,H] (GRU state) to feed a few frames at a time;
+                    H is the card's "hidden" (a causal viseme path, net.viseme_causal, adds V's
+                    state and its last viseme probabilities to it); a G that reads frames ahead
+                    (net.viseme_path without net.viseme_causal) is refused
 
 examples:
   facts export-onnx runs/stargan/best.safetensors -o exports/stargan.onnx

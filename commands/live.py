@@ -15,6 +15,9 @@ carried, and send the same packets on to Unreal (a Live Link Face source listeni
 --send port). Head and eye rotations and everything else the model does not own pass
 through untouched; the subject name is kept unless --subject is given.
 
+A G trained with a viseme path (recipes/stargan.toml) streams only when its path is causal:
+train it with net.viseme_causal=true and a V trained with net.viseme_lookahead=0.
+
 Robust to the network: malformed packets are counted and skipped, duplicate and late frames
 dropped by frame time; a gap of more than --reset-after seconds resets the GRU state; each
 subject has its own. Listens on 127.0.0.1 unless an address is given (use 0.0.0.0:11111 to

@@ -9,8 +9,10 @@ computes, which is what the parity check compares against.
   (ONNX needs distinct names for a graph's values, so the output cannot also be ``controls``);
 - :class:`VisemeGraph` ``controls -> viseme_logits [B,T,16]``;
 - :class:`StyleGraph` ``controls -> style_logits [B,C]`` (per-axis logits concatenated);
-- streaming variants (``streaming=True``) add ``state_in [1,B,H]`` and return ``state_out``,
-  so an engine can feed a few frames at a time with the same result as one pass.
+- streaming variants (``streaming=True``) add ``state_in [1,B,S]`` and return ``state_out``,
+  so an engine can feed a few frames at a time with the same result as one pass (``S``, the
+  wrapper's ``hidden``: the GRU's hidden size; for a generator with a causal viseme path also
+  V's state and its last viseme probabilities).
 
 :func:`graph_for` builds the right wrapper from a checkpoint; it raises
 :class:`~facts.toolkit.errors.FactsError` when the checkpoint holds no such network.
@@ -59,6 +61,8 @@ class GeneratorGraph(_Normalised):
     def __init__(self, net: nn.Module, ckpt: Checkpoint, streaming: bool = False) -> None:
         super().__init__(net, ckpt)
         self.streaming = streaming
+        # A causal viseme path streams more than the GRU's state (V's state and its last probabilities).
+        self.hidden = int(getattr(net, "state_size", self.hidden))
 
     def forward(self, controls: torch.Tensor, style: torch.Tensor, state_in: torch.Tensor | None = None):
         y, h = self.net(self.norm(controls), style, state_in)
@@ -102,9 +106,10 @@ def graph_for(ckpt: Checkpoint, what: str, streaming: bool = False) -> tuple[nn.
         if streaming and getattr(net, "source_pool", "frame") == "sequence":
             raise FactsError(f"{ckpt.path}: this generator pools the source style over the whole take "
                              "(net.source_pool = sequence); it has no streaming variant, export it without --streaming")
-        if streaming and getattr(net, "reader", None) is not None:
+        if streaming and getattr(net, "reader", None) is not None and not net.viseme_causal:
             raise FactsError(f"{ckpt.path}: this generator reads the visemes of frames ahead (net.viseme_path); "
-                             "it has no streaming variant, export it without --streaming")
+                             "it has no streaming variant: export it without --streaming, or train one with "
+                             "net.viseme_causal=true and a causal V (net.viseme_lookahead=0)")
         return GeneratorGraph(net, ckpt, streaming), GraphIO(("controls", "style") + state,
                                                             ("controls_out",) + state_out)
     if what == "viseme":

@@ -36,11 +36,12 @@ _IO_DOC = {
     "controls_in": "float32 [batch, frames, N]: rig controls in raw units, in card 'controls' order",
     "style": "float32 [batch, C]: target style code, per-axis one-hot blocks (see 'style_axes'); "
              "blends of codes are allowed",
-    "state_in": "float32 [1, batch, hidden]: GRU state from the previous chunk (zeros to start)",
+    "state_in": "float32 [1, batch, hidden]: streaming state from the previous chunk (zeros to start; "
+                "the GRU's, and for a causal viseme path also V's and its last viseme probabilities)",
     "controls_out": "float32 [batch, frames, N]: transferred controls in raw units, clamped to the training range",
     "viseme_logits": "float32 [batch, frames, 16]: per-frame logits over the visemes in card 'visemes' order",
     "style_logits": "float32 [batch, C]: per-axis style logits, concatenated as the style code",
-    "state_out": "float32 [1, batch, hidden]: GRU state to feed as the next chunk's state_in",
+    "state_out": "float32 [1, batch, hidden]: streaming state to feed as the next chunk's state_in",
 }
 
 

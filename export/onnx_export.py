@@ -52,8 +52,10 @@ class ExportResult:
     card: dict[str, Any]
 
 
-def example_inputs(ckpt: Checkpoint, io_: GraphIO, batch: int, frames: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """Plausible inputs: controls uniform in each control's training range, one-hot styles."""
+def example_inputs(ckpt: Checkpoint, io_: GraphIO, batch: int, frames: int, seed: int = 0,
+                   state_size: int | None = None) -> dict[str, np.ndarray]:
+    """Plausible inputs: controls uniform in each control's training range, one-hot styles, and a
+    random streaming state of ``state_size`` numbers per take (default: the network's hidden size)."""
     rng = np.random.default_rng(seed)
     lo, hi = ckpt.data.minimum, ckpt.data.maximum
     feeds: dict[str, np.ndarray] = {
@@ -63,7 +65,7 @@ def example_inputs(ckpt: Checkpoint, io_: GraphIO, batch: int, frames: int, seed
         blocks = [np.eye(n, dtype=np.float32)[rng.integers(0, n, batch)] for n in ckpt.data.axis_sizes]
         feeds["style"] = np.concatenate(blocks, axis=1)
     if "state_in" in io_.inputs:
-        hidden = next(iter(ckpt.specs.values())).hidden
+        hidden = state_size or next(iter(ckpt.specs.values())).hidden
         feeds["state_in"] = (0.1 * rng.standard_normal((1, batch, hidden))).astype(np.float32)
     return feeds
 
@@ -100,7 +102,7 @@ def check_parity(graph: nn.Module, io_: GraphIO, model_bytes: bytes, ckpt: Check
     sess = ort.InferenceSession(model_bytes, opts, providers=["CPUExecutionProvider"])
     cases = []
     for k, (batch, frames) in enumerate(PARITY_CASES):
-        feeds = example_inputs(ckpt, io_, batch, frames, seed=1 + k)
+        feeds = example_inputs(ckpt, io_, batch, frames, seed=1 + k, state_size=graph.hidden)
         with torch.no_grad():
             ref = graph(*(torch.from_numpy(feeds[n]) for n in io_.inputs))
         refs = ref if isinstance(ref, tuple) else (ref,)
@@ -154,7 +156,7 @@ def export_onnx(
     ckpt = load_checkpoint(ckpt_path)
     graph, io_ = graph_for(ckpt, what, streaming)
     with claim_versioned_path(Path(out), force) as (path, version):
-        model_bytes = to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 2, 30))
+        model_bytes = to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 2, 30, state_size=graph.hidden))
         parity = check_parity(graph, io_, model_bytes, ckpt)
         if not parity["max_abs_error"] <= PARITY_TOLERANCE:
             worst = max(parity["cases"], key=lambda c: c["max_abs_error"])

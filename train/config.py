@@ -73,10 +73,15 @@ class NetConfig:
     map of V's probabilities around each frame, started from the training split, so G's style
     path is viseme-conditioned moment matching (:mod:`facts.train.viseme_path`; measured on the
     synthetic corpus: paired mouth error 0.0086 against moment matching's 0.0120). G then holds a
-    frozen copy of V and reads ``viseme_context`` frames ahead: no ``--streaming`` export. Empty:
-    off (the paper's G)."""
+    frozen copy of V and reads ``viseme_context`` frames ahead: no ``--streaming`` export (but see
+    ``viseme_causal``). Empty: off (the paper's G)."""
     viseme_context: int = 4
     """With ``viseme_path``: frames either side of each frame whose visemes the map reads."""
+    viseme_causal: bool = False
+    """With ``viseme_path`` and a causal V (trained with ``net.viseme_lookahead = 0``): the map
+    reads the ``2 viseme_context`` frames before each frame instead of those around it (and V's
+    smoothing ends at the frame), so G reads no later frame and streams (``facts export-onnx
+    --streaming``, ``facts live``)."""
     viseme_map_hidden: int = 0
     """With ``viseme_path``: 0, a linear map per combination (ridge fit); ``H`` > 0, that map plus
     an MLP correction (two GELU layers of width ``H`` shared by the combinations, a linear head

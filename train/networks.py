@@ -42,7 +42,10 @@ layer except the GRU and the output heads. They run on any sequence length.
   shift also depends on the visemes a frozen copy of V reads in the input: per combination, a
   linear map of V's probabilities around each frame to a group of controls (the mouth; with
   ``viseme_path["hidden"]`` a shared MLP with a head per combination), so the path starts as
-  viseme-conditioned moment matching; such a G reads frames ahead (no streaming).
+  viseme-conditioned moment matching; such a G reads frames ahead (no streaming), unless
+  ``viseme_path["causal"]`` (a causal V; smoothing and context end at each frame): it then
+  streams with a state of :attr:`Generator.state_size` numbers per take, its GRU state, V's
+  and the last probabilities the features read.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
@@ -68,7 +71,7 @@ from facts.phonemes.visemes import N_VISEMES
 
 from .gru import GRU
 from .layers import Dropout, LeakyReLU
-from .viseme_path import VisemeMap, context_features, smooth_probs
+from .viseme_path import VisemeMap, causal_features_from, context_features, history_frames, smooth_probs
 
 NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
 #: How G's source-style head pools over time: per ``frame`` (causal, streams) or over the ``sequence``.
@@ -211,6 +214,10 @@ class Generator(nn.Module):
             self.style_log_gain = nn.Linear(self.style_shift.in_features, spec.n_controls, bias=False)
             nn.init.zeros_(self.style_log_gain.weight)
         self.reader: VisemeClassifier | None = None
+        self.viseme_causal = False
+        self.state_size = spec.hidden
+        """Numbers of streaming state per take (``h0 [1, B, state_size]``): the GRU's, and with a
+        causal viseme path also V's GRU state, its last probabilities and a started flag."""
         path = spec.extra.get("viseme_path")
         if path is not None:
             self._build_viseme_path(dict(path))
@@ -226,6 +233,13 @@ class Generator(nn.Module):
         self.viseme_context = int(path["context"])
         if self.viseme_context < 0:
             raise ValueError(f"viseme_path context must be >= 0 frames, got {self.viseme_context}")
+        self.viseme_causal = bool(path.get("causal", False))
+        if self.viseme_causal:
+            if self.reader.lookahead:
+                raise ValueError("a causal viseme path needs a causal viseme reader (lookahead 0)")
+            n_hist = history_frames(self.viseme_context) * self.reader.spec.n_visemes
+            self._state_parts = (spec.hidden, self.reader.spec.hidden, n_hist, 1)
+            self.state_size = sum(self._state_parts)
         index = [int(i) for i in path["index"]]
         if len(index) != self.reader.spec.n_controls or any(not 0 <= i < spec.n_controls for i in index):
             raise ValueError("viseme_path index must give a column of G's controls for each control V reads")
@@ -257,21 +271,54 @@ class Generator(nn.Module):
 
     def viseme_features(self, x: torch.Tensor) -> torch.Tensor:
         """The viseme map's input for normalised controls ``x [B, T, N]``: the reader's viseme
-        probabilities (smoothed) at each frame and ``viseme_context`` frames either side, without
-        gradient."""
+        probabilities (smoothed) at each frame and ``viseme_context`` frames either side (causal:
+        the ``2 viseme_context`` frames before), without gradient."""
+        return self._viseme_stream(x, None)[0]
+
+    def _viseme_stream(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None
+                       ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
+        """:meth:`viseme_features` of a chunk after a causal path's ``state`` (V's GRU state, the
+        probability history ``[B, P, V]``, the started flag ``[B]``; ``None``: a take's start), and
+        the reader's next ``(GRU state, history)`` (``None`` for a non-causal path)."""
         if self.reader is None:
             raise ValueError("this generator has no viseme path")
         with torch.no_grad():
-            logits, _ = self.reader(x.index_select(-1, self.reader_index) * self.reader_scale + self.reader_shift)
+            h_v, history, started = state if state is not None else (None, None, None)
+            logits, h_v = self.reader(x.index_select(-1, self.reader_index) * self.reader_scale + self.reader_shift,
+                                      h_v)
             probs = torch.softmax(logits.float(), dim=-1).to(x.dtype)
-        return context_features(smooth_probs(probs), self.viseme_context)
+            if not self.viseme_causal:
+                return context_features(smooth_probs(probs), self.viseme_context), None
+            if state is not None:
+                # Until a take's first chunk has run (the flag of a zero state is 0), its history
+                # is its own first frame repeated, as one pass over the take pads.
+                first = probs[:, :1].expand_as(history)
+                history = torch.where(started[:, None, None] > 0.5, history, first)
+            features, history = causal_features_from(probs, history, self.viseme_context)
+        return features, (h_v, history)
+
+    def _split_state(self, h0: torch.Tensor) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """A causal viseme path's streaming state ``[1, B, state_size]`` -> G's GRU state and the reader's."""
+        h, hv, n_hist, _ = self._state_parts
+        b = h0.shape[1]
+        g_state = h0[..., :h]
+        v_state = h0[..., h : h + hv]
+        history = h0[0, :, h + hv : h + hv + n_hist].reshape(b, -1, self.reader.spec.n_visemes)
+        return g_state, (v_state, history, h0[0, :, -1])
+
+    def _join_state(self, g_state: torch.Tensor, reader: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        h_v, history = reader
+        b = g_state.shape[1]
+        started = torch.ones(1, b, 1, dtype=g_state.dtype, device=g_state.device)
+        return torch.cat([g_state, h_v.to(g_state.dtype), history.reshape(1, b, -1).to(g_state.dtype), started], -1)
 
     def forward(
         self, x: torch.Tensor, style: torch.Tensor, h0: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``x [B, T, N]``, ``style [B, C]`` (one-hot per axis), ``h0 [1, B, H]`` or None.
+        """``x [B, T, N]``, ``style [B, C]`` (one-hot per axis), ``h0 [1, B, S]`` or None
+        (``S`` = :attr:`state_size`: the GRU's hidden size, more with a causal viseme path).
 
-        Returns ``(x' [B, T, N], h_n [1, B, H])``; feeding ``h_n`` back as the next chunk's
+        Returns ``(x' [B, T, N], h_n [1, B, S])``; feeding ``h_n`` back as the next chunk's
         ``h0`` streams a long take chunk by chunk with the same result as one pass.
         """
         y, h_n, _ = self.forward_with_source(x, style, h0)
@@ -283,8 +330,14 @@ class Generator(nn.Module):
         """:meth:`forward` plus the per-frame source-style logits ``[B, T, C]`` (None without
         ``style_to_output``), which training teaches to recognise the input's own style."""
         _check_input(x, self.spec.n_controls, "the generator")
-        if self.reader is not None and h0 is not None:
+        if self.reader is not None and not self.viseme_causal and h0 is not None:
             raise ValueError("a generator with a viseme path reads frames ahead; it cannot stream from a state")
+        reader_state = None
+        if self.viseme_causal and h0 is not None:
+            if h0.shape[-1] != self.state_size:
+                raise ValueError(f"this generator's streaming state has {self.state_size} numbers per take, "
+                                 f"got {h0.shape[-1]}")
+            h0, reader_state = self._split_state(h0)
         code = style.to(x.dtype)
         s = code.unsqueeze(1).expand(-1, x.shape[1], -1)
         if self.late_code:
@@ -299,6 +352,7 @@ class Generator(nn.Module):
         if not self.style_out:
             return y, h_n, None
         logits = self.recognise(seen)
+        reader_next = None
         if self.source_pool == "sequence":
             # One source estimate for the whole sequence: a per-frame one wobbles on unseen takes,
             # and the shift B q and gain then wobble with it, adding motion the input never had.
@@ -316,7 +370,8 @@ class Generator(nn.Module):
         gain = torch.exp(self.style_log_gain(s - q).clamp(-1.0, 1.0))
         target_mean, source_mean = self.style_shift(s), self.style_shift(q)
         if self.reader is not None:
-            per_combo = self.viseme_map(self.viseme_features(x)).unflatten(-1, (q.shape[-1], self.spec.n_controls))
+            features, reader_next = self._viseme_stream(x, reader_state)
+            per_combo = self.viseme_map(features).unflatten(-1, (q.shape[-1], self.spec.n_controls))
             per_combo = per_combo * self.viseme_columns.to(per_combo.dtype)
             target_mean = target_mean + (s.unsqueeze(-1) * per_combo).sum(-2)
             source_mean = source_mean + (q.unsqueeze(-1) * per_combo).sum(-2)
@@ -326,6 +381,8 @@ class Generator(nn.Module):
             # keeps its closures and stays inside its range, so no clamp cuts its motion.
             about_rest = self.affine_pivot + gain * (x - self.affine_pivot)
             y = torch.where(self.residual_mask > 0, y, about_rest)
+        if reader_next is not None:
+            h_n = self._join_state(h_n, reader_next)
         return y, h_n, logits
 
 

@@ -33,7 +33,8 @@ G's trunk residual does not reach), ``net.affine_pivot`` (their gain about the r
 ``net.source_detach`` (only the source-style cross-entropy
 trains G's recognition of the source style), ``gan.freeze_style_path`` (the output's shift and
 gain stay at their initial moments), ``net.viseme_path`` (the shift of a control group depends
-on the visemes a frozen copy of V reads in the input, :mod:`facts.train.viseme_path`).
+on the visemes a frozen copy of V reads in the input, :mod:`facts.train.viseme_path`; with
+``net.viseme_causal`` it reads only past frames, so G streams).
 With ``net.style_to_output`` G's source-style head learns the real windows' labels
 (``loss.lambda_src``, logged as ``g_src``).
 
@@ -169,6 +170,8 @@ class StarGANTrainer(Trainer):
             if getattr(cfg.net, key):
                 g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, key: True})
         reader = None
+        if cfg.net.viseme_causal and not cfg.net.viseme_path:
+            raise FactsError("net.viseme_causal makes the viseme path causal: it needs net.viseme_path (e.g. mouth)")
         if cfg.net.viseme_path:
             g_spec, reader = self._viseme_path_spec(g_spec)
         g = self.nets["generator"] = Generator(g_spec).to(self.device)
@@ -254,11 +257,16 @@ class StarGANTrainer(Trainer):
         if ckpt.kind != "viseme":
             raise FactsError(f"{cfg.viseme_checkpoint}: viseme_checkpoint must be a viseme checkpoint, "
                              f"this one is a {ckpt.kind}")
+        lookahead = int(ckpt.specs[ckpt.default_part()].extra.get("lookahead", 0))
+        if cfg.net.viseme_causal and lookahead:
+            raise FactsError(f"{cfg.viseme_checkpoint}: net.viseme_causal needs a causal V, and this one reads "
+                             f"{lookahead} frames ahead; train one with net.viseme_lookahead=0")
         index, scale, shift = reader_input_map(ckpt, self.store)
         columns = motion_columns(self.store.rig, self.store.control_names, cfg.net.viseme_path, "net.viseme_path")
         path = {"reader": ckpt.specs[ckpt.default_part()].to_json(), "context": cfg.net.viseme_context,
                 "index": index, "scale": scale, "shift": shift, "columns": columns,
-                **({"hidden": cfg.net.viseme_map_hidden} if cfg.net.viseme_map_hidden else {})}
+                **({"hidden": cfg.net.viseme_map_hidden} if cfg.net.viseme_map_hidden else {}),
+                **({"causal": True} if cfg.net.viseme_causal else {})}
         return dataclasses.replace(g_spec, extra={**g_spec.extra, "viseme_path": path}), build_model(ckpt)
 
     def checkpoint_parts(self) -> dict[str, nn.Module]:

@@ -26,9 +26,15 @@ to show a gain keeps the linear map). A style's mouth is not linear in its visem
 synthetic corpus an MLP of V's visemes predicts a style's own held-out mouth frames with an
 error of 0.0097 against the linear map's 0.0149.
 
+With ``net.viseme_causal`` (and a causal V, ``net.viseme_lookahead = 0``) the smoothing window
+and the context end at each frame instead of being centred on it, so G's output at a frame reads
+no later frame and G streams: its state then carries V's GRU state and the last
+:func:`history_frames` probabilities besides its own GRU state (:func:`causal_features_from`).
+
 Offers :func:`reader_input_map` (how V reads G's normalised controls), :func:`smooth_probs` and
 :func:`context_features` (the smoothed probabilities of the frames around each frame, the map's
-input), :class:`VisemeMap` and :func:`fit_viseme_path`.
+input), :func:`history_frames` and :func:`causal_features_from` (the causal features chunk by
+chunk), :class:`VisemeMap` and :func:`fit_viseme_path`.
 Raises :class:`~facts.toolkit.errors.FactsError` when V's rig, frame rate or controls do not fit.
 """
 
@@ -91,22 +97,59 @@ class VisemeMap(nn.Module):
 SMOOTHING = (0.25, 0.75, 1.0, 0.75, 0.25)
 
 
-def smooth_probs(probs: torch.Tensor) -> torch.Tensor:
-    """``probs [B, T, V]`` low-passed over time with :data:`SMOOTHING` (the ends repeated)."""
-    half, t = len(SMOOTHING) // 2, probs.shape[1]
-    padded = torch.cat([probs[:, :1].expand(-1, half, -1), probs, probs[:, -1:].expand(-1, half, -1)], dim=1)
+def _padded(x: torch.Tensor, before: int, after: int) -> torch.Tensor:
+    """``x [B, T, V]`` with its first frame repeated ``before`` times and its last ``after`` times."""
+    return torch.cat([x[:, :1].expand(-1, before, -1), x, x[:, -1:].expand(-1, after, -1)], dim=1)
+
+
+def _smoothed_valid(padded: torch.Tensor, t: int) -> torch.Tensor:
+    """The :data:`SMOOTHING` window over ``padded [B, t + 4, V]``, one value per window: ``[B, t, V]``."""
     total = sum(SMOOTHING)
     return sum((w / total) * padded[:, k : k + t] for k, w in enumerate(SMOOTHING))
 
 
-def context_features(probs: torch.Tensor, context: int) -> torch.Tensor:
-    """``probs [B, T, V]`` -> ``[B, T, V * (2 context + 1)]``: each frame's probabilities and those
-    ``context`` frames before and after (the first and last frame repeated past the ends)."""
+def _context_valid(padded: torch.Tensor, context: int, t: int) -> torch.Tensor:
+    """Frames ``k .. k + t`` of ``padded [B, t + 2 context, V]`` side by side for each ``k``:
+    ``[B, t, V * (2 context + 1)]``."""
     if context == 0:
-        return probs
-    t = probs.shape[1]
-    padded = torch.cat([probs[:, :1].expand(-1, context, -1), probs, probs[:, -1:].expand(-1, context, -1)], dim=1)
+        return padded
     return torch.cat([padded[:, k : k + t] for k in range(2 * context + 1)], dim=-1)
+
+
+def smooth_probs(probs: torch.Tensor, causal: bool = False) -> torch.Tensor:
+    """``probs [B, T, V]`` low-passed over time with :data:`SMOOTHING` (the ends repeated); ``causal``:
+    the window ends at each frame instead of being centred on it."""
+    span = len(SMOOTHING) - 1
+    before, after = (span, 0) if causal else (span // 2, span - span // 2)
+    return _smoothed_valid(_padded(probs, before, after), probs.shape[1])
+
+
+def context_features(probs: torch.Tensor, context: int, causal: bool = False) -> torch.Tensor:
+    """``probs [B, T, V]`` -> ``[B, T, V * (2 context + 1)]``: each frame's probabilities and those
+    ``context`` frames before and after (the first and last frame repeated past the ends);
+    ``causal``: the ``2 context`` frames before it instead."""
+    before, after = (2 * context, 0) if causal else (context, context)
+    return _context_valid(_padded(probs, before, after), context, probs.shape[1])
+
+
+def history_frames(context: int) -> int:
+    """Past frames of V's probabilities the causal features of a frame read: the smoothing's
+    and the context's."""
+    return len(SMOOTHING) - 1 + 2 * context
+
+
+def causal_features_from(probs: torch.Tensor, history: torch.Tensor | None, context: int) -> tuple[torch.Tensor,
+                                                                                                    torch.Tensor]:
+    """The causal map features of ``probs [B, T, V]`` (new frames) after ``history [B, P, V]``, the
+    :func:`history_frames` probabilities before them (``None`` at the start of a take: its first
+    frame repeated, as :func:`smooth_probs` and :func:`context_features` pad). Returns
+    ``(features [B, T, F], the history to pass with the next frames)``; over chunks it gives what
+    one pass over the whole take gives."""
+    p, t = history_frames(context), probs.shape[1]
+    past = probs[:, :1].expand(-1, p, -1) if history is None else history
+    joined = torch.cat([past, probs], dim=1)
+    smoothed = _smoothed_valid(joined, t + 2 * context)
+    return _context_valid(smoothed, context, t), joined[:, joined.shape[1] - p :]
 
 
 def reader_input_map(ckpt: Any, store: Any) -> tuple[list[int], list[float], list[float]]:
