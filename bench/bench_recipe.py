@@ -39,9 +39,20 @@ from facts.commands._pipeline import Sizes, cli, make_dataset
 RECIPES = Path(facts.__file__).resolve().parent / "recipes"
 
 
+def _frames_from_change(labels: np.ndarray) -> np.ndarray:
+    """Per frame, how many frames it is from the nearest change of ``labels`` (a frame next to a
+    change: 0.5); infinite in a take without one."""
+    changes = np.flatnonzero(np.diff(labels) != 0) + 0.5
+    if not len(changes):
+        return np.full(len(labels), np.inf)
+    return np.abs(np.arange(len(labels))[:, None] - changes[None]).min(axis=1)
+
+
 def viseme_invariance(data: Path, viseme_ckpt: Path, split: str = "val") -> dict[str, float]:
     """Agreement of V's top viseme on the paired takes of ``split`` (frame-matched by their warps),
-    the audio labels' agreement on the same frame pairs, and V's frame accuracy."""
+    the audio labels' agreement on the same frame pairs, V's frame accuracy, and where V's
+    disagreements lie: the share of the frames where V disagrees and the labels agree that are
+    within 2 frames of a change of the source take's audio viseme (``v_disagree_near_change``)."""
     import torch
 
     from facts.datasets.store import open_dataset
@@ -63,8 +74,9 @@ def viseme_invariance(data: Path, viseme_ckpt: Path, split: str = "val") -> dict
             logits, _ = net(torch.from_numpy(x.astype(np.float32))[None])
         top[r] = logits[0].argmax(-1).numpy()
         label[r] = np.asarray(store.visemes[lo : lo + n]).argmax(-1)
-    v_agree, l_agree = [], []
+    v_agree, l_agree, near, apart = [], [], 0, 0
     for r in rows:
+        from_change = _frames_from_change(label[r])
         for o in rows:
             if o == r or takes.pair_group[o] != takes.pair_group[r] or not takes.pair_group[r]:
                 continue
@@ -72,10 +84,14 @@ def viseme_invariance(data: Path, viseme_ckpt: Path, split: str = "val") -> dict
             if f is not None:
                 v_agree.append(float((top[r] == top[o][f]).mean()))
                 l_agree.append(float((label[r] == label[o][f]).mean()))
+                differ = (top[r] != top[o][f]) & (label[r] == label[o][f])
+                near += int((differ & (from_change <= 2)).sum())
+                apart += int((differ & (from_change > 2)).sum())
     acc = [float((top[r] == label[r]).mean()) for r in rows]
     return {"v_pair_agreement": float(np.mean(v_agree)) if v_agree else float("nan"),
             "label_pair_agreement": float(np.mean(l_agree)) if l_agree else float("nan"),
-            "v_frame_acc": float(np.mean(acc))}
+            "v_frame_acc": float(np.mean(acc)),
+            "v_disagree_near_change": near / (near + apart) if near + apart else float("nan")}
 
 
 def ideal_error(root: Path) -> dict[str, Any] | None:
@@ -198,7 +214,10 @@ def table(results: list[dict[str, Any]]) -> list[str]:
     lines.append("V on true paired takes of two styles (held out): top-viseme agreement "
                  f"{_stat([i['v_pair_agreement'] for i in inv], '{:.3f}')}, audio labels' agreement "
                  f"{_stat([i['label_pair_agreement'] for i in inv], '{:.3f}')}, V frame accuracy "
-                 f"{_stat([i['v_frame_acc'] for i in inv], '{:.3f}')}")
+                 f"{_stat([i['v_frame_acc'] for i in inv], '{:.3f}')}"
+                 + ("" if any("v_disagree_near_change" not in i for i in inv) else
+                    "; of V's disagreements where the labels agree, within 2 frames of a viseme change: "
+                    f"{_stat([i['v_disagree_near_change'] for i in inv], '{:.3f}')}"))
     lines.append(f"training V+E+G: wall {_stat([r['train_wall_s'] for r in results], '{:.0f}')} s, "
                  f"CPU {_stat([r['train_cpu_s'] for r in results], '{:.0f}')} s per seed; corpus+dataset "
                  f"{_stat([r['data_s'] for r in results], '{:.0f}')} s; 1-min load average at the end "

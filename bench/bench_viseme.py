@@ -8,7 +8,9 @@ variant ``recipe`` overrides nothing). Each V is measured on the held-out takes 
 :func:`bench_recipe.viseme_invariance`: agreement of V's top viseme on the true paired takes of
 two styles (frame-matched through the stored warps), beside the audio labels' own agreement on
 the same frames, and V's frame accuracy against the audio labels. The figures that matter are
-the agreement and the gap to the labels' agreement, at a frame accuracy that does not drop.
+the agreement and the gap to the labels' agreement, at a frame accuracy that does not drop;
+the table also gives the share of V's disagreements (where the labels agree) that lie within 2
+frames of a change of viseme, i.e. how much of the gap is timing at the boundaries.
 
     .venv/bin/python bench/bench_viseme.py [-d out/bench-recipe] [--seeds 0,1,2] \\
         [--variant mm:aug.moment_match=0.5 --variant look:net.viseme_lookahead=4 ...]
@@ -74,14 +76,16 @@ def main() -> int:
         return m if len(values) == 1 else f"{m} ({min(values):.3f}..{max(values):.3f})"
 
     lines = [f"V variants on {args.recipe}, seeds {args.seeds} (held-out takes; mean (min..max) over seeds)", "",
-             "| variant | overrides | V pair agreement | audio labels' agreement | gap | V frame acc. | train s |",
-             "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
+             "| variant | overrides | V pair agreement | audio labels' agreement | gap | V frame acc. | "
+             "disagreements within 2 frames of a viseme change | train s |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for name, overrides in variants:
         rs = results[name]
         gap = [r["label_pair_agreement"] - r["v_pair_agreement"] for r in rs]
         lines.append(f"| {name} | {' '.join(overrides) or '-'} | {stat([r['v_pair_agreement'] for r in rs])} | "
                      f"{stat([r['label_pair_agreement'] for r in rs])} | {stat(gap)} | "
-                     f"{stat([r['v_frame_acc'] for r in rs])} | {np.mean([r['train_s'] for r in rs]):.0f} |")
+                     f"{stat([r['v_frame_acc'] for r in rs])} | {stat([r['v_disagree_near_change'] for r in rs])} | "
+                     f"{np.mean([r['train_s'] for r in rs]):.0f} |")
     (args.out / "bench-viseme.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n" + "\n".join(lines))
     return 0
