@@ -7,7 +7,7 @@ to the same output and state as one pass, and refuses a state of the wrong size 
 with lookahead; the streaming ONNX export carries the larger state in its card and, chunk by
 chunk, equals the offline export; the live relay over such an export equals offline
 transfer; the trainer refuses a V with lookahead and ``viseme_causal`` without a path in one
-line each, and trains and checkpoints a causal path.
+line each, and trains and checkpoints a causal path (which ``facts info`` describes as one).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from tiny_models import data_info, style_generator_checkpoint
 
 from facts.toolkit.errors import FactsError
 from facts.toolkit.rigs import mouth_indices
-from facts.train.checkpoint import build_model, load_checkpoint
+from facts.train.checkpoint import build_model, describe, load_checkpoint
 from facts.train.config import TrainConfig, load_config
 from facts.train.networks import Generator, NetSpec
 from facts.train.train_stargan import StarGANTrainer
@@ -181,6 +181,8 @@ def test_trainer_fits_and_checkpoints_a_causal_path(store, viseme_ckpt, tmp_path
         trainer.fit()
     rebuilt = build_model(load_checkpoint(tmp_path / "g" / "final.safetensors"), "generator")
     assert rebuilt.viseme_causal and rebuilt.state_size == g.state_size
+    assert any("the 4 frames before each frame and itself" in line and "(causal: streams)" in line
+               for line in describe(tmp_path / "g" / "final.safetensors"))
     x, code = torch.randn(1, 20, len(store.control_names)), torch.tensor([[0.0, 1.0, 0.0]])
     with torch.no_grad():
         torch.testing.assert_close(rebuilt(x, code)[0], g.eval()(x, code)[0])

@@ -311,11 +311,13 @@ def describe(path: str | Path) -> list[str]:
                      f"blocks {spec['enc_blocks']}+{spec['dec_blocks']}, dropout {spec['dropout']}")
         path = (spec.get("extra") or {}).get("viseme_path")
         if path:
+            frames = (f"the {2 * path['context']} frames before each frame and itself" if path.get("causal")
+                      else f"+-{path['context']} frames")
             lines.append(f"  viseme path: a frozen V (hidden {path['reader']['hidden']}) reads the input; "
-                         f"{len(path['columns'])} controls shift with its visemes, +-{path['context']} frames, "
+                         f"{len(path['columns'])} controls shift with its visemes, {frames}, "
                          + (f"a linear map and an MLP correction of width {path['hidden']} " if path.get("hidden")
                             else "a linear map ")
-                         + "(offline only: no --streaming export)")
+                         + ("(causal: streams)" if path.get("causal") else "(offline only: no --streaming export)"))
     if header.get("metrics"):
         lines.append("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in sorted(header["metrics"].items())))
     return lines
