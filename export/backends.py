@@ -110,7 +110,8 @@ def _from_checkpoint(path: Path, backend: str, threads: int | None) -> Generator
     if backend == "torch":
         def run(x: np.ndarray, s: np.ndarray) -> np.ndarray:
             with torch.no_grad():
-                return graph(torch.from_numpy(x), torch.from_numpy(s)).numpy()
+                # torch.tensor copies: the caller's array may be read-only (a memory-mapped dataset).
+                return graph(torch.tensor(x), torch.tensor(s)).numpy()
         return _from_card(path, "torch", card, run)
     sess = _session(to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 1, 30)), threads)
     return _from_card(path, "onnx", card, lambda x, s: sess.run(["controls_out"], {"controls": x, "style": s})[0])

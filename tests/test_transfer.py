@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from tiny_models import make_checkpoint
@@ -60,6 +62,17 @@ def test_onnx_and_torch_backends_agree(models, samples):
         outs.append(transfer_clip(clip, gen, style_code(gen, {"emotion": "sad", "actor": "B"})).values)
     np.testing.assert_allclose(outs[0], outs[1], atol=1e-5)
     np.testing.assert_allclose(outs[0], outs[2], atol=1e-4)
+
+
+def test_backends_take_read_only_input(models):
+    ckpt, onnx_path = models
+    x = np.random.default_rng(0).uniform(0, 1, (1, 12, 52)).astype(np.float32)
+    x.setflags(write=False)  # as a memory-mapped dataset gives it
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for path, backend in ((onnx_path, "onnx"), (ckpt, "torch")):
+            gen = open_generator(path, backend)
+            assert gen.run(x, style_code(gen, {"emotion": "sad", "actor": "B"})[None]).shape == x.shape
 
 
 def test_strength_blends_codes(models):
