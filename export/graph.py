@@ -62,7 +62,7 @@ class GeneratorGraph(_Normalised):
         super().__init__(net, ckpt)
         self.streaming = streaming
         # A causal viseme path streams more than the GRU's state (V's state and its last probabilities).
-        self.hidden = int(getattr(net, "state_size", self.hidden))
+        self.hidden = int(net.state_size)
 
     def forward(self, controls: torch.Tensor, style: torch.Tensor, state_in: torch.Tensor | None = None):
         y, h = self.net(self.norm(controls), style, state_in)
