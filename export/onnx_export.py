@@ -4,7 +4,8 @@
 TorchScript-based exporter (``dynamo=False``: the dynamo exporter bakes a GRU's example
 length into the output shape) at opset :data:`OPSET` with dynamic batch and frame axes,
 then runs the ONNX model in onnxruntime against PyTorch for every case in
-:data:`PARITY_CASES` (frames 30 and 1000, batch 1 and 3). Only when the largest difference
+:data:`PARITY_CASES` (frames 30 and 1000, batch 1 and 3; a streaming export two chunks in a
+row, the second from each side's own state). Only when the largest difference
 is within :data:`PARITY_TOLERANCE` is the model written, with its card inside and beside it.
 
 Versions: ``-o exports/happy.onnx`` writes ``exports/happy.v<N>.onnx`` and
@@ -101,14 +102,21 @@ def check_parity(graph: nn.Module, io_: GraphIO, model_bytes: bytes, ckpt: Check
     opts.log_severity_level = 3
     sess = ort.InferenceSession(model_bytes, opts, providers=["CPUExecutionProvider"])
     cases = []
+    streaming = "state_in" in io_.inputs
     for k, (batch, frames) in enumerate(PARITY_CASES):
         feeds = example_inputs(ckpt, io_, batch, frames, seed=1 + k, state_size=graph.hidden)
-        with torch.no_grad():
-            ref = graph(*(torch.from_numpy(feeds[n]) for n in io_.inputs))
-        refs = ref if isinstance(ref, tuple) else (ref,)
-        got = sess.run(list(io_.outputs), feeds)
-        err = max(float(np.max(np.abs(g - r.numpy()))) for g, r in zip(got, refs))
-        cases.append({"batch": batch, "frames": frames, "max_abs_error": err})
+        err, ours, theirs = 0.0, dict(feeds), dict(feeds)
+        # A streaming graph runs a second chunk from each side's own state_out, so whatever the
+        # state carries (a causal viseme path's history too) is compared as a stream uses it.
+        for _ in range(2 if streaming else 1):
+            with torch.no_grad():
+                ref = graph(*(torch.from_numpy(ours[n]) for n in io_.inputs))
+            refs = [r.numpy() for r in (ref if isinstance(ref, tuple) else (ref,))]
+            got = sess.run(list(io_.outputs), theirs)
+            err = max(err, *(float(np.max(np.abs(g - r))) for g, r in zip(got, refs)))
+            if streaming:
+                ours["state_in"], theirs["state_in"] = refs[-1], got[-1]
+        cases.append({"batch": batch, "frames": frames, "chunks": 2 if streaming else 1, "max_abs_error": err})
     return {
         "tolerance": PARITY_TOLERANCE,
         "max_abs_error": max(c["max_abs_error"] for c in cases),

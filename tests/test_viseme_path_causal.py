@@ -124,6 +124,9 @@ def test_streaming_export_of_a_causal_path_equals_the_offline_export(causal_expo
     ckpt, offline, stream = causal_exports
     size = build_model(load_checkpoint(ckpt), "generator").state_size
     assert stream.card["hidden"] == size > 16 and stream.card["parity"]["max_abs_error"] <= 1e-4
+    # the streaming parity check ran a second chunk from the carried state (the history's branch)
+    assert {c["chunks"] for c in stream.card["parity"]["cases"]} == {2}
+    assert {c["chunks"] for c in offline.card["parity"]["cases"]} == {1}
     gen, sgen = open_generator(offline.path), open_streaming(stream.path, threads=1)
     rng = np.random.default_rng(0)
     x = rng.uniform(0, 1, (2, 40, len(gen.controls))).astype(np.float32)

@@ -301,8 +301,9 @@ class Generator(nn.Module):
         """A causal viseme path's streaming state ``[1, B, state_size]`` -> G's GRU state and the reader's."""
         h, hv, n_hist, _ = self._state_parts
         b = h0.shape[1]
-        g_state = h0[..., :h]
-        v_state = h0[..., h : h + hv]
+        # Contiguous: cuDNN's GRU refuses a strided initial state.
+        g_state = h0[..., :h].contiguous()
+        v_state = h0[..., h : h + hv].contiguous()
         history = h0[0, :, h + hv : h + hv + n_hist].reshape(b, -1, self.reader.spec.n_visemes)
         return g_state, (v_state, history, h0[0, :, -1])
 
