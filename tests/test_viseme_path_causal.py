@@ -1,7 +1,8 @@
 """``net.viseme_causal``: a viseme path that reads no later frame, so G streams.
 
-Checked: the causal helpers read only past frames (smoothing keeps a constant, context blocks
-are earlier frames) and give over chunks what one pass gives; a generator with a causal path is
+Checked: the causal features are, frame by frame, the smoothing window ending at the frame and
+the earlier smoothed frames (a constant stays constant), read no later frame, and give over
+chunks what one pass gives; a generator with a causal path is
 unchanged at a frame by any change to later frames, streams chunk by chunk (1, 2, 7 frames)
 to the same output and state as one pass, and refuses a state of the wrong size or a reader
 with lookahead; the streaming ONNX export carries the larger state in its card and, chunk by
@@ -11,8 +12,6 @@ line each, and trains and checkpoints a causal path (which ``facts info`` descri
 """
 
 from __future__ import annotations
-
-import itertools
 
 import numpy as np
 import pytest
@@ -29,28 +28,36 @@ from facts.train.config import TrainConfig, load_config
 from facts.train.networks import Generator, NetSpec
 from facts.train.train_stargan import StarGANTrainer
 from facts.train.train_viseme import VisemeTrainer
-from facts.train.viseme_path import causal_features_from, context_features, history_frames, smooth_probs
+from facts.train.viseme_path import SMOOTHING, causal_features_from, history_frames
 
 
 def test_default_is_off():
     assert TrainConfig().net.viseme_causal is False
 
 
-def test_causal_helpers_read_only_earlier_frames_and_chunk_like_one_pass():
+def _causal_reference(p: torch.Tensor, context: int) -> torch.Tensor:
+    """Frame by frame: the SMOOTHING window ending at each frame, then that value at the frame and
+    the 2 context frames before it (indices before the take clamped to its first frame)."""
+    w = torch.tensor(SMOOTHING) / sum(SMOOTHING)
+    t = p.shape[1]
+    s = torch.stack([sum(w[k] * p[:, max(i - len(w) + 1 + k, 0)] for k in range(len(w))) for i in range(t)], 1)
+    return torch.stack([torch.cat([s[:, max(i - 2 * context + j, 0)] for j in range(2 * context + 1)], -1)
+                        for i in range(t)], 1)
+
+
+def test_causal_features_read_only_earlier_frames_and_chunk_like_one_pass():
     torch.manual_seed(0)
     const = torch.softmax(torch.randn(1, 1, 16), -1).expand(2, 11, 16)
-    torch.testing.assert_close(smooth_probs(const, causal=True), const)
+    torch.testing.assert_close(causal_features_from(const, None, 2)[0], const.repeat(1, 1, 5))
     p = torch.randn(2, 11, 16)
-    f = context_features(p, 2, causal=True)
-    assert f.shape == (2, 11, 16 * 5)
-    for k, t in itertools.product(range(5), range(11)):
-        torch.testing.assert_close(f[:, t, 16 * k : 16 * (k + 1)], p[:, max(t + k - 4, 0)])
-    # changing frame 6 leaves the smoothed frames before it alone
+    whole, _ = causal_features_from(p, None, 3)
+    assert whole.shape == (2, 11, 16 * 7)
+    torch.testing.assert_close(whole, _causal_reference(p, 3))
+    # changing frame 6 on leaves the features of the frames before it alone
     q = p.clone()
     q[:, 6:] += 1.0
-    torch.testing.assert_close(smooth_probs(q, causal=True)[:, :6], smooth_probs(p, causal=True)[:, :6])
-    assert not torch.allclose(smooth_probs(q)[:, :6], smooth_probs(p)[:, :6])  # the centred one does not
-    whole = context_features(smooth_probs(p, causal=True), 3, causal=True)
+    torch.testing.assert_close(causal_features_from(q, None, 3)[0][:, :6], whole[:, :6])
+    assert not torch.allclose(causal_features_from(q, None, 3)[0][:, 6:], whole[:, 6:])
     parts, history = [], None
     for lo, hi in ((0, 1), (1, 3), (3, 10), (10, 11)):
         feats, history = causal_features_from(p[:, lo:hi], history, 3)

@@ -116,20 +116,16 @@ def _context_valid(padded: torch.Tensor, context: int, t: int) -> torch.Tensor:
     return torch.cat([padded[:, k : k + t] for k in range(2 * context + 1)], dim=-1)
 
 
-def smooth_probs(probs: torch.Tensor, causal: bool = False) -> torch.Tensor:
-    """``probs [B, T, V]`` low-passed over time with :data:`SMOOTHING` (the ends repeated); ``causal``:
-    the window ends at each frame instead of being centred on it."""
-    span = len(SMOOTHING) - 1
-    before, after = (span, 0) if causal else (span // 2, span - span // 2)
-    return _smoothed_valid(_padded(probs, before, after), probs.shape[1])
+def smooth_probs(probs: torch.Tensor) -> torch.Tensor:
+    """``probs [B, T, V]`` low-passed over time with :data:`SMOOTHING` (the ends repeated)."""
+    half = len(SMOOTHING) // 2
+    return _smoothed_valid(_padded(probs, half, half), probs.shape[1])
 
 
-def context_features(probs: torch.Tensor, context: int, causal: bool = False) -> torch.Tensor:
+def context_features(probs: torch.Tensor, context: int) -> torch.Tensor:
     """``probs [B, T, V]`` -> ``[B, T, V * (2 context + 1)]``: each frame's probabilities and those
-    ``context`` frames before and after (the first and last frame repeated past the ends);
-    ``causal``: the ``2 context`` frames before it instead."""
-    before, after = (2 * context, 0) if causal else (context, context)
-    return _context_valid(_padded(probs, before, after), context, probs.shape[1])
+    ``context`` frames before and after (the first and last frame repeated past the ends)."""
+    return _context_valid(_padded(probs, context, context), context, probs.shape[1])
 
 
 def history_frames(context: int) -> int:
@@ -142,9 +138,9 @@ def causal_features_from(probs: torch.Tensor, history: torch.Tensor | None, cont
                                                                                                     torch.Tensor]:
     """The causal map features of ``probs [B, T, V]`` (new frames) after ``history [B, P, V]``, the
     :func:`history_frames` probabilities before them (``None`` at the start of a take: its first
-    frame repeated, as :func:`smooth_probs` and :func:`context_features` pad). Returns
-    ``(features [B, T, F], the history to pass with the next frames)``; over chunks it gives what
-    one pass over the whole take gives."""
+    frame repeated). A frame's features are the :data:`SMOOTHING` window ending at it, and that
+    smoothed value at it and the ``2 context`` frames before it. Returns ``(features [B, T, F],
+    the history to pass with the next frames)``; over chunks it gives what one pass gives."""
     p, t = history_frames(context), probs.shape[1]
     past = probs[:, :1].expand(-1, p, -1) if history is None else history
     joined = torch.cat([past, probs], dim=1)
