@@ -111,7 +111,8 @@ def test_missing_or_foreign_columns_refuse_to_write(tmp_path):
 cells = st.one_of(
     st.floats(-1.0, 1.0, width=32),
     st.floats(width=32, allow_nan=False, allow_infinity=False),
-    st.sampled_from([0.0, -0.0, 1e-12, 2.0**-11, 0.1, 1.0]),
+    # float32-exact values only: hypothesis refuses an element the dtype would round
+    st.sampled_from([float(np.float32(v)) for v in (0.0, -0.0, 1e-12, 2.0**-11, 0.1, 1.0)]),
 )
 
 

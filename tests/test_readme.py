@@ -14,7 +14,8 @@ def _readme_commands() -> list[str]:
 def test_readme_opens_with_two_commands() -> None:
     cmds = _readme_commands()
     assert len(cmds) == 2
-    assert all(c.startswith("python3 -m venv .venv && .venv/bin/pip install -q torch==2.13.0") for c in cmds)
+    prefix = "python3 -m venv .venv && PIP_CONSTRAINT=constraints.txt .venv/bin/pip install -q torch==2.13.0 "
+    assert all(c.startswith(prefix) for c in cmds)
     assert cmds[0].endswith(".venv/bin/facts demo")
 
 

@@ -104,7 +104,8 @@ def test_clear_errors(models, tmp_path, capsys):
     g = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g",
                           [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])],
                           [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])])
-    onnx.save(helper.make_model(g), str(not_ours))
+    # an opset onnxruntime loads: onnx's own default runs ahead of what onnxruntime supports
+    onnx.save(helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)]), str(not_ours))
     assert main(["transfer", "x.csv", "--model", str(not_ours), "--style", "emotion=happy", "-o", "y.csv"]) == 1
     assert "not a facts model" in capsys.readouterr().err
 
