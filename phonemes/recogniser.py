@@ -1,6 +1,6 @@
 """The phoneme recogniser: any ONNX export of a wav2vec2-style CTC model, run in chunks.
 
-Contract (checked when the model is loaded, see /work/shared/reference/README.md): one input
+Contract (checked when the model is loaded; that of the public wav2vec2 espeak CTC models): one input
 ``input_values`` float32 ``[batch, samples]`` of 16 kHz mono audio normalised per utterance,
 one output ``logits`` float32 ``[batch, frames, V]`` with ``V`` the vocabulary size and
 ``frames = floor((samples - 400) / 320) + 1``. A one-off probe on 720 samples checks the

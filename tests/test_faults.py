@@ -1,6 +1,6 @@
-"""The fault and hostile-input sweep (issue 14): every case fails with one clear line, or works.
+"""The fault and hostile-input sweep: every case fails with one clear line, or works.
 
-Grouped as the issue numbers them: 1 ``--force``, 2 take ids as paths, 3 ``best`` after a
+Grouped by kind: 1 ``--force``, 2 take ids as paths, 3 ``best`` after a
 resume, 4 unwritable outputs and full disks, 5 damaged datasets and diverging losses,
 6 concurrent writers, 7 ``.npz`` decompression bounds, 8 object and malformed ``.npz``
 members (pickle is never loaded), 9 damaged checkpoints, 10 stale temporaries, then the
@@ -166,8 +166,8 @@ class _Killed(Exception):
 
 
 def _viseme_run(store, run: Path, kill_at: int | None = None, resume: bool = False) -> None:
-    # "min" frame accuracy: the first validation (step 20) stays the best, as in the issue's run,
-    # so a step-30 checkpoint copied to best after the resume would show.
+    # "min" frame accuracy: the first validation (step 20) stays the best, so a step-30
+    # checkpoint copied to best after the resume would show.
     cfg = load_config(None, TINY + ["steps=40", "ckpt.every=10", "val.every=20", "ckpt.keep_last=10",
                                     "ckpt.best_metric=frame_acc", "ckpt.best_mode=min"])
     with single_thread():

@@ -16,7 +16,7 @@ from facts.phonemes.visemes import N_VISEMES, VISEMES, viseme_index
 from facts.toolkit.errors import FactsError
 
 POLLY = Path(viseme_map.__file__).resolve().parent / "data" / "polly_en_gb.tsv"
-# The published table's quirks (see /work/shared/reference/README.md): Greek capital theta,
+# The published table's quirks (see phonemes/data/SOURCES.md): Greek capital theta,
 # ASCII length colon, ASCII g.
 POLLY_QUIRKS = {"\u0398": "θ", ":": "ː", "g": "ɡ"}
 
