@@ -6,28 +6,34 @@ import argparse
 from pathlib import Path
 
 NAME = "evaluate"
-HELP = "measure a trained model: style accuracy, lip-sync, cycle, jitter, error to ground truth"
+HELP = "measure a trained model beside three baselines: style accuracy, lip-sync, content, error to ground truth"
 DESCRIPTION = """\
-Transfer every take of a dataset split to every other label of every style axis and
-measure the result, beside the same measurements of the real takes ("captured"):
+Transfer every take of a dataset split to every other label of every style axis and back,
+and measure the result beside the same measurements of the real takes ("captured") and of
+three unpaired baselines estimated on the training split: the unchanged input, the input
+plus the mean per-control difference between the styles, and per-control moment matching
+((x - mean_s) / sd_s * sd_t + mean_t, clipped to the training range).
 
-  style       accuracy of the independent style classifier E on the changed axis, and
-              per-axis tables by (source, target) label
+  style       accuracy of the independent style classifier E on the changed axis, per
+              axis, and tables by (source, target) label
   lip-sync    viseme agreement V(G(x, s')) vs V(x) and vs the aligned audio visemes;
               bilabial closure: of the frames the audio calls p b m, the share whose
-              midline lip gap on the ARKit face (--mesh) is under 3 mm; the mouth
-              controls' mean absolute change
-  content     cycle error |G(G(x, s'), s) - x| and jitter (mean |second difference|)
+              midline lip gap on the ARKit face (--mesh) is under 3 mm, also per p b m
+              span; the mouth controls' mean absolute change
+  content     cycle error |G(G(x, s'), s) - x| and jitter (mean |second difference|) with
+              its ratio to the source's; and, needing no audio, the correlation of jawOpen
+              with the input, the mean correlation of the mouth controls that move, and
+              lip closures kept (input frames under 3 mm that stay under 3 mm)
   paired      on a `facts synth` corpus, the error to the true take in the target style
-              (frames matched through the stored time warps), whole face and mouth,
-              against two baselines: the unchanged input, and the input plus the mean
-              per-control difference between the styles on the training split
+              (frames matched through the stored time warps): whole face, mouth, eyes and
+              brows, and the face's by the axis that changed, for the model and each
+              baseline
 
 MODEL is a StarGAN checkpoint (run in PyTorch) or an exported generator .onnx (run in
 onnxruntime). V and E default to the checkpoints the StarGAN was trained with; they
 may come from another dataset of the same rig and frame rate (e.g. a V from a facts synth
 corpus for takes without audio): their controls are found by name. Writes
-REPORT_DIR/metrics.json (schema facts.metrics v1), REPORT_DIR/report.md with curve,
+REPORT_DIR/metrics.json (schema facts.metrics v2), REPORT_DIR/report.md with curve,
 training, confusion and face-preview pictures, and REPORT_DIR/report.html, the same page
 for a browser with videos of a few held-out takes (source | transferred | true target,
 with their audio; needs the `video` extra) that works offline from the folder.
