@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from facts.toolkit.frame_grid import DEFAULT_RESET_AFTER
 from facts.toolkit.lost import DEFAULT_POLICY, POLICIES
 
 NAME = "transfer"
@@ -14,6 +15,12 @@ Transfer a take (any readable format) to a target style and write it in the same
 with the same frame times. Only the model's controls change: other columns (head and eye
 rotations, timecodes, controls the model does not know) pass through untouched, byte for
 byte in Live Link Face and CSV files (header spelling, formatting, line endings too).
+
+Time: each row goes on the model frame nearest its time (Live Link Face timecodes, a time
+column, or the take's rate), frames in between linear, each row's output read on its own
+frame, and a gap of more than --reset-after seconds starts from a fresh state: the rule
+facts live follows, so a take from a drifting or 30 Hz phone gives what the relay gives.
+Only a take more than 1% faster than the model is resampled.
 
 Frames where tracking was lost (Live Link Face rows of only a timecode and 0) are filled for
 the network by --lost (interpolate, the default; hold; or error) and written back as the lost
@@ -47,6 +54,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", default=None, help="output format (default: the input's)")
     p.add_argument("--lost", choices=POLICIES, default=DEFAULT_POLICY,
                    help="fill frames where tracking was lost for the network: interpolate (default), hold or error")
+    p.add_argument("--reset-after", type=float, default=DEFAULT_RESET_AFTER,
+                   help=f"a gap (seconds) between rows that starts from a fresh state, as facts live does "
+                        f"(default {DEFAULT_RESET_AFTER:g})")
     p.add_argument("-o", "--out", type=Path, required=True, help="output file (one take) or folder (batch)")
 
 
@@ -67,9 +77,11 @@ def run(args: argparse.Namespace) -> int:
     from facts.export.backends import open_generator
     from facts.export.transfer import CLIP_SUFFIXES, parse_style, transfer_file
     from facts.toolkit.errors import FactsError
+    from facts.toolkit.frame_grid import check_reset_after
     from facts.toolkit.manifest import output_path, read_manifest
     from facts.toolkit.progress import Progress
 
+    check_reset_after(args.reset_after)
     gen = open_generator(args.model, args.backend, args.threads)
     target = parse_style(args.style)
     source = parse_style(args.source, "--from") if args.source else None
@@ -87,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
             row_source.update(source or {})
             jobs.append((row.animation, output_path(args.out, row.take, row.animation.suffix), row_source or None))
     elif args.input.is_file():
-        transfer_file(args.input, args.out, gen, target, source, args.strength, args.format, args.lost)
+        transfer_file(args.input, args.out, gen, target, source, args.strength, args.format, args.lost,
+                      args.reset_after)
         print(f"wrote {args.out} ({args.backend}, style {args.style}, strength {args.strength:g})")
         return 0
     else:
@@ -95,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
 
     with Progress(len(jobs), "transfer", "takes") as bar:
         for src, dst, src_style in jobs:
-            transfer_file(src, dst, gen, target, src_style, args.strength, args.format, args.lost)
+            transfer_file(src, dst, gen, target, src_style, args.strength, args.format, args.lost, args.reset_after)
             bar.update()
     print(f"wrote {len(jobs)} takes to {args.out}/ ({args.backend}, style {args.style})")
     return 0

@@ -5,9 +5,13 @@ then the rig's spelling-independent match, so a Live Link Face ``JawOpen`` feeds
 ``jawOpen``), runs the generator over the whole take in one pass (the GRU takes any length),
 and writes the result back into those columns only: every other column (head rotation, eye
 rotation, controls the model does not know) and the format's extras (timecodes) pass
-through untouched. A take at another frame rate than the model's, or whose rows are not
-evenly spaced (dropped frames, a drifting clock), is resampled at its rows' real times to the
-model's rate for the network and back to those times afterwards. Frames where tracking was
+through untouched. Rows meet the model's frames by the time model of
+:mod:`facts.toolkit.frame_grid`, the one ``facts live`` follows: each row on the model frame
+nearest its time (timecodes, a time column, or ``i / fps``), frames in between linear between
+rows, each row's output read on its own frame, a gap over ``reset_after`` seconds run from a
+fresh state; so a drifting clock, dropped frames and a 30 Hz take give what the relay gives.
+Only a take more than 1% faster than the model is resampled at its rows' real times to the
+model's rate and back. Frames where tracking was
 lost are filled by the ``lost`` policy for the network's input (:mod:`facts.toolkit.lost`)
 and written back as lost rows by the Live Link Face and CSV writers, which also keep every
 byte of the columns the model does not change.
@@ -32,6 +36,7 @@ from facts.toolkit.clip import Clip
 from facts.toolkit.curve_resample import resample_curves, resample_values, rows_uniform, sample_at
 from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import detect_format, read_clip, write_clip
+from facts.toolkit.frame_grid import DEFAULT_RESET_AFTER, clip_ticks, needs_resampling, run_on_grid
 from facts.toolkit.lost import DEFAULT_POLICY
 from facts.toolkit.rigs import control_key
 
@@ -101,18 +106,18 @@ def model_columns(clip: Clip, gen: Generator) -> list[int]:
     return cols
 
 
-def transfer_clip(clip: Clip, gen: Generator, code: np.ndarray) -> Clip:
-    """The clip with the model's controls replaced by their transferred values."""
+def transfer_clip(clip: Clip, gen: Generator, code: np.ndarray, reset_after: float = DEFAULT_RESET_AFTER) -> Clip:
+    """The clip with the model's controls replaced by their transferred values (see the module doc)."""
     cols = model_columns(clip, gen)
     x = clip.values[:, cols]
-    uniform = rows_uniform(clip)
-    same_rate = abs(clip.fps - gen.fps) < 1e-9 and uniform
-    if not same_rate:
-        x = resample_values(x, clip, gen.fps)
-    y = gen.run(x[None], code[None].astype(np.float32))[0]
-    if not same_rate:
+    style = code[None].astype(np.float32)
+    if needs_resampling(clip.fps, gen.fps):
+        uniform = rows_uniform(clip)
+        y = gen.run(resample_values(x, clip, gen.fps)[None], style)[0]
         y = resample_curves(y, gen.fps, clip.fps, n_out=clip.n_frames) if uniform else \
             sample_at(y, gen.fps, clip.row_times())
+    else:
+        y = run_on_grid(x, clip_ticks(clip), gen.fps, lambda frames: gen.run(frames[None], style)[0], reset_after)
     values = clip.values.copy()
     values[:, cols] = y
     return clip.replace(values=values)
@@ -127,11 +132,13 @@ def transfer_file(
     strength: float = 1.0,
     format: str | None = None,
     lost: str = DEFAULT_POLICY,
+    reset_after: float = DEFAULT_RESET_AFTER,
 ) -> Path:
-    """Read ``src`` (format detected; lost frames filled by ``lost``), transfer it, and write
-    ``dst`` in ``src``'s format or, when given, in the output ``format``."""
+    """Read ``src`` (format detected; lost frames filled by ``lost``), transfer it (gaps over
+    ``reset_after`` seconds from a fresh state), and write ``dst`` in ``src``'s format or, when
+    given, in the output ``format``."""
     clip = read_clip(src, lost=lost)
-    out = transfer_clip(clip, gen, style_code(gen, target, source, strength))
+    out = transfer_clip(clip, gen, style_code(gen, target, source, strength), reset_after)
     if Path(dst).resolve() == Path(src).resolve():
         raise FactsError(f"{dst}: refusing to overwrite the input take")
     fmt = format or (detect_format(src) if Path(dst).suffix.lower() == Path(src).suffix.lower() else None)

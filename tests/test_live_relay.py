@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import queue
 import socket
 import threading
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -310,16 +312,6 @@ def test_cli_replay_and_relay(models, take, tmp_path, capsys):
     assert read_clip(rec / "S07-000-in.csv").n_frames == 120
 
 
-def test_send_take_paces_and_stops():
-    receive = open_socket(LOOPBACK, timeout=2.0)
-    stop = threading.Event()
-    stop.set()
-    assert send_take(_packets(5), receive.getsockname(), 60.0, stop=stop) == 0
-    assert send_take(_packets(3), receive.getsockname(), 600.0) == 3
-    assert decode(receive.recv(65536)).frame == 0
-    receive.close()
-
-
 def test_processing_times_keep_the_most_recent():
     stats = RelayStats(times=np.zeros(4))
     for k in range(3):
@@ -332,20 +324,68 @@ def test_processing_times_keep_the_most_recent():
     assert "p50 8500.00 ms p99 8990.00 ms" in stats.line(last=2)
 
 
-def test_rates_the_relay_cannot_interpolate_go_frame_for_frame(gen):
+def test_a_stream_faster_than_the_model_warns_once_and_goes_frame_for_frame(gen):
     warnings: list[str] = []
     relay = Relay(gen, STYLE, warn=warnings.append)
+    fast = [p.replace(rate_numerator=240) for p in _packets(40)]
+    outs = _run(relay, fast)
+    assert all(out is not None for out in outs) and relay.stats.resets == 0
+    assert len(warnings) == 1 and "faster than the model's 60 fps" in warnings[0]
+    same = [decode(out).values for out in _run(Relay(gen, STYLE), _packets(40))]  # one frame per packet
+    np.testing.assert_array_equal([decode(out).values for out in outs], same)
     slow = [p.replace(rate_numerator=1, rate_denominator=2**31 - 1) for p in _packets(3)]
-    assert all(out is not None for out in _run(relay, slow))
-    assert len(warnings) == 1 and "frame for frame" in warnings[0]
+    relay = Relay(gen, STYLE)
+    assert all(out is not None for out in _run(relay, slow)) and relay.stats.resets == 2  # each a fresh start
     with pytest.raises(FactsError, match="--subject"):
         Relay(gen, STYLE, subject="")
+    for bad in (float("nan"), float("inf"), 0.0, 11.0):
+        with pytest.raises(FactsError, match="reset-after"):
+            Relay(gen, STYLE, reset_after=bad)
 
 
-def test_recorded_subjects_keep_files_of_their_own(gen, tmp_path):
+def test_recorded_subjects_get_bounded_unique_file_names_and_an_index(gen, tmp_path):
     recorder = Recorder(tmp_path / "rec")
     relay = Relay(gen, STYLE, recorder=recorder)
-    for name in ("a/b", "a_b"):
-        _run(relay, _packets(3, name))
-    names = sorted(p.name for p in recorder.write())
-    assert names == ["a_b-000-in.csv", "a_b-000-out.csv", "a_b_-000-in.csv", "a_b_-000-out.csv"]
+    long_name = "x" * 300  # the protocol allows up to 1024 bytes
+    crowd = [f"{c}" for c in "/\\:*?<>|"] + ["a/b", "a_b", long_name] + ["\u00e9" * k for k in range(1, 220)]
+    for name in crowd:
+        _run(relay, _packets(2, name))
+    paths = recorder.write()
+    assert len(paths) == 2 * len(crowd) and len({p.name for p in paths}) == len(paths)
+    assert max(len(p.name) for p in paths) <= 40 + 9 + 12 and "a_b-000-in.csv" in {p.name for p in paths}
+    index = json.loads((tmp_path / "rec" / "recording.json").read_text(encoding="utf-8"))
+    assert (index["schema"], index["version"]) == ("facts.live-recording", 1)
+    by_subject = {t["subject"]: t for t in index["takes"]}
+    assert set(by_subject) == set(crowd) and by_subject[long_name]["frames"] == 2
+    back = read_clip(tmp_path / "rec" / by_subject[long_name]["in"])
+    assert back.n_frames == 2
+
+
+def test_recording_is_bounded_and_says_what_it_left_out(gen, tmp_path):
+    said: list[str] = []
+    recorder = Recorder(tmp_path / "rec", max_takes=3, max_frames=10, warn=said.append)
+    relay = Relay(gen, STYLE, recorder=recorder)
+    for k in range(8):
+        assert all(out is not None for out in _run(relay, _packets(3, f"flood{k}")))  # still relayed
+    assert recorder.frames == 9 and recorder.frames_left_out == 15 and recorder.takes_left_out == 5
+    _run(relay, _packets(4, "flood0", start=3))
+    assert recorder.frames == 10 and recorder.frames_left_out == 18
+    assert len(recorder.write()) == 6 and len(said) == 2
+    assert recorder.left_out_line() == ("not recorded: 18 frames (5 takes beyond the 3-take limit; "
+                                        "at most 10 frames in all)")
+
+
+def test_send_take_paces_by_frame_times_and_stops():
+    receive = open_socket(LOOPBACK, timeout=2.0)
+    stop = threading.Event()
+    stop.set()
+    assert send_take(_packets(5), receive.getsockname(), stop=stop) == 0
+    assert send_take(_packets(3), receive.getsockname(), speed=10.0) == 3
+    assert decode(receive.recv(65536)).frame == 0
+    receive.close()
+    errors: Counter = Counter()
+    nobody = open_socket(LOOPBACK)
+    port = nobody.getsockname()[1]
+    nobody.close()
+    send_take(_packets(6), ("127.0.0.1", port), speed=0, errors=errors)
+    assert set(errors) <= {"nobody listening there (port unreachable)"}

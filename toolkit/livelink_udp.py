@@ -19,7 +19,10 @@ big-endian:
 The value order (:data:`VALUE_NAMES`) is ARKit's (``JawLeft`` before ``JawRight``), not the
 column order of the app's CSV takes. :func:`decode` checks everything a damaged or foreign
 datagram can get wrong (length, version, string lengths and UTF-8, count, rate, sub-frame,
-finite values) and raises :class:`PacketError` with the reason; :func:`encode` writes a
+finite values) and raises :class:`PacketError` with the reason, and its kind in
+:data:`REFUSALS` for counting; :func:`range_problem` says whether values a packet may carry
+are physically possible (blendshapes in :data:`SHAPE_RANGE`, rotations within
+:data:`ROTATION_LIMIT` radians); :func:`encode` writes a
 :class:`FacePacket` back. ``decode(encode(p))`` gives ``p`` back exactly (the sub-frame and values travel as
 float32).
 """
@@ -48,8 +51,24 @@ _VALUES = struct.Struct(f">B{VALUE_COUNT}f")
 _BE_FLOATS = np.dtype(">f4")
 
 
+#: The kinds of :class:`PacketError`: a damaged or foreign datagram, a value count other than
+#: 61, a frame rate or sub-frame out of range, a NaN or infinite value.
+MALFORMED, WRONG_COUNT, BAD_TIME, NON_FINITE = "malformed", "wrong count", "bad frame time", "non-finite"
+OUT_OF_RANGE = "out of range"
+REFUSALS = (MALFORMED, WRONG_COUNT, BAD_TIME, NON_FINITE, OUT_OF_RANGE)
+#: Blendshape values a capture can give (ARKit's are 0..1; a little either side is tolerated).
+SHAPE_RANGE = (-0.5, 1.5)
+#: Head and eye rotations are radians: nothing turns further than half a turn.
+ROTATION_LIMIT = math.pi
+
+
 class PacketError(FactsError):
-    """A datagram that is not a well-formed Live Link Face packet; the message says why."""
+    """A datagram that is not a well-formed Live Link Face packet; the message says why and
+    ``kind`` (one of :data:`REFUSALS`) what sort of problem it is."""
+
+    def __init__(self, message: str, kind: str = MALFORMED) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,18 +134,32 @@ def decode(data: bytes) -> FacePacket:
     frame, subframe, num, den = _TIME.unpack_from(data, at)
     at += _TIME.size
     if data[at] != VALUE_COUNT:
-        raise PacketError(f"value count {data[at]}, expected {VALUE_COUNT}")
+        raise PacketError(f"value count {data[at]}, expected {VALUE_COUNT}", WRONG_COUNT)
     if len(data) != expected:
         raise PacketError(f"{len(data)} bytes, expected {expected} for {VALUE_COUNT} values")
     if num <= 0 or den <= 0:
-        raise PacketError(f"frame rate {num}/{den} is not positive")
+        raise PacketError(f"frame rate {num}/{den} is not positive", BAD_TIME)
     if not (math.isfinite(subframe) and 0.0 <= subframe < 1.0):
-        raise PacketError(f"sub-frame {subframe!r} outside 0..1")
+        raise PacketError(f"sub-frame {subframe!r} outside 0..1", BAD_TIME)
     values = np.frombuffer(data, _BE_FLOATS, VALUE_COUNT, at + 1).astype(np.float32)
     if not np.isfinite(values).all():
         bad = int(np.argmax(~np.isfinite(values)))
-        raise PacketError(f"value {VALUE_NAMES[bad]} is {values[bad]!r}")
+        raise PacketError(f"value {VALUE_NAMES[bad]} is {values[bad]!r}", NON_FINITE)
     return FacePacket(device_id, subject, frame, float(subframe), num, den, values, data[0])
+
+
+def range_problem(values: np.ndarray) -> str | None:
+    """Why the 61 ``values`` cannot come from a face (the first value outside its range), or None."""
+    lo, hi = SHAPE_RANGE
+    shapes, rotations = values[:len(ARKIT_52)], values[len(ARKIT_52):]
+    bad = np.flatnonzero((shapes < lo) | (shapes > hi))
+    if bad.size:
+        return f"{VALUE_NAMES[bad[0]]} is {shapes[bad[0]]:g}, outside {lo:g}..{hi:g}"
+    bad = np.flatnonzero(np.abs(rotations) > ROTATION_LIMIT)
+    if bad.size:
+        i = len(ARKIT_52) + int(bad[0])
+        return f"{VALUE_NAMES[i]} is {values[i]:g} rad, beyond half a turn (+-{ROTATION_LIMIT:.4f})"
+    return None
 
 
 def encode(packet: FacePacket) -> bytes:
