@@ -25,6 +25,7 @@ from facts.export.live import (
     clip_packets,
     open_socket,
     parse_address,
+    resolve_address,
     send_take,
     serve,
 )
@@ -269,14 +270,6 @@ def test_refuses_offline_and_non_arkit_models(models, tmp_path, capsys):
     assert "--streaming" in err and len(err.strip().splitlines()) == 1
 
 
-def test_addresses():
-    assert parse_address("11111", "--listen") == ("127.0.0.1", 11111)
-    assert parse_address("0.0.0.0:11111", "--listen") == ("0.0.0.0", 11111)
-    for bad in ("host:", "host:port", ":11", "127.0.0.1:70000"):
-        with pytest.raises(FactsError, match="HOST:PORT"):
-            parse_address(bad, "--send")
-
-
 def test_cli_replay_and_relay(models, take, tmp_path, capsys):
     receive = open_socket(LOOPBACK, timeout=0.2)
     listen = open_socket(LOOPBACK)
@@ -389,3 +382,82 @@ def test_send_take_paces_by_frame_times_and_stops():
     nobody.close()
     send_take(_packets(6), ("127.0.0.1", port), speed=0, errors=errors)
     assert set(errors) <= {"nobody listening there (port unreachable)"}
+
+
+def test_refusals_are_counted_by_kind_with_their_first_reason(gen):
+    relay = Relay(gen, STYLE)
+    good = _packets(3)
+    wild = good[1].values.copy()
+    wild[VALUE_NAMES.index("HeadYaw")] = 1e30
+    odd_shape = good[1].values.copy()
+    odd_shape[VALUE_NAMES.index("JawOpen")] = 7.0
+    nan = good[1].values.copy()
+    nan[0] = np.nan
+    datagrams = [encode(good[0]), b"\x06\x00", encode(good[1])[:-245] + b"\x34" + encode(good[1])[-244:],
+                 encode(good[1].replace(values=nan)), encode(good[1].replace(subframe=0.0, rate_numerator=60)),
+                 encode(good[1].replace(values=wild)), encode(good[1].replace(values=odd_shape)),
+                 encode(good[0]), encode(good[1]), encode(good[2])]
+    datagrams[4] = datagrams[4][:-253] + (0).to_bytes(4, "big") + datagrams[4][-249:]  # rate 0/1
+    outs = [relay.process(d, 0.0) for d in datagrams]
+    assert [o is not None for o in outs] == [True] + [False] * 7 + [True, True]
+    line = relay.stats.line()
+    assert "refused 7 (malformed 1, wrong count 1, bad frame time 1, non-finite 1, out of range 2, stale 1)" in line
+    reasons = relay.stats.reasons()
+    assert len(reasons) == 6 and "HeadYaw is 1e+30 rad, beyond half a turn" in reasons[4]
+    assert "JawOpen" not in reasons[4] and reasons[5].startswith("refused 1 stale packet (first: subject 'A'")
+
+
+def test_addresses_parse_strictly_and_resolve():
+    assert parse_address("11111", "--listen") == ("127.0.0.1", 11111)
+    assert parse_address("0.0.0.0:11111", "--listen") == ("0.0.0.0", 11111)
+    assert parse_address("localhost:0", "--listen") == ("localhost", 0)
+    for bad in ("host:", "host:port", ":11", "127.0.0.1:70000", "1.2.3.4: 11", "1.2.3.4:+11", "1.2.3.4:1_1"):
+        with pytest.raises(FactsError, match="HOST:PORT"):
+            parse_address(bad, "--send")
+    for bad in ("0:11111", "127.1:11111", "1.2.3.4.5:1"):
+        with pytest.raises(FactsError, match="not an IPv4 address"):
+            parse_address(bad, "--listen")
+    assert resolve_address("localhost:11112", "--send", sending=True).pair == ("127.0.0.1", 11112)
+    with pytest.raises(FactsError, match="port 0 cannot be sent to"):
+        resolve_address("127.0.0.1:0", "--send", sending=True)
+    with pytest.raises(FactsError, match="cannot resolve the host 'unreal.invalid'"):
+        resolve_address("unreal.invalid:11112", "--send", sending=True)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--send", "unreal.invalid:11112"], "cannot resolve the host 'unreal.invalid'"),
+    (["--send", "127.0.0.1:11112", "--listen", "0:11111"], "'0' is not an IPv4 address"),
+    (["--send", "127.0.0.1:11112", "--reset-after", "nan"], "--reset-after must be more than 0"),
+    (["--send", "127.0.0.1:11112", "--fade", "inf"], "--fade must be a number"),
+])
+def test_cli_refuses_bad_addresses_and_numbers_in_one_line(models, argv, message, capsys):
+    assert main(["live", "--model", str(models["stream"]), "--style", "emotion=happy,actor=A", *argv]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+
+
+def test_cli_shows_the_port_it_bound_and_why_it_refused(models, capsys):
+    assert main(["live", "--model", str(models["stream"]), "--style", "emotion=happy,actor=A", "--listen",
+                 "127.0.0.1:0", "--send", "127.0.0.1:9", "--duration", "0.3"]) == 0
+    err = capsys.readouterr().err
+    banner = next(line for line in err.splitlines() if line.startswith("relaying "))
+    port = int(banner.split()[1].rsplit(":", 1)[1])
+    assert port > 0 and "-> 127.0.0.1:9" in banner
+
+
+def test_replay_says_what_it_sends_for_lost_rows(tmp_path, samples, capsys):
+    src = (samples / "livelinkface" / "S07-001.csv").read_text().split("\n")
+    for i in range(11, 21):  # rows 10..19: the phone lost the face
+        src[i] = src[i].split(",", 1)[0] + ",0"
+    take = tmp_path / "lost.csv"
+    take.write_text("\n".join(src[:61]) + "\n")
+    receive = open_socket(LOOPBACK, timeout=2.0)
+    port = receive.getsockname()[1]
+    assert main(["live", "--replay", str(take), "--send", f"127.0.0.1:{port}", "--speed", "0"]) == 0
+    captured = capsys.readouterr()
+    assert "10 lost frames in 1 span" in captured.err and "sent as frames filled by --lost interpolate" in captured.err
+    assert "sent 60 packets" in captured.out
+    assert main(["live", "--replay", str(take), "--send", f"127.0.0.1:{port}", "--speed", "0", "--lost", "skip"]) == 0
+    captured = capsys.readouterr()
+    assert "not sent (--lost skip)" in captured.err and "sent 50 packets" in captured.out
+    receive.close()
