@@ -94,3 +94,29 @@ def test_unknown_versions_and_malformed_files_are_refused(tmp_path):
     (tmp_path / "text.npz").write_text("a,b\n1,2\n")
     with pytest.raises(FormatError, match="not an .npz"):
         read_clip(tmp_path / "text.npz")
+
+
+def _respelled(samples, tmp_path):
+    """The real 30 Hz sample with the other header spelling (BlendshapeCount) and CRLF line ends."""
+    text = (samples / "livelinkface" / "S07-001.csv").read_bytes()
+    path = tmp_path / "respelled.csv"
+    path.write_bytes(text.replace(b"BlendShapeCount", b"BlendshapeCount", 1).replace(b"\n", b"\r\n"))
+    return path
+
+
+def test_csv_through_npz_back_to_csv_gives_the_bytes_read(samples, tmp_path):
+    for src in (_respelled(samples, tmp_path), samples / "facegood" / "facegood_1114_2_01.csv"):
+        npz = write_clip(read_clip(src), tmp_path / f"{src.stem}.npz")
+        back = write_clip(read_clip(npz), tmp_path / f"{src.stem}-back.csv")
+        assert back.read_bytes() == src.read_bytes()
+
+
+def test_npz_keeps_the_spelling_times_and_timing_when_values_change(samples, tmp_path):
+    src = _respelled(samples, tmp_path)
+    clip = read_clip(src)
+    npz = read_clip(write_clip(clip, tmp_path / "a.npz"))
+    np.testing.assert_array_equal(npz.row_times(), clip.row_times())
+    assert npz.extras["frame_timing"] == clip.extras["frame_timing"]
+    changed = npz.replace(values=npz.values * np.float32(0.5), names=tuple(n.lower() for n in npz.names))
+    text = write_clip(changed, tmp_path / "changed.csv").read_text()
+    assert text.startswith("Timecode,BlendshapeCount,") and text.split("\n")[1].startswith("12:27:47:47.169,61,")

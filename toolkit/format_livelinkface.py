@@ -22,7 +22,8 @@ the rotation columns (written as 0 when absent), is written in Epic's header and
 order with the kept timecodes or new ones from the clip's rate and start timecode, and
 values with ten decimals where exact (see :func:`facts.toolkit.number_text.encode_rows`).
 
-Offers :func:`read`, :func:`write`, :func:`sniff`. Raises
+Offers :func:`read`, :func:`write`, :func:`sniff` and :func:`timecode_extras` (the row times
+and timing of kept timecodes, for readers of other files that carry them). Raises
 :class:`~facts.toolkit.errors.FormatError` naming file, line and column.
 """
 
@@ -92,6 +93,18 @@ def _row_timing(path: str | os.PathLike[str], codes: list[str], numbers: list[in
         return snap_rate(base * (len(codes) - 1) / span, decimal_tol=2e-3 / span + 1e-12), frames, timing
     # Dropped or doubled rows: the typical spacing is the rate.
     return snap_rate(base / timing.step), frames, timing
+
+
+def timecode_extras(codes: tuple[str, ...], base: int) -> dict:
+    """``row_times`` and ``frame_timing`` extras of rows stamped ``codes`` on a ``base`` timecode
+    (empty when they do not parse: the rows then count as evenly spaced)."""
+    try:
+        frames = timecodes_to_frames(parse_timecodes(codes), base)
+    except ValueError:
+        return {}
+    if len(frames) == 0 or (np.diff(frames) < 0).any():
+        return {}
+    return {ROW_TIMES_KEY: (frames - frames[0]) / base, TIMING_KEY: frame_timing(frames, base)}
 
 
 def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEFAULT_POLICY) -> Clip:

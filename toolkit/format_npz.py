@@ -3,10 +3,15 @@
 Arrays: ``schema`` and ``version``; ``values`` float32 [frames, controls]; ``names``
 (unicode); ``fps`` float64; ``start_timecode`` (empty string with ``has_start_timecode``
 false when there is none); and, when the clip carries Live Link Face row timecodes,
-``llf_timecodes`` and ``llf_timecode_base``, so a take converted through ``.npz`` keeps them;
-when some frames were lost (tracking loss), ``lost_frames`` (bool) and ``lost_policy`` (how
-their values were filled, :mod:`facts.toolkit.lost`).
-Everything is stored exactly. Readers refuse other schema versions
+``llf_timecodes``, ``llf_timecode_base`` and the header's spelling of the count column
+``llf_count_column`` (``BlendShapeCount`` or ``BlendshapeCount``), so a take converted through
+``.npz`` keeps them, and its row times and timing are worked out again on reading; a CSV time
+column's row times as ``row_times`` and its first time as ``csv_time_offset``; when some frames
+were lost (tracking loss), ``lost_frames`` (bool) and ``lost_policy`` (how their values were
+filled, :mod:`facts.toolkit.lost`); and for a clip read from a Live Link Face or generic CSV,
+the text read (``source_*``, :class:`~facts.toolkit.source_text.SourceText`), so converting
+that ``.npz`` back to CSV gives the very bytes read, however the file spelled or formatted
+them. Everything is stored exactly. Readers refuse other schema versions
 (:class:`~facts.toolkit.errors.SchemaVersionError`) and other ``.npz`` files, naming the
 aligned-take schema ``facts.aligned`` when that is what the file is.
 
@@ -20,16 +25,39 @@ from pathlib import Path
 
 import numpy as np
 
-from .clip import Clip
+from .clip import ROW_TIMES_KEY, Clip
 from .errors import FactsError, FormatError
-from .format_livelinkface import BASE_KEY, TIMECODES_KEY
+from .format_livelinkface import BASE_KEY, COUNT_KEY, TIMECODES_KEY, timecode_extras
 from .lost import LOST_KEY, POLICY_KEY
+from .source_text import SOURCE_KEY, SourceText
 from .versioned_npz import open_versioned_npz, require, write_versioned_npz
 
 NAME = "npz"
 SCHEMA = "facts.clip"
 VERSION = 1
 KNOWN_VERSIONS = (1,)
+_CSV_OFFSET = "csv_time_offset"
+# SourceText fields stored as "source_<field>" (the text as UTF-8 bytes: str arrays cannot hold NUL).
+_SOURCE_ARRAYS = ("rows", "columns", "names", "values", "lost")
+
+
+def _source_arrays(source: SourceText) -> dict[str, np.ndarray]:
+    arrays = {f"source_{k}": np.asarray(getattr(source, k)) for k in _SOURCE_ARRAYS}
+    arrays["source_names"] = np.array(source.names, dtype=np.str_)
+    arrays.update(source_format=np.array(source.format), source_bom=np.array(source.bom),
+                  source_delimiter=np.array(source.delimiter),
+                  source_text=np.frombuffer(source.text.encode("utf-8"), np.uint8))
+    return arrays
+
+
+def _read_source(z) -> SourceText | None:
+    if "source_text" not in z.files:
+        return None
+    text = np.asarray(z["source_text"], np.uint8).tobytes().decode("utf-8")
+    return SourceText(str(z["source_format"]), text, bool(z["source_bom"]), np.asarray(z["source_rows"], np.int64),
+                      str(z["source_delimiter"]), tuple(int(c) for c in z["source_columns"]),
+                      tuple(str(n) for n in z["source_names"]), np.asarray(z["source_values"], np.float32),
+                      np.asarray(z["source_lost"], bool))
 
 
 def write(clip: Clip, path: str | os.PathLike[str]) -> Path:
@@ -49,10 +77,19 @@ def write(clip: Clip, path: str | os.PathLike[str]) -> Path:
     if codes is not None and len(codes) == clip.n_frames:
         arrays[TIMECODES_KEY] = np.array(codes, dtype=np.str_)
         arrays[BASE_KEY] = np.array(int(clip.extras.get(BASE_KEY, 60)))
+        if COUNT_KEY in clip.extras:
+            arrays[COUNT_KEY] = np.array(str(clip.extras[COUNT_KEY]))
+    elif ROW_TIMES_KEY in clip.extras and len(clip.extras[ROW_TIMES_KEY]) == clip.n_frames:
+        arrays[ROW_TIMES_KEY] = np.asarray(clip.extras[ROW_TIMES_KEY], np.float64)
+    if _CSV_OFFSET in clip.extras:
+        arrays[_CSV_OFFSET] = np.array(float(clip.extras[_CSV_OFFSET]))
     lost = clip.extras.get(LOST_KEY)
     if lost is not None and len(lost) == clip.n_frames:
         arrays[LOST_KEY] = np.asarray(lost, bool)
         arrays[POLICY_KEY] = np.array(str(clip.extras.get(POLICY_KEY)))
+    source = clip.extras.get(SOURCE_KEY)
+    if isinstance(source, SourceText):
+        arrays.update(_source_arrays(source))
     return write_versioned_npz(path, SCHEMA, VERSION, arrays)
 
 
@@ -70,8 +107,20 @@ def read(path: str | os.PathLike[str], fps: float | None = None) -> Clip:
         if TIMECODES_KEY in z.files:
             extras[TIMECODES_KEY] = tuple(str(c) for c in z[TIMECODES_KEY])
             extras[BASE_KEY] = int(z[BASE_KEY])
+            if COUNT_KEY in z.files:
+                extras[COUNT_KEY] = str(z[COUNT_KEY])
+            if len(extras[TIMECODES_KEY]) == len(values):
+                extras.update(timecode_extras(extras[TIMECODES_KEY], extras[BASE_KEY]))
+        elif ROW_TIMES_KEY in z.files and len(z[ROW_TIMES_KEY]) == len(values):
+            extras[ROW_TIMES_KEY] = np.asarray(z[ROW_TIMES_KEY], np.float64)
+        if _CSV_OFFSET in z.files:
+            extras[_CSV_OFFSET] = float(z[_CSV_OFFSET])
         if LOST_KEY in z.files:
             extras[LOST_KEY] = np.asarray(z[LOST_KEY], bool)
             extras[POLICY_KEY] = str(z[POLICY_KEY])
+        source = _read_source(z)
         rate = float(z["fps"]) if fps is None else float(fps)
-    return Clip(values, names, rate, start, Path(path), extras)
+    clip = Clip(values, names, rate, start, Path(path), extras)
+    if source is not None:
+        clip.extras[SOURCE_KEY] = source
+    return clip
