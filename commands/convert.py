@@ -62,12 +62,14 @@ def run(args: argparse.Namespace) -> int:
     from facts.toolkit.formats import canonical_format, format_for_writing, read_clip, write_clip
     from facts.toolkit.limits import check_fps
     from facts.toolkit.lost import LOST_KEY, count_spans
-    from facts.toolkit.retarget import to_rig
+    from facts.toolkit.retarget import filled_controls, to_rig
 
     check_fps(args.fps, "--fps")
     check_fps(args.in_fps, "--in-fps")
     clip = read_clip(args.input, format=args.format, fps=args.in_fps, lost=args.lost, names=args.names)
+    filled: tuple[str, ...] = ()
     if args.to_rig:
+        filled = filled_controls(clip, args.to_rig) if args.fill_missing else ()
         clip = to_rig(clip, args.to_rig, fill_missing=args.fill_missing)
     if args.fps is not None:
         clip = resample_clip(clip, args.fps)
@@ -75,6 +77,10 @@ def run(args: argparse.Namespace) -> int:
     out = write_clip(clip, args.output, format=fmt)
     print(f"wrote {out}: {fmt}, {clip.n_frames} frames at {clip.fps:g} fps ({clip.duration:.3f} s), "
           f"{clip.n_controls} controls")
+    if filled:
+        shown = ", ".join(filled[:6]) + (" ..." if len(filled) > 6 else "")
+        print(f"--fill-missing: {len(filled)} of the {clip.n_controls} controls were not in {args.input.name} "
+              f"and hold the rig's neutral value ({shown})")
     if LOST_KEY in clip.extras:
         kept = "written as lost rows" if fmt in ("livelinkface", "csv") else f"filled by --lost {args.lost}"
         print(f"tracking lost: {count_spans(clip.extras[LOST_KEY])}, {kept}")

@@ -173,6 +173,30 @@ def _describe_any_clip(path: Path, args: argparse.Namespace) -> list[str]:
     return describe_clip(clip, fmt, brief=args.brief)
 
 
+def _is_npy(path: Path) -> bool:
+    from facts.toolkit.format_array import is_npy
+
+    return path.is_file() and is_npy(path)
+
+
+def _describe_names_npy(path: Path, args: argparse.Namespace) -> list[str] | None:
+    """A ``.npy`` of strings: a names file for ``--names`` (declines a ``.npy`` of numbers)."""
+    from facts.toolkit.name_orders import names_in_npy
+    from facts.toolkit.rigs import detect_rig
+    from facts.toolkit.versioned_npz import load_npy
+
+    names = names_in_npy(path)
+    if names is None:
+        return None
+    match = detect_rig(names)
+    return [
+        f"format: names file (.npy of {len(names)} strings, shape {load_npy(path).shape}): the column names of a "
+        f"bare array, for --names {path.name}",
+        f"names: {_names(names, 8)}",
+        f"rig: {match.profile.name} ({len(match.mapping)}/{len(match.profile.controls)} matched)",
+    ]
+
+
 def _describe_textgrid(path: Path, args: argparse.Namespace) -> list[str]:
     from facts.phonemes.textgrid import describe, read_textgrid
 
@@ -224,6 +248,7 @@ DESCRIBERS: list[Describer] = [
     Describer("TextGrid", lambda path: path.suffix.lower() == ".textgrid", _describe_textgrid),
     Describer("time warp", _is_warp, _describe_warp),
     Describer("ONNX export", lambda path: path.suffix.lower() == ".onnx", _describe_onnx),
+    Describer("names file", _is_npy, _describe_names_npy),
     Describer("animation clip", lambda path: True, _describe_any_clip),
 ]
 

@@ -55,10 +55,11 @@ from facts.toolkit.clip import Clip
 from facts.toolkit.curve_resample import resample_clip, resample_values, rows_uniform
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.formats import read_clip
-from facts.toolkit.hashing import file_sha256
+from facts.toolkit.hashing import SameContent, file_sha256, values_sha256
 from facts.toolkit.limits import check_fps
 from facts.toolkit.lost import DEFAULT_POLICY, LOST_KEY, lost_spans
 from facts.toolkit.manifest import Manifest, ManifestRow, read_manifest
+from facts.toolkit.name_orders import ORDERS
 from facts.toolkit.progress import Progress
 from facts.toolkit.rigs import RigProfile, detect_rig, get_rig
 
@@ -163,10 +164,14 @@ def _at(manifest: Path, row: ManifestRow, column: str, message: str) -> FormatEr
 
 def _check_files(manifest: Manifest) -> None:
     for row in manifest.rows:
-        for column in ("animation", "aligned"):
-            p = getattr(row, column)
-            if p is not None and not Path(p).is_file():
-                raise _at(manifest.path, row, column, f"no such file {p}")
+        if not Path(row.animation).is_file():
+            raise _at(manifest.path, row, "animation", f"no such file {row.animation}")
+        if row.aligned is not None and not Path(row.aligned).is_file():
+            raise _at(manifest.path, row, "aligned",
+                      f"no such file {row.aligned}: the aligned files are written by facts align --manifest "
+                      f"{manifest.path} (run it first), or empty the aligned column to build without visemes")
+        if row.names is not None and row.names.lower() not in ORDERS and not Path(row.names).is_file():
+            raise _at(manifest.path, row, "names", f"no such names file {row.names}")
 
 
 @dataclass(frozen=True)
@@ -178,26 +183,32 @@ class LoadedTake:
     visemes: np.ndarray | None  # float32 [frames, 16], None without an aligned file
     sources: tuple[dict[str, str], ...]
     lost: np.ndarray | None = None  # bool [frames]: frames drawn from lost rows, None without any
+    filled: tuple[str, ...] = ()  # controls the take lacked, filled with neutral values (fill_missing)
+    digest: str = ""  # hash of the take's values at its own rate (the same take filed twice hashes alike)
 
 
 def _read_animation(
     manifest: Path, row: ManifestRow, profile: RigProfile | None, options: BuildOptions
-) -> tuple[RigProfile, Clip, Clip]:
-    """(profile, native-rate clip of its controls, the same at the dataset rate).
+) -> tuple[RigProfile, Clip, Clip, tuple[str, ...]]:
+    """(profile, native-rate clip of its controls, the same at the dataset rate, the controls
+    filled with neutral values).
 
     ``profile`` is ``None`` for the first take: it is then resolved from ``options.rig``
-    (``auto``: detected from this take's control names).
+    (``auto``: detected from this take's control names). A bare array reads with the row's
+    ``names`` and ``fps``.
     """
     try:
-        clip = read_clip(row.animation, lost="error" if options.lost == "error" else DEFAULT_POLICY)
+        clip = read_clip(row.animation, lost="error" if options.lost == "error" else DEFAULT_POLICY,
+                         fps=row.fps, names=row.names)
         if profile is None:
             profile = detect_rig(clip.names).profile if options.rig == "auto" else get_rig(options.rig)
+        filled = profile.match(clip.names).missing if options.fill_missing else ()
         native = profile.select(clip, fill_missing=options.fill_missing)
     except FactsError as e:
         raise _at(manifest, row, "animation", str(e)) from None
     same = abs(native.fps - options.fps) < FPS_TOLERANCE and rows_uniform(native)
     resampled = native if same else resample_clip(native, options.fps)
-    return profile, native, resampled
+    return profile, native, resampled, filled
 
 
 def _read_visemes(manifest: Path, row: ManifestRow, native: Clip, clip: Clip) -> np.ndarray | None:
@@ -242,13 +253,14 @@ def _source_entry(manifest: Path, row: ManifestRow, column: str) -> dict[str, st
 
 def load_take(manifest: Path, row: ManifestRow, profile: RigProfile | None, options: BuildOptions) -> LoadedTake:
     """Read, select, check and resample one take (``profile`` None: resolve it from this take)."""
-    profile, native, clip = _read_animation(manifest, row, profile, options)
+    profile, native, clip, filled = _read_animation(manifest, row, profile, options)
     visemes = _read_visemes(manifest, row, native, clip)
     sources = [_source_entry(manifest, row, "animation")]
     if row.aligned is not None:
         sources.append(_source_entry(manifest, row, "aligned"))
     lost = clip.extras.get(LOST_KEY)
-    return LoadedTake(profile, clip.values, visemes, tuple(sources), None if lost is None else np.asarray(lost, bool))
+    return LoadedTake(profile, clip.values, visemes, tuple(sources), None if lost is None else np.asarray(lost, bool),
+                      filled, values_sha256(native.values))
 
 
 def _loaded_takes(manifest: Manifest, options: BuildOptions, jobs: int) -> Iterator[tuple[ManifestRow, LoadedTake]]:
@@ -456,12 +468,23 @@ def _write_takes(
     sources: list[dict[str, str]] = []
     lost_record: dict[str, Any] = {"frames_left_out": 0, "takes": {}}
     split_of = dict(zip((r.take for r in manifest.rows), splits))
+    same = SameContent()
+    filled: dict[str, tuple[str, ...]] = {}
     try:
         with Progress(len(manifest.rows), "build-dataset", "take") as bar:
             for row, take in _loaded_takes(manifest, options, jobs):
                 streams.open_for(take.profile)
                 sources.extend(take.sources)
                 bar.update(postfix=row.take)
+                try:
+                    repeat = same.add(f"take {row.take!r} (line {row.line}, split {split_of[row.take]})", take.digest,
+                                      split_of[row.take])
+                except FactsError as e:
+                    raise FactsError(f"{manifest.path}: {e}") from None
+                if repeat is not None:
+                    warn(f"{manifest.path}: {repeat}")
+                if take.filled:
+                    filled[row.take] = take.filled
                 if len(take.values) < options.window:
                     skipped.append(_skip(manifest, row, len(take.values), options, warn))
                     continue
@@ -470,6 +493,11 @@ def _write_takes(
         streams.close()
     profile, stats = streams.profile, streams.stats
     assert profile is not None and stats is not None
+    if filled:
+        first, names = next(iter(filled.items()))
+        shown = ", ".join(names[:4]) + (" ..." if len(names) > 4 else "")
+        warn(f"{manifest.path}: --fill-missing filled controls with the rig's neutral value in {len(filled)} take(s) "
+             f"(take {first!r}: {len(names)} of {len(profile.controls)}: {shown})")
     if lost_record["takes"]:
         warn(f"{manifest.path}: left out {lost_record['frames_left_out']} frames at {options.fps:g} fps around lost "
              f"tracking in {len(lost_record['takes'])} take(s) (no window overlaps a lost span)")

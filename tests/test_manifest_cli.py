@@ -13,12 +13,14 @@ from facts.toolkit.manifest_scan import compile_pattern, scan_folder
 
 def _folder(tmp_path):
     root = tmp_path / "captures"
+    seed = 0
     for actor in ("A", "B"):
         for emotion in ("happy", "sad"):
             d = root / actor / emotion
             d.mkdir(parents=True)
             for take in ("001", "002"):
-                write_take(d, f"{take}.csv", n=60)
+                seed += 1
+                write_take(d, f"{take}.csv", n=60, seed=seed)
     (root / "A" / "happy" / "001.wav").write_bytes(b"RIFF")
     (root / "A" / "happy" / "001.TextGrid").write_text("x")
     (root / "README.md").write_text("not a take")

@@ -5,12 +5,15 @@ comma, semicolon or tab delimited) holds the same as text. Neither says which co
 which control, nor the frame rate, so reading needs ``names`` (an order of
 :mod:`facts.toolkit.name_orders` such as ``arkit`` or ``mediapipe``, or a names file) and
 ``fps``; without ``names`` the error says which known orders the column count fits (nothing
-is guessed). MediaPipe's ``_neutral`` column is dropped.
+is guessed). MediaPipe's ``_neutral`` column is dropped. A ``.npy`` of strings is a names file
+(:func:`~facts.toolkit.name_orders.names_in_npy`), not weights: reading it as a clip says so
+and gives its real shape.
 
 Writing gives a bare array back: ``.npy`` (float32), or headerless CSV for ``.csv``/``.tsv``/
 ``.txt`` (values as :func:`facts.toolkit.number_text.encode_rows`).
 
-Offers :func:`read`, :func:`write`, :func:`sniff_headerless` and :func:`column_count`. Raises
+Offers :func:`read`, :func:`write`, :func:`sniff_headerless`, :func:`column_count`,
+:func:`is_npy`. Raises
 :class:`~facts.toolkit.errors.FormatError` naming the file (line and column for text).
 """
 
@@ -33,6 +36,7 @@ from .format_csv import (
 )
 from .name_orders import DROPPED, orders_hint, resolve_names
 from .number_text import encode_rows
+from .versioned_npz import load_npy
 
 NAME = "array"
 NPY_MAGIC = b"\x93NUMPY"
@@ -48,23 +52,25 @@ def sniff_headerless(first_line: str) -> bool:
     return bool(fields)
 
 
-def _load(path: Path) -> np.ndarray:
+def is_npy(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` starts like a ``.npy`` array."""
     try:
         with open(path, "rb") as f:
-            magic = f.read(len(NPY_MAGIC))
+            return f.read(len(NPY_MAGIC)) == NPY_MAGIC
     except OSError as e:
         raise FormatError(path, f"cannot read ({e.strerror})") from None
-    if magic == NPY_MAGIC:
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (ValueError, OSError) as e:
-            raise FormatError(path, f"not a readable .npy array ({e})") from None
-        if arr.ndim == 1:
-            arr = arr[:, None]
-        if arr.ndim != 2 or not np.issubdtype(arr.dtype, np.number):
+
+
+def _load(path: Path) -> np.ndarray:
+    if is_npy(path):
+        arr = load_npy(path)
+        if arr.dtype.kind in "US":
+            raise FormatError(path, f"a .npy of {arr.size} strings (shape {arr.shape}): a names file, not "
+                              f"blendshape weights; give it as --names {path.name} when reading the weights")
+        if arr.ndim not in (1, 2) or not np.issubdtype(arr.dtype, np.number):
             raise FormatError(path, f"a .npy of blendshape weights must be numbers [frames, columns], got "
                               f"{arr.dtype} {arr.shape}")
-        return arr.astype(np.float64)
+        return (arr[:, None] if arr.ndim == 1 else arr).astype(np.float64)
     text = read_text(path)
     first, first_line, rest, numbers = data_lines(text)
     if not first:

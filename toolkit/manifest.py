@@ -4,8 +4,10 @@ A manifest has one row per take. Reserved columns (``RESERVED``): ``take`` (uniq
 required), ``animation`` (required), and the optional ``audio``, ``aligned`` (the aligned
 ``.npz`` that ``facts align --manifest`` writes and ``facts build-dataset`` reads),
 ``textgrid``, ``transcript``, ``sentence``, ``pair_group``, ``split`` (``train``/``val``/
-``test``), ``warp`` and ``offset`` (audio start offset in seconds). Every other column is a
-style axis (``emotion``, ``actor``, ...). Paths are relative to the manifest's folder.
+``test``), ``warp``, ``offset`` (audio start offset in seconds), and for a take whose file
+holds no names or rate (a bare ``.npy`` array) ``names`` (a column order such as ``arkit``, or
+a names file relative to the manifest) and ``fps``. Every other column is a style axis
+(``emotion``, ``actor``, ...). Paths are relative to the manifest's folder.
 
 Take ids name output files (``OUT/<take>.aligned.npz``, ``OUT/<take>.csv``), so they must be
 plain file names: no ``/`` or ``\\``, not ``.`` or ``..``, no leading dot, no NUL or other
@@ -30,12 +32,14 @@ from pathlib import Path
 
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
+from facts.toolkit.limits import check_fps
+from facts.toolkit.name_orders import ORDERS
 
 SCHEMA = "facts.manifest"
 VERSION = 1
 KNOWN_VERSIONS = (1,)
 PATH_COLUMNS = ("animation", "audio", "aligned", "textgrid", "warp")
-TEXT_COLUMNS = ("transcript", "sentence", "pair_group", "split", "offset")
+TEXT_COLUMNS = ("transcript", "sentence", "pair_group", "split", "offset", "names", "fps")
 RESERVED = ("take",) + PATH_COLUMNS + TEXT_COLUMNS
 SPLITS = ("train", "val", "test")
 
@@ -57,6 +61,8 @@ class ManifestRow:
     split: str | None = None
     offset: float = 0.0
     styles: dict[str, str] = field(default_factory=dict)
+    names: str | None = None
+    fps: float | None = None
 
 
 @dataclass(frozen=True)
@@ -212,6 +218,18 @@ def read_manifest(path: str | os.PathLike[str]) -> Manifest:
         except ValueError:
             raise FormatError(path, f"offset {offset_s!r} is not a number of seconds", line=line,
                               column="offset") from None
+        names = rec.get("names") or None
+        if names is not None and names.strip().lower() not in ORDERS:
+            names = str(base / names)
+        fps_s = rec.get("fps", "") or None
+        fps = None
+        if fps_s is not None:
+            try:
+                fps = float(fps_s)
+                check_fps(fps, "fps")
+            except (ValueError, FactsError):
+                raise FormatError(path, f"fps {fps_s!r} is not a frame rate (a number above 0)", line=line,
+                                  column="fps") from None
         styles = {}
         for axis in axes:
             value = rec.get(axis, "")
@@ -233,6 +251,8 @@ def read_manifest(path: str | os.PathLike[str]) -> Manifest:
                 split=split,
                 offset=offset,
                 styles=styles,
+                names=names,
+                fps=fps,
             )
         )
     return Manifest(path=path, rows=tuple(rows), style_axes=axes)
@@ -253,6 +273,11 @@ def row_record(row: ManifestRow, base: str | os.PathLike[str], **changes: object
             record[col] = value
     if row.offset:
         record["offset"] = repr(row.offset)
+    if row.names is not None:
+        record["names"] = row.names if row.names.lower() in ORDERS else \
+            Path(os.path.relpath(Path(row.names).absolute(), base.absolute())).as_posix()
+    if row.fps is not None:
+        record["fps"] = repr(row.fps)
     record.update(row.styles)
     record.update(changes)
     return record

@@ -7,7 +7,8 @@ Here that is linear: ``mh = W @ arkit`` with ``W`` [250, 52], then clipped to th
 range (0..1). Curves that are not ``CTRL_expressions_*`` (wrinkle maps) are left out.
 ARKit ``mouthClose`` has no pose in the asset, so it does not move any control.
 
-Offers :func:`arkit_to_metahuman_weights`, :func:`arkit_to_metahuman` and :func:`to_rig`.
+Offers :func:`arkit_to_metahuman_weights`, :func:`arkit_to_metahuman`, :func:`to_rig` and
+:func:`filled_controls` (what ``fill_missing`` would fill).
 Raises :class:`~facts.toolkit.errors.FactsError` when the clip lacks ARKit shapes (unless
 filled) or a conversion between the rigs asked for does not exist.
 """
@@ -54,6 +55,15 @@ def arkit_to_metahuman(clip: Clip, fill_missing: bool | None = None) -> Clip:
     w = arkit_to_metahuman_weights().astype(np.float64)
     values = np.clip(arkit.values.astype(np.float64) @ w.T, lo, hi)
     return clip.replace(values=values.astype(np.float32), names=mh.controls)
+
+
+def filled_controls(clip: Clip, rig: str) -> tuple[str, ...]:
+    """The controls :func:`to_rig` fills with neutral values for ``clip`` under ``fill_missing``
+    (the ARKit shapes it lacks when retargeting ARKit to MetaHuman)."""
+    target = get_rig(rig)
+    found = detect_rig(clip.names).profile
+    source = get_rig("arkit") if found.name == "arkit" and target.name == "metahuman" else target
+    return source.match(clip.names).missing
 
 
 def to_rig(clip: Clip, rig: str, fill_missing: bool | None = None) -> Clip:

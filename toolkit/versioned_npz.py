@@ -15,11 +15,17 @@ holds or than :data:`facts.toolkit.limits.MAX_NPZ_BYTES` is refused, naming the 
 loading never takes unbounded memory. A member of the wrong kind (a string where a number
 belongs) raises ``ValueError``/``TypeError`` in the reader, which
 :func:`open_versioned_npz` turns into a :class:`FormatError` naming the member read last.
+
+:func:`load_npy` opens a bare ``.npy`` the same way (no pickle). Arrays saved by Python 2
+(FACEGOOD's, for one) make NumPy warn about their header on every load; facts reads them
+without passing that warning on (:func:`python2_headers_quietly`), since nothing is wrong with
+the data.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 import zipfile
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -34,6 +40,23 @@ from .errors import FormatError, SchemaVersionError
 _UNREADABLE = (OSError, ValueError, zipfile.BadZipFile, EOFError)
 # What a reader raises on a member of the wrong kind: float("abc"), int(array of 3), ...
 _MALFORMED = (ValueError, TypeError, IndexError, KeyError, OverflowError)
+
+
+@contextmanager
+def python2_headers_quietly() -> Iterator[None]:
+    """Inside the block, NumPy does not warn that an array's header was written by Python 2."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*created on Python 2", category=UserWarning)
+        yield
+
+
+def load_npy(path: str | os.PathLike[str]) -> np.ndarray:
+    """A bare ``.npy`` array (never pickle); :class:`FormatError` for one that does not load."""
+    try:
+        with python2_headers_quietly():
+            return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise FormatError(path, f"not a readable .npy array ({e})") from None
 
 
 def write_versioned_npz(
@@ -58,7 +81,7 @@ def check_members(path: str | os.PathLike[str], max_bytes: int | None = None) ->
                 if info.file_size > limit:
                     raise FormatError(path, f"member {member!r} declares {info.file_size} bytes, over the "
                                       f"{limit}-byte limit for one .npz (a damaged or hostile file?)")
-                with zf.open(info) as f:
+                with zf.open(info) as f, python2_headers_quietly():
                     try:
                         version = np.lib.format.read_magic(f)
                         reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
@@ -88,7 +111,7 @@ def schema_of(path: str | os.PathLike[str]) -> str | None:
         z = np.load(path, allow_pickle=False)
         if not isinstance(z, np.lib.npyio.NpzFile):
             return None
-        with z:
+        with z, python2_headers_quietly():
             return str(z["schema"]) if "schema" in z.files else None
     except (*_UNREADABLE, FormatError):
         return None
@@ -104,7 +127,8 @@ class _Members:
 
     def __getitem__(self, key: str) -> np.ndarray:
         self.last = key
-        return self._z[key]
+        with python2_headers_quietly():
+            return self._z[key]
 
     def __contains__(self, key: str) -> bool:
         return key in self._z
@@ -148,13 +172,13 @@ def open_versioned_npz(
     with z:
         members = _Members(z)
         try:
-            found = str(z["schema"]) if "schema" in z.files else None
+            found = str(members["schema"]) if "schema" in z.files else None
             if found != schema:
                 if hints and found in hints:
                     raise FormatError(path, hints[found])
                 detail = f"schema {found!r}, expected {schema!r}" if found else f"no {schema!r} schema marker"
                 raise FormatError(path, f"not a {what} file ({detail})")
-            version = int(z["version"]) if "version" in z.files else None
+            version = int(members["version"]) if "version" in z.files else None
         except _MALFORMED as e:
             raise FormatError(path, f"malformed schema or version member ({e})") from None
         if version not in known_versions:

@@ -73,6 +73,8 @@ class TakeInputs:
     textgrid: Path | None = None
     transcript: str | None = None
     offset_s: float = 0.0
+    names: str | None = None  # a bare array's column names (an order or a names file), from the manifest
+    fps: float | None = None  # the take's rate when its file gives none, from the manifest
 
 
 @dataclass(frozen=True)
@@ -291,7 +293,7 @@ def provenance_for(inputs: TakeInputs, source: PhoneSource, options: AlignOption
         "phone_source": source.name,
         "source": source.identity(),
         "inputs": hashes,
-        "options": {"offset_s": float(inputs.offset_s), "fps": options.fps},
+        "options": {"offset_s": float(inputs.offset_s), "fps": inputs.fps or options.fps},
         "paths": paths,
     }
 
@@ -309,7 +311,7 @@ def align_take(
     from facts.toolkit.formats import read_clip
 
     _check_inputs(inputs, source)
-    clip = read_clip(inputs.animation, fps=options.fps)
+    clip = read_clip(inputs.animation, fps=inputs.fps or options.fps, names=inputs.names)
     if provenance is None:
         provenance = provenance_for(inputs, source, options)
     ctx = TakeContext(clip.frame_times(), clip.fps, options.tolerance_s, provenance)
@@ -375,6 +377,8 @@ def inputs_from_row(row: Any, source: PhoneSource, out_dir: Path | None) -> Take
         textgrid=row.textgrid,
         transcript=row.transcript or row.sentence,
         offset_s=row.offset,
+        names=row.names,
+        fps=row.fps,
     )
 
 
