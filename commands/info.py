@@ -29,7 +29,10 @@ and unknown names; each control's min and max; and problems worth knowing before
 constant columns, values outside the rig's usual range (0..1 for ARKit and MetaHuman),
 frames where tracking was lost (count and frame spans), and from Live Link Face timecodes the
 nominal rate (timecode base and step) beside the measured one, dropped and repeated frames
-and timecode jumps with their frame numbers. For an aligned take (facts .npz of phoneme/viseme
+and timecode jumps with their frame numbers, and what the time model facts transfer and facts
+live share does with the take on a --model-fps model (default 60): in-between frames for
+dropped frames or a clock that runs slow, stale rows, segments, or resampling for a take more
+than 1% faster than the model. For an aligned take (facts .npz of phoneme/viseme
 probabilities) its frames, rate, phone source and viseme histogram. For a training
 checkpoint (.safetensors) its kind, step, rig, style axes, networks and metrics. For an ONNX
 export its model card (what, version, controls, style code layout, inputs and outputs,
@@ -121,9 +124,11 @@ def _names(names: tuple[str, ...], limit: int = 12) -> str:
     return ", ".join(names[:limit]) + (f" ... ({len(names)} in all)" if len(names) > limit else "")
 
 
-def describe_clip(clip: Clip, format_name: str, brief: bool = False) -> list[str]:
-    """The report's lines for an animation clip read as ``format_name``."""
+def describe_clip(clip: Clip, format_name: str, brief: bool = False, model_fps: float = 60.0) -> list[str]:
+    """The report's lines for an animation clip read as ``format_name`` (its time model on a
+    ``model_fps`` model)."""
     from facts.toolkit.formats import FORMATS
+    from facts.toolkit.frame_grid import grid_effect
     from facts.toolkit.lost import lost_mask
     from facts.toolkit.rigs import detect_rig
 
@@ -134,6 +139,7 @@ def describe_clip(clip: Clip, format_name: str, brief: bool = False) -> list[str
         f"frames: {clip.n_frames}  fps: {clip.fps:g}  duration: {clip.duration:.3f} s"
         + (f"  start timecode: {clip.start_timecode}" if clip.start_timecode else ""),
         *([timing_note] if timing_note else []),
+        *([f"  time model: {effect}"] if (effect := grid_effect(clip, model_fps)) else []),
         f"controls: {clip.n_controls}  rig: {match.profile.name} ({len(match.mapping)}/{len(match.profile.controls)} "
         f"matched)",
     ]
@@ -170,7 +176,7 @@ def _describe_any_clip(path: Path, args: argparse.Namespace) -> list[str]:
 
     fmt = canonical_format(args.format) if args.format else detect_format(path)
     clip = read_clip(path, format=fmt, fps=args.fps, names=args.names)
-    return describe_clip(clip, fmt, brief=args.brief)
+    return describe_clip(clip, fmt, brief=args.brief, model_fps=args.model_fps)
 
 
 def _is_npy(path: Path) -> bool:
@@ -258,6 +264,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", help="read clips as this format (livelinkface, csv, a2f, npz) instead of detecting it")
     p.add_argument("--fps", type=float, help="frame rate of a clip whose file does not give one (overrides the file)")
     p.add_argument("--brief", action="store_true", help="leave out the per-control min/max table")
+    p.add_argument("--model-fps", type=float, default=60.0,
+                   help="the rate of the model the time model line assumes (default 60, the dataset default)")
     p.add_argument("--names", metavar="ORDER|FILE",
                    help="column names of a bare array (.npy, headerless CSV): arkit, livelinkface, alphabetical, "
                         "mediapipe, or a file of names")
@@ -276,7 +284,9 @@ def describe_file(path: Path, args: argparse.Namespace) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from facts.toolkit.errors import FactsError
+    from facts.toolkit.limits import check_fps
 
+    check_fps(args.model_fps, "--model-fps")
     status = 0
     for i, path in enumerate(args.files):
         try:

@@ -137,3 +137,16 @@ def test_transfer_of_a_take_with_a_repeated_timecode_keeps_the_output_before(mod
     np.testing.assert_allclose([decode(v).values for v in live if v is not None], np.delete(expected, 50, 0),
                                atol=1e-5)
     assert clip_ticks(clip)[50] == clip_ticks(clip)[49]
+
+
+def test_info_says_what_the_time_model_does_with_a_take(takes, tmp_path, capsys):
+    assert main(["info", "--brief", str(takes["59.90 fps"])]) == 0
+    out = capsys.readouterr().out
+    assert "measured 59.90 fps" in out
+    assert ("time model: on a 60 fps model, facts transfer and facts live alike run 1302 network frames for 1300 rows, "
+            "one output per row, nothing resampled: 2 in-between frames beyond 1 a row") in out
+    assert main(["info", "--brief", str(takes["gap"])]) == 0
+    assert "2 segments (gaps over 0.5 s start afresh)" in capsys.readouterr().out
+    fast = retimed_take(takes["dropped frames"], tmp_path / "fast.csv", 120.0, rows=200)
+    assert main(["info", "--brief", "--model-fps", "60", str(fast)]) == 0
+    assert "rows at 120 fps are faster than a 60 fps model: facts transfer resamples" in capsys.readouterr().out

@@ -230,5 +230,5 @@ def grid_effect(clip: Clip, fps: float, reset_after: float = DEFAULT_RESET_AFTER
         parts.append(f"{plan.n_segments} segments (gaps over {reset_after:g} s start afresh)")
     if not parts:
         return None
-    return (f"on a {fps:g} fps model (facts transfer and facts live alike): {plan.n_frames} network frames for "
-            f"{clip.n_frames} rows; " + "; ".join(parts))
+    return (f"on a {fps:g} fps model, facts transfer and facts live alike run {plan.n_frames} network frames for "
+            f"{clip.n_frames} rows, one output per row, nothing resampled: " + "; ".join(parts))
