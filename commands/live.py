@@ -11,9 +11,12 @@ HELP = "relay a live Live Link Face stream through a streaming model (style tran
 DESCRIPTION = """\
 Receive Live Link Face UDP packets (the iPhone app, or --replay), run the model's controls
 through a streaming export (facts export-onnx --streaming) frame by frame with the GRU state
-carried, and send the same packets on to Unreal (its Live Link Face listener on the --send
-port; see the manual's Unreal steps). Head and eye rotations and everything else the model
-does not own pass through untouched; the subject name is kept unless --subject is given.
+carried, and send the same packets on to Unreal: to the listener of its Apple ARKit Face
+Support plugin, on the port its project setting LiveLinkPublishingPort names (11111 unless
+changed; on one machine with the relay, give Unreal another port than --listen). Head and
+eye rotations and everything else the model does not own pass through untouched; the
+subject name is kept unless --subject is given. facts transfer redoes a session offline
+with the offline export (or the checkpoint), not this streaming one.
 
 A G trained with a viseme path (recipes/stargan.toml) streams only when its path is causal:
 train it with net.viseme_causal=true and a V trained with net.viseme_lookahead=0.
@@ -71,7 +74,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--from", dest="source", default=None, help="source style, e.g. emotion=neutral,actor=A")
     p.add_argument("--strength", type=float, default=1.0, help="0..1 blend from source to target (default 1)")
     p.add_argument("--listen", default="127.0.0.1:11111", help="HOST:PORT to receive on (default 127.0.0.1:11111)")
-    p.add_argument("--send", required=True, help="HOST:PORT to send to (Unreal's Live Link Face listener)")
+    p.add_argument("--send", required=True,
+                   help="HOST:PORT to send to (Unreal's ARKit Face Support listener: LiveLinkPublishingPort)")
     p.add_argument("--subject", default=None, help="subject name of the packets sent (default: the input's)")
     p.add_argument("--record", type=Path, default=None, help="folder for the session's input and output takes")
     p.add_argument("--fade", type=float, default=0.5, help="seconds to cross-fade a style change (default 0.5)")

@@ -340,7 +340,8 @@ def test_recorded_subjects_get_bounded_unique_file_names_and_an_index(gen, tmp_p
     recorder = Recorder(tmp_path / "rec")
     relay = Relay(gen, STYLE, recorder=recorder)
     long_name = "x" * 300  # the protocol allows up to 1024 bytes
-    crowd = [f"{c}" for c in "/\\:*?<>|"] + ["a/b", "a_b", long_name] + ["\u00e9" * k for k in range(1, 220)]
+    same_clean = [chr(0x4E00 + k) for k in range(220)] + list("/\\:*?<>|")  # every one cleans to "_"
+    crowd = same_clean + ["a/b", "a_b", long_name]
     for name in crowd:
         _run(relay, _packets(2, name))
     paths = recorder.write()
