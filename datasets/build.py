@@ -3,11 +3,14 @@
 For every take, in manifest order (memory holds one take, or ``2 * jobs`` with worker
 processes, never the corpus):
 
-1. read the animation (:func:`facts.toolkit.formats.read_clip`), keep exactly the rig
-   profile's controls in profile order (``--rig arkit|metahuman|auto``; ``auto`` detects the
-   rig from the first take, falling back to a custom rig of that take's own control names);
-   a missing control is an error naming the take and control, or is filled with the
-   profile's neutral value under ``fill_missing``;
+1. read the animation (:func:`facts.toolkit.formats.read_clip`; a bare array with the row's
+   ``names`` and ``fps``), keep exactly the rig profile's controls in profile order
+   (``--rig arkit|metahuman|auto``; ``auto`` detects the rig from the first take, falling
+   back to a custom rig of that take's own control names); a missing control is an error
+   naming the take and control, or is filled with the profile's neutral value under
+   ``fill_missing`` (one warning says in how many takes, and which controls); a take whose
+   values repeat an earlier take's (:class:`~facts.toolkit.hashing.SameContent`) is reported
+   naming both, and refused when the two lie in different splits;
 2. read the aligned file when the manifest gives one. It is per animation frame at the
    animation's own rate, so it must have the animation's frame rate and exactly its frame
    count (an error naming the manifest line otherwise). Both are then resampled to the
@@ -26,7 +29,8 @@ processes, never the corpus):
 
 Splits (:mod:`facts.datasets.split`) and style vocabularies (:mod:`facts.datasets.styles`)
 are decided from the manifest before any take is read, and every referenced file is checked
-to exist first, so most mistakes fail in a second. Everything is written inside
+to exist first (a missing aligned file says to run ``facts align``), so most mistakes fail
+in a second. Everything is written inside
 :func:`facts.toolkit.atomic.atomic_dir`: an error or interruption leaves no directory that
 looks like a dataset. Errors are :class:`FactsError` / :class:`FormatError` naming the
 manifest line and column.
