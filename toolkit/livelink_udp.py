@@ -144,7 +144,7 @@ def decode(data: bytes) -> FacePacket:
     values = np.frombuffer(data, _BE_FLOATS, VALUE_COUNT, at + 1).astype(np.float32)
     if not np.isfinite(values).all():
         bad = int(np.argmax(~np.isfinite(values)))
-        raise PacketError(f"value {VALUE_NAMES[bad]} is {values[bad]!r}", NON_FINITE)
+        raise PacketError(f"value {VALUE_NAMES[bad]} is {float(values[bad])}", NON_FINITE)
     return FacePacket(device_id, subject, frame, float(subframe), num, den, values, data[0])
 
 
