@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import queue
 import socket
 import threading
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -23,6 +25,7 @@ from facts.export.live import (
     clip_packets,
     open_socket,
     parse_address,
+    resolve_address,
     send_take,
     serve,
 )
@@ -267,14 +270,6 @@ def test_refuses_offline_and_non_arkit_models(models, tmp_path, capsys):
     assert "--streaming" in err and len(err.strip().splitlines()) == 1
 
 
-def test_addresses():
-    assert parse_address("11111", "--listen") == ("127.0.0.1", 11111)
-    assert parse_address("0.0.0.0:11111", "--listen") == ("0.0.0.0", 11111)
-    for bad in ("host:", "host:port", ":11", "127.0.0.1:70000"):
-        with pytest.raises(FactsError, match="HOST:PORT"):
-            parse_address(bad, "--send")
-
-
 def test_cli_replay_and_relay(models, take, tmp_path, capsys):
     receive = open_socket(LOOPBACK, timeout=0.2)
     listen = open_socket(LOOPBACK)
@@ -310,16 +305,6 @@ def test_cli_replay_and_relay(models, take, tmp_path, capsys):
     assert read_clip(rec / "S07-000-in.csv").n_frames == 120
 
 
-def test_send_take_paces_and_stops():
-    receive = open_socket(LOOPBACK, timeout=2.0)
-    stop = threading.Event()
-    stop.set()
-    assert send_take(_packets(5), receive.getsockname(), 60.0, stop=stop) == 0
-    assert send_take(_packets(3), receive.getsockname(), 600.0) == 3
-    assert decode(receive.recv(65536)).frame == 0
-    receive.close()
-
-
 def test_processing_times_keep_the_most_recent():
     stats = RelayStats(times=np.zeros(4))
     for k in range(3):
@@ -332,20 +317,148 @@ def test_processing_times_keep_the_most_recent():
     assert "p50 8500.00 ms p99 8990.00 ms" in stats.line(last=2)
 
 
-def test_rates_the_relay_cannot_interpolate_go_frame_for_frame(gen):
+def test_a_stream_faster_than_the_model_warns_once_and_goes_frame_for_frame(gen):
     warnings: list[str] = []
     relay = Relay(gen, STYLE, warn=warnings.append)
+    fast = [p.replace(rate_numerator=240) for p in _packets(40)]
+    outs = _run(relay, fast)
+    assert all(out is not None for out in outs) and relay.stats.resets == 0
+    assert len(warnings) == 1 and "faster than the model's 60 fps" in warnings[0]
+    same = [decode(out).values for out in _run(Relay(gen, STYLE), _packets(40))]  # one frame per packet
+    np.testing.assert_array_equal([decode(out).values for out in outs], same)
     slow = [p.replace(rate_numerator=1, rate_denominator=2**31 - 1) for p in _packets(3)]
-    assert all(out is not None for out in _run(relay, slow))
-    assert len(warnings) == 1 and "frame for frame" in warnings[0]
+    relay = Relay(gen, STYLE)
+    assert all(out is not None for out in _run(relay, slow)) and relay.stats.resets == 2  # each a fresh start
     with pytest.raises(FactsError, match="--subject"):
         Relay(gen, STYLE, subject="")
+    for bad in (float("nan"), float("inf"), 0.0, 11.0):
+        with pytest.raises(FactsError, match="reset-after"):
+            Relay(gen, STYLE, reset_after=bad)
 
 
-def test_recorded_subjects_keep_files_of_their_own(gen, tmp_path):
+def test_recorded_subjects_get_bounded_unique_file_names_and_an_index(gen, tmp_path):
     recorder = Recorder(tmp_path / "rec")
     relay = Relay(gen, STYLE, recorder=recorder)
-    for name in ("a/b", "a_b"):
-        _run(relay, _packets(3, name))
-    names = sorted(p.name for p in recorder.write())
-    assert names == ["a_b-000-in.csv", "a_b-000-out.csv", "a_b_-000-in.csv", "a_b_-000-out.csv"]
+    long_name = "x" * 300  # the protocol allows up to 1024 bytes
+    same_clean = [chr(0x4E00 + k) for k in range(220)] + list("/\\:*?<>|")  # every one cleans to "_"
+    crowd = same_clean + ["a/b", "a_b", long_name]
+    for name in crowd:
+        _run(relay, _packets(2, name))
+    paths = recorder.write()
+    assert len(paths) == 2 * len(crowd) and len({p.name for p in paths}) == len(paths)
+    assert max(len(p.name) for p in paths) <= 40 + 9 + 12 and "a_b-000-in.csv" in {p.name for p in paths}
+    index = json.loads((tmp_path / "rec" / "recording.json").read_text(encoding="utf-8"))
+    assert (index["schema"], index["version"]) == ("facts.live-recording", 1)
+    by_subject = {t["subject"]: t for t in index["takes"]}
+    assert set(by_subject) == set(crowd) and by_subject[long_name]["frames"] == 2
+    back = read_clip(tmp_path / "rec" / by_subject[long_name]["in"])
+    assert back.n_frames == 2
+
+
+def test_recording_is_bounded_and_says_what_it_left_out(gen, tmp_path):
+    said: list[str] = []
+    recorder = Recorder(tmp_path / "rec", max_takes=3, max_frames=10, warn=said.append)
+    relay = Relay(gen, STYLE, recorder=recorder)
+    for k in range(8):
+        assert all(out is not None for out in _run(relay, _packets(3, f"flood{k}")))  # still relayed
+    assert recorder.frames == 9 and recorder.frames_left_out == 15 and recorder.takes_left_out == 5
+    _run(relay, _packets(4, "flood0", start=3))
+    assert recorder.frames == 10 and recorder.frames_left_out == 18
+    assert len(recorder.write()) == 6 and len(said) == 2
+    assert recorder.left_out_line() == ("not recorded: 18 frames (5 takes beyond the 3-take limit; "
+                                        "at most 10 frames in all)")
+
+
+def test_send_take_paces_by_frame_times_and_stops():
+    receive = open_socket(LOOPBACK, timeout=2.0)
+    stop = threading.Event()
+    stop.set()
+    assert send_take(_packets(5), receive.getsockname(), stop=stop) == 0
+    assert send_take(_packets(3), receive.getsockname(), speed=10.0) == 3
+    assert decode(receive.recv(65536)).frame == 0
+    receive.close()
+    errors: Counter = Counter()
+    nobody = open_socket(LOOPBACK)
+    port = nobody.getsockname()[1]
+    nobody.close()
+    send_take(_packets(6), ("127.0.0.1", port), speed=0, errors=errors)
+    assert set(errors) <= {"nobody listening there (port unreachable)"}
+
+
+def test_refusals_are_counted_by_kind_with_their_first_reason(gen):
+    relay = Relay(gen, STYLE)
+    good = _packets(3)
+    wild = good[1].values.copy()
+    wild[VALUE_NAMES.index("HeadYaw")] = 1e30
+    odd_shape = good[1].values.copy()
+    odd_shape[VALUE_NAMES.index("JawOpen")] = 7.0
+    nan = good[1].values.copy()
+    nan[0] = np.nan
+    datagrams = [encode(good[0]), b"\x06\x00", encode(good[1])[:-245] + b"\x34" + encode(good[1])[-244:],
+                 encode(good[1].replace(values=nan)), encode(good[1].replace(subframe=0.0, rate_numerator=60)),
+                 encode(good[1].replace(values=wild)), encode(good[1].replace(values=odd_shape)),
+                 encode(good[0]), encode(good[1]), encode(good[2])]
+    datagrams[4] = datagrams[4][:-253] + (0).to_bytes(4, "big") + datagrams[4][-249:]  # rate 0/1
+    outs = [relay.process(d, 0.0) for d in datagrams]
+    assert [o is not None for o in outs] == [True] + [False] * 7 + [True, True]
+    line = relay.stats.line()
+    assert "refused 7 (malformed 1, wrong count 1, bad frame time 1, non-finite 1, out of range 2, stale 1)" in line
+    reasons = relay.stats.reasons()
+    assert len(reasons) == 6 and "HeadYaw is 1e+30 rad, beyond half a turn" in reasons[4]
+    assert "JawOpen" not in reasons[4] and reasons[5].startswith("refused 1 stale packet (first: subject 'A'")
+
+
+def test_addresses_parse_strictly_and_resolve():
+    assert parse_address("11111", "--listen") == ("127.0.0.1", 11111)
+    assert parse_address("0.0.0.0:11111", "--listen") == ("0.0.0.0", 11111)
+    assert parse_address("localhost:0", "--listen") == ("localhost", 0)
+    for bad in ("host:", "host:port", ":11", "127.0.0.1:70000", "1.2.3.4: 11", "1.2.3.4:+11", "1.2.3.4:1_1"):
+        with pytest.raises(FactsError, match="HOST:PORT"):
+            parse_address(bad, "--send")
+    for bad in ("0:11111", "127.1:11111", "1.2.3.4.5:1"):
+        with pytest.raises(FactsError, match="not an IPv4 address"):
+            parse_address(bad, "--listen")
+    assert resolve_address("localhost:11112", "--send", sending=True).pair == ("127.0.0.1", 11112)
+    with pytest.raises(FactsError, match="port 0 cannot be sent to"):
+        resolve_address("127.0.0.1:0", "--send", sending=True)
+    with pytest.raises(FactsError, match="cannot resolve the host 'unreal.invalid'"):
+        resolve_address("unreal.invalid:11112", "--send", sending=True)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--send", "unreal.invalid:11112"], "cannot resolve the host 'unreal.invalid'"),
+    (["--send", "127.0.0.1:11112", "--listen", "0:11111"], "'0' is not an IPv4 address"),
+    (["--send", "127.0.0.1:11112", "--reset-after", "nan"], "--reset-after must be more than 0"),
+    (["--send", "127.0.0.1:11112", "--fade", "inf"], "--fade must be a number"),
+])
+def test_cli_refuses_bad_addresses_and_numbers_in_one_line(models, argv, message, capsys):
+    assert main(["live", "--model", str(models["stream"]), "--style", "emotion=happy,actor=A", *argv]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+
+
+def test_cli_shows_the_port_it_bound_and_why_it_refused(models, capsys):
+    assert main(["live", "--model", str(models["stream"]), "--style", "emotion=happy,actor=A", "--listen",
+                 "127.0.0.1:0", "--send", "127.0.0.1:9", "--duration", "0.3"]) == 0
+    err = capsys.readouterr().err
+    banner = next(line for line in err.splitlines() if line.startswith("relaying "))
+    port = int(banner.split()[1].rsplit(":", 1)[1])
+    assert port > 0 and "-> 127.0.0.1:9" in banner
+
+
+def test_replay_says_what_it_sends_for_lost_rows(tmp_path, samples, capsys):
+    src = (samples / "livelinkface" / "S07-001.csv").read_text().split("\n")
+    for i in range(11, 21):  # rows 10..19: the phone lost the face
+        src[i] = src[i].split(",", 1)[0] + ",0"
+    take = tmp_path / "lost.csv"
+    take.write_text("\n".join(src[:61]) + "\n")
+    receive = open_socket(LOOPBACK, timeout=2.0)
+    port = receive.getsockname()[1]
+    assert main(["live", "--replay", str(take), "--send", f"127.0.0.1:{port}", "--speed", "0"]) == 0
+    captured = capsys.readouterr()
+    assert "10 lost frames in 1 span" in captured.err and "sent as frames filled by --lost interpolate" in captured.err
+    assert "sent 60 packets" in captured.out
+    assert main(["live", "--replay", str(take), "--send", f"127.0.0.1:{port}", "--speed", "0", "--lost", "skip"]) == 0
+    captured = capsys.readouterr()
+    assert "not sent (--lost skip)" in captured.err and "sent 50 packets" in captured.out
+    receive.close()
