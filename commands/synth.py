@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from pathlib import Path
 
@@ -65,6 +64,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from facts.synth.corpus import build_corpus
     from facts.toolkit.errors import FactsError
+    from facts.toolkit.json_input import read_json
 
     texts = None
     if args.text_file is not None:
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         texts=texts,
         styles=args.styles,
     )
-    info = json.loads((manifest.parent / "corpus.json").read_text(encoding="utf-8"))
+    info = read_json(manifest.parent / "corpus.json", "corpus description")
     print(
         f"wrote {info['takes']} takes ({info['seconds'] / 60:.1f} min) of {len(info['sentences'])} sentences "
         f"x {len(info['actors'])} actors x {len(info['emotions'])} emotions ({info['styles']} styles)"

@@ -56,6 +56,7 @@ from facts.toolkit.curve_resample import resample_clip, resample_values, rows_un
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.formats import read_clip
 from facts.toolkit.hashing import file_sha256
+from facts.toolkit.input_files import file_kind
 from facts.toolkit.limits import check_fps
 from facts.toolkit.lost import DEFAULT_POLICY, LOST_KEY, lost_spans
 from facts.toolkit.manifest import Manifest, ManifestRow, read_manifest
@@ -165,8 +166,10 @@ def _check_files(manifest: Manifest) -> None:
     for row in manifest.rows:
         for column in ("animation", "aligned"):
             p = getattr(row, column)
-            if p is not None and not Path(p).is_file():
-                raise _at(manifest.path, row, column, f"no such file {p}")
+            kind = None if p is None else file_kind(p)
+            if p is not None and kind != "a regular file":
+                problem = f"no such file {p}" if kind is None else f"{p} is {kind}, not a file"
+                raise _at(manifest.path, row, column, problem)
 
 
 @dataclass(frozen=True)

@@ -19,14 +19,14 @@ another rig or frame rate, or reading controls the model lacks.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from facts.toolkit.errors import FactsError
+from facts.toolkit.errors import FactsError, FormatError
+from facts.toolkit.json_input import read_json
 
 
 @dataclass(frozen=True)
@@ -43,8 +43,8 @@ def _card_checkpoint(onnx_path: Path) -> Path | None:
     if not card.is_file():
         return None
     try:
-        path = json.loads(card.read_text(encoding="utf-8"))["checkpoint"]["path"]
-    except (json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError):
+        path = read_json(card, "model card")["checkpoint"]["path"]
+    except (FormatError, KeyError, TypeError):
         return None
     return Path(path) if Path(path).is_file() else None
 

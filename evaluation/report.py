@@ -28,6 +28,7 @@ import numpy as np
 
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FactsError, FormatError, MissingDependencyError, SchemaVersionError
+from facts.toolkit.json_input import read_json
 
 from .html_report import HTML_FILE, write_html_report, write_videos
 
@@ -91,12 +92,7 @@ def write_metrics(path: str | os.PathLike[str], metrics: dict[str, Any]) -> Path
 def read_metrics(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a ``metrics.json``; refuse other schemas and unknown versions."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FactsError(f"{path}: no such metrics file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise FormatError(path, f"not valid JSON ({e})") from None
+    doc = read_json(path, "metrics file")
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         raise FormatError(path, f"not a facts metrics file (schema is not {SCHEMA!r})")
     if doc.get("version") not in KNOWN_VERSIONS:

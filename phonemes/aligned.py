@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from facts.toolkit.errors import FormatError
+from facts.toolkit.json_input import Obj, loads
 from facts.toolkit.versioned_npz import open_versioned_npz, require, schema_of, write_versioned_npz
 
 from .visemes import N_VISEMES, VISEMES
@@ -128,7 +129,7 @@ def read_aligned(path: str | os.PathLike[str]) -> AlignedTake:
                 fps=float(z["fps"]),
                 tokens=tuple(str(t) for t in z["tokens"]),
                 phone_source=str(z["phone_source"]),
-                provenance=json.loads(str(z["provenance"])),
+                provenance=loads(str(z["provenance"]), path, "the provenance member", Obj()),
             )
         except FormatError as e:
             raise FormatError(path, e.reason, frame=e.frame, column=e.column) from None

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from facts.toolkit.errors import FormatError
+from facts.toolkit.json_input import read_json
 
 DEFAULT_VOCAB = Path(__file__).resolve().parent / "data" / "vocab_xlsr53_espeak.json"
 VOCAB_NAME = "vocab.json"
@@ -77,14 +78,7 @@ def inventory_from_tokens(tokens: tuple[str, ...] | list[str], source: Path | No
 def load_inventory(path: str | os.PathLike[str] | None = None) -> Inventory:
     """Read a ``vocab.json`` (token -> index, indices 0..V-1 each once); default: bundled."""
     path = Path(path) if path is not None else DEFAULT_VOCAB
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FormatError(path, "no such vocabulary file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise FormatError(path, f"cannot read the vocabulary ({e})") from None
-    except json.JSONDecodeError as e:
-        raise FormatError(path, f"not valid JSON ({e.msg})", line=e.lineno) from None
+    data = read_json(path, "vocabulary file")
     if not isinstance(data, dict) or not data:
         raise FormatError(path, "a vocabulary must be a non-empty JSON object of token -> index")
     by_index: dict[int, str] = {}

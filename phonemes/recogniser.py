@@ -231,7 +231,7 @@ class Recogniser:
         if int(rate) != RATE:
             from facts.toolkit.resample import resample_audio
 
-            x = resample_audio(x, int(rate), RATE)
+            x = resample_audio(x, int(rate), RATE, source=source)
         return self.log_probs_16k(x, show_progress=show_progress)
 
     def log_probs_16k(self, x: np.ndarray, *, show_progress: bool = False) -> np.ndarray:

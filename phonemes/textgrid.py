@@ -23,6 +23,7 @@ name, a tier class other than IntervalTier/TextTier, or an undecodable file.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from collections.abc import Iterator
@@ -30,11 +31,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+from facts.toolkit import limits
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FactsError, FormatError
+from facts.toolkit.input_files import read_input
 
 # Intervals may touch; this much overlap is float noise, not an error (Praat writes 17 digits).
 _EPS = 1e-9
+# What float() reads but no time can be: nan, inf, infinity (any case, any sign).
+_NOT_FINITE = re.compile(r"[+-]?(nan|inf|infinity)", re.IGNORECASE)
 _NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
 
 
@@ -139,6 +144,9 @@ def _tokens(path: Path, text: str) -> Iterator[_Token]:
             elif _NUMBER.fullmatch(word):
                 yield _Token("num", word, line, _key(words))
                 words = []
+            elif _NOT_FINITE.fullmatch(word):
+                what = f"{_key(words)} = {word}" if _key(words) else word
+                raise FormatError(path, f"{what}: a time must be a finite number of seconds", line=line)
             else:
                 words.append(word)
 
@@ -173,7 +181,10 @@ class _Parser:
 
     def num(self, keys: tuple[str, ...], what: str) -> tuple[float, int]:
         tok = self._next("num", keys, what)
-        return float(tok.value), tok.line
+        value = float(tok.value)
+        if not math.isfinite(value):
+            raise FormatError(self.path, f"{what} must be a finite number of seconds, found {tok.value}", line=tok.line)
+        return value, tok.line
 
     def count(self, keys: tuple[str, ...], what: str) -> int:
         tok = self._next("num", keys, what)
@@ -266,12 +277,7 @@ def parse_textgrid(text: str, path: str | os.PathLike[str] | None = None) -> Tex
 def read_textgrid(path: str | os.PathLike[str]) -> TextGrid:
     """Read a Praat TextGrid (long or short text form; UTF-8 or UTF-16 with a BOM)."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise FormatError(path, "no such file") from None
-    except OSError as e:
-        raise FormatError(path, f"cannot read ({e.strerror})") from None
+    data = read_input(path, "file", limits.MAX_TEXT_BYTES)
     if data.startswith(b"ooBinaryFile"):
         raise FormatError(path, "binary TextGrids are not supported: save it from Praat as a text file", line=1)
     return _Parser(path, _decode(path, data)).parse()

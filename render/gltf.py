@@ -25,6 +25,7 @@ import numpy as np
 
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FormatError, SchemaVersionError
+from facts.toolkit.json_input import Obj, loads
 
 SCHEMA = "facts.mesh-animation"
 SCHEMA_VERSION = 1
@@ -196,10 +197,7 @@ def read_glb(path: str | PathLike[str]) -> Glb:
         at += 8 + length
     if b"JSON" not in chunks:
         raise FormatError(path, "no JSON chunk")
-    try:
-        doc = json.loads(chunks[b"JSON"].decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise FormatError(path, f"JSON chunk does not parse ({e})") from e
+    doc = loads(chunks[b"JSON"], path, "the JSON chunk", Obj())
     extras = doc.get("asset", {}).get("extras", {})
     if isinstance(extras, dict) and extras.get("schema") == SCHEMA and extras.get("version") not in _KNOWN_VERSIONS:
         raise SchemaVersionError(path, SCHEMA, extras.get("version"), _KNOWN_VERSIONS)

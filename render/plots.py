@@ -14,7 +14,6 @@ plot is written atomically; ``size`` is the image size in pixels (at 100 dpi).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from os import PathLike
 from pathlib import Path
@@ -25,7 +24,8 @@ import numpy as np
 from facts.phonemes.visemes import VISEMES
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.clip import Clip
-from facts.toolkit.errors import FactsError, FormatError, MissingDependencyError
+from facts.toolkit.errors import FactsError, MissingDependencyError
+from facts.toolkit.json_input import loads
 
 _DPI = 100
 
@@ -145,10 +145,7 @@ def read_training_log(path: str | PathLike[str]) -> list[dict[str, Any]]:
     for n, line in enumerate(lines, start=1):
         if not line.strip():
             continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as e:
-            raise FormatError(path, f"not a JSON object ({e.msg})", line=n) from e
+        row = loads(line, path, "the metrics row", line=n)
         if isinstance(row, dict) and "step" in row:
             rows.append(row)
     return rows

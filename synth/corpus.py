@@ -54,6 +54,7 @@ from facts.toolkit.atomic import atomic_dir, atomic_file
 from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.formats import write_clip
+from facts.toolkit.json_input import read_json
 from facts.toolkit.manifest import write_manifest
 from facts.toolkit.progress import Progress
 from facts.toolkit.resample import resample_audio
@@ -288,10 +289,7 @@ def read_corpus_info(corpus_dir: str | os.PathLike[str]) -> CorpusInfo:
     path = Path(corpus_dir) / "corpus.json"
     if not path.is_file():
         raise FactsError(f"{path}: no such file (is {corpus_dir} a folder written by facts synth?)")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FormatError(path, f"not JSON: {exc}") from None
+    doc = read_json(path, "corpus description")
     found = doc.get("schema") if isinstance(doc, dict) else None
     if found != SCHEMA:
         raise FormatError(path, f"not a {SCHEMA} file (schema {found!r})")

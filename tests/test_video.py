@@ -222,7 +222,7 @@ def test_audio_span_is_the_audio_on_the_animation_clock(n: int, start: float, se
         (["-o", "x.mp4", "--label", "one", "--label", "two"], "--label was given 2 time(s) for 1 take(s)"),
         (["-o", "x.mp4", "--fps", "300"], "--fps must be in (0, 240]"),
         (["-o", "x.mp4", "--start", "99"], "start time 99 s is past the end"),
-        (["-o", "x.mp4", "--audio", "no/such.wav"], "no/such.wav: cannot open audio file"),
+        (["-o", "x.mp4", "--audio", "no/such.wav"], "no/such.wav: no such audio file"),
     ],
 )
 def test_video_errors_are_one_line(

@@ -236,7 +236,7 @@ def test_nan_in_float_data(tmp_path: Path) -> None:
 
 
 def test_missing_file_is_a_facts_error(tmp_path: Path) -> None:
-    with pytest.raises(FactsError, match="cannot open"):
+    with pytest.raises(FactsError, match="absent.wav: no such audio file"):
         read_audio(tmp_path / "absent.wav")
 
 

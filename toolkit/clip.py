@@ -4,7 +4,8 @@ A clip is float32 ``values[frames, controls]`` with unique control names, a fram
 optional start timecode and the file it came from. Readers build clips through
 :func:`Clip.__init__`, which validates them (:func:`validate`) and raises
 :class:`~facts.toolkit.errors.FormatError` naming the file, frame and column of the first
-problem: NaN or infinity, duplicate or empty names, zero frames, a bad frame rate.
+problem: NaN or infinity, duplicate or empty names, zero frames, a frame rate that is not
+above 0 and at most :data:`facts.toolkit.limits.MAX_FPS`.
 Format-specific details a writer needs for an exact round trip (Live Link Face per-row
 timecodes, for instance) travel in ``extras``; so do each row's real time
 (:data:`ROW_TIMES_KEY`, seconds from the first row, when the file gives times) and the mask of
@@ -19,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from . import limits
 from .errors import FormatError
 
 #: ``extras`` key of float64 ``[frames]`` row times in seconds from the first row, from the file.
@@ -40,8 +42,9 @@ def validate(values: np.ndarray, names: tuple[str, ...], fps: float, source: Pat
         if name in seen:
             raise FormatError(source, f"duplicate control name (also column {seen[name]})", column=name)
         seen[name] = i
-    if not (np.isfinite(fps) and fps > 0):
-        raise FormatError(source, f"frame rate must be a positive number, got {fps!r}")
+    if not (np.isfinite(fps) and 0 < fps <= limits.MAX_FPS):
+        raise FormatError(source, f"frame rate must be a positive number of at most {limits.MAX_FPS:g} fps, "
+                          f"got {fps!r}")
     bad = ~np.isfinite(values)
     if bad.any():
         frame, col = (int(v) for v in np.argwhere(bad)[0])

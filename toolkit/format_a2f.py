@@ -22,6 +22,8 @@ from .atomic import atomic_file
 from .clip import Clip
 from .errors import FormatError
 from .format_csv import check_names, encode_rows, read_text
+from .json_input import loads
+from .limits import MAX_FPS
 
 NAME = "a2f"
 EXTRAS_KEY = "a2f"
@@ -57,11 +59,7 @@ def _weights(path: str | os.PathLike[str], mat: object, names: tuple[str, ...]) 
 
 def read(path: str | os.PathLike[str], fps: float | None = None) -> Clip:
     """Read an Audio2Face blendshape JSON; ``fps`` overrides ``exportFps``."""
-    text = read_text(path)
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise FormatError(path, f"not valid JSON ({e.msg})", line=e.lineno) from None
+    doc = loads(read_text(path), path, "the file")
     if not isinstance(doc, dict):
         raise FormatError(path, "not an Audio2Face export (the JSON is not an object)")
     missing = [k for k in _REQUIRED if k not in doc]
@@ -85,6 +83,9 @@ def read(path: str | os.PathLike[str], fps: float | None = None) -> Clip:
     rate = doc["exportFps"] if fps is None else fps
     if isinstance(rate, bool) or not isinstance(rate, (int, float)):
         raise FormatError(path, f"exportFps must be a number, got {rate!r}", column="exportFps")
+    if not 0 < rate <= MAX_FPS:
+        raise FormatError(path, f"exportFps must be a frame rate above 0 and at most {MAX_FPS:g}, got {rate!r}",
+                          column="exportFps")
     extras = {EXTRAS_KEY: {k: v for k, v in doc.items() if k not in _REQUIRED}}
     return Clip(values, names, float(rate), None, Path(path), extras)
 

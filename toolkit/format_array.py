@@ -25,14 +25,17 @@ from .atomic import atomic_file
 from .clip import Clip
 from .errors import FormatError
 from .format_csv import (
+    check_line_ends,
     data_lines,
     parse_numeric_rows,
     read_text,
     sniff_delimiter,
     split_header,
 )
+from .input_files import read_head
 from .name_orders import DROPPED, orders_hint, resolve_names
 from .number_text import encode_rows
+from .versioned_npz import check_npy_header
 
 NAME = "array"
 NPY_MAGIC = b"\x93NUMPY"
@@ -40,21 +43,18 @@ NPY_MAGIC = b"\x93NUMPY"
 
 def sniff_headerless(first_line: str) -> bool:
     """Whether a text file's first non-blank line is all numbers (no header of names)."""
-    fields = split_header(first_line, sniff_delimiter(first_line))
     try:
+        fields = split_header(first_line, sniff_delimiter(first_line))
         [float(f) for f in fields]
-    except ValueError:
+    except (ValueError, FormatError):  # FormatError: a line the csv module refuses; the reader says where
         return False
     return bool(fields)
 
 
 def _load(path: Path) -> np.ndarray:
-    try:
-        with open(path, "rb") as f:
-            magic = f.read(len(NPY_MAGIC))
-    except OSError as e:
-        raise FormatError(path, f"cannot read ({e.strerror})") from None
+    magic = read_head(path, len(NPY_MAGIC))
     if magic == NPY_MAGIC:
+        check_npy_header(path)
         try:
             arr = np.load(path, allow_pickle=False)
         except (ValueError, OSError) as e:
@@ -66,11 +66,12 @@ def _load(path: Path) -> np.ndarray:
                               f"{arr.dtype} {arr.shape}")
         return arr.astype(np.float64)
     text = read_text(path)
+    check_line_ends(path, text)
     first, first_line, rest, numbers = data_lines(text)
     if not first:
         raise FormatError(path, "empty file (zero frames)")
     delim = sniff_delimiter(first)
-    width = len(split_header(first, delim))
+    width = len(split_header(first, delim, path, first_line))
     columns = list(range(1, width + 1))  # errors name columns by number: there are no names
     return parse_numeric_rows(path, [first] + rest, [first_line] + numbers, delim, columns)
 

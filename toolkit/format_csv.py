@@ -6,7 +6,10 @@ A generic CSV has one header row of control names and one row per frame. An opti
 column, so MediaPipe Face Landmarker blendshape CSVs (category names as the header) read as
 ARKit. Both must increase. Without a
 ``time`` column the rate must be passed as ``fps``. Commas, semicolons and tabs are
-recognised from the header; UTF-8 with or without a byte-order mark.
+recognised from the header; UTF-8 with or without a byte-order mark; LF or CRLF line ends
+(a file of CR-only line ends, as classic Mac OS wrote them, is refused with a hint). A field
+the ``csv`` module cannot take (over its 131,072-character limit, a stray line break in an
+unquoted field) is a :class:`~facts.toolkit.errors.FormatError` naming the line.
 
 A measured rate within 0.03 % of a standard one (24, 29.97, 30, 60 ...) reads as that one;
 any other reads as the shortest decimal the times' precision supports. Writing produces
@@ -15,7 +18,8 @@ any other reads as the shortest decimal the times' precision supports. Writing p
 float32 back exactly, else ``%.9g``, which always does.
 
 Offers :func:`read`, :func:`write`, and for the other text formats :func:`read_text`,
-:func:`data_lines`, :func:`sniff_delimiter`, :func:`split_header`, :func:`check_names`,
+:func:`data_lines`, :func:`check_line_ends`, :func:`csv_rows`, :func:`sniff_delimiter`,
+:func:`split_header`, :func:`check_names`,
 :func:`parse_numeric_rows` and :func:`encode_rows`. Problems raise
 :class:`~facts.toolkit.errors.FormatError` naming file, line and column (columns by name, or
 by 1-based number where there is no name).
@@ -27,13 +31,15 @@ import csv
 import io
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from . import limits
 from .clip import ROW_TIMES_KEY, Clip
 from .errors import FactsError, FormatError
+from .input_files import read_input
 from .lost import DEFAULT_POLICY, LOST_KEY, POLICY_KEY, check_policy, fill_lost, lost_mask
 from .name_orders import DROPPED
 from .number_text import encode_rows
@@ -48,12 +54,7 @@ _TIME_DECIMALS = 9
 
 def read_text_bom(path: str | os.PathLike[str]) -> tuple[str, bool]:
     """A text file's contents (UTF-8 with or without a byte-order mark) and whether it had one."""
-    try:
-        data = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise FormatError(path, "no such file") from None
-    except OSError as e:
-        raise FormatError(path, f"cannot read ({e.strerror})") from None
+    data = read_input(path, "file", limits.MAX_TEXT_BYTES)
     try:
         return data.decode("utf-8-sig"), data.startswith(b"\xef\xbb\xbf")
     except UnicodeDecodeError as e:
@@ -64,6 +65,30 @@ def read_text_bom(path: str | os.PathLike[str]) -> tuple[str, bool]:
 def read_text(path: str | os.PathLike[str]) -> str:
     """A text file's contents, UTF-8 with or without a byte-order mark."""
     return read_text_bom(path)[0]
+
+
+def check_line_ends(path: str | os.PathLike[str] | None, text: str) -> None:
+    """Refuse text whose lines end in CR alone (it would read as one endless line)."""
+    if "\r" in text.rstrip("\r") and "\n" not in text:
+        raise FormatError(path, "its lines end in carriage returns (CR) alone, as classic Mac OS wrote them; "
+                          "facts reads LF or CRLF line ends: convert it (e.g. tr '\\r' '\\n')", line=1)
+
+
+def csv_rows(path: str | os.PathLike[str] | None, lines: Sequence[str], delimiter: str,
+             line_numbers: Sequence[int] | None = None) -> Iterator[list[str]]:
+    """The fields of each of ``lines`` (``csv`` quoting rules); a line the ``csv`` module
+    refuses is a :class:`FormatError` naming it (``line_numbers``: each line's number)."""
+    reader = csv.reader(lines, delimiter=delimiter)
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as e:
+            k = max(reader.line_num, 1) - 1
+            line = line_numbers[k] if line_numbers is not None and k < len(line_numbers) else None
+            raise FormatError(path, f"not readable as CSV ({e})", line=line) from None
+        yield row
 
 
 def data_lines(text: str) -> tuple[str, int, list[str], list[int]]:
@@ -87,9 +112,12 @@ def sniff_delimiter(header: str) -> str:
     return best if counts[best] else ","
 
 
-def split_header(header: str, delimiter: str) -> list[str]:
-    """The header's field names, unquoted and stripped of surrounding spaces."""
-    return [f.strip() for f in next(csv.reader([header], delimiter=delimiter))]
+def split_header(header: str, delimiter: str, path: str | os.PathLike[str] | None = None,
+                 line: int | None = None) -> list[str]:
+    """The header's field names, unquoted and stripped of surrounding spaces (``path`` and
+    ``line`` name it when the ``csv`` module refuses it)."""
+    row = next(csv_rows(path, [header], delimiter, None if line is None else [line]), [])
+    return [f.strip() for f in row]
 
 
 def check_names(path: str | os.PathLike[str] | None, names: Sequence[str], line: int | None,
@@ -109,7 +137,7 @@ def _parse_slow(path: str | os.PathLike[str] | None, lines: Sequence[str], line_
                 delimiter: str, columns: Sequence[str], skip: int) -> np.ndarray:
     """Cell-by-cell parse: returns the table or raises naming the first bad line and column."""
     out = np.empty((len(lines), len(columns) - skip), dtype=np.float64)
-    for r, row in enumerate(csv.reader(lines, delimiter=delimiter)):
+    for r, row in enumerate(csv_rows(path, lines, delimiter, line_numbers)):
         line = line_numbers[r]
         if len(row) < len(columns):
             raise FormatError(path, f"ragged row: {len(row)} fields where the header has {len(columns)}",
@@ -174,9 +202,10 @@ def _check_cells(path: str | os.PathLike[str] | None, table: np.ndarray, line_nu
                           column=columns[c + skip])
 
 
-def _is_lost(line: str, delimiter: str, n_fields: int, keep: Sequence[int]) -> bool:
+def _is_lost(path: str | os.PathLike[str] | None, line: str, number: int, delimiter: str, n_fields: int,
+             keep: Sequence[int]) -> bool:
     """Whether a row is empty apart from the fields in ``keep`` (time, timecode, count)."""
-    cells = next(csv.reader([line], delimiter=delimiter)) if '"' in line else line.split(delimiter)
+    cells = next(csv_rows(path, [line], delimiter, [number])) if '"' in line else line.split(delimiter)
     if len(cells) > n_fields:
         return False
     return all(not cell.strip() for i, cell in enumerate(cells) if i not in keep)
@@ -198,7 +227,8 @@ def parse_rows_with_lost(
         return parse_numeric_rows(path, lines, line_numbers, delimiter, columns, skip), np.zeros(len(lines), bool)
     except FormatError:
         # Only a file that does not parse as a plain table is searched for lost rows.
-        lost = np.array([_is_lost(line, delimiter, len(columns), keep) for line in lines], bool)
+        lost = np.array([_is_lost(path, line, n, delimiter, len(columns), keep)
+                         for line, n in zip(lines, line_numbers)], bool)
         if not lost.any():
             raise
     if lost.all():
@@ -216,7 +246,7 @@ def parse_rows_with_lost(
         raise FormatError(path, e.reason, line=e.line, frame=int(good[e.frame]), column=e.column) from None
     kept = [k for k in keep if k >= skip]
     for i in np.flatnonzero(lost).tolist():
-        cells = next(csv.reader([lines[i]], delimiter=delimiter))
+        cells = next(csv_rows(path, [lines[i]], delimiter, [int(numbers[i])]))
         for k in kept:
             cell = cells[k] if k < len(cells) else ""
             try:
@@ -249,11 +279,12 @@ def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEF
     ``lost`` fills rows empty apart from the time (see :mod:`facts.toolkit.lost`)."""
     check_policy(lost)
     text, bom = read_text_bom(path)
+    check_line_ends(path, text)
     header, header_line, lines, numbers = data_lines(text)
     if not header:
         raise FormatError(path, "empty file (no header, zero frames)")
     delim = sniff_delimiter(header)
-    fields = split_header(header, delim)
+    fields = split_header(header, delim, path, header_line)
     check_names(path, fields, header_line)
     lower = [f.lower() for f in fields]
     index = {name: lower.index(name) for name in INDEX_COLUMNS if name in lower}
@@ -273,7 +304,7 @@ def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEF
             raise FormatError(path, "one row cannot give a frame rate: pass the rate "
                               "(facts convert --in-fps N, facts info --fps N)")
         tcol = index["time"]
-        first, last = (row[tcol] for row in csv.reader([lines[0], lines[-1]], delimiter=delim))
+        first, last = (row[tcol] for row in csv_rows(path, [lines[0], lines[-1]], delim, [numbers[0], numbers[-1]]))
         fps = _rate_from_times(table[:, tcol], first, last)
     if "time" in index:
         times = table[:, index["time"]]

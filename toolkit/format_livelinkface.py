@@ -4,8 +4,10 @@ Each row is stamped ``HH:MM:SS:FF.fff`` on a 60 fps timecode base (see
 :mod:`facts.toolkit.timecode`). The row rate comes from the timecodes' spacing (over the
 whole take when rows are evenly spaced, the median spacing when some were dropped), snapped
 to a standard rate: Epic's 30 Hz takes advance about two base frames a row. A single row
-reads at the base rate unless ``fps`` is given. Both header spellings exist in the wild
-(``BlendShapeCount``, ``BlendshapeCount``) and both read. The clip keeps the file's own column
+reads at the base rate unless ``fps`` is given; rows that all carry the same timecode give
+no rate at all and are refused unless ``fps`` is given (then they are read as evenly
+spaced). Both header spellings exist in the wild (``BlendShapeCount``, ``BlendshapeCount``)
+and both read. The clip keeps the file's own column
 names and order, its first timecode as ``start_timecode``, every row's timecode in
 ``extras["llf_timecodes"]``, each row's real time (``row_times``), the take's
 :class:`~facts.toolkit.timecode.FrameTiming` (nominal and measured rate, dropped, repeated
@@ -37,7 +39,7 @@ from . import rigs
 from .arkit import LIVE_LINK_FACE_ORDER, LIVE_LINK_FACE_ROTATIONS
 from .clip import ROW_TIMES_KEY, Clip
 from .errors import FactsError, FormatError
-from .format_csv import check_names, data_lines, parse_rows_with_lost, read_text_bom, split_header
+from .format_csv import check_line_ends, check_names, data_lines, parse_rows_with_lost, read_text_bom, split_header
 from .lost import DEFAULT_POLICY, LOST_KEY, POLICY_KEY, check_policy, fill_lost, lost_mask
 from .number_text import encode_rows
 from .source_text import SOURCE_KEY, SourceText, write_text_clip
@@ -99,11 +101,12 @@ def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEF
     ``lost`` fills rows of only a timecode and count (see :mod:`facts.toolkit.lost`)."""
     check_policy(lost)
     text, bom = read_text_bom(path)
+    check_line_ends(path, text)
     header, header_line, lines, numbers = data_lines(text)
     if not sniff(header):
         raise FormatError(path, "not a Live Link Face CSV (the header must start Timecode,BlendShapeCount)",
                           line=header_line or 1)
-    fields = split_header(header, ",")
+    fields = split_header(header, ",", path, header_line)
     check_names(path, fields, header_line)
     names = fields[2:]
     if not names:
@@ -120,10 +123,15 @@ def read(path: str | os.PathLike[str], fps: float | None = None, lost: str = DEF
                           column=fields[1])
     values = table[:, 1:]
     rate, frames, timing = _row_timing(path, codes, numbers)
+    frozen = len(codes) > 1 and rate is None  # every row has the same timecode
+    if frozen and fps is None:
+        raise FormatError(path, f"every row has the timecode {codes[0]}, so the rows give no frame rate: pass the "
+                          "rate (facts convert --in-fps N, facts info --fps N)", line=numbers[1], column="Timecode")
     if fps is None:
         fps = rate if rate is not None else float(timing.base)
+    times = np.arange(len(codes)) / float(fps) if frozen else (frames - frames[0]) / timing.base
     extras = {TIMECODES_KEY: tuple(codes), BASE_KEY: timing.base, COUNT_KEY: fields[1], TIMING_KEY: timing,
-              ROW_TIMES_KEY: (frames - frames[0]) / timing.base}
+              ROW_TIMES_KEY: times}
     if lost_rows.any():
         values = fill_lost(values, lost_rows, lost, path, numbers)
         extras[LOST_KEY] = lost_rows

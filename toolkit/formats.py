@@ -36,6 +36,7 @@ from pathlib import Path
 from . import format_a2f, format_array, format_csv, format_livelinkface, format_npz
 from .clip import Clip
 from .errors import FactsError, FormatError
+from .input_files import read_head
 from .lost import DEFAULT_POLICY, check_policy
 from .rigs import get_rig
 from .versioned_npz import schema_of
@@ -85,15 +86,7 @@ def canonical_format(name: str) -> str:
 def detect_format(path: str | os.PathLike[str]) -> str:
     """The format of an existing file, from its content (``aligned`` for aligned takes)."""
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            head = f.read(65536)
-    except FileNotFoundError:
-        raise FormatError(path, "no such file") from None
-    except IsADirectoryError:
-        raise FormatError(path, "is a directory, not a clip file") from None
-    except OSError as e:
-        raise FormatError(path, f"cannot read ({e.strerror})") from None
+    head = read_head(path, 65536)
     if head.startswith(b"PK"):
         return ALIGNED if schema_of(path) == "facts.aligned" else "npz"
     if head.startswith(format_array.NPY_MAGIC):

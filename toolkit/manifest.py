@@ -16,6 +16,9 @@ CSV manifests may start with a ``# facts.manifest 1`` line and JSONL manifests w
 ``{"schema": "facts.manifest", "version": 1}`` line; :func:`write_manifest` writes them, and
 readers refuse other versions. :func:`row_record` turns a row back into columns with its paths
 relative to another folder, so a job can write a filled-in copy of a manifest elsewhere.
+:func:`is_manifest_file` tells a manifest from a take by its name and first line only.
+A manifest is a regular file of at most :data:`facts.toolkit.limits.MAX_MANIFEST_BYTES`; its
+JSON lines are read by :func:`facts.toolkit.json_input.loads` (bounded nesting).
 Problems raise :class:`FormatError` naming the manifest line and column.
 """
 
@@ -28,8 +31,11 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from facts.toolkit import limits
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
+from facts.toolkit.input_files import read_head, read_input
+from facts.toolkit.json_input import loads
 
 SCHEMA = "facts.manifest"
 VERSION = 1
@@ -104,6 +110,23 @@ def output_path(out_dir: str | os.PathLike[str], take: str, suffix: str) -> Path
     return path
 
 
+def is_manifest_file(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` (an existing regular file) is a manifest rather than a take: a
+    ``.jsonl``/``.ndjson`` name, or a ``.csv`` whose first row (in its first 64 kB) names
+    both ``take`` and ``animation`` columns. Reads no more than those 64 kB."""
+    path = Path(path)
+    if path.suffix.lower() in (".jsonl", ".ndjson"):
+        return True
+    if path.suffix.lower() != ".csv":
+        return False
+    text = read_head(path, 1 << 16).decode("utf-8-sig", errors="replace")
+    for line in text.splitlines():
+        if line.strip() and not line.startswith("#"):
+            cols = [c.strip() for c in line.replace(";", ",").replace("\t", ",").split(",")]
+            return "take" in cols and "animation" in cols
+    return False
+
+
 def _records(path: Path, text: str) -> tuple[list[tuple[int, dict[str, str]]], list[str]]:
     """(line, record) pairs and the column names in file order."""
     lines = text.splitlines()
@@ -116,10 +139,7 @@ def _records(path: Path, text: str) -> tuple[list[tuple[int, dict[str, str]]], l
         for i, raw in enumerate(lines, start=1):
             if not raw.strip():
                 continue
-            try:
-                obj = json.loads(raw)
-            except json.JSONDecodeError as e:
-                raise FormatError(path, f"not valid JSON ({e.msg})", line=i) from None
+            obj = loads(raw, path, "the line", line=i)
             if not isinstance(obj, dict):
                 raise FormatError(path, "each line must be a JSON object", line=i)
             if "schema" in obj and i == first + 1:
@@ -144,7 +164,10 @@ def _records(path: Path, text: str) -> tuple[list[tuple[int, dict[str, str]]], l
     except csv.Error:
         dialect = csv.excel
     reader = csv.reader(io.StringIO(body), dialect)
-    rows = list(reader)
+    try:
+        rows = list(reader)
+    except csv.Error as e:
+        raise FormatError(path, f"not readable as CSV ({e})", line=start + reader.line_num) from None
     if not rows:
         raise FormatError(path, "the manifest has no header row")
     header = [h.strip() for h in rows[0]]
@@ -172,12 +195,15 @@ def _check_version(path: Path, schema: object, version: object, line: int) -> No
 def read_manifest(path: str | os.PathLike[str]) -> Manifest:
     """Read a CSV or JSONL manifest; resolve paths against its folder; check ids and splits."""
     path = Path(path)
+    data = read_input(path, "manifest file", limits.MAX_MANIFEST_BYTES)
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise FormatError(path, "a binary file (it holds NUL bytes), not a manifest", line=data[:nul].count(b"\n") + 1)
     try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise FormatError(path, "no such manifest file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise FormatError(path, f"cannot read the manifest ({e})") from None
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise FormatError(path, f"cannot read the manifest: not UTF-8 (byte {e.start})",
+                          line=data[:e.start].count(b"\n") + 1) from None
     records, columns = _records(path, text)
     if not records:
         raise FormatError(path, "the manifest lists no takes")

@@ -52,6 +52,7 @@ ratio is so fine that the filter bank would not fit in memory.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from functools import lru_cache
 from math import ceil, gcd, pi
@@ -333,17 +334,24 @@ class Resampler:
             self._buf_start += cut
 
 
-def resample_audio(x: np.ndarray, rate_in: int, rate_out: int) -> np.ndarray:
+def resample_audio(x: np.ndarray, rate_in: int, rate_out: int, source: str | os.PathLike[str] | None = None
+                   ) -> np.ndarray:
     """Resample ``x`` (``[n]`` or ``[n, channels]``) from ``rate_in`` to ``rate_out`` Hz.
 
     Returns float32 with ``output_length(n, rate_in, rate_out)`` samples (see the module
     docstring for timing and quality). Equal rates return a float32 copy. Work proceeds in
     blocks through :class:`Resampler`, so memory beyond input and output stays bounded.
+    ``source``, the file the audio came from, names it in errors (a rate no filter serves).
     """
     x = np.asarray(x)
     if x.ndim not in (1, 2):
         raise FactsError(f"audio must be [samples] or [samples, channels], got shape {x.shape}")
-    resampler = Resampler(rate_in, rate_out)
+    try:
+        resampler = Resampler(rate_in, rate_out)
+    except FactsError as e:
+        if source is None:
+            raise
+        raise FactsError(f"{source}: {e}") from None
     if resampler.rate_in == resampler.rate_out:
         return np.array(x, dtype=np.float32)
     y = np.empty((output_length(x.shape[0], rate_in, rate_out),) + x.shape[1:], dtype=np.float32)

@@ -12,8 +12,10 @@ Before any array is loaded, :func:`check_members` reads every member's ``.npy`` 
 (a few bytes, decompressing nothing else): a member holding Python objects (which only
 pickle could load; facts never loads pickle) or declaring more bytes than the zip entry
 holds or than :data:`facts.toolkit.limits.MAX_NPZ_BYTES` is refused, naming the member, so
-loading never takes unbounded memory. A member of the wrong kind (a string where a number
-belongs) raises ``ValueError``/``TypeError`` in the reader, which
+loading never takes unbounded memory (an item of zero bytes, ``<U0``, counts as one byte:
+a trillion of them would still be made one by one). :func:`check_npy_header` does the same
+for a bare ``.npy`` file. Only regular files are opened (:mod:`facts.toolkit.input_files`).
+A member of the wrong kind (a string where a number belongs) raises ``ValueError``/``TypeError`` in the reader, which
 :func:`open_versioned_npz` turns into a :class:`FormatError` naming the member read last.
 """
 
@@ -30,6 +32,7 @@ import numpy as np
 from . import limits
 from .atomic import atomic_file
 from .errors import FormatError, SchemaVersionError
+from .input_files import check_input, open_input
 
 _UNREADABLE = (OSError, ValueError, zipfile.BadZipFile, EOFError)
 # What a reader raises on a member of the wrong kind: float("abc"), int(array of 3), ...
@@ -47,10 +50,41 @@ def write_versioned_npz(
     return path
 
 
+def _declared_bytes(path: str | os.PathLike[str], f, what: str, available: int) -> int:
+    """The bytes the ``.npy`` header at ``f`` declares, refusing objects and more than ``available``."""
+    try:
+        version = np.lib.format.read_magic(f)
+        reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = reader(f)
+    except (ValueError, EOFError, SyntaxError) as e:
+        raise FormatError(path, f"{what} is not a readable array ({e})") from None
+    if dtype.hasobject:
+        raise FormatError(path, f"{what} holds Python objects, which only pickle could load (facts never loads "
+                          "pickle)")
+    nbytes = int(np.prod(shape, dtype=object)) * max(dtype.itemsize, 1)
+    if nbytes > available:
+        raise FormatError(path, f"{what} declares shape {list(shape)} of {dtype} ({nbytes} bytes) but holds "
+                          f"only {available} bytes")
+    return nbytes
+
+
+def check_npy_header(path: str | os.PathLike[str], max_bytes: int | None = None) -> None:
+    """Refuse a ``.npy`` file whose header declares objects or more data than it holds or than
+    ``max_bytes`` (default :data:`~facts.toolkit.limits.MAX_NPZ_BYTES`)."""
+    limit = limits.MAX_NPZ_BYTES if max_bytes is None else max_bytes
+    with open_input(path) as f:
+        size = os.fstat(f.fileno()).st_size
+        nbytes = _declared_bytes(path, f, "the array", size)
+    if nbytes > limit:
+        raise FormatError(path, f"the array declares {nbytes} bytes, over the {limit}-byte limit (a damaged or "
+                          "hostile file?)")
+
+
 def check_members(path: str | os.PathLike[str], max_bytes: int | None = None) -> None:
     """Refuse an ``.npz`` whose members hold objects or declare too much data (see module doc)."""
     limit = limits.MAX_NPZ_BYTES if max_bytes is None else max_bytes
     total = 0
+    check_input(path)
     try:
         with zipfile.ZipFile(path) as zf:
             for info in zf.infolist():
@@ -59,20 +93,7 @@ def check_members(path: str | os.PathLike[str], max_bytes: int | None = None) ->
                     raise FormatError(path, f"member {member!r} declares {info.file_size} bytes, over the "
                                       f"{limit}-byte limit for one .npz (a damaged or hostile file?)")
                 with zf.open(info) as f:
-                    try:
-                        version = np.lib.format.read_magic(f)
-                        reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                                  else np.lib.format.read_array_header_2_0)
-                        shape, _, dtype = reader(f)
-                    except (ValueError, EOFError, SyntaxError) as e:
-                        raise FormatError(path, f"member {member!r} is not a readable array ({e})") from None
-                if dtype.hasobject:
-                    raise FormatError(path, f"member {member!r} holds Python objects, which only pickle could "
-                                      "load (facts never loads pickle)")
-                nbytes = int(np.prod(shape, dtype=object)) * dtype.itemsize
-                if nbytes > info.file_size:
-                    raise FormatError(path, f"member {member!r} declares shape {list(shape)} of {dtype} "
-                                      f"({nbytes} bytes) but holds only {info.file_size} bytes")
+                    nbytes = _declared_bytes(path, f, f"member {member!r}", info.file_size)
                 total += nbytes
                 if total > limit:
                     raise FormatError(path, f"the arrays declare over {limit} bytes in all, the limit for one "
@@ -127,7 +148,7 @@ def open_versioned_npz(
     clip. The yielded file is closed on exit.
     """
     try:
-        with open(path, "rb") as f:
+        with open_input(path) as f:
             magic = f.read(6)
         # np.load tries pickle on anything else and would blame pickling, not the file's kind.
         if not magic.startswith((b"PK", b"\x93NUMPY")):

@@ -31,8 +31,9 @@ Raises
 audio, truncated or corrupt WAV (a chunk running past the end of the file, no ``fmt `` or
 ``data`` chunk, inconsistent sizes, NaN in float data) and codecs other than PCM and float;
 :class:`~facts.toolkit.errors.MissingDependencyError` when a non-WAV file needs ``soundfile``
-(``pip install 'facts[audio]'``); :class:`~facts.toolkit.errors.FactsError` for unreadable
-paths and for :func:`write_wav` inputs that cannot be written.
+(``pip install 'facts[audio]'``); :class:`FormatError` for paths that are not regular files
+(:mod:`facts.toolkit.input_files`); :class:`~facts.toolkit.errors.FactsError` for
+:func:`write_wav` inputs that cannot be written.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ import numpy as np
 
 from .atomic import atomic_file
 from .errors import FactsError, FormatError, MissingDependencyError
+from .input_files import check_input, open_input
 
 _PCM = 0x0001
 _FLOAT = 0x0003
@@ -113,16 +115,14 @@ class _Fmt:
 def read_audio(path: str | os.PathLike[str], mono: bool = True) -> Audio:
     """Read an audio file to float32 samples in -1..1 (see the module docstring)."""
     path = Path(path)
-    try:
-        f = open(path, "rb")
-    except OSError as e:
-        raise FactsError(f"{path}: cannot open audio file: {e.strerror or e}") from None
+    f = open_input(path, "audio file")
     with f:
         size = os.fstat(f.fileno()).st_size
         head = f.read(12)
         if head[:4] == b"RIFF" and head[8:12] == b"WAVE":
             return _read_wav(f, path, size, mono)
     if head[:4] in _SOUNDFILE_MAGIC or path.suffix.lower() in _SOUNDFILE_SUFFIXES:
+        check_input(path, "audio file")  # soundfile opens it again by name
         return _read_soundfile(path, mono)
     if not head:
         raise FormatError(path, "the file is empty")

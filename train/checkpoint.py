@@ -41,6 +41,7 @@ from facts import __version__
 from facts.phonemes.visemes import VISEMES
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
+from facts.toolkit.json_input import Obj, loads
 
 from .networks import NetSpec, build_network
 
@@ -208,7 +209,7 @@ def read_header(path: str | Path) -> dict[str, Any]:
     if "facts" not in meta:
         raise FormatError(path, "a safetensors file without a facts checkpoint header")
     try:
-        header = json.loads(meta["facts"])
+        header = loads(meta["facts"], path, "the checkpoint header", Obj())
     except json.JSONDecodeError as e:
         raise FormatError(path, f"damaged checkpoint header: {e}") from None
     if header.get("schema") != SCHEMA:

@@ -164,11 +164,11 @@ def _pcm16(audio: Audio) -> tuple[bytes, float]:
     if x.ndim == 2:
         x = x.mean(axis=1)
     if x.ndim != 1 or x.size == 0:
-        raise FactsError("the audio has no samples to align")
+        raise FactsError(f"{audio.source or '<audio>'}: the audio has no samples to align")
     rate = int(audio.rate)
     duration = x.size / rate
     if rate != MODEL_RATE:
-        x = resample_audio(x, rate, MODEL_RATE)
+        x = resample_audio(x, rate, MODEL_RATE, source=audio.source)
     pad = np.zeros(int(round(PAD_SECONDS * MODEL_RATE)), dtype=np.float32)
     x = np.concatenate([pad, x, pad])
     return (np.clip(x, -1.0, 1.0) * 32767.0).round().astype("<i2").tobytes(), duration
