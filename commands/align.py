@@ -46,7 +46,7 @@ examples:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("paths", nargs="*", metavar="AUDIO ANIMATION",
+    p.add_argument("paths", nargs="*", type=Path, metavar="AUDIO ANIMATION",
                    help="audio then animation (animation alone with --textgrid)")
     p.add_argument("-o", "--output", type=Path,
                    help="aligned .npz to write (batch mode: folder for rows without 'aligned')")

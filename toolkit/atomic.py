@@ -21,14 +21,16 @@ import errno
 import os
 import re
 import shutil
+import stat
 import sys
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
 from .errors import FactsError
+from .input_files import kind_of_mode
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -99,8 +101,59 @@ def remove_stale_temporaries(dest: str | os.PathLike[str], say: Callable[[str], 
     return removed
 
 
-def _reason(e: OSError) -> str:
+def os_error_reason(e: OSError) -> str:
+    """A short reason for a file system error: "no space left on the device", "permission denied" ..."""
     return _REASONS.get(e.errno or 0, e.strerror or str(e))
+
+
+# The inputs of the running command, (st_dev, st_ino) -> (path, role); a stack of tables.
+_protected: list[dict[tuple[int, int], tuple[Path, str]]] = []
+
+
+@contextmanager
+def protect_inputs(inputs: Mapping[str | os.PathLike[str], str]) -> Iterator[None]:
+    """While the block runs, refuse any output that is one of ``inputs`` (path -> its role in
+    messages, e.g. ``"--textgrid"``); paths that are not existing regular files are ignored."""
+    table: dict[tuple[int, int], tuple[Path, str]] = {}
+    for path, role in inputs.items():
+        try:
+            st = os.stat(path)
+        except OSError:
+            continue
+        if stat.S_ISREG(st.st_mode):
+            table[(st.st_dev, st.st_ino)] = (Path(path).resolve(), role)
+    _protected.append(table)
+    try:
+        yield
+    finally:
+        _protected.remove(table)
+
+
+def check_replaceable(dest: str | os.PathLike[str]) -> None:
+    """Refuse to write ``dest`` when it is a FIFO, device or socket, or one of the protected
+    inputs (see the module doc); a missing ``dest``, a regular file or a folder passes."""
+    try:
+        st = os.stat(dest)
+    except OSError:
+        return  # nothing there (or unreachable: the write itself says why)
+    if not (stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode)):
+        raise FactsError(f"{dest}: is {kind_of_mode(st.st_mode)}; facts writes regular files and never replaces "
+                         "one of these (name a file to write)")
+    for table in _protected:
+        hit = table.get((st.st_dev, st.st_ino))
+        if hit is not None:
+            same = "" if Path(dest).resolve() == hit[0] else f", {hit[0]}"
+            raise FactsError(f"{dest}: is an input of this command ({hit[1]}{same}); refusing to write over it "
+                             "(name another output)")
+
+
+def _check_folder_replaceable(dest: Path) -> None:
+    """Refuse to replace folder ``dest`` when a protected input lies inside it."""
+    root = dest.resolve()
+    for table in _protected:
+        for path, role in table.values():
+            if path.is_relative_to(root):
+                raise FactsError(f"{dest}: holds an input of this command ({role}, {path}); refusing to replace it")
 
 
 def _is_ours(e: OSError, tmp: Path, dest: Path) -> bool:
@@ -124,7 +177,7 @@ def _make_parent(dest: Path) -> None:
     except (FileExistsError, NotADirectoryError):
         raise FactsError(f"{dest}: cannot write here: a file stands where a folder of its path should be") from None
     except OSError as e:
-        raise FactsError(f"{dest}: cannot create its folder ({_reason(e)})") from None
+        raise FactsError(f"{dest}: cannot create its folder ({os_error_reason(e)})") from None
 
 
 def _remove(tmp: Path) -> None:
@@ -135,33 +188,97 @@ def _remove(tmp: Path) -> None:
             tmp.unlink()
 
 
+def _is_ours_any(e: OSError, pairs: list[tuple[Path, Path]]) -> Path | None:
+    """The output whose write failed with ``e`` when the file system refused it, else None
+    (the one ``e`` names, else the first whose folder refused it)."""
+    named = {os.fsdecode(n) for n in (e.filename, e.filename2) if n is not None}
+    ours = [dest for tmp, dest in pairs if _is_ours(e, tmp, dest)]
+    exact = [dest for tmp, dest in pairs if dest in ours and named & {str(tmp), str(dest)}]
+    return (exact or ours or [None])[0]
+
+
 @contextmanager
 def atomic_file(dest: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path; rename it to ``dest`` when the block succeeds.
 
-    The parent directory is created if needed; an existing folder at ``dest`` is an error. The
-    temporary keeps ``dest``'s suffix so libraries that choose behaviour by extension
-    (``np.save``, ``np.savez``) do not add one.
+    The parent directory is created if needed; an existing folder at ``dest`` is an error, and
+    so is anything :func:`check_replaceable` refuses. The temporary keeps ``dest``'s suffix so
+    libraries that choose behaviour by extension (``np.save``, ``np.savez``) do not add one.
     """
-    dest = Path(dest)
-    if dest.is_dir():
-        raise FactsError(f"{dest}: is a folder, not a file (name a file to write)")
-    _make_parent(dest)
-    remove_stale_temporaries(dest)
-    tmp = _temp_beside(dest)
-    tmp = tmp.with_name(tmp.name + dest.suffix)
-    try:
+    with atomic_files(dest) as (tmp,):
         yield tmp
-        if not tmp.exists():
-            raise FactsError(f"{dest}: nothing was written")
-        os.chmod(tmp, 0o666 & ~_UMASK)
-        os.replace(tmp, dest)
+
+
+@contextmanager
+def atomic_files(*dests: str | os.PathLike[str]) -> Iterator[tuple[Path, ...]]:
+    """Yield one temporary path per destination; rename them all when the block succeeds.
+
+    Like :func:`atomic_file` for files that belong together: if any of them cannot be
+    written or renamed, the ones already renamed are put back as they were (an old file
+    that was replaced is restored), so either all appear or none does.
+    """
+    paths = [Path(d) for d in dests]
+    for dest in paths:
+        if dest.is_dir():
+            raise FactsError(f"{dest}: is a folder, not a file (name a file to write)")
+        check_replaceable(dest)
+        _make_parent(dest)
+        remove_stale_temporaries(dest)
+    pairs = []
+    for dest in paths:
+        tmp = _temp_beside(dest)
+        pairs.append((tmp.with_name(tmp.name + dest.suffix), dest))
+    try:
+        yield tuple(tmp for tmp, _ in pairs)
+        for tmp, dest in pairs:
+            if not tmp.exists():
+                raise FactsError(f"{dest}: nothing was written")
+            os.chmod(tmp, 0o666 & ~_UMASK)
+        _rename_all(pairs)
     except OSError as e:
-        if _is_ours(e, tmp, dest):
-            raise FactsError(f"{dest}: cannot write it ({_reason(e)})") from None
+        dest = _is_ours_any(e, pairs)
+        if dest is not None:
+            raise FactsError(f"{dest}: cannot write it ({os_error_reason(e)})") from None
         raise
     finally:
-        _remove(tmp)
+        for tmp, _ in pairs:
+            _remove(tmp)
+
+
+def _rename_all(pairs: list[tuple[Path, Path]]) -> None:
+    """Rename each temporary onto its destination; on a failure undo the renames already done.
+
+    Every destination but the last is first hard-linked (copied where links fail) to a
+    backup, so undoing restores its old content; the last needs none (nothing follows it).
+    """
+    done: list[tuple[Path, Path | None]] = []
+    try:
+        for k, (tmp, dest) in enumerate(pairs):
+            backup = None
+            if k < len(pairs) - 1 and dest.exists():
+                backup = _temp_beside(dest)
+                try:
+                    os.link(dest, backup)
+                except OSError:
+                    shutil.copy2(dest, backup)
+            try:
+                os.replace(tmp, dest)
+            except BaseException:
+                if backup is not None:
+                    _remove(backup)
+                raise
+            done.append((dest, backup))
+    except BaseException:
+        for dest, backup in reversed(done):
+            with suppress(OSError):
+                if backup is not None:
+                    os.replace(backup, dest)
+                else:
+                    dest.unlink()
+        raise
+    for _, backup in done:
+        if backup is not None:
+            _remove(backup)
 
 
 @contextmanager
@@ -179,13 +296,16 @@ def atomic_dir(
     replaced without ``overwrite``. An existing file at ``dest`` is always an error.
     """
     dest = Path(dest)
+    check_replaceable(dest)
     if dest.exists() and not dest.is_dir():
         # Never let --force turn a mistyped output name into a deleted input file.
         raise FactsError(f"{dest}: is a file, not a folder (name a folder to write)")
     if dest.exists() and not overwrite:
         raise FactsError(f"{dest}: already exists (pass --force to replace it)")
-    if dest.exists() and check_replace is not None:
-        check_replace(dest)
+    if dest.exists():
+        if check_replace is not None:
+            check_replace(dest)
+        _check_folder_replaceable(dest)
     _make_parent(dest)
     remove_stale_temporaries(dest)
     tmp = _temp_beside(dest)
@@ -198,12 +318,12 @@ def atomic_dir(
             old = _temp_beside(dest)
             os.replace(dest, old)
             os.replace(tmp, dest)
-            shutil.rmtree(old, ignore_errors=True)
+            _remove(old)  # a folder, or the link that named one
         else:
             _rename_no_replace(tmp, dest)
     except OSError as e:
         if _is_ours(e, tmp, dest):
-            raise FactsError(f"{dest}: cannot write it ({_reason(e)})") from None
+            raise FactsError(f"{dest}: cannot write it ({os_error_reason(e)})") from None
         raise
     finally:
         _remove(tmp)
@@ -258,7 +378,7 @@ def reserve_name(dest: str | os.PathLike[str]) -> Iterator[bool]:
                 _say(f"removed {marker}, left by an interrupted run (process {pid or 'unknown'} is gone)")
             continue
         except OSError as e:
-            raise FactsError(f"{dest}: cannot write here ({_reason(e)})") from None
+            raise FactsError(f"{dest}: cannot write here ({os_error_reason(e)})") from None
         try:
             os.write(fd, str(os.getpid()).encode("ascii"))
         finally:

@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from facts.toolkit.atomic import protect_inputs
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.hashing import file_sha256
 from facts.toolkit.manifest import output_path, read_manifest, row_record, write_manifest
@@ -141,7 +142,7 @@ def _read_audio_16k(path: Path) -> np.ndarray:
     if audio.rate != RATE:
         from facts.toolkit.resample import resample_audio
 
-        x = resample_audio(x, audio.rate, RATE)
+        x = resample_audio(x, audio.rate, RATE, source=path)
     return x
 
 
@@ -401,6 +402,10 @@ def align_manifest(
                          f"{first.line}, take {first.take!r}); add an 'aligned' column or give -o DIR")
     rows = shard_rows(table.rows, shard)
     summary = BatchSummary()
+    # No take's aligned output may replace an input of any take (the manifest's own files).
+    protected = {getattr(r, col): f"{table.path} line {r.line}, column {col!r}" for r in table.rows
+                 for col in ("animation", "audio", "textgrid") if getattr(r, col) is not None}
+    protected[table.path] = "the manifest"
 
     def one(row: Any) -> tuple[str, str, list[str]]:
         inputs = inputs_from_row(row, source, out_dir)
@@ -412,7 +417,8 @@ def align_manifest(
         write_aligned(inputs.output, result.take)
         return row.take, "written", result.warnings
 
-    with Progress(len(rows), "aligning", "take") as bar, ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+    with (protect_inputs(protected), Progress(len(rows), "aligning", "take") as bar,
+          ThreadPoolExecutor(max_workers=max(1, workers)) as pool):
         futures = {pool.submit(one, row): row for row in rows}
         for fut in as_completed(futures):
             row = futures[fut]
