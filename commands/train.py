@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 NAME = "train"
@@ -46,14 +47,17 @@ MODELS = ("viseme", "stargan", "style-classifier")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``facts train``."""
     parser.add_argument("model", choices=MODELS, help="which network to train")
-    parser.add_argument("--data", required=True, metavar="DATASET_DIR", help="dataset store (facts build-dataset)")
+    parser.add_argument("--data", required=True, type=Path, metavar="DATASET_DIR",
+                        help="dataset store (facts build-dataset)")
     parser.add_argument("--run", "--run-dir", dest="run", required=True, metavar="RUN_DIR",
                         help="run directory for config, metrics and checkpoints")
+    # A string, not type=Path: the CLI protects path options as inputs, and a run rewrites its
+    # own config.toml, which may well be the file given here.
     parser.add_argument("--config", metavar="CFG.toml",
                         help="TOML configuration file (see the keys in RUN/config.toml)")
     parser.add_argument("--resume", action="store_true", help="continue the run from its latest checkpoint")
     parser.add_argument("--resume-from", metavar="CKPT", help="continue the run from this step checkpoint")
-    parser.add_argument("--mesh", metavar="MESH_DIR",
+    parser.add_argument("--mesh", type=Path, metavar="MESH_DIR",
                         help="face mesh for loss.lambda_closure's lip gap (default: the bundled ARKit face)")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="configuration overrides, e.g. optim.lr=3e-4")
     _collect_overrides_anywhere(parser)
@@ -79,11 +83,20 @@ def _collect_overrides_anywhere(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Train; print where the final checkpoint is."""
-    from pathlib import Path
+    """Train; print where the final checkpoint is (one run at a time per run folder)."""
+    import os
 
+    from facts.toolkit.folder_lock import folder_lock
+
+    # torchrun's other ranks write nothing: only the main process holds the run's lock.
+    with folder_lock(args.run, "training run", enabled=int(os.environ.get("RANK", "0")) == 0):
+        return _train(args)
+
+
+def _train(args: argparse.Namespace) -> int:
     from facts.datasets.store import open_dataset
     from facts.toolkit.errors import FactsError
+    from facts.toolkit.input_files import check_input
     from facts.train.config import load_config
     from facts.train.run_dir import RunDir
     from facts.train.train_stargan import StarGANTrainer
@@ -92,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
 
     run_dir = RunDir(args.run)
     base = args.config
+    if base is not None:
+        check_input(base, "configuration file")
     resuming = bool(args.resume or args.resume_from)
     if base is None and resuming and run_dir.config.is_file():
         base = run_dir.config
@@ -119,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _lip_gap(cfg: Any, store: Any, mesh_dir: str | None) -> Any:
+def _lip_gap(cfg: Any, store: Any, mesh_dir: Path | None) -> Any:
     """The face mesh's linear lip gap for ``store``'s controls when ``loss.lambda_closure`` needs it, else None.
 
     Computed here because ``train`` sits below ``render`` and ``evaluation``.

@@ -50,24 +50,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", type=Path, required=True, help="output file (one take) or folder (batch)")
 
 
-def _is_manifest(path: Path) -> bool:
-    if path.suffix.lower() in (".jsonl", ".ndjson"):
-        return True
-    if path.suffix.lower() != ".csv":
-        return False
-    with open(path, encoding="utf-8-sig", errors="replace") as f:
-        for line in f:
-            if line.strip() and not line.startswith("#"):
-                cols = [c.strip() for c in line.replace(";", ",").replace("\t", ",").split(",")]
-                return "take" in cols and "animation" in cols
-    return False
-
-
 def run(args: argparse.Namespace) -> int:
     from facts.export.backends import open_generator
     from facts.export.transfer import CLIP_SUFFIXES, parse_style, transfer_file
+    from facts.toolkit.atomic import check_replaceable, protect_inputs
     from facts.toolkit.errors import FactsError
-    from facts.toolkit.manifest import output_path, read_manifest
+    from facts.toolkit.folder_lock import folder_lock
+    from facts.toolkit.manifest import is_manifest_file, output_path, read_manifest
     from facts.toolkit.progress import Progress
 
     gen = open_generator(args.model, args.backend, args.threads)
@@ -75,17 +64,19 @@ def run(args: argparse.Namespace) -> int:
     source = parse_style(args.source, "--from") if args.source else None
     known_axes = {n for n, _ in gen.style_axes}
 
-    jobs: list[tuple[Path, Path, dict[str, str] | None]] = []
+    # (take, output, source style, where: how errors name it)
+    jobs: list[tuple[Path, Path, dict[str, str] | None, str]] = []
     if args.input.is_dir():
         files = sorted(p for p in args.input.iterdir() if p.is_file() and p.suffix.lower() in CLIP_SUFFIXES)
         if not files:
             raise FactsError(f"{args.input}: no takes ({', '.join(CLIP_SUFFIXES)}) in this folder")
-        jobs = [(p, args.out / p.name, source) for p in files]
-    elif args.input.is_file() and _is_manifest(args.input):
+        jobs = [(p, args.out / p.name, source, "") for p in files]  # errors name the take's file
+    elif args.input.is_file() and is_manifest_file(args.input):
         for row in read_manifest(args.input).rows:
             row_source = {k: v for k, v in row.styles.items() if k in known_axes}
             row_source.update(source or {})
-            jobs.append((row.animation, output_path(args.out, row.take, row.animation.suffix), row_source or None))
+            jobs.append((row.animation, output_path(args.out, row.take, row.animation.suffix), row_source or None,
+                         f"{args.input}: line {row.line}, take {row.take!r}"))
     elif args.input.is_file():
         transfer_file(args.input, args.out, gen, target, source, args.strength, args.format, args.lost)
         print(f"wrote {args.out} ({args.backend}, style {args.style}, strength {args.strength:g})")
@@ -93,9 +84,19 @@ def run(args: argparse.Namespace) -> int:
     else:
         raise FactsError(f"{args.input}: no such take, folder or manifest")
 
-    with Progress(len(jobs), "transfer", "takes") as bar:
-        for src, dst, src_style in jobs:
-            transfer_file(src, dst, gen, target, src_style, args.strength, args.format, args.lost)
-            bar.update()
+    # One batch at a time per folder; no output may be a take of the batch (checked before any is written).
+    roles = {src: where or "a take of the folder" for src, _, _, where in jobs}
+    with folder_lock(args.out, "batch output folder"), protect_inputs(roles):
+        for _, dst, _, _ in jobs:
+            check_replaceable(dst)
+        with Progress(len(jobs), "transfer", "takes") as bar:
+            for src, dst, src_style, where in jobs:
+                try:
+                    transfer_file(src, dst, gen, target, src_style, args.strength, args.format, args.lost)
+                except FactsError as e:
+                    if not where:
+                        raise
+                    raise FactsError(f"{where}: {e}") from None
+                bar.update()
     print(f"wrote {len(jobs)} takes to {args.out}/ ({args.backend}, style {args.style})")
     return 0

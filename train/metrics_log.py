@@ -4,7 +4,10 @@
 (``{"step": ..., "phase": "train"|"val", "time": ..., <metric>: <number>}``) and mirrors the
 numbers to ``tensorboard/`` when ``torch.utils.tensorboard`` imports (the optional
 ``tensorboard`` package). Only the main process logs; other ranks get a log that drops
-everything. :func:`truncate_metrics` drops rows past a resumed step;
+everything. A row that cannot be appended (a full disk, a folder made read-only) stops
+training with one :class:`~facts.toolkit.errors.FactsError` naming the file.
+:func:`truncate_metrics` drops rows past a resumed step (a damaged row is a
+:class:`~facts.toolkit.errors.FormatError` naming its line);
 :func:`facts.render.plots.read_training_log` reads a file back.
 """
 
@@ -16,7 +19,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from facts.toolkit.atomic import atomic_file
+from facts.toolkit.atomic import atomic_file, os_error_reason
+from facts.toolkit.errors import FactsError, FormatError
+from facts.toolkit.json_input import loads
 
 
 class MetricsLog:
@@ -44,9 +49,13 @@ class MetricsLog:
             row[k] = v if math.isfinite(v) else None
             if self._tb is not None and math.isfinite(v):
                 self._tb.add_scalar(f"{phase}/{k}", v, step)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path, "a", encoding="utf-8") as f:
-            f.write(json.dumps(row) + "\n")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.path, "a", encoding="utf-8") as f:
+                f.write(json.dumps(row) + "\n")
+        except OSError as e:
+            raise FactsError(f"{self.path}: cannot append the step {step} metrics ({os_error_reason(e)}); "
+                             "training stopped") from None
 
     def close(self) -> None:
         """Flush TensorBoard."""
@@ -59,7 +68,14 @@ def truncate_metrics(path: Path, step: int) -> None:
     """Drop the rows after ``step`` (a resumed run logs them again); atomic, no-op if absent."""
     if not path.is_file():
         return
-    keep = [line for line in path.read_text(encoding="utf-8").splitlines(keepends=True)
-            if line.strip() and json.loads(line)["step"] <= step]
+    keep = []
+    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(keepends=True), start=1):
+        if not line.strip():
+            continue
+        row = loads(line, path, "the metrics row", line=n)
+        if not isinstance(row, dict) or not isinstance(row.get("step"), int):
+            raise FormatError(path, "a metrics row without a whole-number 'step'", line=n)
+        if row["step"] <= step:
+            keep.append(line)
     with atomic_file(path) as tmp:
         tmp.write_text("".join(keep), encoding="utf-8")
