@@ -19,8 +19,13 @@ unknown schema versions (:class:`SchemaVersionError`) and damaged stores
 (:class:`FormatError` naming the file and what is wrong). By default it also checks every
 file's SHA-256 against ``meta.json`` and that every stored value is finite, so training and
 evaluation never run on a damaged store (0.23 s for an hour of a 52-control rig at 60 fps,
-about 4 s per GB: ``bench/bench_dataset_verify.py``; ``verify=False`` skips it).
-:data:`META_KEYS` is the one list of the keys ``meta.json`` must hold.
+about 4 s per GB: ``bench/bench_dataset_verify.py``; ``verify=False`` skips it) and that
+``meta.json`` still gives its fingerprint (an edited ``meta.json`` does not).
+:data:`META_KEYS` is the one list of the keys ``meta.json`` must hold; :data:`META_SPEC` their
+types and ranges (``fps`` above 0 and at most :data:`facts.toolkit.limits.MAX_FPS`, ``window``
+and ``stride`` at least 1, distinct control names and labels, a code width that matches the
+axes), checked whenever a store is opened; ``meta.json`` and ``takes.json`` are read through
+:mod:`facts.toolkit.json_input` (bounded size and nesting).
 """
 
 from __future__ import annotations
@@ -36,8 +41,11 @@ from typing import Any
 import numpy as np
 
 from facts.phonemes.visemes import N_VISEMES, VISEMES
+from facts.toolkit import limits
 from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 from facts.toolkit.hashing import file_sha256
+from facts.toolkit.input_files import check_input
+from facts.toolkit.json_input import List, Map, Num, Obj, Str, check, read_json
 
 from .split import SPLITS
 from .styles import StyleAxes, n_codes
@@ -55,6 +63,22 @@ META_KEYS = (
     "control_names", "rig", "fps", "window", "stride", "style_axes", "normalisation", "frames", "splits",
     "files", "fingerprint",
 )
+_NUMBERS = List(Num())
+_COUNT = Num(0, whole=True)
+META_SPEC = Obj({
+    "control_names": List(Str(), min_len=1, unique=True),
+    "rig": Str(),
+    "fps": Num(0, limits.MAX_FPS, above=True),
+    "window": Num(1, 1 << 20, whole=True),
+    "stride": Num(1, 1 << 20, whole=True),
+    "frames": _COUNT,
+    "style_axes": List(Obj({"name": Str(), "labels": List(Str(), min_len=1, unique=True)})),
+    "normalisation": Obj({"mean": _NUMBERS, "std": _NUMBERS, "min": _NUMBERS, "max": _NUMBERS}),
+    "splits": Map(Obj(optional={"takes": _COUNT, "frames": _COUNT, "windows": _COUNT, "seconds": Num(0)})),
+    "files": Map(Str()),
+    "fingerprint": Str(),
+}, optional={"n_style_codes": _COUNT, "visemes": List(Str())})
+"""Types and ranges of the ``meta.json`` keys a store reads (:mod:`facts.toolkit.json_input`)."""
 # Meta keys that describe where and by what a dataset was built, not what it holds.
 _NOT_FINGERPRINTED = ("fingerprint", "facts_version", "manifest", "sources", "files")
 
@@ -289,6 +313,8 @@ class DatasetStore:
                     frame = start + int(np.argmax(bad))
                     raise FormatError(self.path / name, "damaged dataset: a value is not finite (NaN or infinite)",
                                       frame=frame)
+        if fingerprint(self.meta) != self.fingerprint:
+            raise _damaged(self.path / META, "its content differs from its fingerprint (the file was edited)")
 
 
 _CHUNK_ROWS = 1 << 16
@@ -301,6 +327,7 @@ def _damaged(path: Path, what: str) -> FormatError:
 def _load_npy(path: Path) -> np.ndarray:
     if not path.exists():
         raise _damaged(path, "the file is missing")
+    check_input(path)
     try:
         return np.load(path, mmap_mode="r", allow_pickle=False)
     except (ValueError, OSError, EOFError) as e:
@@ -311,10 +338,7 @@ def _read_meta(path: Path) -> dict[str, Any]:
     mpath = path / META
     if not mpath.exists():
         raise FormatError(path, f"not a facts dataset (no {META})")
-    try:
-        meta = json.loads(mpath.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise _damaged(mpath, f"not valid JSON ({e})") from None
+    meta = read_json(mpath, "meta.json")
     if not isinstance(meta, dict) or meta.get("schema") != SCHEMA:
         raise FormatError(mpath, f"not a facts dataset (schema is not {SCHEMA!r})")
     if meta.get("version") not in KNOWN_VERSIONS:
@@ -322,6 +346,11 @@ def _read_meta(path: Path) -> dict[str, Any]:
     for key in META_KEYS:
         if key not in meta:
             raise _damaged(mpath, f"meta.json lacks {key!r}")
+    check(meta, META_SPEC, mpath, "meta.json")
+    axes = [(a["name"], tuple(a["labels"])) for a in meta["style_axes"]]
+    if "n_style_codes" in meta and meta["n_style_codes"] != n_codes(axes):
+        raise _damaged(mpath, f"meta.json field 'n_style_codes' is {meta['n_style_codes']} but the style axes make "
+                       f"a code of {n_codes(axes)}")
     return meta
 
 
@@ -366,11 +395,11 @@ def open_dataset(path: str | os.PathLike[str], verify: bool = True) -> DatasetSt
         raise FormatError(path / META, f"viseme set {meta['visemes']} differs from this build's {VISEMES}")
     axes: StyleAxes = [(a["name"], tuple(a["labels"])) for a in meta["style_axes"]]
     tpath = path / TAKES
+    if not tpath.exists():
+        raise _damaged(tpath, "the file is missing")
     try:
-        takes = TakeTable.from_json(json.loads(tpath.read_text(encoding="utf-8")), len(axes))
-    except FileNotFoundError:
-        raise _damaged(tpath, "the file is missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, ValueError, TypeError) as e:
+        takes = TakeTable.from_json(read_json(tpath, "takes.json"), len(axes))
+    except (KeyError, ValueError, TypeError) as e:
         raise _damaged(tpath, f"unreadable take table ({type(e).__name__}: {e})") from None
     _check_takes(tpath, takes, n_frames, axes)
     windows: dict[str, np.ndarray] = {}
