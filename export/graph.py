@@ -28,7 +28,8 @@ from torch import nn
 from facts.toolkit.errors import FactsError
 from facts.train.checkpoint import Checkpoint, build_model
 
-WHAT = ("generator", "viseme", "style-classifier")
+from .model_card import WHAT
+
 _KIND_FOR = {"generator": "stargan", "viseme": "viseme", "style-classifier": "style"}
 
 

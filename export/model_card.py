@@ -1,17 +1,30 @@
 """Model cards: what an exported ONNX model expects and produces, beside it and inside it.
 
-A card (schema ``facts.model-card`` version 1) is a JSON object with the export version, what
+A card (schema ``facts.model-card`` version 2) is a JSON object with the export version, what
 was exported, control names in order, rig and fps, the style axes with their code layout,
-the inputs and outputs, the checkpoint it came from (path, SHA-256, step) and the measured
-parity error. :func:`embed_card` stores it in the ONNX ``metadata_props`` (key
-:data:`METADATA_KEY`, plus a few flat keys engines can show); :func:`write_card` writes the
-``.json`` beside the model; :func:`card_from_onnx` reads it back, raising
-:class:`~facts.toolkit.errors.FormatError` for a model that is not ours and
-:class:`~facts.toolkit.errors.SchemaVersionError` for a card version this build does not know.
+the inputs and outputs, the checkpoint it came from (path, SHA-256, step), the measured
+parity error and ``model_sha256``: the SHA-256 of the ONNX graph (the model without its
+``metadata_props``) followed by the card itself (without that field). The card is as much
+part of the model as its weights (it says which column is which control, the rate, the
+labels), so an edited card (swapped or renamed controls, another fps or rig) no longer
+matches its hash and is refused, as is a card moved onto another graph.
+
+:func:`embed_card` seals the card (:func:`sealed_card`) and stores it in the ONNX
+``metadata_props`` (key :data:`METADATA_KEY`, plus a few flat keys engines can show);
+:func:`card_text` is the ``.json`` written beside the model. :func:`read_onnx` reads a model's
+bytes (a regular file within :data:`facts.toolkit.limits.MAX_MODEL_BYTES`) and returns them
+with its card, checked by :func:`check_card` (schema, types and ranges: an fps above 0 and
+at most :data:`facts.toolkit.limits.MAX_FPS`, distinct controls, a style layout that tiles
+the code, a known rig) and against its hash. The ONNX protobuf is walked here, without the
+``onnx`` package (reading a card imports neither torch nor onnx: both take seconds on a busy
+machine). Raises :class:`~facts.toolkit.errors.FormatError` for a model that is not ours, a
+damaged or edited card, and a card of version 1 (written before cards were hashed: export it
+again), :class:`~facts.toolkit.errors.SchemaVersionError` for a version this build does not know.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -19,18 +32,44 @@ from typing import TYPE_CHECKING, Any
 
 from facts import __version__
 from facts.datasets.styles import layout
-from facts.toolkit.atomic import atomic_file
+from facts.toolkit import limits
 from facts.toolkit.errors import FormatError, SchemaVersionError
+from facts.toolkit.input_files import read_input
+from facts.toolkit.json_input import Bool, List, Nullable, Num, Obj, Str, check, loads
+from facts.toolkit.rigs import RIG_NAMES
 
-# Reading a card from onnxruntime's metadata (facts live, facts transfer of an .onnx) imports
-# neither torch nor onnx: both take seconds to import on a busy machine.
 if TYPE_CHECKING:
     from facts.train.checkpoint import Checkpoint
 
 SCHEMA = "facts.model-card"
-VERSION = 1
-KNOWN_VERSIONS = (1,)
+VERSION = 2
+KNOWN_VERSIONS = (2,)
 METADATA_KEY = "facts.model_card"
+HASH_KEY = "model_sha256"
+#: What an export can hold.
+WHAT = ("generator", "viseme", "style-classifier")
+# ModelProto's field number of metadata_props (onnx.proto).
+_METADATA_FIELD = 14
+
+_NAMED = Obj({"name": Str()})
+CARD_SPEC = Obj({
+    "export_version": Num(0, whole=True),
+    "what": Str(choices=WHAT),
+    "streaming": Bool(),
+    "rig": Str(choices=(*RIG_NAMES, "custom")),
+    "fps": Num(0, limits.MAX_FPS, above=True),
+    "controls": List(Str(), min_len=1, unique=True),
+    "style_axes": List(Obj({"name": Str(), "labels": List(Str(), min_len=1, unique=True),
+                            "offset": Num(0, whole=True), "size": Num(1, whole=True)})),
+    "style_code_length": Num(0, whole=True),
+    "visemes": Nullable(List(Str(), min_len=1, unique=True)),
+    "hidden": Num(1, 1 << 20, whole=True),
+    "inputs": List(_NAMED, min_len=1),
+    "outputs": List(_NAMED, min_len=1),
+    "checkpoint": Obj({"path": Str(empty=True), "sha256": Str(empty=True), "step": Num(0, whole=True)}),
+    "parity": Nullable(Obj({"max_abs_error": Num(0)})),
+})
+"""The fields a card must hold, and their types and ranges (:mod:`facts.toolkit.json_input`)."""
 
 _IO_DOC = {
     "controls_in": "float32 [batch, frames, N]: rig controls in raw units, in card 'controls' order",
@@ -92,12 +131,36 @@ def build_card(
     }
 
 
-def embed_card(model_bytes: bytes, card: dict[str, Any]) -> bytes:
-    """The ONNX model with the card in its ``metadata_props``."""
+def _canonical(card: dict[str, Any]) -> bytes:
+    return json.dumps({k: v for k, v in card.items() if k != HASH_KEY}, sort_keys=True,
+                      separators=(",", ":")).encode("utf-8")
+
+
+def card_hash(graph_bytes: bytes, card: dict[str, Any]) -> str:
+    """SHA-256 of the graph (the model's bytes without ``metadata_props``) and the card (without its hash)."""
+    return hashlib.sha256(graph_bytes + b"\0" + _canonical(card)).hexdigest()
+
+
+def _graph_bytes(model_bytes: bytes) -> tuple[Any, bytes]:
+    """The ONNX model of ``model_bytes`` with its metadata cleared and facts as producer, and its bytes."""
     import onnx
 
     model = onnx.load_from_string(model_bytes)
     del model.metadata_props[:]
+    model.producer_name = "facts"
+    model.producer_version = __version__
+    return model, model.SerializeToString()
+
+
+def sealed_card(model_bytes: bytes, card: dict[str, Any]) -> dict[str, Any]:
+    """``card`` with its ``model_sha256`` for the model of ``model_bytes`` (as :func:`embed_card` stores it)."""
+    return {**card, HASH_KEY: card_hash(_graph_bytes(model_bytes)[1], card)}
+
+
+def embed_card(model_bytes: bytes, card: dict[str, Any]) -> bytes:
+    """The ONNX model with the card, sealed (:func:`sealed_card`), in its ``metadata_props``."""
+    model, graph = _graph_bytes(model_bytes)
+    card = {**card, HASH_KEY: card_hash(graph, card)}
     flat = {
         METADATA_KEY: json.dumps(card, sort_keys=True),
         "facts.export_version": str(card["export_version"]),
@@ -108,44 +171,109 @@ def embed_card(model_bytes: bytes, card: dict[str, Any]) -> bytes:
     for k, v in flat.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = k, v
-    model.producer_name = "facts"
-    model.producer_version = __version__
     return model.SerializeToString()
 
 
-def write_card(path: Path, card: dict[str, Any]) -> Path:
-    """Write the card as indented JSON, atomically."""
-    with atomic_file(path) as tmp:
-        tmp.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    return path
+def card_text(card: dict[str, Any]) -> str:
+    """The card as the indented JSON written beside a model."""
+    return json.dumps(card, indent=2, sort_keys=True) + "\n"
 
 
-def check_card(card: Any, source: str) -> dict[str, Any]:
-    """Validate a card's schema and version; return it."""
+def check_card(card: Any, source: str | Path) -> dict[str, Any]:
+    """Validate a card's schema, version, fields and style layout (see the module doc); return it."""
     if not isinstance(card, dict) or card.get("schema") != SCHEMA:
         raise FormatError(source, "not a facts model (no facts model card); export one with 'facts export-onnx'")
+    if card.get("version") == 1:
+        raise FormatError(source, "a model card of version 1, written before facts checked cards against their "
+                          "model; export the model again with 'facts export-onnx'")
     if card.get("version") not in KNOWN_VERSIONS:
         raise SchemaVersionError(source, SCHEMA, card.get("version"), KNOWN_VERSIONS)
+    check(card, CARD_SPEC, source, "model card")
+    offset = 0
+    for k, axis in enumerate(card["style_axes"]):
+        if axis["offset"] != offset or axis["size"] != len(axis["labels"]):
+            raise FormatError(source, f"model card field 'style_axes[{k}]' ({axis['name']!r}) does not follow the "
+                              f"axes before it (offset {axis['offset']}, size {axis['size']}, "
+                              f"{len(axis['labels'])} labels)")
+        offset += axis["size"]
+    if offset != card["style_code_length"]:
+        raise FormatError(source, f"model card field 'style_code_length' is {card['style_code_length']} but the "
+                          f"axes make a code of {offset}")
+    if len({a["name"] for a in card["style_axes"]}) != len(card["style_axes"]):
+        raise FormatError(source, "model card field 'style_axes' names an axis twice")
     return card
 
 
-def card_from_metadata(metadata: dict[str, str], source: str) -> dict[str, Any]:
-    """The card stored in a model's metadata map (as onnxruntime returns it)."""
-    if METADATA_KEY not in metadata:
-        raise FormatError(source, "not a facts model (no facts model card); export one with 'facts export-onnx'")
+def _varint(data: bytes, pos: int) -> tuple[int, int]:
+    value = shift = 0
+    while shift < 64:
+        if pos >= len(data):
+            raise ValueError("cut short")
+        byte = data[pos]
+        pos += 1
+        value |= (byte & 0x7F) << shift
+        if not byte & 0x80:
+            return value, pos
+        shift += 7
+    raise ValueError("a varint of over ten bytes")
+
+
+def _records(data: bytes) -> list[tuple[int, int, int, int]]:
+    """(field number, start, value start, end) of each record of protobuf message ``data``."""
+    out = []
+    pos = 0
+    while pos < len(data):
+        start = pos
+        key, pos = _varint(data, pos)
+        field, wire = key >> 3, key & 7
+        value = pos
+        if wire == 0:
+            _, pos = _varint(data, pos)
+        elif wire == 1:
+            pos += 8
+        elif wire == 2:
+            n, value = _varint(data, pos)
+            pos = value + n
+        elif wire == 5:
+            pos += 4
+        else:
+            raise ValueError(f"wire type {wire}")
+        if pos > len(data):
+            raise ValueError("cut short")
+        out.append((field, start, value, pos))
+    return out
+
+
+def split_model(data: bytes, source: str | Path) -> tuple[bytes, dict[str, str]]:
+    """(the model's bytes without ``metadata_props``, its metadata as a dict) of ONNX ``data``."""
+    graph = bytearray()
+    metadata: dict[str, str] = {}
     try:
-        card = json.loads(metadata[METADATA_KEY])
-    except json.JSONDecodeError as e:
-        raise FormatError(source, f"damaged facts model card: {e}") from None
-    return check_card(card, source)
+        for field, start, value, end in _records(data):
+            if field != _METADATA_FIELD:
+                graph += data[start:end]
+                continue
+            inner = data[value:end]
+            entry = {f: inner[v:e].decode("utf-8") for f, _, v, e in _records(inner)}
+            metadata[entry.get(1, "")] = entry.get(2, "")
+    except (ValueError, UnicodeDecodeError) as e:
+        raise FormatError(source, f"not an ONNX model (its protobuf is {e})") from None
+    return bytes(graph), metadata
+
+
+def read_onnx(path: str | Path) -> tuple[bytes, dict[str, Any]]:
+    """An ONNX export's bytes and its card, checked (fields, then hash; see the module doc)."""
+    data = read_input(path, "ONNX model", limits.MAX_MODEL_BYTES)
+    graph, metadata = split_model(data, path)
+    if METADATA_KEY not in metadata:
+        raise FormatError(path, "not a facts model (no facts model card); export one with 'facts export-onnx'")
+    card = check_card(loads(metadata[METADATA_KEY], path, "the model card"), path)
+    if card.get(HASH_KEY) != card_hash(graph, card):
+        raise FormatError(path, "the model card does not match the model (its model_sha256 differs): the card or "
+                          "the graph was edited or damaged; export the model again with 'facts export-onnx'")
+    return data, card
 
 
 def card_from_onnx(path: str | Path) -> dict[str, Any]:
-    """Read the card embedded in an ONNX file."""
-    import onnx
-
-    try:
-        model = onnx.load(str(path), load_external_data=False)
-    except Exception as e:  # onnx raises DecodeError and friends for non-ONNX files
-        raise FormatError(path, f"not an ONNX model ({e.__class__.__name__})") from None
-    return card_from_metadata({p.key: p.value for p in model.metadata_props}, str(path))
+    """Read the card embedded in an ONNX file (checked, see :func:`read_onnx`)."""
+    return read_onnx(path)[1]

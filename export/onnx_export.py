@@ -6,7 +6,9 @@ length into the output shape) at opset :data:`OPSET` with dynamic batch and fram
 then runs the ONNX model in onnxruntime against PyTorch for every case in
 :data:`PARITY_CASES` (frames 30 and 1000, batch 1 and 3; a streaming export two chunks in a
 row, the second from each side's own state). Only when the largest difference
-is within :data:`PARITY_TOLERANCE` is the model written, with its card inside and beside it.
+is within :data:`PARITY_TOLERANCE` is the model written, with its card inside and beside it:
+both appear together or neither does (:func:`facts.toolkit.atomic.atomic_files`), so a full
+disk never leaves a model without its card.
 
 Versions: ``-o exports/happy.onnx`` writes ``exports/happy.v<N>.onnx`` and
 ``exports/happy.v<N>.json`` with ``N`` one more than the highest version already there, so
@@ -30,13 +32,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from facts.toolkit.atomic import atomic_file, reserve_name
+from facts.toolkit.atomic import atomic_files, reserve_name
 from facts.toolkit.errors import FactsError
 from facts.toolkit.hashing import file_sha256
 from facts.train.checkpoint import Checkpoint, load_checkpoint
 
 from .graph import GraphIO, graph_for
-from .model_card import build_card, embed_card, write_card
+from .model_card import build_card, card_text, embed_card, sealed_card
 
 OPSET = 17
 PARITY_TOLERANCE = 1e-4
@@ -172,10 +174,10 @@ def export_onnx(
                 f"{path}: not written: ONNX output differs from PyTorch by {worst['max_abs_error']:.3g} "
                 f"(batch {worst['batch']}, {worst['frames']} frames; tolerance {PARITY_TOLERANCE:g})"
             )
-        card = build_card(ckpt, file_sha256(ckpt.path), what, streaming, io_.inputs, io_.outputs, version, parity,
-                          graph.hidden)
+        card = sealed_card(model_bytes, build_card(ckpt, file_sha256(ckpt.path), what, streaming, io_.inputs,
+                                                   io_.outputs, version, parity, graph.hidden))
         card_path = path.with_suffix(".json")
-        with atomic_file(path) as tmp:
-            tmp.write_bytes(embed_card(model_bytes, card))
-        write_card(card_path, card)
+        with atomic_files(path, card_path) as (tmp_model, tmp_card):
+            tmp_model.write_bytes(embed_card(model_bytes, card))
+            tmp_card.write_text(card_text(card), encoding="utf-8")
     return ExportResult(path, card_path, card)
