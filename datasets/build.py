@@ -60,6 +60,7 @@ from facts.toolkit.curve_resample import resample_clip, resample_values, rows_un
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.formats import read_clip
 from facts.toolkit.hashing import SameContent, file_sha256, values_sha256
+from facts.toolkit.input_files import file_kind
 from facts.toolkit.limits import check_fps
 from facts.toolkit.lost import DEFAULT_POLICY, LOST_KEY, lost_spans
 from facts.toolkit.manifest import Manifest, ManifestRow, read_manifest
@@ -168,12 +169,16 @@ def _at(manifest: Path, row: ManifestRow, column: str, message: str) -> FormatEr
 
 def _check_files(manifest: Manifest) -> None:
     for row in manifest.rows:
-        if not Path(row.animation).is_file():
-            raise _at(manifest.path, row, "animation", f"no such file {row.animation}")
-        if row.aligned is not None and not Path(row.aligned).is_file():
-            raise _at(manifest.path, row, "aligned",
-                      f"no such file {row.aligned}: the aligned files are written by facts align --manifest "
-                      f"{manifest.path} (run it first), or empty the aligned column to build without visemes")
+        for column in ("animation", "aligned"):
+            p = getattr(row, column)
+            kind = None if p is None else file_kind(p)
+            if p is None or kind == "a regular file":
+                continue
+            problem = f"no such file {p}" if kind is None else f"{p} is {kind}, not a file"
+            if column == "aligned" and kind is None:
+                problem += (f": the aligned files are written by facts align --manifest {manifest.path} "
+                            "(run it first), or empty the aligned column to build without visemes")
+            raise _at(manifest.path, row, column, problem)
         if row.names is not None and row.names.lower() not in ORDERS and not Path(row.names).is_file():
             raise _at(manifest.path, row, "names", f"no such names file {row.names}")
 
