@@ -9,6 +9,8 @@ aligned clips -> datasets -> models -> checkpoints -> ONNX -> pictures and measu
 - ``phonemes``: token inventory, 392 -> 16 viseme map, recogniser, phone sources, aligned files;
 - ``synth``: the synthetic paired speech-animation corpus;
 - ``datasets``: splits, normalisation, window index, dataset store and loaders;
+- ``statistics``: per-style statistics and the transfer methods made of them alone (offset,
+  moments, spectral), closed lips kept closed;
 - ``train``: networks, losses, config, trainer, checkpoints;
 - ``export``: ONNX export, model cards, runtime backends, transfer;
 - ``render``: rasteriser, blendshape meshes, PNG/GIF, GLB, OBJ sequences, plots;
@@ -20,4 +22,6 @@ aligned clips -> datasets -> models -> checkpoints -> ONNX -> pictures and measu
 
 __version__ = "0.1.0"
 
-LAYERS = ("toolkit", "phonemes", "synth", "datasets", "train", "export", "render", "evaluation", "commands")
+LAYERS = (
+    "toolkit", "phonemes", "synth", "datasets", "statistics", "train", "export", "render", "evaluation", "commands",
+)

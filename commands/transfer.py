@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from facts.statistics.methods import METHODS
 from facts.toolkit.frame_grid import DEFAULT_RESET_AFTER
 from facts.toolkit.lost import DEFAULT_POLICY, POLICIES
 
@@ -34,18 +35,36 @@ give each take's --from automatically.
 The model is an exported .onnx or a checkpoint (.safetensors); onnxruntime runs it by
 default, PyTorch with --backend torch (checkpoints only).
 
+No model: --method offset|moments|spectral with --statistics (from facts fit-statistics)
+moves the take by the training styles' statistics alone (the mean offset; per-control moment
+matching; spectral matching: the motion reshaped to the target style's power spectrum, then
+moment matching), keeping closed lips closed. These need the take's own style (--from, or a
+manifest's style columns). --reference TAKE (the same performer in --reference-style, by
+default emotion=neutral when the statistics have that label) moves the take relative to that
+performer's own face, for a performer the training takes never saw.
+
 examples:
   facts transfer take.csv --model exports/stargan.v1.onnx --style emotion=happy -o happy.csv
   facts transfer take.csv --model runs/stargan/best.safetensors --backend torch \\
       --style emotion=sad --from emotion=neutral,actor=A --strength 0.5 -o sad-half.csv
   facts transfer corpus/manifest.csv --model exports/stargan.v1.onnx --style emotion=happy -o out/happy/
+  facts transfer take.csv --method spectral --statistics ds/statistics.json --from emotion=sad \
+      --style emotion=happy -o happy.csv
 """
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", type=Path,
                    help="a take, a folder of takes, or a manifest (.csv/.jsonl with take,animation)")
-    p.add_argument("--model", type=Path, required=True, help="exported .onnx or checkpoint .safetensors")
+    how = p.add_mutually_exclusive_group(required=True)
+    how.add_argument("--model", type=Path, help="exported .onnx or checkpoint .safetensors")
+    how.add_argument("--method", choices=METHODS, help="no model: a statistical transfer (needs --statistics)")
+    p.add_argument("--statistics", type=Path, default=None,
+                   help="statistics file for --method (facts fit-statistics)")
+    p.add_argument("--reference", type=Path, default=None,
+                   help="with --method: a take of the same performer in --reference-style")
+    p.add_argument("--reference-style", default=None,
+                   help="the reference take's style (default emotion=neutral when the statistics know it)")
     p.add_argument("--style", required=True, help="target style, e.g. emotion=happy[,actor=B]")
     p.add_argument("--from", dest="source", default=None, help="source style, e.g. emotion=neutral,actor=A")
     p.add_argument("--strength", type=float, default=1.0, help="0..1 blend from source to target (default 1)")
@@ -71,10 +90,21 @@ def run(args: argparse.Namespace) -> int:
     from facts.toolkit.progress import Progress
 
     check_reset_after(args.reset_after)
-    gen = open_generator(args.model, args.backend, args.threads)
     target = parse_style(args.style)
     source = parse_style(args.source, "--from") if args.source else None
-    known_axes = {n for n, _ in gen.style_axes}
+    if args.method is None:
+        for option, value in (("--statistics", args.statistics), ("--reference", args.reference)):
+            if value is not None:
+                raise FactsError(f"{option} is for --method (a statistical transfer), not for --model")
+        gen = open_generator(args.model, args.backend, args.threads)
+        known_axes = {n for n, _ in gen.style_axes}
+
+        def one(src: Path, dst: Path, src_style: dict[str, str] | None) -> None:
+            transfer_file(src, dst, gen, target, src_style, args.strength, args.format, args.lost, args.reset_after)
+        how = args.backend
+    else:
+        one, known_axes = _statistical(args, target)
+        how = {"offset": "mean offset", "moments": "moment matching", "spectral": "spectral matching"}[args.method]
 
     # (take, output, source style, where: how errors name it)
     jobs: list[tuple[Path, Path, dict[str, str] | None, str]] = []
@@ -90,9 +120,8 @@ def run(args: argparse.Namespace) -> int:
             jobs.append((row.animation, output_path(args.out, row.take, row.animation.suffix), row_source or None,
                          f"{args.input}: line {row.line}, take {row.take!r}"))
     elif args.input.is_file():
-        transfer_file(args.input, args.out, gen, target, source, args.strength, args.format, args.lost,
-                      args.reset_after)
-        print(f"wrote {args.out} ({args.backend}, style {args.style}, strength {args.strength:g})")
+        one(args.input, args.out, source)
+        print(f"wrote {args.out} ({how}, style {args.style}, strength {args.strength:g})")
         return 0
     else:
         raise FactsError(f"{args.input}: no such take, folder or manifest")
@@ -105,12 +134,41 @@ def run(args: argparse.Namespace) -> int:
         with Progress(len(jobs), "transfer", "takes") as bar:
             for src, dst, src_style, where in jobs:
                 try:
-                    transfer_file(src, dst, gen, target, src_style, args.strength, args.format, args.lost,
-                                  args.reset_after)
+                    one(src, dst, src_style)
                 except FactsError as e:
                     if not where:
                         raise
                     raise FactsError(f"{where}: {e}") from None
                 bar.update()
-    print(f"wrote {len(jobs)} takes to {args.out}/ ({args.backend}, style {args.style})")
+    print(f"wrote {len(jobs)} takes to {args.out}/ ({how}, style {args.style})")
     return 0
+
+
+def _statistical(args: argparse.Namespace, target: dict[str, str]):
+    """The per-take transfer by ``--method`` and the statistics' style axes."""
+    from facts.export.transfer import model_columns, parse_style, statistics_file
+    from facts.statistics.fit import read_statistics
+    from facts.toolkit.errors import FactsError
+    from facts.toolkit.formats import read_clip
+
+    if args.statistics is None:
+        raise FactsError(f"--method {args.method} needs --statistics FILE (facts fit-statistics DATASET writes one)")
+    stats = read_statistics(args.statistics)
+    axes = {n: labels for n, labels in stats.axes}
+    reference = reference_style = None
+    if args.reference_style is not None and args.reference is None:
+        raise FactsError("--reference-style describes --reference: give the reference take too")
+    if args.reference is not None:
+        if args.reference_style is not None:
+            reference_style = parse_style(args.reference_style, "--reference-style")
+        elif "neutral" in axes.get("emotion", ()):
+            reference_style = {"emotion": "neutral"}
+        else:
+            raise FactsError("--reference needs --reference-style (the reference take's style, e.g. emotion=calm)")
+        clip = read_clip(args.reference, lost=args.lost)
+        reference = clip.values[:, model_columns(clip, stats.controls)]
+
+    def one(src: Path, dst: Path, src_style: dict[str, str] | None) -> None:
+        statistics_file(src, dst, stats, args.method, target, src_style, args.strength, args.format, args.lost,
+                        reference, reference_style, args.reset_after)
+    return one, set(axes)

@@ -24,16 +24,12 @@ Raises :class:`~facts.toolkit.errors.FactsError` when a mesh cannot drive the ri
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from facts.phonemes.visemes import BILABIAL
 from facts.render.blendshape_mesh import BlendshapeMesh
+from facts.statistics.closure import CLOSED_GAP, LipGapModel
 from facts.toolkit.errors import FactsError
-
-#: Lips closer than this are closed (mesh units: metres for the bundled ARKit face).
-CLOSED_GAP = 0.003
 
 
 def jitter_abs(x: np.ndarray) -> float:
@@ -52,21 +48,7 @@ def mae(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a - b).mean()) if a.size else 0.0
 
 
-@dataclass(frozen=True)
-class LipGap:
-    """Midline lip gap ``max(0, offset + values @ coef)`` for controls ``names``."""
-
-    names: tuple[str, ...]
-    offset: float
-    coef: np.ndarray
-    source: str
-
-    def gap(self, values: np.ndarray) -> np.ndarray:
-        """Lip gap per frame of ``values [T, len(names)]`` (mesh units)."""
-        return np.maximum(self.offset + np.asarray(values, np.float64) @ self.coef, 0.0)
-
-
-def lip_gap_model(mesh: BlendshapeMesh, names: tuple[str, ...] | list[str]) -> LipGap:
+def lip_gap_model(mesh: BlendshapeMesh, names: tuple[str, ...] | list[str]) -> LipGapModel:
     """The exact linear lip-gap response of ``mesh`` to controls ``names`` (see module doc)."""
     upper, lower, axis = mesh.lip_pair
     match = mesh.match(tuple(names))
@@ -78,7 +60,18 @@ def lip_gap_model(mesh: BlendshapeMesh, names: tuple[str, ...] | list[str]) -> L
     for k, col in enumerate(match.columns):
         if col >= 0:
             coef[col] = per_target[k]
-    return LipGap(tuple(names), rest, coef, str(mesh.source))
+    return LipGapModel(tuple(names), rest, tuple(float(c) for c in coef), str(mesh.source))
+
+
+def lip_gap_for(mesh: BlendshapeMesh, names: tuple[str, ...] | list[str]) -> tuple[LipGapModel | None, str]:
+    """:func:`lip_gap_model` of ``mesh`` for ``names``, or ``(None, why)`` when the mesh cannot tell the lips'
+    gap from these controls (none of them drives it)."""
+    if mesh.match(tuple(names)).n_matched == 0:
+        return None, f"the face mesh {mesh.source} drives none of these {len(names)} controls (--mesh)"
+    gap = lip_gap_model(mesh, names)
+    if not any(abs(c) > 1e-9 for c in gap.coef):
+        return None, f"none of these controls moves the lips of the face mesh {mesh.source} (--mesh)"
+    return gap, ""
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:

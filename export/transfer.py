@@ -26,12 +26,14 @@ unknown style axis or label (the known ones listed), a strength outside 0..1.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from facts.datasets.styles import encode
+from facts.statistics.fit import StyleStatistics
+from facts.statistics.methods import transfer_by_statistics
 from facts.toolkit.clip import Clip
 from facts.toolkit.curve_resample import resample_curves, resample_values, rows_uniform, sample_at
 from facts.toolkit.errors import FactsError
@@ -87,14 +89,14 @@ def style_code(
     return code.astype(np.float32)
 
 
-def model_columns(clip: Clip, gen: Generator) -> list[int]:
-    """Index in ``clip`` of each of the model's controls; all missing ones listed if any."""
+def model_columns(clip: Clip, gen: Generator | Sequence[str]) -> list[int]:
+    """Index in ``clip`` of each of the model's controls (a generator's, or a list); all missing ones listed if any."""
     exact = {n: i for i, n in enumerate(clip.names)}
     keyed: dict[str, int] = {}
     for i, n in enumerate(clip.names):
         keyed.setdefault(control_key(n), i)
     cols, missing = [], []
-    for c in gen.controls:
+    for c in (gen.controls if isinstance(gen, Generator) else gen):
         i = exact.get(c, keyed.get(control_key(c)))
         if i is None:
             missing.append(c)
@@ -108,16 +110,27 @@ def model_columns(clip: Clip, gen: Generator) -> list[int]:
 
 def transfer_clip(clip: Clip, gen: Generator, code: np.ndarray, reset_after: float = DEFAULT_RESET_AFTER) -> Clip:
     """The clip with the model's controls replaced by their transferred values (see the module doc)."""
-    cols = model_columns(clip, gen)
-    x = clip.values[:, cols]
     style = code[None].astype(np.float32)
-    if needs_resampling(clip.fps, gen.fps):
+    return run_on_clip(clip, gen.controls, gen.fps, lambda frames: gen.run(frames[None], style)[0], reset_after)
+
+
+def run_on_clip(
+    clip: Clip,
+    controls: Sequence[str],
+    fps: float,
+    run: Callable[[np.ndarray], np.ndarray],
+    reset_after: float = DEFAULT_RESET_AFTER,
+) -> Clip:
+    """The clip with ``controls`` replaced by ``run`` of them (frames ``[T, N]`` at ``fps`` in, the same out),
+    rows meeting the frames by the time model of the module doc."""
+    cols = model_columns(clip, controls)
+    x = clip.values[:, cols]
+    if needs_resampling(clip.fps, fps):
         uniform = rows_uniform(clip)
-        y = gen.run(resample_values(x, clip, gen.fps)[None], style)[0]
-        y = resample_curves(y, gen.fps, clip.fps, n_out=clip.n_frames) if uniform else \
-            sample_at(y, gen.fps, clip.row_times())
+        y = run(resample_values(x, clip, fps))
+        y = resample_curves(y, fps, clip.fps, n_out=clip.n_frames) if uniform else sample_at(y, fps, clip.row_times())
     else:
-        y = run_on_grid(x, clip_ticks(clip), gen.fps, lambda frames: gen.run(frames[None], style)[0], reset_after)
+        y = run_on_grid(x, clip_ticks(clip), fps, run, reset_after)
     values = clip.values.copy()
     values[:, cols] = y
     return clip.replace(values=values)
@@ -138,8 +151,48 @@ def transfer_file(
     ``reset_after`` seconds from a fresh state), and write ``dst`` in ``src``'s format or, when
     given, in the output ``format``."""
     clip = read_clip(src, lost=lost)
-    out = transfer_clip(clip, gen, style_code(gen, target, source, strength), reset_after)
+    return write_like(transfer_clip(clip, gen, style_code(gen, target, source, strength), reset_after), src, dst,
+                      format)
+
+
+def write_like(out: Clip, src: Path, dst: Path, format: str | None = None) -> Path:
+    """Write transferred clip ``out`` of take ``src`` to ``dst``, in ``src``'s format unless ``format`` is given."""
     if Path(dst).resolve() == Path(src).resolve():
         raise FactsError(f"{dst}: refusing to overwrite the input take")
     fmt = format or (detect_format(src) if Path(dst).suffix.lower() == Path(src).suffix.lower() else None)
     return write_clip(out, dst, format=fmt)
+
+
+def statistics_file(
+    src: Path,
+    dst: Path,
+    stats: StyleStatistics,
+    method: str,
+    target: Mapping[str, str],
+    source: Mapping[str, str] | None,
+    strength: float = 1.0,
+    format: str | None = None,
+    lost: str = DEFAULT_POLICY,
+    reference: np.ndarray | None = None,
+    reference_style: Mapping[str, str] | None = None,
+    reset_after: float = DEFAULT_RESET_AFTER,
+) -> Path:
+    """:func:`transfer_file` by a statistical method (:mod:`facts.statistics.methods`) instead of a model.
+
+    The take's own style ``source`` is needed (statistics cannot recognise it); axes it leaves out
+    are pooled over. A ``reference`` (frames of the statistics' controls) moves the take relative to
+    its performer's own face.
+    """
+    if not source:
+        raise FactsError(f"{src}: the statistics need the take's own style: give --from (e.g. emotion=neutral), "
+                         "or a manifest with style columns")
+    if not 0.0 <= strength <= 1.0:
+        raise FactsError(f"--strength must be between 0 and 1, got {strength:g}")
+    src_style = dict(source)
+    clip = read_clip(src, lost=lost)
+
+    def run(frames: np.ndarray) -> np.ndarray:
+        return transfer_by_statistics(frames, stats, src_style, {**src_style, **target}, method, reference,
+                                      reference_style, strength)
+
+    return write_like(run_on_clip(clip, stats.controls, stats.fps, run, reset_after), src, dst, format)

@@ -1,0 +1,151 @@
+"""Closed lips stay closed: a transfer's output blended back toward its input where the input's lips meet.
+
+A bilabial closure (p, b, m) or a resting closed mouth is what a viewer checks first, and a style
+that holds the mouth open (a fearful face) would open every one of them. On a blendshape face the
+midline lip gap is linear in the rig's weights, ``offset + values @ coef`` (exact for the mesh;
+:func:`facts.evaluation.metrics.lip_gap_model` computes it from a face mesh). This module holds that
+model as plain numbers (:class:`LipGapModel`) so that everything below the renderer can use it.
+
+:func:`keep_closures` takes input and output frames (torch tensors ``[..., T, N]``, or NumPy
+arrays): for each frame whose input gap is under ``closed`` (the evaluation's threshold,
+:data:`CLOSED_GAP`: 3 mm on the bundled ARKit face) and whose output gap is over ``margin *
+closed``, it blends the output's lip-gap controls (those with a non-zero coefficient) toward the
+input's by the smallest share that brings the gap down to ``margin * closed``; the gap being
+linear, that share is exact. The share is then spread to the neighbouring frames (a maximum
+weighted by a Gaussian of ``spread`` frames), so the correction fades in and out instead of
+stepping; ``causal=True`` spreads it only forward in time (for a streaming model). Frames whose
+input lips are open are left alone: the style may open or close them. The same function runs in
+``facts transfer --method``, in the evaluation's baselines and inside a generator's ONNX graph.
+
+Raises :class:`~facts.toolkit.errors.FactsError` for a model whose controls do not match, and
+:class:`~facts.toolkit.errors.FormatError` for a damaged one in a file.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from facts.toolkit.errors import FactsError, FormatError
+
+#: Lips closer than this are closed (mesh units: metres for the bundled ARKit face).
+CLOSED_GAP = 0.003
+#: Closed input frames are brought to this share of :data:`CLOSED_GAP` (a margin under the threshold).
+MARGIN = 0.8
+#: The Gaussian width, in frames at 60 fps, over which a correction fades in and out.
+SPREAD = 3.0
+
+
+@dataclass(frozen=True)
+class LipGapModel:
+    """The midline lip gap ``offset + values @ coef`` of a face (mesh units) for controls ``names``."""
+
+    names: tuple[str, ...]
+    offset: float
+    coef: tuple[float, ...]
+    source: str
+
+    @property
+    def coefficients(self) -> np.ndarray:
+        """``coef`` as float64 ``[N]``."""
+        return np.asarray(self.coef, np.float64)
+
+    def gap(self, values: np.ndarray) -> np.ndarray:
+        """The gap per frame of ``values [..., len(names)]`` (0 where the lips would pass each other)."""
+        return np.maximum(self.offset + np.asarray(values, np.float64) @ self.coefficients, 0.0)
+
+    def for_controls(self, controls: Sequence[str]) -> np.ndarray:
+        """``coef`` as float64 ``[N]`` for ``controls``, which must be this model's; a one-line error if not."""
+        if tuple(controls) != self.names:
+            raise FactsError(f"{self.source}: a lip-gap model for other controls ({len(self.names)}) than the "
+                             f"data's ({len(controls)})")
+        return np.asarray(self.coef, np.float64)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict."""
+        return {"names": list(self.names), "offset": self.offset, "coef": list(self.coef), "source": self.source}
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any], where: str) -> LipGapModel:
+        """Rebuild from :meth:`to_json` output; :class:`FormatError` naming ``where`` if it does not fit."""
+        try:
+            names, coef = tuple(str(n) for n in d["names"]), tuple(float(c) for c in d["coef"])
+            offset = float(d["offset"])
+        except (KeyError, TypeError, ValueError):
+            raise FormatError(where, "lip_gap must hold names, offset and coef") from None
+        if len(names) != len(coef) or not all(math.isfinite(v) for v in (offset, *coef)):
+            raise FormatError(where, "lip_gap: names and coef differ in length, or a value is not finite")
+        return cls(names, offset, coef, str(d.get("source", where)))
+
+
+def spread_weights(spread: float, fps: float = 60.0) -> torch.Tensor:
+    """The Gaussian weights ``[2r + 1]`` (centre 1) of a spread of ``spread`` frames at 60 fps, scaled to ``fps``."""
+    sigma = spread * fps / 60.0
+    r = int(math.ceil(3 * sigma))
+    k = torch.arange(-r, r + 1, dtype=torch.float64)
+    return torch.exp(-0.5 * (k / max(sigma, 1e-9)) ** 2) if r else torch.ones(1, dtype=torch.float64)
+
+
+def _envelope(share: torch.Tensor, weights: torch.Tensor, causal: bool) -> torch.Tensor:
+    """``max_k share[t + k] * w[k]`` along the last axis (``k <= 0`` only when causal); zeros beyond the ends."""
+    r = (len(weights) - 1) // 2
+    if r == 0:
+        return share
+    t = share.shape[-1]
+    padded = torch.nn.functional.pad(share, (r, r))
+    out = share
+    for i, w in enumerate(weights.tolist()):
+        k = i - r
+        if k == 0 or (causal and k > 0):
+            continue
+        out = torch.maximum(out, padded[..., r + k : r + k + t] * w)
+    return out
+
+
+def closure_share(
+    gap_in: torch.Tensor, gap_out: torch.Tensor, closed: float = CLOSED_GAP, margin: float = MARGIN,
+) -> torch.Tensor:
+    """Per frame, the share of the way back to the input that closes the output's lips (0 where nothing is needed)."""
+    goal = margin * closed
+    excess = gap_out - goal
+    room = gap_out - gap_in
+    need = (gap_in < closed) & (excess > 0) & (room > 1e-12)
+    return torch.where(need, excess / torch.where(need, room, torch.ones_like(room)), torch.zeros_like(room)).clamp(
+        0.0, 1.0)
+
+
+def keep_closures(
+    x: Any,
+    y: Any,
+    coef: Any,
+    offset: float,
+    closed: float = CLOSED_GAP,
+    margin: float = MARGIN,
+    spread: float = SPREAD,
+    fps: float = 60.0,
+    causal: bool = False,
+) -> Any:
+    """``y`` with the lips closed wherever ``x``'s are (see the module doc); same type and shape as ``y``.
+
+    ``x`` and ``y`` are ``[..., T, N]`` (torch or NumPy), ``coef`` the lip-gap coefficients ``[N]``.
+    A torch output keeps ``y``'s gradient (the share itself is computed without one).
+    """
+    as_numpy = isinstance(y, np.ndarray)
+    xt = torch.as_tensor(np.asarray(x, np.float64) if as_numpy else x)
+    yt = torch.as_tensor(np.asarray(y, np.float64) if as_numpy else y)
+    c = torch.as_tensor(np.asarray(coef, np.float64) if not torch.is_tensor(coef) else coef).to(yt.dtype)
+    if c.shape[-1] != yt.shape[-1] or xt.shape != yt.shape:
+        raise FactsError(f"keep_closures: input {tuple(xt.shape)}, output {tuple(yt.shape)} and "
+                         f"{c.shape[-1]} coefficients do not fit together")
+    with torch.no_grad():
+        gx = offset + xt.to(yt.dtype) @ c
+        gy = offset + yt @ c
+        share = _envelope(closure_share(gx, gy, closed, margin), spread_weights(spread, fps).to(yt.dtype), causal)
+    mask = (c != 0).to(yt.dtype)
+    out = yt + (share[..., None] * mask) * (xt.to(yt.dtype) - yt)
+    return out.numpy().astype(np.asarray(y).dtype) if as_numpy else out

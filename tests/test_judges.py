@@ -1,0 +1,89 @@
+"""The statistical style judges: what each family can and cannot see."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from facts.evaluation.judges import StatisticalJudge, features, reference_features
+from facts.toolkit.errors import FactsError
+
+FPS = 60.0
+
+
+def ar(rng: np.random.Generator, frames: int, width: int, keep: float) -> np.ndarray:
+    e = rng.standard_normal((frames + 100, width))
+    x = np.zeros_like(e)
+    for t in range(1, len(e)):
+        x[t] = keep * x[t - 1] + e[t]
+    return x[100:] / x[100:].std(0)
+
+
+def takes(seed: int, kind: str) -> list[tuple[int, np.ndarray]]:
+    """Four takes of two styles that differ only in ``kind``: ``level`` (offset) or ``pace`` (dynamics)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for label in (0, 1, 0, 1):
+        if kind == "level":
+            x = 0.3 + 0.2 * label + 0.05 * ar(rng, 600, 4, 0.9)
+        else:
+            x = 0.3 + 0.05 * ar(rng, 600, 4, (0.97, 0.5)[label])
+        out.append((label, x))
+    return out
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**16), offset=st.floats(-2, 2), gain=st.floats(0.1, 10))
+def test_dynamics_features_ignore_offsets_and_gains(seed: int, offset: float, gain: float) -> None:
+    x = 0.5 + 0.1 * ar(np.random.default_rng(seed), 240, 3, 0.8)
+    assert np.allclose(features(x, FPS, "dynamics"), features(offset + gain * x, FPS, "dynamics"), atol=1e-6)
+
+
+def test_a_still_control_gives_zeros() -> None:
+    x = np.zeros((120, 2))
+    x[:, 1] = np.sin(np.arange(120) / 5)
+    f = features(x, FPS, "dynamics").reshape(2, 4, 2)  # windows, (ac2, ac6, ac15, velocity), controls
+    assert np.all(f[:, :, 0] == 0) and np.all(f[:, 0, 1] > 0.9)
+
+
+def test_each_family_sees_its_own_kind_of_style() -> None:
+    labels = ("a", "b")
+    for kind, sees, blind in (("level", "levels", "dynamics"), ("pace", "dynamics", None)):
+        train, held = takes(0, kind), takes(1, kind)
+        judge = StatisticalJudge.fit(train, labels, FPS, sees)
+        assert [judge.judge(x) for _, x in held] == [labels[y] for y, _ in held]
+        if blind:
+            p = StatisticalJudge.fit(train, labels, FPS, blind)
+            # an offset cannot move the dynamics judge: it is right on about half the held-out windows' takes
+            right = sum(p.judge(x) == labels[y] for y, x in held)
+            assert right <= 3
+
+
+def test_a_reference_reads_the_style_and_not_the_performer() -> None:
+    rng = np.random.default_rng(2)
+    rows, refs = [], []
+    for performer in (0.0, 0.4):  # the second performer's face sits higher than the first's style gap
+        ref = performer + 0.3 + 0.05 * ar(rng, 600, 4, 0.9)
+        for label in (0, 1):
+            rows.append((label, performer + 0.3 + 0.1 * label + 0.05 * ar(rng, 600, 4, 0.9)))
+            refs.append(reference_features([ref], FPS, "levels"))
+    judge = StatisticalJudge.fit(rows, ("a", "b"), FPS, "levels", refs)
+    newcomer = 0.8
+    ref = reference_features([newcomer + 0.3 + 0.05 * ar(rng, 600, 4, 0.9)], FPS, "levels")
+    for label in (0, 1):
+        x = newcomer + 0.3 + 0.1 * label + 0.05 * ar(rng, 600, 4, 0.9)
+        assert judge.judge(x, ref) == ("a", "b")[label]
+    with pytest.raises(FactsError, match="relative to a performer reference"):
+        judge.judge(x)
+
+
+def test_too_little_to_fit_on_is_one_line() -> None:
+    with pytest.raises(FactsError, match="at least two labels"):
+        StatisticalJudge.fit([(0, np.zeros((120, 2)))], ("a", "b"), FPS, "levels")
+    judge = StatisticalJudge.fit(takes(0, "level"), ("a", "b"), FPS, "levels")
+    with pytest.raises(FactsError, match="shorter than one judge window"):
+        judge.judge(np.zeros((30, 4)))
+    with pytest.raises(FactsError, match="unknown judge family"):
+        features(np.zeros((120, 2)), FPS, "vibes")

@@ -1,0 +1,233 @@
+"""Style statistics, spectral shaping, closure keeping and the statistical transfer methods."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from facts.statistics.closure import CLOSED_GAP, LipGapModel, keep_closures
+from facts.statistics.fit import StyleStatistics, read_statistics, write_statistics
+from facts.statistics.methods import transfer_by_statistics
+from facts.statistics.spectra import SpectrumSums, segment_length, shaping_gain, zero_phase_filter
+from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
+
+FPS = 60.0
+
+
+def ar_noise(rng: np.random.Generator, frames: int, width: int, keep: float) -> np.ndarray:
+    """First-order autoregressive noise: each frame keeps ``keep`` of the last (near 1: slow motion)."""
+    e = rng.standard_normal((frames + 200, width))
+    x = np.zeros_like(e)
+    for t in range(1, len(e)):
+        x[t] = keep * x[t - 1] + e[t]
+    return x[200:]
+
+
+def two_styles(seed: int = 0) -> tuple[StyleStatistics, dict[str, np.ndarray]]:
+    """A 'calm' style (slow, low, small) and a 'lively' one (quick, higher, larger), 3 controls."""
+    rng = np.random.default_rng(seed)
+    takes = {}
+    for name, keep, level, size in (("calm", 0.98, 0.2, 0.03), ("lively", 0.3, 0.4, 0.06)):
+        x = ar_noise(rng, 1800, 3, keep)
+        takes[name] = level + size * (x - x.mean(0)) / x.std(0)
+    stats = StyleStatistics.fit([((0,), takes["calm"]), ((1,), takes["lively"])], ("a", "b", "c"), "custom", FPS,
+                                [("mood", ("calm", "lively"))])
+    return stats, takes
+
+
+def high_share(x: np.ndarray) -> float:
+    """Share of a signal's power above 3 Hz (60 fps)."""
+    p = np.abs(np.fft.rfft(x - x.mean(0), axis=0)) ** 2
+    f = np.fft.rfftfreq(len(x), 1 / FPS)
+    return float(p[f > 3].sum() / p.sum())
+
+
+def test_segment_length_is_about_four_seconds() -> None:
+    assert segment_length(60) == 256
+    assert segment_length(30) == 128
+    assert segment_length(25) == 128
+    with pytest.raises(ValueError):
+        segment_length(0)
+
+
+def test_mean_spectrum_peaks_at_a_sine() -> None:
+    t = np.arange(1200) / FPS
+    sums = SpectrumSums(1, 256)
+    sums.add(np.sin(2 * np.pi * 5.0 * t)[:, None])
+    spectrum = sums.mean()[:, 0]
+    assert abs(np.argmax(spectrum) * FPS / 256 - 5.0) < FPS / 256
+
+
+@settings(max_examples=30, deadline=None)
+@given(frames=st.integers(3, 400), width=st.integers(1, 4), seed=st.integers(0, 2**16))
+def test_a_unit_gain_filter_gives_the_motion_back(frames: int, width: int, seed: int) -> None:
+    x = np.random.default_rng(seed).standard_normal((frames, width))
+    y = zero_phase_filter(x, np.ones((129, width)))
+    assert np.allclose(y, x - x.mean(0), atol=1e-9)
+
+
+def test_the_filter_adds_no_delay() -> None:
+    x = np.zeros((301, 1))
+    x[150] = 1.0
+    low = np.linspace(1.0, 0.25, 129)[:, None]
+    y = zero_phase_filter(x, low)[:, 0]
+    assert int(np.argmax(y)) == 150
+    assert np.allclose(y[150 - 20 : 150], y[151 : 171][::-1], atol=1e-9)
+
+
+def test_shaping_gain_keeps_the_source_power() -> None:
+    stats, _ = two_styles()
+    calm, lively = stats.moments({0: 0}), stats.moments({0: 1})
+    g = shaping_gain(calm.spectrum, lively.spectrum)
+    assert np.allclose((calm.spectrum * g**2)[1:].sum(0), calm.spectrum[1:].sum(0), rtol=0.02)
+    assert g[-1].min() > 2.0 and g[2].max() < 0.7  # the quick style's power lies high
+
+
+def test_moment_matching_gives_the_target_moments() -> None:
+    stats, takes = two_styles()
+    y = transfer_by_statistics(takes["calm"], stats, {"mood": "calm"}, {"mood": "lively"}, "moments")
+    lively = stats.moments({0: 1})
+    assert np.allclose(y.mean(0), lively.mean, atol=2e-3)  # a few frames clipped to the training range
+    assert np.allclose(y.std(0), lively.sd, rtol=2e-2)
+
+
+def test_the_offset_adds_the_mean_difference() -> None:
+    stats, takes = two_styles()
+    x = takes["calm"][:300]
+    y = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, "offset")
+    delta = stats.moments({0: 1}).mean - stats.moments({0: 0}).mean
+    assert np.allclose(y, np.clip(x + delta, None, stats.high), atol=1e-5)
+
+
+def test_spectral_matching_moves_how_the_face_moves() -> None:
+    stats, takes = two_styles()
+    x = takes["calm"]
+    moments = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, "moments")
+    spectral = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, "spectral")
+    # moment matching rescales: the quick style's high frequencies stay missing; spectral matching adds them
+    assert high_share(moments) < 0.5 * high_share(takes["lively"])
+    assert high_share(spectral) > 2 * high_share(moments)
+    assert np.allclose(spectral.std(0), stats.moments({0: 1}).sd, rtol=0.25)
+
+
+def test_strength_blends_and_the_own_style_is_the_input() -> None:
+    stats, takes = two_styles()
+    x = takes["calm"][:200]
+    full = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, "moments")
+    half = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, "moments", strength=0.5)
+    assert np.allclose(half, 0.5 * (x + full), atol=1e-5)
+    assert np.array_equal(transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "calm"}, "spectral"),
+                          x.astype(np.float32))
+
+
+def test_a_reference_moves_a_new_performer_from_their_own_face() -> None:
+    stats, takes = two_styles()
+    # a performer whose calm face sits 0.05 higher and moves 1.5 times as much as the training one's
+    calm0 = stats.moments({0: 0}).mean
+    own_calm = calm0 + 0.05 + 1.5 * (takes["calm"] - calm0)
+    y = transfer_by_statistics(own_calm, stats, {"mood": "calm"}, {"mood": "lively"}, "moments",
+                               reference=own_calm, reference_style={"mood": "calm"})
+    lively, calm = stats.moments({0: 1}), stats.moments({0: 0})
+    assert np.allclose(y.mean(0), own_calm.mean(0) + lively.mean - calm.mean, atol=1e-4)
+    assert np.allclose(y.std(0), own_calm.std(0) * lively.sd / calm.sd, rtol=1e-3)
+
+
+def test_unknown_styles_and_methods_are_one_line_errors() -> None:
+    stats, takes = two_styles()
+    with pytest.raises(FactsError, match="no label 'angry'; labels: calm, lively"):
+        transfer_by_statistics(takes["calm"], stats, {"mood": "calm"}, {"mood": "angry"}, "moments")
+    with pytest.raises(FactsError, match="no style axis 'emotion'"):
+        transfer_by_statistics(takes["calm"], stats, {"emotion": "calm"}, {"mood": "calm"}, "moments")
+    with pytest.raises(FactsError, match="unknown method 'magic'"):
+        transfer_by_statistics(takes["calm"], stats, {"mood": "calm"}, {"mood": "lively"}, "magic")
+
+
+def _lips() -> LipGapModel:
+    # gap = 0.02 * (a - 0.15) + 0.003 - 0.002 * b (metres): a opens the lips (closed under a = 0.15 with b = 0),
+    # b presses them, c does nothing
+    return LipGapModel(("a", "b", "c"), 0.0, (0.02, -0.002, 0.0), "test face")
+
+
+def test_closed_lips_stay_closed_and_open_ones_are_left_alone() -> None:
+    lips = _lips()
+    t = np.arange(600)
+    x = np.stack([np.where((t // 100) % 2 == 0, 0.0, 0.5), np.zeros(600), np.sin(t / 7)], 1)
+    y = x + np.array([0.2, 0.0, 0.3])  # a style that opens the mouth everywhere
+    kept = keep_closures(x, y, lips.coefficients, lips.offset)
+    shut = lips.gap(x) < CLOSED_GAP
+    assert (lips.gap(kept)[shut] < CLOSED_GAP).all()
+    assert (lips.gap(y)[shut] >= CLOSED_GAP).all()
+    far = np.ones(600, bool)
+    for edge in np.flatnonzero(np.diff(shut.astype(int))):
+        far[max(0, edge - 12) : edge + 12] = False
+    assert np.allclose(kept[~shut & far], y[~shut & far])
+    assert np.allclose(kept[:, 2], y[:, 2])  # a control that does not move the lips is never touched
+
+
+def test_the_correction_fades_in_and_out() -> None:
+    lips = _lips()
+    x = np.zeros((200, 3))
+    x[:, 0] = 0.5
+    x[90:110, 0] = 0.0  # one closure
+    y = x + np.array([0.2, 0.0, 0.0])
+    kept = keep_closures(x, y, lips.coefficients, lips.offset)
+    steps = np.abs(np.diff(kept[:, 0] - y[:, 0]))
+    assert steps.max() < 0.5 * 0.2  # no frame takes the whole correction at once
+    assert np.allclose(kept[:80], y[:80]) and np.allclose(kept[120:], y[120:])
+
+
+def test_closure_keeping_is_the_same_in_torch_with_a_gradient_for_the_output() -> None:
+    lips = _lips()
+    rng = np.random.default_rng(1)
+    x = np.abs(rng.normal(0, 0.05, (2, 80, 3)))
+    y = x + np.array([0.15, 0.0, 0.0])
+    expected = keep_closures(x, y, lips.coefficients, lips.offset)
+    yt = torch.tensor(y, requires_grad=True)
+    out = keep_closures(torch.tensor(x), yt, torch.tensor(lips.coefficients), lips.offset)
+    assert np.allclose(out.detach().numpy(), expected)
+    out.sum().backward()
+    assert yt.grad is not None and torch.isfinite(yt.grad).all()
+
+
+def test_a_transfer_with_a_lip_model_keeps_closures() -> None:
+    stats, takes = two_styles()
+    lips = _lips()
+    stats = stats.with_lip_gap(lips)
+    x = takes["calm"].copy()
+    x[:, 0] = np.where(np.arange(len(x)) % 120 < 40, 0.1, x[:, 0] + 0.05)  # closed every two seconds
+    shut = lips.gap(x) < CLOSED_GAP
+    for method in ("offset", "moments", "spectral"):
+        y = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, method)
+        assert (lips.gap(y)[shut] < CLOSED_GAP).all(), method
+        free = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, method, closures=False)
+        assert (lips.gap(free)[shut] >= CLOSED_GAP).mean() > 0.5, method
+
+
+def test_the_statistics_file_round_trips_and_refuses_other_versions(tmp_path) -> None:
+    stats, takes = two_styles()
+    stats = stats.with_lip_gap(_lips())
+    path = write_statistics(stats, tmp_path / "s.json")
+    back = read_statistics(path)
+    x = takes["calm"][:300]
+    for method in ("offset", "moments", "spectral"):
+        a = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, method)
+        b = transfer_by_statistics(x, back, {"mood": "calm"}, {"mood": "lively"}, method)
+        assert np.allclose(a, b, atol=1e-4)
+    d = json.loads(path.read_text())
+    d["version"] = 9
+    (tmp_path / "v9.json").write_text(json.dumps(d))
+    with pytest.raises(SchemaVersionError, match="version 9"):
+        read_statistics(tmp_path / "v9.json")
+    d["version"] = 1
+    d["styles"][0]["sd"] = [-1, 0, 0]
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(FormatError, match=r"styles\[0\].sd\[0\]"):
+        read_statistics(tmp_path / "bad.json")
+    (tmp_path / "other.json").write_text(json.dumps({"schema": "facts.metrics", "version": 2}))
+    with pytest.raises(FormatError, match="not a facts statistics file"):
+        read_statistics(tmp_path / "other.json")
