@@ -13,7 +13,7 @@ the table also gives the share of V's disagreements (where the labels agree) tha
 frames of a change of viseme, i.e. how much of the gap is timing at the boundaries.
 
     .venv/bin/python bench/bench_viseme.py [-d out/bench-recipe] [--seeds 0,1,2] \\
-        [--variant mm:aug.moment_match=0.5 --variant look:net.viseme_lookahead=4 ...]
+        [--variant smooth:loss.viseme_smoothing=0.2 --variant look:net.viseme_lookahead=4 ...]
 """
 
 from __future__ import annotations

@@ -6,8 +6,8 @@ a WGAN-GP critic step every step, and every ``n_critic``-th step a G step with a
 style, L2 cycle and viseme terms. It is timed against
 :meth:`facts.train.train_stargan.StarGANTrainer.train_step` on ``bench_train.py``'s synthetic
 store at the paper's configuration (hidden 256, batch 32, T 30, n_critic 5, viseme loss), for
-each facts configuration of :data:`CONFIGS` (the default fp32 step, with the fused GRU,
-bf16 autocast with the penalty in fp32, and in bf16 as well): each repeat times ``--steps`` plain
+each facts configuration of :data:`CONFIGS` (the default fp32 step, bf16 autocast with the
+penalty in fp32, and in bf16 as well): each repeat times ``--steps`` plain
 D steps, each configuration's block, and the plain loop again, and pairs each configuration with
 the plain blocks around it, so all see the same machine load. It prints one markdown table: the
 median D steps/s of each, the median (min..max) over repeats of the facts/plain ratio of
@@ -271,7 +271,6 @@ def _op_kind(key: str) -> str:
 #: The facts configurations the table compares with the plain loop (``--set`` adds one).
 CONFIGS: dict[str, list[str]] = {
     "fp32, nn.GRU (the default)": ["precision=fp32"],
-    "fp32, gru_kernel=fused": ["precision=fp32", "gru_kernel=fused"],
     "precision=bf16 (penalty fp32)": ["precision=bf16"],
     "precision=bf16 gan.gp_precision=amp": ["precision=bf16", "gan.gp_precision=amp"],
 }

@@ -5,7 +5,7 @@
 #
 # 1. the CUDA tests (tests/test_cuda.py: unrolled and cudnn_off GRU penalties against the CPU
 #    kernel, the fast layers on CUDA, a StarGAN with bf16 autocast, also with the penalty in
-#    bf16) and the CPU fast-path tests (fast layers, fused GRU);
+#    bf16) and the CPU fast-path tests (fast layers);
 # 2. bench/bench_train.py --device cuda at batches 32, 256 and 1024 (paper configuration: hidden
 #    256, T 30, n_critic 5, viseme loss, bf16 autocast, unrolled GRU in the penalty), then
 #    the lazy penalty (gan.gp_every=4) at 1024 and the bf16 penalty (gan.gp_precision=amp) at
@@ -30,7 +30,7 @@ start=$(date +%s)
 print('torch', torch.__version__, torch.cuda.get_device_name(0))" 2>&1 | tee "$LOG/env.log" || exit 1
 
 timeout 150 "$PY" -m pytest -q -p no:cacheprovider tests/test_cuda.py tests/test_train_speed.py \
-    tests/test_train_networks.py tests/test_fused_gru.py 2>&1 | tee "$LOG/tests.log"
+    tests/test_train_networks.py 2>&1 | tee "$LOG/tests.log"
 timeout 150 "$PY" bench/bench_train.py --device cuda --threads 4 --batches 32 256 1024 --steps 20 2>&1 \
     | tee "$LOG/bench_paper.log"
 timeout 45 "$PY" bench/bench_train.py --device cuda --threads 4 --batches 1024 --steps 20 \

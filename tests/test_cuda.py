@@ -88,8 +88,6 @@ def test_stargan_bf16_penalty_on_cuda(tmp_path):
     trainer = _cuda_stargan(tmp_path, ["steps=4", "gan.gp_precision=amp"])
     x = next(iter(trainer.val_batches())).controls
     assert trainer.penalty_critic(x).dtype == torch.float32
-    # The fused GRU is a CPU kernel: on CUDA every pass stays on cuDNN / the unrolled penalty GRU.
-    assert not trainer.nets["discriminator"].trunk.gru._fused_applies(x)
     for s in range(4):
         for k, v in trainer.train_step(s).items():
             assert torch.isfinite(v).all(), k

@@ -7,8 +7,7 @@ changes the network, exports, and the default leaves the per-label network as it
 ``net.zero_out``: G's output layer starts at zero, so G starts as its skip connection.
 ``net.source_detach``: G's other terms no longer reach its source-style recognition through
 the output path; the forward pass is unchanged. ``gan.freeze_style_path``: the shift and gain
-stay at the moments they start from while the rest of G trains. ``net.code_after_gru``: the
-style code joins after G's GRU, so the source-style head does not depend on the target code.
+stay at the moments they start from while the rest of G trains.
 """
 
 from __future__ import annotations
@@ -126,13 +125,12 @@ def test_freeze_style_path_keeps_the_moments_while_the_trunk_trains(tmp_path):
     assert moved[True] == 0.0 and moved[False] > 0.0
 
 
-@pytest.mark.parametrize("late", [False, True])
-def test_combos_generator_exports_to_onnx(tmp_path, late):
+def test_combos_generator_exports_to_onnx(tmp_path):
     from tiny_models import style_generator_checkpoint
 
     from facts.export.onnx_export import export_onnx
 
-    extra = {"style_scale": True, "style_combos": True, "code_after_gru": late}
+    extra = {"style_scale": True, "style_combos": True}
     result = export_onnx(style_generator_checkpoint(tmp_path / "g.safetensors", extra), tmp_path / "g.onnx",
                          streaming=True)
     assert Path(result.path).is_file()
@@ -140,9 +138,9 @@ def test_combos_generator_exports_to_onnx(tmp_path, late):
 
 @pytest.mark.parametrize("flag", ["true", "false"])
 def test_config_keys_parse(flag):
-    keys = ("style_combos", "zero_out", "source_detach", "code_after_gru")
+    keys = ("style_combos", "zero_out", "source_detach")
     net = load_config(None, [f"net.{k}={flag}" for k in keys]).net
-    assert net.style_combos is net.zero_out is net.source_detach is net.code_after_gru is (flag == "true")
+    assert net.style_combos is net.zero_out is net.source_detach is (flag == "true")
 
 
 @pytest.mark.parametrize("combos", [False, True])
@@ -179,25 +177,3 @@ def test_zero_out_starts_the_paper_generator_as_the_identity():
     # Only the output layer differs from the default initialisation.
     for (name, p), q in zip(plain.state_dict().items(), zeroed.state_dict().values(), strict=True):
         assert torch.equal(p, q) != name.startswith("out."), name
-
-
-def test_code_after_gru_recognises_the_source_whatever_the_target():
-    assert TrainConfig().net.code_after_gru is False
-    x = torch.randn(2, 9, N)
-    late = Generator(_spec(code_after_gru=True)).eval()
-    early = Generator(_spec()).eval()
-    with torch.no_grad():
-        for g in (late, early):
-            g.style_shift.weight.normal_(0.0, 0.5)
-            g.out.weight.normal_(0.0, 0.5)
-        outs = {k: late.forward_with_source(x, _code(2, k)) for k in ((0, 0), (2, 1))}
-        early_logits = [early.forward_with_source(x, _code(2, k))[2] for k in ((0, 0), (2, 1))]
-    torch.testing.assert_close(outs[(0, 0)][2], outs[(2, 1)][2])
-    assert float((outs[(0, 0)][0] - outs[(2, 1)][0]).abs().max()) > 1e-2
-    assert float((early_logits[0] - early_logits[1]).abs().max()) > 1e-4
-    # It still streams: two chunks with the state carried give the one-pass result.
-    with torch.no_grad():
-        whole, _ = late(x, _code(2, (1, 1)))
-        first, h = late(x[:, :4], _code(2, (1, 1)))
-        second, _ = late(x[:, 4:], _code(2, (1, 1)), h)
-    torch.testing.assert_close(torch.cat([first, second], dim=1), whole)

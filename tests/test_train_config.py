@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from facts.train.config import ConfigError, config_to_toml, load_config, parse_override
+from facts.train.config import REMOVED_KEYS, ConfigError, config_to_toml, load_config, parse_override
 from facts.train.ema import EMA
 from facts.train.schedule import lr_at
 from facts.train.seeding import capture_rng, restore_rng, seed_everything
@@ -79,6 +79,55 @@ def test_file_errors_name_the_file(tmp_path):
         load_config(binary)
     with pytest.raises(ConfigError, match="is a directory"):
         load_config(tmp_path)
+
+
+# What every config.toml of a run directory written before these keys were removed holds.
+OLD_RUN_CONFIG = """gru_kernel = "native"
+[net]
+viseme_other_gain = 1.0
+code_after_gru = false
+[loss]
+cyc_warmup_steps = 0
+[gan]
+g_lr_scale = 1.0
+d_lr_scale = 1.0
+[aug]
+style_shift = 0.0
+gain = 0.0
+moment_match = 0.0
+smooth = 0
+"""
+
+
+def test_removed_keys_at_their_old_default_still_load(tmp_path):
+    old = tmp_path / "config.toml"
+    old.write_text(OLD_RUN_CONFIG + "[optim]\nlr = 3e-4\n")
+    assert load_config(old) == load_config(None, ["optim.lr=3e-4"])
+    assert load_config(None, ["gru_kernel=native", "aug.smooth=0", "net.code_after_gru=false"]) == load_config()
+    assert set(REMOVED_KEYS) == {"gru_kernel", "net.viseme_other_gain", "net.code_after_gru", "loss.cyc_warmup_steps",
+                                 "gan.g_lr_scale", "gan.d_lr_scale", "aug.style_shift", "aug.gain",
+                                 "aug.moment_match", "aug.smooth"}
+    assert "aug" not in config_to_toml(load_config()) and "gru_kernel" not in config_to_toml(load_config())
+
+
+@pytest.mark.parametrize("override", ['gru_kernel="fused"', "net.code_after_gru=true", "net.viseme_other_gain=0",
+                                      "loss.cyc_warmup_steps=100", "gan.g_lr_scale=0.3", "gan.d_lr_scale=2",
+                                      "aug.style_shift=0.5", "aug.gain=0.3", "aug.moment_match=0.5", "aug.smooth=3"])
+def test_a_removed_key_set_otherwise_is_one_line_naming_it(override, tmp_path):
+    key = override.split("=")[0]
+    with pytest.raises(ConfigError, match=rf"^override '{override}': {key} was removed .*delete it") as e:
+        load_config(None, [override])
+    assert "\n" not in str(e.value)
+    section, _, name = key.rpartition(".")
+    f = tmp_path / "recipe.toml"
+    f.write_text((f"[{section}]\n" if section else "") + f"{name} = {override.split('=')[1]}\n")
+    with pytest.raises(ConfigError, match=rf"recipe.toml: {key} was removed"):
+        load_config(f)
+
+
+def test_a_table_of_removed_keys_still_refuses_unknown_ones():
+    with pytest.raises(ConfigError, match="unknown key 'aug.bogus'"):
+        load_config(None, ["aug.bogus=0"])
 
 
 def test_parse_override_values():

@@ -1,8 +1,7 @@
 """The recipe's departures from the paper: each a config key whose default is the paper's value.
 
 The style-to-output generator (per-label shift with G's own source recognition), the identity
-term, the cycle warm-up, per-network rates, the training diagnostics, V's style augmentation,
-and the shipped TOML recipes.
+term, the training diagnostics, and the shipped TOML recipes.
 """
 
 from __future__ import annotations
@@ -21,7 +20,6 @@ from facts.train.config import TrainConfig, load_config
 from facts.train.losses import gradient_norms_at, identity_loss, source_style_loss
 from facts.train.networks import Generator, NetSpec, split_axes
 from facts.train.train_stargan import StarGANTrainer, label_statistics
-from facts.train.train_viseme import VisemeTrainer, style_means
 
 N, AXES = 7, (3, 2)
 RECIPES = Path(facts.__file__).resolve().parent / "recipes"
@@ -47,13 +45,9 @@ def store(tmp_path_factory):
 def test_paper_defaults_stay_available():
     cfg = TrainConfig()
     assert cfg.net.style_to_output is False and cfg.gan.shift_init == "zero"
-    assert cfg.loss.lambda_id == 0.0 and cfg.loss.cyc_warmup_steps == 0
-    assert cfg.gan.g_lr_scale == 1.0 and cfg.gan.d_lr_scale == 1.0
-    assert cfg.aug.style_shift == 0.0 and cfg.aug.gain == 0.0
+    assert cfg.loss.lambda_id == 0.0
     with pytest.raises(facts.toolkit.errors.FactsError, match="gan.shift_init"):
         load_config(None, ["gan.shift_init=mean"])
-    with pytest.raises(facts.toolkit.errors.FactsError, match="aug.gain"):
-        load_config(None, ["aug.gain=1.5"])
 
 
 @pytest.mark.parametrize("name", ["viseme.toml", "style.toml", "stargan.toml", "stargan-paper.toml"])
@@ -157,36 +151,18 @@ def test_recipe_departures_train_and_log_diagnostics(store, tmp_path):
     run = tmp_path / "g"
     cfg = load_config(None, TINY + ["steps=8", "val.every=8", "ckpt.every=8", "gan.n_critic=2", "loss.mouth=none",
                                     "net.style_to_output=true", "net.style_scale=true", "gan.shift_init=data",
-                                    "loss.lambda_id=1",
-                                    "loss.cyc_warmup_steps=4", "gan.d_lr_scale=2", "gan.diagnostics=true",
-                                    "log.every=2"])
+                                    "loss.lambda_id=1", "gan.diagnostics=true", "log.every=2"])
     with single_thread():
         trainer = StarGANTrainer(cfg, store, run, CPU)
         shifts, log_gains = label_statistics(store)
         torch.testing.assert_close(trainer.nets["generator"].style_shift.weight, shifts.T)
         torch.testing.assert_close(trainer.nets["generator"].style_log_gain.weight, log_gains.T)
-        assert trainer._weights_at(2).cyc == pytest.approx(cfg.loss.lambda_cyc / 2)
         trainer.fit()
-    assert trainer.opts["discriminator"].param_groups[0]["lr"] == pytest.approx(2 * trainer.lr(7))
     train = [r for r in read_training_log(run / "metrics.jsonl") if r["phase"] == "train"]
     for key in ("d_acc_real", "d_acc_fake", "g_src", "g_id", "gn_adv", "gn_cls", "gn_cyc", "gn_id"):
         assert np.isfinite(train[-1][key]), key
     assert train[-1]["gn_cyc"] > 0
     assert "gn_src" not in train[-1]  # the source term does not act on G's output
-
-
-def test_viseme_style_augmentation_is_seeded_and_changes_windows(store, tmp_path):
-    means, combos = style_means(store)
-    assert means.shape[0] == combos.shape[0] == len({tuple(s) for s in store.takes.styles})
-    cfg = load_config(None, TINY + ["steps=3", "val.every=3", "ckpt.every=3", "aug.style_shift=1", "aug.gain=0.3"])
-    outs = []
-    for k in range(2):
-        trainer = VisemeTrainer(cfg, store, tmp_path / f"v{k}", CPU)
-        batch = trainer.sampler.sample()
-        outs.append(trainer._augment(batch.controls, batch.styles))
-        assert outs[-1].shape == batch.controls.shape
-        assert float((outs[-1] - batch.controls).abs().mean()) > 1e-3
-    torch.testing.assert_close(outs[0], outs[1])
 
 
 def test_style_to_output_generator_exports_to_onnx_with_parity(tmp_path):

@@ -6,7 +6,7 @@
   penalty gradients equal to ``nn.LeakyReLU``'s (native and unrolled GRU penalty paths).
 - ``gan.gp_every``: the penalty runs on every k-th D step only, weighted by k.
 - ``gan.gp_precision``: the penalty's critic in fp32 (the default, also under bf16 autocast)
-  or under the step's bf16 autocast (``amp``); ``gru_kernel`` reaches every GRU of the step.
+  or under the step's bf16 autocast (``amp``).
 - The trainers' CPU Adam is the fused one and updates as the per-tensor one does.
 """
 
@@ -220,15 +220,6 @@ def test_gp_precision_amp_runs_the_penalty_critic_in_bf16(small_store, tmp_path)
     assert (score - exact).abs().max() < 0.05 * exact.abs().max() + 1e-3
     for s in range(3):
         assert all(torch.isfinite(v).all() for v in trainer.train_step(s).values())
-
-
-def test_gru_kernel_reaches_every_gru_of_the_step(small_store, tmp_path):
-    trainer = _bf16_trainer(small_store, tmp_path, "gru_kernel=fused")
-    nets = [*trainer.nets.values(), trainer.viseme]
-    grus = [m for net in nets for m in net.modules() if hasattr(m, "kernel")]
-    assert len(grus) == 3 and all(m.kernel == "fused" for m in grus)
-    with pytest.raises(ConfigError, match="gru_kernel"):
-        load_config(None, ["gru_kernel=cudnn"])
 
 
 def test_cpu_adam_is_fused_and_updates_like_the_plain_one(small_store, tmp_path):

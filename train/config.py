@@ -4,7 +4,10 @@
 command-line overrides such as ``optim.lr=3e-4`` or ``loss.mouth=cosine`` (dotted keys; the
 value is read as a TOML value, and as a plain string when it is not one, so paths need no
 quotes). Unknown keys, values of the wrong type and numbers out of range (a negative rate,
-dropout 1) are :class:`ConfigError` naming the key (and the file). :func:`config_to_toml`
+dropout 1) are :class:`ConfigError` naming the key (and the file). A key that was removed
+(:data:`REMOVED_KEYS`) is still read from older files and run directories when it holds the
+value it had by default, which is what facts does now; any other value is a ConfigError
+saying that the key was removed. :func:`config_to_toml`
 writes the merged result back (saved in each run directory); :func:`config_to_dict` gives it
 as plain data for checkpoints.
 
@@ -46,10 +49,6 @@ class NetConfig:
     style_scale: bool = False
     """With ``style_to_output``: each label also scales the controls (a learned log-gain per
     label), so G starts from per-control moment matching between source and target style."""
-    viseme_other_gain: float = 1.0
-    """The viseme classifier V multiplies every control outside the rig's mouth group (lips, jaw,
-    tongue) by this before reading it (normalised units; stored in V's checkpoint, so the
-    viseme term and evaluation read the same): 0 restricts V to the mouth (the paper: 1)."""
     viseme_lookahead: int = 0
     """Frames of the future V's output at frame t may read (the paper's V is causal: 0). The
     synthetic styles move the lips a frame or two later or earlier than the audio; a causal V
@@ -90,12 +89,6 @@ class NetConfig:
     style_combos: bool = False
     """With ``style_to_output``: the shift (and gain) are per combination of labels (e.g. actor x
     emotion) rather than per label, added over the axes (false)."""
-    code_after_gru: bool = False
-    """G's style code joins the GRU's output (a fusing linear layer before the decoder) instead
-    of G's input, and with ``style_to_output`` the source-style head reads the GRU's output,
-    which never sees the target code (measured: with the code at the input, the actor was
-    recognised on 0.87 of held-out frames when the target actor differed, 1.00 otherwise).
-    False: the paper's G, the code at the input."""
     source_detach: bool = False
     """With ``style_to_output``: G's output path uses its recognised source style ``q`` without
     gradient, so only ``loss.lambda_src``'s cross-entropy trains the recognition; otherwise the
@@ -135,9 +128,6 @@ class LossConfig:
     lambda_src: float = 1.0
     """With ``net.style_to_output``: weight of the cross-entropy that teaches G's source-style
     head the real windows' labels."""
-    cyc_warmup_steps: int = 0
-    """Ramp the cycle weight linearly from 0 to ``lambda_cyc`` over this many steps (0: the paper's
-    constant weight)."""
     mouth: str = "viseme"
     """``viseme`` (the paper), ``cosine`` (NSPVD's mouth loss) or ``none``."""
     viseme_weights: dict[str, float] = field(default_factory=dict)
@@ -182,10 +172,6 @@ class GanConfig:
     """``one``: one changed axis per window; ``all``: every listed axis redrawn."""
     ema_decay: float = 0.0
     """Exponential moving average of G's weights (0: off; e.g. 0.999)."""
-    g_lr_scale: float = 1.0
-    """The generator's learning rate is ``optim.lr`` times this (the paper: 1, one rate for both)."""
-    d_lr_scale: float = 1.0
-    """The discriminator's learning rate is ``optim.lr`` times this."""
     shift_init: str = "zero"
     """With ``net.style_to_output``: ``zero``, or ``data``: each label's shift starts at the
     training split's mean controls for that label minus the axis's mean over labels (and,
@@ -198,27 +184,6 @@ class GanConfig:
     diagnostics: bool = False
     """Log, at each G step, the gradient norm of each weighted loss term at G's output
     (``gn_adv``, ``gn_cls``, ``gn_cyc``, ``gn_mouth``, ``gn_id``); costs a few extra backward passes."""
-
-
-@dataclass
-class AugmentConfig:
-    """Training-time augmentation of the viseme classifier V's input, so that V reads the mouth's
-    content and not the style (the paper trains V on the plain data: both off)."""
-
-    style_shift: float = 0.0
-    """Probability per window of adding the mean difference between another style and the
-    window's own (training-split means): V then sees every viseme under every style's offsets."""
-    gain: float = 0.0
-    """Scale each window's controls about its own mean by a random factor in ``1 +- gain`` per
-    control (styles that exaggerate or damp articulation)."""
-    moment_match: float = 0.0
-    """Probability per window of mapping it from its own style to a random other one by the
-    training split's per-control moments (``(x - mu_s) / sd_s * sd_t + mu_t``, the moment-matching
-    baseline as a style transfer), labels unchanged."""
-    smooth: int = 0
-    """Most passes of the zero-phase ``[1, 2, 1] / 4`` filter along time applied to a window
-    (each window draws 0 to this many, edges repeated; 0: off): styles that smooth or lag
-    transitions, labels unchanged."""
 
 
 @dataclass
@@ -271,11 +236,6 @@ class TrainConfig:
     """``auto`` (bf16 autocast on CUDA, fp32 elsewhere), ``bf16`` or ``fp32``."""
     compile: bool = False
     """Wrap the networks in ``torch.compile``."""
-    gru_kernel: str = "native"
-    """GRU of the training passes differentiated once, on the CPU: ``native`` (``nn.GRU``) or
-    ``fused`` (one autograd node per sequence, :mod:`facts.train.fused_gru`; the same numbers
-    up to rounding, within noise of ``native`` in speed on the reference machine, see
-    bench/bench_vs_naive.py). The penalty pass follows ``gan.gp_gru``; CUDA always runs cuDNN."""
     viseme_checkpoint: str = ""
     """Trained viseme classifier, needed by the ``viseme`` mouth loss."""
     style_checkpoint: str = ""
@@ -284,7 +244,6 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     gan: GanConfig = field(default_factory=GanConfig)
-    aug: AugmentConfig = field(default_factory=AugmentConfig)
     val: ValConfig = field(default_factory=ValConfig)
     ckpt: CheckpointConfig = field(default_factory=CheckpointConfig)
     log: LogConfig = field(default_factory=LogConfig)
@@ -295,7 +254,6 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "loss.mouth": ("viseme", "cosine", "none"),
     "gan.gp_gru": ("auto", "native", "unrolled", "cudnn_off"),
     "gan.gp_precision": ("fp32", "amp"),
-    "gru_kernel": ("native", "fused"),
     "gan.target_mode": ("one", "all"),
     "gan.shift_init": ("zero", "data"),
     "net.source_pool": ("frame", "sequence"),
@@ -337,15 +295,7 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "loss.closure_gap": _POSITIVE,
     "loss.lambda_id": _AT_LEAST_0,
     "loss.lambda_src": _AT_LEAST_0,
-    "loss.cyc_warmup_steps": _AT_LEAST_0,
-    "gan.g_lr_scale": _POSITIVE,
-    "gan.d_lr_scale": _POSITIVE,
-    "aug.style_shift": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
-    "aug.gain": _FRACTION,
-    "aug.moment_match": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
-    "aug.smooth": _AT_LEAST_0,
     "loss.viseme_smoothing": _FRACTION,
-    "net.viseme_other_gain": _AT_LEAST_0,
     "net.viseme_lookahead": _AT_LEAST_0,
     "gan.n_critic": _AT_LEAST_1,
     "gan.gp_every": _AT_LEAST_1,
@@ -357,6 +307,40 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "ckpt.keep_last": _AT_LEAST_0,
     "log.every": _AT_LEAST_0,
 }
+
+
+#: Keys that were removed (options that did not help in what was measured) and the value each had
+#: by default: a file holding that value still loads (it is what facts does now), another value
+#: is a one-line ConfigError. Every ``config.toml`` of an older run directory names them all.
+REMOVED_KEYS: dict[str, Any] = {
+    "gru_kernel": "native",
+    "net.viseme_other_gain": 1.0,
+    "net.code_after_gru": False,
+    "loss.cyc_warmup_steps": 0,
+    "gan.g_lr_scale": 1.0,
+    "gan.d_lr_scale": 1.0,
+    "aug.style_shift": 0.0,
+    "aug.gain": 0.0,
+    "aug.moment_match": 0.0,
+    "aug.smooth": 0,
+}
+
+
+def _skip_removed(key: str, value: Any, where: str) -> bool:
+    """Whether ``key`` (or a table of removed keys, ``aug``) is removed and holds its old default, to
+    be ignored; False for a key that never existed; a ConfigError for a removed key set otherwise."""
+    if key in REMOVED_KEYS:
+        default = REMOVED_KEYS[key]
+        if isinstance(value, bool) is isinstance(default, bool) and value == default:
+            return True
+        raise ConfigError(f"{where}{key} was removed (it did not help in what was measured); "
+                          f"delete it (only its old default, {_toml_value(default)}, is still accepted)")
+    if not isinstance(value, dict) or not any(k.startswith(f"{key}.") for k in REMOVED_KEYS):
+        return False
+    for k, v in value.items():
+        if not _skip_removed(f"{key}.{k}", v, where):
+            raise ConfigError(f"{where}unknown key {f'{key}.{k}'!r}")
+    return True
 
 
 def _check_value(key: str, tp: Any, value: Any, where: str) -> Any:
@@ -404,6 +388,8 @@ def _apply(obj: Any, data: dict[str, Any], prefix: str, where: str) -> None:
     for k, v in data.items():
         key = f"{prefix}{k}"
         if k not in names:
+            if _skip_removed(key, v, where):
+                continue
             known = ", ".join(sorted(f"{prefix}{n}" for n in names))
             raise ConfigError(f"{where}unknown key {key!r} (known: {known})")
         tp = hints[k]

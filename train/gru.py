@@ -7,13 +7,7 @@ that autograd differentiates twice. The WGAN-GP penalty needs that second deriva
 cuDNN's fused RNN kernel does not have (``the derivative for '_cudnn_rnn_backward' is not
 implemented``); the CPU kernel has it.
 
-Passes called without a mode (every forward of training but the penalty's) run ``nn.GRU``,
-or with ``GRU.kernel = "fused"`` (the trainers set it from ``gru_kernel``)
-:func:`facts.train.fused_gru.fused_gru` on the CPU in training mode or with gradients on (a
-frozen classifier the generator learns through): the same numbers up to rounding, with one
-autograd node per sequence instead of a dozen per time step. Under ``no_grad`` in eval mode
-(validation, inference), on CUDA (cuDNN) and while tracing or exporting to ONNX the plain
-``nn.GRU`` runs either way.
+Passes called without a mode (every forward of training but the penalty's) run ``nn.GRU``.
 
 The ways the penalty pass can run the GRU (:data:`GP_GRU_MODES`):
 
@@ -34,10 +28,7 @@ from collections.abc import Iterator
 import torch
 from torch import nn
 
-from .fused_gru import fused_gru
-
 GP_GRU_MODES: tuple[str, ...] = ("auto", "native", "unrolled", "cudnn_off")
-GRU_KERNELS: tuple[str, ...] = ("native", "fused")
 
 
 def unrolled_gru(
@@ -89,11 +80,9 @@ def resolve_gp_mode(mode: str, device: torch.device) -> str:
 class GRU(nn.Module):
     """Single-layer batch-first GRU; ``forward(x, h0, mode)`` picks the kernel (see module doc)."""
 
-    def __init__(self, input_size: int, hidden_size: int, kernel: str = "native") -> None:
+    def __init__(self, input_size: int, hidden_size: int) -> None:
         super().__init__()
         self.rnn = nn.GRU(input_size, hidden_size, num_layers=1, batch_first=True)
-        self.kernel = kernel
-        """The first-order training kernel (:data:`GRU_KERNELS`); not part of the state dict."""
 
     @property
     def hidden_size(self) -> int:
@@ -106,34 +95,13 @@ class GRU(nn.Module):
         """Run over ``x [B, T, I]`` from ``h0 [1, B, H]``; returns ``(y [B, T, H], h_n)``.
 
         ``mode`` is a resolved penalty mode (``native``, ``unrolled`` or ``cudnn_off``), for a
-        pass that is differentiated twice; ``None`` (every other pass) uses :attr:`kernel`.
+        pass that is differentiated twice; ``None`` (every other pass) runs ``nn.GRU``.
         """
         r = self.rnn
-        if mode is None:
-            if self._fused_applies(x):
-                return fused_gru(x, h0, r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0)
-            mode = "native"
         if mode == "unrolled":
             return unrolled_gru(x, h0, r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0)
-        with _cudnn_context(mode):
+        with _cudnn_context(mode or "native"):
             return self.rnn(x, h0)
-
-
-    def _fused_applies(self, x: torch.Tensor) -> bool:
-        if self.kernel not in GRU_KERNELS:
-            raise ValueError(f"unknown GRU kernel {self.kernel!r}; known: {', '.join(GRU_KERNELS)}")
-        return (self.kernel == "fused" and (self.training or torch.is_grad_enabled()) and x.device.type == "cpu"
-                and x.shape[1] > 0
-                and not torch.jit.is_tracing() and not torch.onnx.is_in_onnx_export())
-
-
-def set_gru_kernel(module: nn.Module, kernel: str) -> None:
-    """Set :attr:`GRU.kernel` on every GRU inside ``module`` (:data:`GRU_KERNELS`)."""
-    if kernel not in GRU_KERNELS:
-        raise ValueError(f"unknown GRU kernel {kernel!r}; known: {', '.join(GRU_KERNELS)}")
-    for m in module.modules():
-        if isinstance(m, GRU):
-            m.kernel = kernel
 
 
 @contextlib.contextmanager

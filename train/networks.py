@@ -24,9 +24,6 @@ layer except the GRU and the output heads. They run on any sequence length.
   this is exactly per-control moment matching between the styles' training moments.
   With ``extra["zero_out"]`` the trunk's output layer starts at zero, so G starts as its skip
   connection (and style path) alone instead of adding the random trunk's change.
-  With ``extra["code_after_gru"]`` the style code joins the GRU's output instead of the input
-  (one linear layer fuses them before the decoder) and ``q`` reads the GRU's output, which
-  then never sees the target code: the source is recognised alike whatever the target.
   With ``extra["source_detach"]`` the output path uses ``q`` without its gradient: only the
   source-style cross-entropy trains the recognition, so G's other terms cannot use ``q`` as a
   second style knob (the forward pass is unchanged).
@@ -49,8 +46,7 @@ layer except the GRU and the output heads. They run on any sequence length.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
-- :class:`VisemeClassifier` ``V(x, h0=None) -> (logits [B, T, 16], h_n)``: per-frame logits
-  (optionally of gain-weighted controls, ``extra["input_gain"]``, e.g. the mouth group only).
+- :class:`VisemeClassifier` ``V(x, h0=None) -> (logits [B, T, 16], h_n)``: per-frame logits.
 - :class:`StyleClassifier` ``E(x) -> style_logits [B, C]``: D's shape without the critic,
   trained only on real data to measure transfer.
 
@@ -168,11 +164,7 @@ class Generator(nn.Module):
         if spec.n_styles < 1:
             raise ValueError("the generator needs at least one style code entry")
         self.spec = spec
-        self.late_code = bool(spec.extra.get("code_after_gru", False))
-        self.trunk = Trunk(spec.n_controls + (0 if self.late_code else spec.n_styles), spec)
-        if self.late_code:
-            self.fuse = nn.Sequential(nn.Linear(spec.hidden + spec.n_styles, spec.hidden), LeakyReLU(spec.leaky_slope),
-                                      Dropout(spec.dropout))
+        self.trunk = Trunk(spec.n_controls + spec.n_styles, spec)
         self.out = nn.Linear(spec.hidden, spec.n_controls)
         if spec.extra.get("zero_out", False):
             # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
@@ -341,18 +333,12 @@ class Generator(nn.Module):
             h0, reader_state = self._split_state(h0)
         code = style.to(x.dtype)
         s = code.unsqueeze(1).expand(-1, x.shape[1], -1)
-        if self.late_code:
-            t = self.trunk
-            seen, h_n = t.gru(t.encoder(t.inp(x)), h0)
-            z = t.decoder(self.fuse(torch.cat([seen, s], dim=-1)))
-        else:
-            z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
-            seen = z
+        z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
         residual = self.out(z) if self.residual_mask is None else self.out(z) * self.residual_mask
         y = x + residual
         if not self.style_out:
             return y, h_n, None
-        logits = self.recognise(seen)
+        logits = self.recognise(z)
         reader_next = None
         if self.source_pool == "sequence":
             # One source estimate for the whole sequence: a per-frame one wobbles on unseen takes,
@@ -412,11 +398,10 @@ class Discriminator(nn.Module):
 class VisemeClassifier(nn.Module):
     """V(x): per-frame logits over the 16 visemes.
 
-    ``extra["input_gain"]`` (N numbers, optional) multiplies each control before V reads it,
-    e.g. 0 outside the mouth group; ``extra["lookahead"]`` (frames, optional) lets the output
-    at frame t read the input up to t + k (the window's last frame repeated past its end), so a
-    style whose lips lag or lead the audio by a few frames reads alike. Both live in the spec,
-    so every user of V applies them; a V with lookahead reads whole windows and does not stream.
+    ``extra["lookahead"]`` (frames, optional) lets the output at frame t read the input up to
+    t + k (the window's last frame repeated past its end), so a style whose lips lag or lead the
+    audio by a few frames reads alike. It lives in the spec, so every user of V applies it; a V
+    with lookahead reads whole windows and does not stream.
     """
 
     def __init__(self, spec: NetSpec) -> None:
@@ -424,12 +409,6 @@ class VisemeClassifier(nn.Module):
         self.spec = spec
         self.trunk = Trunk(spec.n_controls, spec)
         self.out = nn.Linear(spec.hidden, spec.n_visemes)
-        gain = spec.extra.get("input_gain")
-        if gain is not None and len(gain) != spec.n_controls:
-            raise ValueError(f"input_gain has {len(gain)} entries for {spec.n_controls} controls")
-        # Not persistent: the spec carries it, and checkpoints without it keep loading strictly.
-        self.register_buffer("input_gain", None if gain is None else torch.tensor(gain, dtype=torch.float32),
-                             persistent=False)
         self.lookahead = int(spec.extra.get("lookahead", 0))
         if self.lookahead < 0:
             raise ValueError(f"lookahead must be >= 0 frames, got {self.lookahead}")
@@ -437,8 +416,6 @@ class VisemeClassifier(nn.Module):
     def forward(self, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``x [B, T, N]`` -> ``(logits [B, T, 16], h_n [1, B, H])``."""
         _check_input(x, self.spec.n_controls, "the viseme classifier")
-        if self.input_gain is not None:
-            x = x * self.input_gain.to(x.dtype)
         k = self.lookahead
         if k == 0:
             z, h_n = self.trunk(x, h0)

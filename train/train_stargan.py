@@ -24,13 +24,11 @@ gradient norm of each weighted term of G's objective at G's output (``gn_*``).
 
 Departures from the paper, each a config key whose default is the paper's value:
 ``net.style_to_output`` (the style code also reaches G's output layer),
-``loss.lambda_id`` (identity term), ``loss.cyc_warmup_steps`` (cycle weight ramped up),
-``gan.g_lr_scale`` / ``gan.d_lr_scale`` (a learning rate per network), ``gan.shift_init``,
+``loss.lambda_id`` (identity term), ``gan.shift_init``,
 ``net.source_pool`` (one source-style estimate per take), ``net.affine_group`` (controls
 G's trunk residual does not reach), ``net.affine_pivot`` (their gain about the rest pose),
 ``net.style_combos`` (the output's shift and gain per combination of labels), ``net.zero_out``
-(G's output layer starts at zero), ``net.code_after_gru`` (G's style code joins after its GRU),
-``net.source_detach`` (only the source-style cross-entropy
+(G's output layer starts at zero), ``net.source_detach`` (only the source-style cross-entropy
 trains G's recognition of the source style), ``gan.freeze_style_path`` (the output's shift and
 gain stay at their initial moments), ``net.viseme_path`` (the shift of a control group depends
 on the visemes a frozen copy of V reads in the input, :mod:`facts.train.viseme_path`; with
@@ -63,7 +61,7 @@ from .checkpoint import build_model, check_controls, frozen_classifier, load_che
 from .closure_loss import LipGapCoefficients, closure_loss, lip_gap
 from .ema import EMA
 from .foreign_classifier import load_foreign_viseme, viseme_source_line
-from .gru import resolve_gp_mode, set_gru_kernel
+from .gru import resolve_gp_mode
 from .losses import (
     LossWeights,
     discriminator_loss,
@@ -166,9 +164,8 @@ class StarGANTrainer(Trainer):
                 mean, std = self.store.mean, self.store.std
                 extra["affine_rest"] = [float(-mean[c] / std[c]) for c in columns]  # raw 0, normalised
             g_spec = dataclasses.replace(g_spec, extra=extra)
-        for key in ("zero_out", "code_after_gru"):
-            if getattr(cfg.net, key):
-                g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, key: True})
+        if cfg.net.zero_out:
+            g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, "zero_out": True})
         reader = None
         if cfg.net.viseme_causal and not cfg.net.viseme_path:
             raise FactsError("net.viseme_causal makes the viseme path causal: it needs net.viseme_path (e.g. mouth)")
@@ -206,7 +203,6 @@ class StarGANTrainer(Trainer):
         lc = cfg.loss
         self.weights = LossWeights(cls=lc.lambda_cls, cyc=lc.lambda_cyc, gp=lc.lambda_gp, mouth=lc.lambda_mouth,
                                    ident=lc.lambda_id)
-        self.lr_scale = {"generator": cfg.gan.g_lr_scale, "discriminator": cfg.gan.d_lr_scale}
         names = [n for n, _ in self.axes]
         unknown = [a for a in cfg.gan.target_axes if a not in names]
         if unknown:
@@ -224,9 +220,6 @@ class StarGANTrainer(Trainer):
             self._say(viseme_source_line(cfg.viseme_checkpoint, self.store))
         self.style = (load_classifier(cfg.style_checkpoint, "style", self.store, self.device, "style_checkpoint")
                       if cfg.style_checkpoint else None)
-        for classifier in (self.viseme, self.style):
-            if classifier is not None:
-                set_gru_kernel(classifier, cfg.gru_kernel)
         self.viseme_weights = viseme_weight_vector(lc.viseme_weights, self.device)
         self.mouth = _mouth_columns(self.store) if lc.mouth == "cosine" else []
         self.motion = (motion_columns(self.store.rig, self.store.control_names, lc.motion_group)
@@ -285,20 +278,8 @@ class StarGANTrainer(Trainer):
         with self.autocast() if amp else torch.autocast(device_type=self.device.type, enabled=False):
             return self.nets["discriminator"](z.float(), self.gp_mode)[0].float()
 
-    def _weights_at(self, step: int) -> LossWeights:
-        """The loss weights of ``step`` (the cycle weight ramps up over ``loss.cyc_warmup_steps``)."""
-        ramp = self.cfg.loss.cyc_warmup_steps
-        if ramp <= 0 or step >= ramp:
-            return self.weights
-        return dataclasses.replace(self.weights, cyc=self.weights.cyc * step / ramp)
-
     def train_step(self, step: int) -> dict[str, torch.Tensor]:
-        for name, scale in self.lr_scale.items():
-            if scale != 1.0:
-                # The loop has just set every optimiser to the schedule's rate for this step.
-                for group in self.opts[name].param_groups:
-                    group["lr"] = self.lr(step) * scale
-        weights = self._weights_at(step)
+        weights = self.weights
         batch = self.sampler.sample()
         x, s = batch.controls, batch.styles
         s_trg = sample_target_styles(s, self.axis_sizes, self.change, self.cfg.gan.target_mode, self.target_gen)

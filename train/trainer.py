@@ -57,7 +57,6 @@ from facts.toolkit.progress import Progress
 
 from .checkpoint import DataInfo, check_controls, load_checkpoint, save_checkpoint
 from .config import TrainConfig, config_to_dict, config_to_toml
-from .gru import set_gru_kernel
 from .metrics_log import MetricsLog, truncate_metrics
 from .networks import NetSpec
 from .run_dir import RunDir, load_state, save_state
@@ -225,8 +224,6 @@ class Trainer:
         self.opts: dict[str, torch.optim.Optimizer] = {}
         self.generators: dict[str, torch.Generator] = {}
         self.build()
-        for net in self.nets.values():
-            set_gru_kernel(net, cfg.gru_kernel)
         self._broadcast_initial_weights()
         self.fwd = {k: (torch.compile(m) if cfg.compile else m) for k, m in self.nets.items()}
 
