@@ -205,11 +205,11 @@ def train_ceiling(store: Any, spec: Any, steps: int, window: int, batch: int, lr
     rng = np.random.default_rng(seed)
     items = [it for it in transfers(store, Pairs(store), "train") if len(it["x"]) >= window]
     net = Generator(spec)
-    if net.style_out:
+    if net.style_to_output:
         shifts, gains = label_statistics(store)
         with torch.no_grad():
             net.style_shift.weight.copy_(shifts.T)
-            if net.style_scale:
+            if net.options.style_scale:
                 net.style_log_gain.weight.copy_(gains.T)
     run = GeneratorRunner(net, store)
     axes = run.axes
@@ -374,11 +374,11 @@ def main() -> int:
         spec = spec or net.spec
         label = path.parent.name
         methods[f"G {label}"] = GeneratorRunner(net, store)
-        if getattr(net, "style_out", False):
+        if getattr(net, "style_to_output", False):
             methods[f"G {label} MM path only"] = GeneratorRunner(without_trunk(net), store)
-            if net.style_scale and getattr(net, "reader", None) is None:
+            if net.options.style_scale and getattr(net, "reader", None) is None:
                 # (a viseme path's map is not in this re-computation: its path is "MM path only" above)
-                methods[f"G {label} MM path, true source"] = data_init_path(store, net.combos, net)
+                methods[f"G {label} MM path, true source"] = data_init_path(store, net.options.style_combos, net)
     if args.ceiling_steps and spec is not None:
         import dataclasses
 

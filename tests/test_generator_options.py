@@ -12,6 +12,7 @@ stay at the moments they start from while the rest of G trains.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -20,7 +21,7 @@ from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
 
 from facts.datasets.store import open_dataset
 from facts.train.config import TrainConfig, load_config
-from facts.train.networks import Generator, NetSpec, combination_code, n_combinations
+from facts.train.networks import Generator, GeneratorOptions, NetSpec, combination_code, n_combinations
 from facts.train.train_stargan import StarGANTrainer, combination_statistics
 
 N, AXES = 7, (3, 2)
@@ -33,9 +34,9 @@ def _code(b: int, labels: tuple[int, int]) -> torch.Tensor:
     return code
 
 
-def _spec(**extra) -> NetSpec:
+def _spec(**options) -> NetSpec:
     return NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
-                   extra={"style_to_output": True, "style_scale": True, **extra})
+                   generator=GeneratorOptions(style_to_output=True, style_scale=True, **options))
 
 
 def test_combination_code_is_the_outer_product():
@@ -130,8 +131,8 @@ def test_combos_generator_exports_to_onnx(tmp_path):
 
     from facts.export.onnx_export import export_onnx
 
-    extra = {"style_scale": True, "style_combos": True}
-    result = export_onnx(style_generator_checkpoint(tmp_path / "g.safetensors", extra), tmp_path / "g.onnx",
+    ckpt = style_generator_checkpoint(tmp_path / "g.safetensors", style_scale=True, style_combos=True)
+    result = export_onnx(ckpt, tmp_path / "g.onnx",
                          streaming=True)
     assert Path(result.path).is_file()
 
@@ -170,7 +171,7 @@ def test_zero_out_starts_the_paper_generator_as_the_identity():
     torch.manual_seed(0)
     plain = Generator(paper).eval()
     torch.manual_seed(0)
-    zeroed = Generator(NetSpec(**{**paper.__dict__, "extra": {"zero_out": True}})).eval()
+    zeroed = Generator(dataclasses.replace(paper, generator=GeneratorOptions(zero_out=True))).eval()
     with torch.no_grad():
         assert float((plain(x, code)[0] - x).abs().max()) > 1e-3
         torch.testing.assert_close(zeroed(x, code)[0], x)

@@ -13,7 +13,7 @@ from facts.datasets.store import open_dataset
 from facts.export.onnx_export import export_onnx
 from facts.toolkit.errors import FactsError
 from facts.train.config import ConfigError, load_config
-from facts.train.networks import Generator, NetSpec
+from facts.train.networks import Generator, GeneratorOptions, NetSpec
 from facts.train.train_stargan import StarGANTrainer
 
 N, AXES = 5, (3,)
@@ -22,7 +22,7 @@ N, AXES = 5, (3,)
 def _generator(pool: str, seed: int = 0) -> Generator:
     torch.manual_seed(seed)
     spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
-                   dropout=0.0, extra={"style_to_output": True, "style_scale": True, "source_pool": pool})
+                   dropout=0.0, generator=GeneratorOptions(style_to_output=True, style_scale=True, source_pool=pool))
     g = Generator(spec).eval()
     with torch.no_grad():
         g.out.weight.zero_()  # no trunk residual: what is left is the per-label shift and gain
@@ -49,13 +49,14 @@ def test_pooled_source_maps_each_control_affinely_over_the_whole_take():
     assert min(abs(_corr(x[0, :, c], per_frame[:, c])) for c in range(N)) < 0.99
 
 
-def test_pooled_source_is_the_paper_generator_without_style_to_output_and_refuses_unknown_pools():
-    g = Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=8,
-                          extra={"source_pool": "sequence"}))
-    assert g.source_pool == "frame" and not g.style_out
+def test_a_pooled_source_needs_style_to_output_and_unknown_pools_are_refused():
+    with pytest.raises(ValueError, match="source_pool = sequence needs style_to_output"):
+        GeneratorOptions(source_pool="sequence")
     with pytest.raises(ValueError, match="unknown source_pool 'take'"):
-        Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=8,
-                          extra={"style_to_output": True, "source_pool": "take"}))
+        GeneratorOptions(style_to_output=True, source_pool="take")
+    assert Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=8,
+                             generator=GeneratorOptions(style_to_output=True, source_pool="sequence"))).source_pool \
+        == "sequence"
     with pytest.raises(ConfigError, match="net.source_pool: expected one of frame, sequence"):
         load_config(None, ["net.source_pool=take"])
 
@@ -73,8 +74,8 @@ def test_a_pooled_generator_trains_exports_offline_and_refuses_a_streaming_expor
 def test_affine_columns_get_no_residual_and_keep_their_motion_exactly():
     torch.manual_seed(1)
     spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
-                   dropout=0.0, extra={"style_to_output": True, "style_scale": True, "source_pool": "sequence",
-                                       "affine_columns": [0, 3]})
+                   dropout=0.0, generator=GeneratorOptions(style_to_output=True, style_scale=True,
+                                                           source_pool="sequence", affine_group=(0, 3)))
     g = Generator(spec).eval()
     with torch.no_grad():
         g.out.bias.fill_(0.5)  # a residual that moves every other column
@@ -85,15 +86,16 @@ def test_affine_columns_get_no_residual_and_keep_their_motion_exactly():
     for c in (0, 3):
         assert _corr(x[0, :, c], y[:, c]) == pytest.approx(1.0, abs=1e-5)
     assert "residual_mask" not in g.state_dict()  # rebuilt from the spec, so checkpoints stay as they were
-    with pytest.raises(ValueError, match="affine_columns"):
-        Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=8, extra={"affine_columns": [N]}))
+    with pytest.raises(ValueError, match="affine_group columns"):
+        Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=8,
+                          generator=GeneratorOptions(affine_group=(N,))))
 
 
 def test_affine_group_names_a_rig_group(tmp_path):
     store = open_dataset(write_synthetic_store(tmp_path / "ds"))
     cfg = load_config(None, TINY + ["steps=1", "loss.mouth=none", "net.affine_group=jaw"])
     trainer = StarGANTrainer(cfg, store, tmp_path / "run", env=CPU)
-    assert trainer.nets["generator"].spec.extra["affine_columns"] == [0]  # jawOpen
+    assert trainer.nets["generator"].spec.generator.affine_group == (0,)  # jawOpen
     bad = load_config(None, TINY + ["steps=1", "loss.mouth=none", "net.affine_group=tongue"])
     with pytest.raises(FactsError, match="net.affine_group='tongue': no control"):
         StarGANTrainer(bad, store, tmp_path / "run2", env=CPU)
@@ -103,8 +105,9 @@ def test_affine_rest_scales_about_the_rest_pose_so_rest_frames_stay_at_rest():
     rest = -1.5  # the normalised value of raw 0
     torch.manual_seed(2)
     spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
-                   dropout=0.0, extra={"style_to_output": True, "style_scale": True, "source_pool": "sequence",
-                                       "affine_columns": [1], "affine_rest": [rest]})
+                   dropout=0.0, generator=GeneratorOptions(style_to_output=True, style_scale=True,
+                                                           source_pool="sequence", affine_group=(1,),
+                                                           affine_pivot=(rest,)))
     g = Generator(spec).eval()
     with torch.no_grad():
         g.style_shift.weight.normal_(std=2.0)  # a shift the rest-pivoted column must not take
@@ -117,9 +120,10 @@ def test_affine_rest_scales_about_the_rest_pose_so_rest_frames_stay_at_rest():
     ratio = (y[:, 1] - rest) / (x[0, :, 1] - rest)
     moving = (x[0, :, 1] - rest).abs() > 1e-3
     assert float(ratio[moving].std()) < 1e-4 and float(ratio[moving].mean()) > 0  # one gain for the whole take
-    with pytest.raises(ValueError, match="affine_rest needs style_scale"):
-        Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=8,
-                          extra={"style_to_output": True, "affine_columns": [1], "affine_rest": [0.0]}))
+    with pytest.raises(ValueError, match="affine_pivot needs style_scale"):
+        GeneratorOptions(style_to_output=True, affine_group=(1,), affine_pivot=(0.0,))
+    with pytest.raises(ValueError, match="1 affine_group columns"):
+        GeneratorOptions(style_to_output=True, style_scale=True, affine_group=(1,), affine_pivot=(0.0, 0.0))
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -137,5 +141,5 @@ def test_affine_pivot_rest_is_raw_zero_of_the_group(tmp_path):
     store = open_dataset(write_synthetic_store(tmp_path / "ds"))
     cfg = load_config(None, TINY + ["steps=1", "loss.mouth=none", "net.style_to_output=true", "net.style_scale=true",
                                     "net.affine_group=jaw", "net.affine_pivot=rest"])
-    extra = StarGANTrainer(cfg, store, tmp_path / "run", env=CPU).nets["generator"].spec.extra
-    assert extra["affine_rest"] == pytest.approx([-store.mean[0] / store.std[0]])
+    options = StarGANTrainer(cfg, store, tmp_path / "run", env=CPU).nets["generator"].spec.generator
+    assert options.affine_group == (0,) and options.affine_pivot == pytest.approx((-store.mean[0] / store.std[0],))

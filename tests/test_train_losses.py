@@ -8,13 +8,16 @@ import torch.nn.functional as F
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from facts.train.config import load_config
 from facts.train.losses import (
     LossWeights,
     cosine_mouth_loss,
     cycle_loss,
     discriminator_loss,
     generator_loss,
+    generator_terms,
     gradient_penalty,
+    loss_weights,
     mouth_loss,
     sample_target_styles,
     soft_cross_entropy,
@@ -97,6 +100,24 @@ def test_discriminator_and_generator_losses_combine_parts():
                                   x, x + 1.0, torch.tensor(0.25), w)
     assert parts["g_adv"] == pytest.approx(-1.5) and parts["g_cyc"] == pytest.approx(1.0)
     torch.testing.assert_close(total, parts["g_adv"] + 2.0 * parts["g_cls"] + 3.0 + 5.0 * 0.25)
+
+
+def test_every_weight_of_the_objective_comes_from_loss_weights():
+    cfg = load_config(None, ["loss.lambda_cls=2", "loss.lambda_cyc=3", "loss.lambda_gp=4", "loss.lambda_mouth=5",
+                             "loss.lambda_id=6", "loss.lambda_src=7", "loss.lambda_motion=8", "loss.lambda_closure=9"])
+    w = loss_weights(cfg.loss)
+    assert w == LossWeights(cls=2.0, cyc=3.0, gp=4.0, mouth=5.0, ident=6.0, src=7.0, motion=8.0, closure=9.0)
+    assert loss_weights(load_config().loss) == LossWeights()
+    styles, x = torch.tensor([[0, 1], [2, 0]]), torch.zeros(2, 3, 4)
+    more = [("src", torch.tensor(0.5)), ("motion", torch.tensor(0.25)), ("closure", torch.tensor(2.0))]
+    terms, parts = generator_terms((torch.tensor([1.0, 2.0]), torch.zeros(2, 5)), styles, AXES, x, x + 1.0,
+                                   torch.tensor(0.25), w, x + 0.5, iter(more))
+    assert list(terms) == ["adv", "cls", "cyc", "mouth", "id", "src", "motion", "closure"]
+    expected = {"cyc": 3.0 * 1.0, "mouth": 5.0 * 0.25, "id": 6.0 * 0.5, "src": 7.0 * 0.5, "motion": 8.0 * 0.25,
+                "closure": 9.0 * 2.0}
+    for name, value in expected.items():
+        assert float(terms[name]) == pytest.approx(value), name
+    assert float(parts["g_src"]) == 0.5 and float(parts["g_closure"]) == 2.0
 
 
 def test_cycle_loss_is_l2():

@@ -18,7 +18,7 @@ from facts.datasets.store import open_dataset
 from facts.render.plots import read_training_log
 from facts.train.config import TrainConfig, load_config
 from facts.train.losses import gradient_norms_at, identity_loss, source_style_loss
-from facts.train.networks import Generator, NetSpec, split_axes
+from facts.train.networks import Generator, GeneratorOptions, NetSpec, split_axes
 from facts.train.train_stargan import StarGANTrainer, label_statistics
 
 N, AXES = 7, (3, 2)
@@ -26,8 +26,8 @@ RECIPES = Path(facts.__file__).resolve().parent / "recipes"
 
 
 def _spec(style_to_output: bool) -> NetSpec:
-    extra = {"style_to_output": True} if style_to_output else {}
-    return NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1, extra=extra)
+    return NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
+                   generator=GeneratorOptions(style_to_output=style_to_output))
 
 
 def _code(b: int, labels: tuple[int, int]) -> torch.Tensor:
@@ -96,7 +96,7 @@ def test_style_to_output_adds_the_label_shift_minus_the_recognised_source():
 
 def test_style_scale_is_moment_matching_when_the_source_is_recognised():
     spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
-                   extra={"style_to_output": True, "style_scale": True})
+                   generator=GeneratorOptions(style_to_output=True, style_scale=True))
     g = Generator(spec).eval()
     src, tgt = _code(2, (0, 1)), _code(2, (2, 1))
     shift, log_gain = torch.randn(N, 5), 0.3 * torch.randn(N, 5)
@@ -170,6 +170,6 @@ def test_style_to_output_generator_exports_to_onnx_with_parity(tmp_path):
 
     from facts.export.onnx_export import export_onnx
 
-    ckpt = style_generator_checkpoint(tmp_path / "g.safetensors", {})
+    ckpt = style_generator_checkpoint(tmp_path / "g.safetensors")
     result = export_onnx(ckpt, tmp_path / "g.onnx", streaming=True)
     assert Path(result.path).is_file()

@@ -42,7 +42,7 @@ def test_defaults_are_the_papers_v(store):
 
 def test_lookahead_reads_k_frames_ahead_and_is_stored(store, tmp_path):
     ckpt = _train_v(store, tmp_path / "v", ["net.viseme_lookahead=3"])
-    assert ckpt.specs["viseme"].extra["lookahead"] == 3
+    assert ckpt.specs["viseme"].viseme_lookahead == 3
     net = build_model(ckpt)
     x = torch.randn(1, 30, len(CONTROLS), generator=torch.Generator().manual_seed(2))
     with torch.no_grad():

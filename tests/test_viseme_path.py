@@ -14,6 +14,7 @@ starts the shift and gain at the moments of what it leaves, stays frozen and exp
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -26,7 +27,7 @@ from facts.toolkit.errors import FactsError
 from facts.train import viseme_path
 from facts.train.checkpoint import build_model, describe, load_checkpoint
 from facts.train.config import TrainConfig, load_config
-from facts.train.networks import Generator, NetSpec, combination_code
+from facts.train.networks import Generator, GeneratorOptions, NetSpec, VisemeReader, combination_code
 from facts.train.train_stargan import StarGANTrainer, combination_statistics
 from facts.train.viseme_path import RIDGE, VisemeMap, context_features, fit_viseme_path, smooth_probs
 
@@ -58,12 +59,13 @@ def test_smoothing_keeps_a_constant_and_context_blocks_are_shifted_frames():
 
 def _path_generator(context: int = 1, hidden: int = 0) -> Generator:
     reader = NetSpec(kind="viseme", n_controls=4, hidden=8, enc_blocks=1, dec_blocks=1, dropout=0.2,
-                     extra={"lookahead": 1})
-    path = {"reader": reader.to_json(), "context": context, "index": [0, 1, 2, 5], "scale": [1.0, 2.0, 0.5, 1.0],
-            "shift": [0.0, 0.1, -0.2, 0.3], "columns": [0, 1, 2], **({"hidden": hidden} if hidden else {})}
-    spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
-                   extra={"style_to_output": True, "style_scale": True, "style_combos": True, "viseme_path": path})
-    return Generator(spec)
+                     viseme_lookahead=1)
+    path = VisemeReader(spec=reader, index=(0, 1, 2, 5), scale=(1.0, 2.0, 0.5, 1.0), shift=(0.0, 0.1, -0.2, 0.3),
+                        columns=(0, 1, 2))
+    options = GeneratorOptions(style_to_output=True, style_scale=True, style_combos=True, viseme_path=path,
+                               viseme_context=context, viseme_map_hidden=hidden)
+    return Generator(NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
+                             generator=options))
 
 
 @pytest.mark.parametrize("hidden", [0, 8])
@@ -99,9 +101,8 @@ def test_reader_is_frozen_and_stays_in_eval_mode():
     assert not f.requires_grad  # the path reads V's visemes as given, no gradient through V
     with pytest.raises(ValueError, match="cannot stream"):
         g(x, _code(1, (0, 0)), torch.zeros(1, 1, 16))
-    with pytest.raises(ValueError, match="style_combos"):
-        spec = g.spec
-        Generator(NetSpec(**{**spec.__dict__, "extra": {**spec.extra, "style_combos": False}}))
+    with pytest.raises(ValueError, match="viseme_path needs style_combos"):
+        dataclasses.replace(g.spec.generator, style_combos=False)
 
 
 def _ridge_fit(data, g, key):
@@ -272,12 +273,11 @@ def test_export_runs_offline_and_refuses_streaming(tmp_path, hidden):
     from facts.toolkit.rigs import mouth_indices
 
     names = data_info().controls
-    reader = NetSpec(kind="viseme", n_controls=len(names), hidden=8, enc_blocks=1, dec_blocks=1, extra={"lookahead": 2})
-    path = {"reader": reader.to_json(), "context": 2, "index": list(range(len(names))),
-            "scale": [1.0] * len(names), "shift": [0.0] * len(names), "columns": mouth_indices("arkit", names),
-            **({"hidden": hidden} if hidden else {})}
-    ckpt = style_generator_checkpoint(tmp_path / "g.safetensors",
-                                      {"style_scale": True, "style_combos": True, "viseme_path": path})
+    reader = NetSpec(kind="viseme", n_controls=len(names), hidden=8, enc_blocks=1, dec_blocks=1, viseme_lookahead=2)
+    path = VisemeReader(spec=reader, index=tuple(range(len(names))), scale=(1.0,) * len(names),
+                        shift=(0.0,) * len(names), columns=tuple(mouth_indices("arkit", names)))
+    ckpt = style_generator_checkpoint(tmp_path / "g.safetensors", style_scale=True, style_combos=True,
+                                      viseme_path=path, viseme_context=2, viseme_map_hidden=hidden)
     vmap = build_model(load_checkpoint(ckpt), "generator").viseme_map
     assert isinstance(vmap, VisemeMap) == bool(hidden)
     assert all(float(p.detach().abs().max()) > 0.0 for p in vmap.parameters())  # the export's parity check sees it

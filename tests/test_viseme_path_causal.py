@@ -25,7 +25,7 @@ from facts.toolkit.errors import FactsError
 from facts.toolkit.rigs import mouth_indices
 from facts.train.checkpoint import build_model, describe, load_checkpoint
 from facts.train.config import TrainConfig, load_config
-from facts.train.networks import Generator, NetSpec
+from facts.train.networks import Generator, GeneratorOptions, NetSpec, VisemeReader
 from facts.train.train_stargan import StarGANTrainer
 from facts.train.train_viseme import VisemeTrainer
 from facts.train.viseme_path import SMOOTHING, causal_features_from, history_frames
@@ -68,12 +68,13 @@ def test_causal_features_read_only_earlier_frames_and_chunk_like_one_pass():
 
 def _causal_generator(context: int = 2, hidden: int = 0, lookahead: int = 0) -> Generator:
     reader = NetSpec(kind="viseme", n_controls=4, hidden=8, enc_blocks=1, dec_blocks=1, dropout=0.2,
-                     extra={"lookahead": lookahead} if lookahead else {})
-    path = {"reader": reader.to_json(), "context": context, "index": [0, 1, 2, 5], "scale": [1.0, 2.0, 0.5, 1.0],
-            "shift": [0.0, 0.1, -0.2, 0.3], "columns": [0, 1, 2], "causal": True,
-            **({"hidden": hidden} if hidden else {})}
+                     viseme_lookahead=lookahead)
+    path = VisemeReader(spec=reader, index=(0, 1, 2, 5), scale=(1.0, 2.0, 0.5, 1.0), shift=(0.0, 0.1, -0.2, 0.3),
+                        columns=(0, 1, 2))
     spec = NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=1, dec_blocks=1,
-                   extra={"style_to_output": True, "style_scale": True, "style_combos": True, "viseme_path": path})
+                   generator=GeneratorOptions(style_to_output=True, style_scale=True, style_combos=True,
+                                              viseme_path=path, viseme_context=context, viseme_causal=True,
+                                              viseme_map_hidden=hidden))
     torch.manual_seed(3)
     g = Generator(spec).eval()
     with torch.no_grad():
@@ -117,11 +118,10 @@ def causal_exports(tmp_path_factory):
     d = tmp_path_factory.mktemp("causal")
     names = data_info().controls
     reader = NetSpec(kind="viseme", n_controls=len(names), hidden=8, enc_blocks=1, dec_blocks=1)
-    path = {"reader": reader.to_json(), "context": 2, "index": list(range(len(names))),
-            "scale": [1.0] * len(names), "shift": [0.0] * len(names), "columns": mouth_indices("arkit", names),
-            "hidden": 8, "causal": True}
-    ckpt = style_generator_checkpoint(d / "g.safetensors", {"style_scale": True, "style_combos": True,
-                                                             "viseme_path": path})
+    path = VisemeReader(spec=reader, index=tuple(range(len(names))), scale=(1.0,) * len(names),
+                        shift=(0.0,) * len(names), columns=tuple(mouth_indices("arkit", names)))
+    ckpt = style_generator_checkpoint(d / "g.safetensors", style_scale=True, style_combos=True, viseme_path=path,
+                                      viseme_context=2, viseme_causal=True, viseme_map_hidden=8)
     return ckpt, export_onnx(ckpt, d / "g.onnx"), export_onnx(ckpt, d / "s.onnx", streaming=True)
 
 

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from facts.toolkit.arkit import ARKIT_52
 from facts.train.checkpoint import DataInfo, save_checkpoint
-from facts.train.networks import NetSpec, build_network
+from facts.train.networks import GeneratorOptions, NetSpec, build_network
 
 AXES = (("emotion", ("happy", "neutral", "sad")), ("actor", ("A", "B")))
 
@@ -39,15 +40,15 @@ def make_checkpoint(path: Path, kind: str = "stargan", hidden: int = 16, blocks:
     return save_checkpoint(path, kind, {part: net}, info, {"test": True}, step=7)
 
 
-def style_generator_checkpoint(path: Path, extra: dict) -> Path:
-    """A random-weight generator checkpoint with the style path of ``extra`` (``style_to_output``
-    and what goes with it), its per-label shift (and any viseme map) nonzero so that export parity
-    tests that path."""
+def style_generator_checkpoint(path: Path, **options: Any) -> Path:
+    """A random-weight generator checkpoint with ``style_to_output`` and the other
+    :class:`GeneratorOptions` in ``options``, its per-label shift (and any viseme map) nonzero so
+    that export parity tests that path."""
     torch.manual_seed(0)
     info = data_info()
     sizes = tuple(len(labels) for _, labels in info.style_axes)
     spec = NetSpec(kind="generator", n_controls=len(info.controls), axis_sizes=sizes, hidden=16, enc_blocks=1,
-                   dec_blocks=1, extra={"style_to_output": True, **extra})
+                   dec_blocks=1, generator=GeneratorOptions(style_to_output=True, **options))
     net = build_network(spec)
     with torch.no_grad():
         net.style_shift.weight.normal_(0.0, 0.5)

@@ -4,7 +4,10 @@ A checkpoint file (``*.safetensors``) holds one or more networks ("parts": ``vis
 ``style``, or ``generator``/``discriminator``/``generator_ema`` for a StarGAN run) with tensor
 names ``<part>.<parameter>``, and under the metadata key ``facts`` a JSON header
 (:data:`SCHEMA` version :data:`VERSION`): facts version, git commit when known, model kind,
-the merged training config, each part's :class:`~facts.train.networks.NetSpec`, control names
+the merged training config, each part's :class:`~facts.train.networks.NetSpec` (its typed
+options; version 1 kept them in an untyped ``extra`` dict, converted on load by
+:func:`spec_from_json`, which refuses a network trained with an option removed since, naming
+its config key), control names
 and rig, frame rate, style axes and labels, normalisation mean/std, per-control min/max of the
 training data (raw units), the viseme set, the dataset fingerprint, the step, the latest
 validation metrics and ``tensors_sha256``, a content hash of every tensor (name, dtype, shape,
@@ -45,8 +48,8 @@ from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 from .networks import NetSpec, build_network
 
 SCHEMA = "facts.checkpoint"
-VERSION = 1
-KNOWN_VERSIONS: tuple[int, ...] = (1,)
+VERSION = 2
+KNOWN_VERSIONS: tuple[int, ...] = (1, 2)
 MODEL_KINDS: tuple[str, ...] = ("viseme", "style", "stargan")
 _DEFAULT_PART = {"viseme": ("viseme",), "style": ("style",), "stargan": ("generator_ema", "generator")}
 
@@ -130,6 +133,71 @@ class Checkpoint:
             if part in self.specs:
                 return part
         raise FactsError(f"{self.path}: {self.kind} checkpoint without a deployable network")
+
+
+#: Version 1 ``extra`` options of networks trained with a config key removed since.
+_REMOVED_V1_OPTIONS = {"code_after_gru": "net.code_after_gru", "input_gain": "net.viseme_other_gain"}
+
+
+class _RemovedOption(ValueError):
+    """A version 1 network that used an option which no longer exists."""
+
+
+def spec_from_json(d: dict[str, Any], version: int = VERSION) -> NetSpec:
+    """A part's :class:`NetSpec` from a header of ``version`` (1: the options in ``extra``).
+
+    Raises :class:`ValueError` for a spec that does not describe a network.
+    """
+    if version >= 2:
+        return NetSpec.from_json(d)
+    d = dict(d)
+    extra = dict(d.pop("extra", None) or {})
+    for option, key in _REMOVED_V1_OPTIONS.items():
+        if extra.pop(option, False) not in (False, None):
+            raise _RemovedOption(f"this {d.get('kind')} network was trained with {key}, which was removed "
+                                 "(it did not help in what was measured); train it again without it")
+    if d.get("kind") == "viseme":
+        d["viseme_lookahead"] = int(extra.pop("lookahead", 0))
+    elif d.get("kind") == "generator":
+        d["generator"] = _generator_options_v1(extra)
+    if extra:
+        raise ValueError(f"unknown network options: {', '.join(sorted(extra))}")
+    return NetSpec.from_json(d)
+
+
+def _generator_options_v1(extra: dict[str, Any]) -> dict[str, Any]:
+    """The ``GeneratorOptions`` JSON of a version 1 generator's ``extra`` (its keys popped); as
+    version 1's network did, the style options count only with ``style_to_output``."""
+    styled = bool(extra.pop("style_to_output", False))
+    options: dict[str, Any] = {"style_to_output": styled}
+    for key in ("style_scale", "style_combos", "source_detach"):
+        options[key] = styled and bool(extra.pop(key, False))
+    pool = str(extra.pop("source_pool", "frame"))
+    options["source_pool"] = pool if styled else "frame"
+    options["zero_out"] = bool(extra.pop("zero_out", False))
+    options["affine_group"] = list(extra.pop("affine_columns", ()))
+    options["affine_pivot"] = list(extra.pop("affine_rest", None) or ())
+    path = extra.pop("viseme_path", None)
+    if path is not None:
+        path = dict(path)
+        options["viseme_context"] = int(path.pop("context"))
+        options["viseme_causal"] = bool(path.pop("causal", False))
+        options["viseme_map_hidden"] = int(path.pop("hidden", 0))
+        options["viseme_path"] = {"spec": spec_from_json(path.pop("reader"), 1).to_json(),
+                                  **{k: path.pop(k) for k in ("index", "scale", "shift", "columns")}}
+        if path:
+            raise ValueError(f"unknown viseme_path options: {', '.join(sorted(path))}")
+    return options
+
+
+def _specs(path: Path, header: dict[str, Any]) -> dict[str, NetSpec]:
+    """Each part's spec from a checked header (:func:`read_header`)."""
+    try:
+        return {name: spec_from_json(s, header["version"]) for name, s in header["parts"].items()}
+    except _RemovedOption as e:
+        raise FactsError(f"{path}: {e}") from None
+    except (KeyError, TypeError, ValueError) as e:
+        raise FormatError(path, f"incomplete checkpoint header: {e}") from None
 
 
 def git_commit() -> str | None:
@@ -245,8 +313,8 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     """Read a checkpoint written by :func:`save_checkpoint` (weights on the CPU)."""
     path = Path(path)
     header = read_header(path)
+    specs = _specs(path, header)
     try:
-        specs = {name: NetSpec.from_json(s) for name, s in header["parts"].items()}
         data = DataInfo.from_json(header["data"])
     except (KeyError, TypeError, ValueError) as e:
         raise FormatError(path, f"incomplete checkpoint header: {e}") from None
@@ -306,18 +374,18 @@ def describe(path: str | Path) -> list[str]:
     ]
     for name, labels in d.get("style_axes", []):
         lines.append(f"style axis {name}: {', '.join(labels)}")
-    for name, spec in header.get("parts", {}).items():
-        lines.append(f"part {name}: {spec['kind']} network, hidden {spec['hidden']}, "
-                     f"blocks {spec['enc_blocks']}+{spec['dec_blocks']}, dropout {spec['dropout']}")
-        path = (spec.get("extra") or {}).get("viseme_path")
-        if path:
-            frames = (f"the {2 * path['context']} frames before each frame and itself" if path.get("causal")
-                      else f"+-{path['context']} frames")
-            lines.append(f"  viseme path: a frozen V (hidden {path['reader']['hidden']}) reads the input; "
-                         f"{len(path['columns'])} controls shift with its visemes, {frames}, "
-                         + (f"a linear map and an MLP correction of width {path['hidden']} " if path.get("hidden")
-                            else "a linear map ")
-                         + ("(causal: streams)" if path.get("causal") else "(offline only: no --streaming export)"))
+    for name, spec in _specs(path, header).items():
+        lines.append(f"part {name}: {spec.kind} network, hidden {spec.hidden}, "
+                     f"blocks {spec.enc_blocks}+{spec.dec_blocks}, dropout {spec.dropout}")
+        g = spec.generator
+        if g.viseme_path is not None:
+            frames = (f"the {2 * g.viseme_context} frames before each frame and itself" if g.viseme_causal
+                      else f"+-{g.viseme_context} frames")
+            lines.append(f"  viseme path: a frozen V (hidden {g.viseme_path.spec.hidden}) reads the input; "
+                         f"{len(g.viseme_path.columns)} controls shift with its visemes, {frames}, "
+                         + (f"a linear map and an MLP correction of width {g.viseme_map_hidden} "
+                            if g.viseme_map_hidden else "a linear map ")
+                         + ("(causal: streams)" if g.viseme_causal else "(offline only: no --streaming export)"))
     if header.get("metrics"):
         lines.append("metrics: " + ", ".join(f"{k} {v:.4g}" for k, v in sorted(header["metrics"].items())))
     return lines

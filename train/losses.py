@@ -18,8 +18,9 @@ Raises :class:`ValueError` for an unknown mouth loss or target mode.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -95,13 +96,28 @@ def gradient_penalty(
 
 @dataclass(frozen=True)
 class LossWeights:
-    """The lambdas of the StarGAN objective plus the mouth term (StarGAN's defaults)."""
+    """Every weight of the objective (StarGAN's defaults; the terms after ``ident`` are not the
+    paper's): :meth:`weigh` applies them, to D's terms and to each of G's."""
 
     cls: float = 1.0
     cyc: float = 10.0
     gp: float = 10.0
     mouth: float = 1.0
     ident: float = 0.0
+    src: float = 1.0
+    motion: float = 0.0
+    closure: float = 0.0
+
+    def weigh(self, term: str, value: torch.Tensor) -> torch.Tensor:
+        """``value`` times the weight of the term named ``term`` (``id`` is weighed by ``ident``)."""
+        return getattr(self, "ident" if term == "id" else term) * value
+
+
+def loss_weights(loss: Any) -> LossWeights:
+    """The :class:`LossWeights` of a ``loss`` config section (its ``lambda_*`` keys)."""
+    return LossWeights(cls=loss.lambda_cls, cyc=loss.lambda_cyc, gp=loss.lambda_gp, mouth=loss.lambda_mouth,
+                       ident=loss.lambda_id, src=loss.lambda_src, motion=loss.lambda_motion,
+                       closure=loss.lambda_closure)
 
 
 def discriminator_loss(
@@ -119,7 +135,7 @@ def discriminator_loss(
     critic_real, logits_real = d_real
     adv = d_fake_critic.float().mean() - critic_real.float().mean()
     cls = style_cross_entropy(logits_real, real_styles, axis_sizes)
-    total = adv + w.gp * penalty + w.cls * cls
+    total = adv + w.weigh("gp", penalty) + w.weigh("cls", cls)
     return total, {"d_adv": adv.detach(), "d_gp": penalty.detach(), "d_cls": cls.detach(),
                    "wasserstein": -adv.detach()}
 
@@ -188,19 +204,26 @@ def generator_terms(
     mouth_term: torch.Tensor,
     w: LossWeights,
     x_same: torch.Tensor | None = None,
+    more: Iterable[tuple[str, torch.Tensor]] = (),
 ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
-    """The weighted terms of G's objective (``adv``, ``cls``, ``cyc``, ``mouth``, and ``id`` when
-    ``x_same = G(x, s)`` is given) and their unweighted, detached values for logging."""
+    """The weighted terms of G's objective (``adv``, ``cls``, ``cyc``, ``mouth``, ``id`` when
+    ``x_same = G(x, s)`` is given, then each ``(name, value)`` of ``more``: ``src``, ``motion``,
+    ``closure``, unweighted, taken in order after the others) and their unweighted, detached
+    values for logging (``g_<name>``)."""
     critic_fake, logits_fake = d_fake
     adv = -critic_fake.float().mean()
     cls = style_cross_entropy(logits_fake, target_styles, axis_sizes)
     cyc = cycle_loss(x, x_cycle)
-    terms = {"adv": adv, "cls": w.cls * cls, "cyc": w.cyc * cyc, "mouth": w.mouth * mouth_term.float()}
+    terms = {"adv": adv, "cls": w.weigh("cls", cls), "cyc": w.weigh("cyc", cyc),
+             "mouth": w.weigh("mouth", mouth_term.float())}
     parts = {"g_adv": adv.detach(), "g_cls": cls.detach(), "g_cyc": cyc.detach(), "g_mouth": mouth_term.detach()}
     if x_same is not None:
         ident = identity_loss(x, x_same)
-        terms["id"] = w.ident * ident
+        terms["id"] = w.weigh("id", ident)
         parts["g_id"] = ident.detach()
+    for name, value in more:
+        terms[name] = w.weigh(name, value)
+        parts[f"g_{name}"] = value.detach()
     return terms, parts
 
 
@@ -213,13 +236,15 @@ def generator_loss(
     mouth_term: torch.Tensor,
     w: LossWeights,
     x_same: torch.Tensor | None = None,
+    more: Iterable[tuple[str, torch.Tensor]] = (),
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """``-E[D(x')] + lambda_cls CE(D_cls(x'), s') + lambda_cyc L2 + lambda_mouth mouth [+ lambda_id L1]``.
+    """``-E[D(x')] + lambda_cls CE(D_cls(x'), s') + lambda_cyc L2 + lambda_mouth mouth [+ lambda_id L1]``
+    plus each of ``more``'s terms by its weight (see :func:`generator_terms`).
 
     ``mouth_term`` is the already computed mouth loss (zero for ``none``); ``x_same`` is
     ``G(x, s)`` for the identity term (None: none). Returns the total and its parts.
     """
-    terms, parts = generator_terms(d_fake, target_styles, axis_sizes, x, x_cycle, mouth_term, w, x_same)
+    terms, parts = generator_terms(d_fake, target_styles, axis_sizes, x, x_cycle, mouth_term, w, x_same, more)
     return sum(terms.values()), parts
 
 

@@ -8,56 +8,63 @@ layer except the GRU and the output heads. They run on any sequence length.
 
 - :class:`Generator` ``G(x, s', h0=None) -> (y, h_n)``: the style code ``s' [B, C]`` is
   repeated over time and concatenated to ``x``; ``y = x + decoder(...)`` (the skip connection).
-  With ``extra["style_to_output"]`` (a departure from the paper, off by default) the style also
-  reaches the output layer: a per-frame head recognises the source style from the trunk's
-  features (``q``, per-axis softmax) and the output adds ``B (s' - q)``, a learned shift per
-  style label (``B``: one vector of controls per label). Sending a take to its own style adds
-  nothing and the cycle's two shifts cancel, so a per-style offset is easy from the first step;
-  the trunk's change ``decoder(...)`` then carries what an offset cannot. With
-  ``extra["style_scale"]`` as well, each label also has a log-gain vector ``A``:
-  ``y = B s' + exp(A (s' - q)) * (x - B q) + decoder(...)`` (the exponent clamped to
-  [-1, 1]), per-control moment matching
-  between the recognised source style and the target as the starting point. With
-  ``extra["style_combos"]`` too, ``B`` and ``A`` have one vector per *combination* of labels
-  (:func:`combination_code`, the outer product of the axes' codes) instead of one per label,
-  so an actor's sadness can differ from another's: started from each combination's moments
-  this is exactly per-control moment matching between the styles' training moments.
-  With ``extra["zero_out"]`` the trunk's output layer starts at zero, so G starts as its skip
-  connection (and style path) alone instead of adding the random trunk's change.
-  With ``extra["source_detach"]`` the output path uses ``q`` without its gradient: only the
-  source-style cross-entropy trains the recognition, so G's other terms cannot use ``q`` as a
-  second style knob (the forward pass is unchanged).
-  With ``extra["source_pool"] = "sequence"`` the source logits are averaged over the whole input
-  before the softmax, so one source estimate (one shift and gain) holds for a whole take:
-  the map from input to output is then affine per control and keeps the speech's motion
-  exactly; such a G sees the whole take at once (no streaming chunks). ``extra["affine_columns"]``
-  lists controls the trunk's residual ``decoder(...)`` does not reach: they keep only the
-  skip connection (and the per-label shift and gain), so their motion passes through. With
-  ``extra["affine_rest"]`` (their rest pose, normalised; needs ``style_scale``) those controls
-  are only scaled, about the rest pose: ``y = r + exp(A (s' - q)) * (x - r)``.
-  With ``extra["viseme_path"]`` (needs ``style_combos``; :mod:`facts.train.viseme_path`) the
-  shift also depends on the visemes a frozen copy of V reads in the input: per combination, a
-  linear map of V's probabilities around each frame to a group of controls (the mouth; with
-  ``viseme_path["hidden"]`` a shared MLP with a head per combination), so the path starts as
-  viseme-conditioned moment matching; such a G reads frames ahead (no streaming), unless
-  ``viseme_path["causal"]`` (a causal V; smoothing and context end at each frame): it then
-  streams with a state of :attr:`Generator.state_size` numbers per take, its GRU state, V's
-  and the last probabilities the features read.
+  Its departures from the paper, all off by default, are the fields of
+  :class:`GeneratorOptions` (``NetSpec.generator``), each named as its ``net.*`` config key:
+
+  - ``style_to_output``: the style also reaches the output layer: a per-frame head recognises
+    the source style from the trunk's features (``q``, per-axis softmax) and the output adds
+    ``B (s' - q)``, a learned shift per style label (``B``: one vector of controls per label).
+    Sending a take to its own style adds nothing and the cycle's two shifts cancel, so a
+    per-style offset is easy from the first step; the trunk's change ``decoder(...)`` then
+    carries what an offset cannot.
+  - ``style_scale`` (with ``style_to_output``): each label also has a log-gain vector ``A``:
+    ``y = B s' + exp(A (s' - q)) * (x - B q) + decoder(...)`` (the exponent clamped to
+    [-1, 1]), per-control moment matching between the recognised source style and the target
+    as the starting point.
+  - ``style_combos`` (with ``style_to_output``): ``B`` and ``A`` have one vector per
+    *combination* of labels (:func:`combination_code`, the outer product of the axes' codes)
+    instead of one per label, so an actor's sadness can differ from another's: started from
+    each combination's moments this is exactly per-control moment matching between the
+    styles' training moments.
+  - ``zero_out``: the trunk's output layer starts at zero, so G starts as its skip connection
+    (and style path) alone instead of adding the random trunk's change.
+  - ``source_detach`` (with ``style_to_output``): the output path uses ``q`` without its
+    gradient: only the source-style cross-entropy trains the recognition, so G's other terms
+    cannot use ``q`` as a second style knob (the forward pass is unchanged).
+  - ``source_pool = "sequence"`` (with ``style_to_output``): the source logits are averaged
+    over the whole input before the softmax, so one source estimate (one shift and gain) holds
+    for a whole take: the map from input to output is then affine per control and keeps the
+    speech's motion exactly; such a G sees the whole take at once (no streaming chunks).
+  - ``affine_group`` (columns): controls the trunk's residual ``decoder(...)`` does not reach:
+    they keep only the skip connection (and the per-label shift and gain), so their motion
+    passes through. With ``affine_pivot`` (their rest pose, normalised; needs ``style_scale``)
+    those controls are only scaled, about the rest pose: ``y = r + exp(A (s' - q)) * (x - r)``.
+  - ``viseme_path`` (a :class:`VisemeReader`; needs ``style_combos``;
+    :mod:`facts.train.viseme_path`): the shift also depends on the visemes a frozen copy of V
+    reads in the input: per combination, a linear map of V's probabilities over
+    ``viseme_context`` frames around each frame to a group of controls (the mouth; with
+    ``viseme_map_hidden`` a shared MLP with a head per combination), so the path starts as
+    viseme-conditioned moment matching; such a G reads frames ahead (no streaming), unless
+    ``viseme_causal`` (a causal V; smoothing and context end at each frame): it then streams
+    with a state of :attr:`Generator.state_size` numbers per take, its GRU state, V's and the
+    last probabilities the features read.
 - :class:`Discriminator` ``D(x) -> (critic [B], style_logits [B, C])``: no style input, no
   skip; both heads read the decoder features averaged over time (mean pooling), so one score
   and one set of per-axis logits per window.
-- :class:`VisemeClassifier` ``V(x, h0=None) -> (logits [B, T, 16], h_n)``: per-frame logits.
+- :class:`VisemeClassifier` ``V(x, h0=None) -> (logits [B, T, 16], h_n)``: per-frame logits,
+  reading ``NetSpec.viseme_lookahead`` frames ahead (0, the paper's, by default).
 - :class:`StyleClassifier` ``E(x) -> style_logits [B, C]``: D's shape without the critic,
   trained only on real data to measure transfer.
 
 Style logits concatenate the axes in dataset order; :func:`split_axes` cuts them per axis.
 :class:`NetSpec` holds every hyperparameter needed to rebuild a network
-(:func:`build_network`); checkpoints store it. Raises :class:`ValueError` on a bad spec.
+(:func:`build_network`); checkpoints store it (:meth:`NetSpec.to_json`). Raises
+:class:`ValueError` on a bad spec.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import torch
@@ -74,6 +81,107 @@ NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style
 SOURCE_POOLS: tuple[str, ...] = ("frame", "sequence")
 
 
+def _check_keys(d: dict[str, Any], cls: type, what: str) -> None:
+    unknown = set(d) - {f.name for f in fields(cls)}
+    if unknown:
+        raise ValueError(f"unknown {what}: {', '.join(sorted(unknown))}")
+
+
+@dataclass(frozen=True)
+class VisemeReader:
+    """``net.viseme_path`` resolved on a dataset: the frozen viseme classifier V a generator
+    carries (its spec; its weights are G's ``reader.*``), how V reads G's normalised controls
+    ``x`` (``V(x[..., index] * scale + shift)``) and ``columns``, the path group's controls,
+    which V's visemes shift."""
+
+    spec: NetSpec
+    index: tuple[int, ...]
+    scale: tuple[float, ...]
+    shift: tuple[float, ...]
+    columns: tuple[int, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict (:meth:`from_json` reverses it)."""
+        return {"spec": self.spec.to_json(), "index": list(self.index), "scale": list(self.scale),
+                "shift": list(self.shift), "columns": list(self.columns)}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> VisemeReader:
+        """Rebuild from :meth:`to_json` output; unknown keys are a :class:`ValueError`."""
+        _check_keys(d, cls, "viseme_path fields")
+        return cls(spec=NetSpec.from_json(d["spec"]), index=tuple(int(i) for i in d["index"]),
+                   scale=tuple(float(v) for v in d["scale"]), shift=tuple(float(v) for v in d["shift"]),
+                   columns=tuple(int(c) for c in d["columns"]))
+
+
+@dataclass(frozen=True)
+class GeneratorOptions:
+    """G's departures from the paper (see the module doc), each field named as its ``net.*``
+    key in the training configuration and holding what that key resolves to on the dataset
+    (a control group becomes its columns); the defaults are the paper's G. Options that need
+    another, or values out of range, are a :class:`ValueError`."""
+
+    style_to_output: bool = False
+    style_scale: bool = False
+    style_combos: bool = False
+    source_pool: str = "frame"
+    source_detach: bool = False
+    zero_out: bool = False
+    affine_group: tuple[int, ...] = ()
+    """The columns of ``net.affine_group``'s controls, which the trunk's residual does not reach."""
+    affine_pivot: tuple[float, ...] = ()
+    """With ``net.affine_pivot = rest``: the rest pose (raw 0, normalised) of each ``affine_group``
+    column, which its gain scales about; empty (``mean``): the style path's shift and gain."""
+    viseme_path: VisemeReader | None = None
+    viseme_context: int = 4
+    viseme_causal: bool = False
+    viseme_map_hidden: int = 0
+
+    def __post_init__(self) -> None:
+        if self.source_pool not in SOURCE_POOLS:
+            raise ValueError(f"unknown source_pool {self.source_pool!r}; known: {', '.join(SOURCE_POOLS)}")
+        needs = [("style_scale", self.style_scale, "style_to_output", self.style_to_output),
+                 ("style_combos", self.style_combos, "style_to_output", self.style_to_output),
+                 ("source_detach", self.source_detach, "style_to_output", self.style_to_output),
+                 ("source_pool = sequence", self.source_pool != "frame", "style_to_output", self.style_to_output),
+                 ("affine_pivot", bool(self.affine_pivot), "style_scale", self.style_scale),
+                 ("viseme_path", self.viseme_path is not None, "style_combos and style_scale",
+                  self.style_combos and self.style_scale),
+                 ("viseme_causal", self.viseme_causal, "viseme_path", self.viseme_path is not None),
+                 ("viseme_map_hidden", bool(self.viseme_map_hidden), "viseme_path", self.viseme_path is not None),
+                 ("viseme_context", self.viseme_context != 4, "viseme_path", self.viseme_path is not None)]
+        for option, on, needed, present in needs:
+            if on and not present:
+                raise ValueError(f"the generator option {option} needs {needed}")
+        if self.affine_pivot and len(self.affine_pivot) != len(self.affine_group):
+            raise ValueError(f"affine_pivot has {len(self.affine_pivot)} rest values for "
+                             f"{len(self.affine_group)} affine_group columns")
+        if self.viseme_context < 0:
+            raise ValueError(f"viseme_context must be >= 0 frames, got {self.viseme_context}")
+        if self.viseme_map_hidden < 0:
+            raise ValueError(f"viseme_map_hidden must be >= 0 (0: a linear map), got {self.viseme_map_hidden}")
+        if self.viseme_causal and self.viseme_path is not None and self.viseme_path.spec.viseme_lookahead:
+            raise ValueError("a causal viseme path needs a causal viseme reader (lookahead 0)")
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict (:meth:`from_json` reverses it)."""
+        d: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["affine_group"], d["affine_pivot"] = list(self.affine_group), list(self.affine_pivot)
+        d["viseme_path"] = None if self.viseme_path is None else self.viseme_path.to_json()
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> GeneratorOptions:
+        """Rebuild from :meth:`to_json` output; unknown keys are a :class:`ValueError`."""
+        _check_keys(d, cls, "generator options")
+        d = dict(d)
+        d["affine_group"] = tuple(int(c) for c in d.get("affine_group", ()))
+        d["affine_pivot"] = tuple(float(r) for r in d.get("affine_pivot", ()))
+        if d.get("viseme_path") is not None:
+            d["viseme_path"] = VisemeReader.from_json(d["viseme_path"])
+        return cls(**d)
+
+
 @dataclass(frozen=True)
 class NetSpec:
     """Everything needed to rebuild one network (stored in checkpoints as JSON)."""
@@ -87,7 +195,17 @@ class NetSpec:
     dropout: float = 0.4
     leaky_slope: float = 0.2
     n_visemes: int = N_VISEMES
-    extra: dict[str, Any] = field(default_factory=dict)
+    generator: GeneratorOptions = field(default_factory=GeneratorOptions)
+    """Kind ``generator`` only: its options (the default: the paper's G)."""
+    viseme_lookahead: int = 0
+    """Kind ``viseme`` only: ``net.viseme_lookahead``, the frames after a frame that V's output
+    at that frame reads (0: the paper's causal V)."""
+
+    def __post_init__(self) -> None:
+        if self.kind != "generator" and self.generator != GeneratorOptions():
+            raise ValueError(f"a {self.kind} network has no generator options")
+        if self.kind != "viseme" and self.viseme_lookahead:
+            raise ValueError(f"a {self.kind} network has no viseme_lookahead")
 
     @property
     def n_styles(self) -> int:
@@ -95,20 +213,24 @@ class NetSpec:
         return int(sum(self.axis_sizes))
 
     def to_json(self) -> dict[str, Any]:
-        """A JSON-ready dict (:meth:`from_json` reverses it)."""
-        d = asdict(self)
+        """A JSON-ready dict (:meth:`from_json` reverses it); the options only for their kind."""
+        d: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)
+                             if f.name not in ("generator", "viseme_lookahead")}
         d["axis_sizes"] = list(self.axis_sizes)
+        if self.kind == "generator":
+            d["generator"] = self.generator.to_json()
+        if self.kind == "viseme":
+            d["viseme_lookahead"] = self.viseme_lookahead
         return d
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "NetSpec":
+    def from_json(cls, d: dict[str, Any]) -> NetSpec:
         """Rebuild from :meth:`to_json` output; unknown keys are a :class:`ValueError`."""
-        known = set(cls.__dataclass_fields__)
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown network hyperparameters: {', '.join(sorted(unknown))}")
+        _check_keys(d, cls, "network hyperparameters")
         d = dict(d)
         d["axis_sizes"] = tuple(int(a) for a in d.get("axis_sizes", ()))
+        if "generator" in d:
+            d["generator"] = GeneratorOptions.from_json(d["generator"])
         return cls(**d)
 
 
@@ -157,99 +279,93 @@ def _check_input(x: torch.Tensor, n: int, what: str) -> None:
 
 
 class Generator(nn.Module):
-    """G(x, s'): style-conditioned sequence-to-sequence mapping with a skip connection."""
+    """G(x, s'): style-conditioned sequence-to-sequence mapping with a skip connection; the paper's
+    G plus the parts :class:`GeneratorOptions` switches on (see the module doc)."""
 
     def __init__(self, spec: NetSpec) -> None:
         super().__init__()
         if spec.n_styles < 1:
             raise ValueError("the generator needs at least one style code entry")
         self.spec = spec
+        self.options = options = spec.generator
         self.trunk = Trunk(spec.n_controls + spec.n_styles, spec)
         self.out = nn.Linear(spec.hidden, spec.n_controls)
-        if spec.extra.get("zero_out", False):
+        if options.zero_out:
             # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
             nn.init.zeros_(self.out.weight)
             nn.init.zeros_(self.out.bias)
-        self.style_out = bool(spec.extra.get("style_to_output", False))
-        if self.style_out:
-            self.recognise = nn.Linear(spec.hidden, spec.n_styles)
-            # Zero-initialised (the trainer may set it from the data): the network starts as the paper's.
-            self.style_shift = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
-            nn.init.zeros_(self.style_shift.weight)
-        self.style_scale = self.style_out and bool(spec.extra.get("style_scale", False))
-        affine = [int(c) for c in spec.extra.get("affine_columns", ())]
-        if any(not 0 <= c < spec.n_controls for c in affine):
-            raise ValueError(f"affine_columns {affine} outside the {spec.n_controls} controls")
-        # Columns the trunk's residual does not reach (persistent=False: rebuilt from the spec).
-        mask = torch.ones(spec.n_controls)
-        mask[affine] = 0.0
-        self.register_buffer("residual_mask", mask if affine else None, persistent=False)
-        rest = spec.extra.get("affine_rest")
-        if rest is not None and (not self.style_scale or len(rest) != len(affine)):
-            raise ValueError("affine_rest needs style_scale and one rest value per affine column")
-        # The rest pose (normalised) of the affine columns, which their gain scales about.
-        pivot = None
-        if rest is not None:
-            pivot = torch.zeros(spec.n_controls)
-            pivot[affine] = torch.as_tensor([float(r) for r in rest], dtype=torch.float32)
-        self.register_buffer("affine_pivot", pivot, persistent=False)
-        self.source_pool = str(spec.extra.get("source_pool", "frame")) if self.style_out else "frame"
-        if self.source_pool not in SOURCE_POOLS:
-            raise ValueError(f"unknown source_pool {self.source_pool!r}; known: {', '.join(SOURCE_POOLS)}")
-        # Shift and gain per combination of labels (one per style of the product of the axes).
-        self.combos = self.style_out and bool(spec.extra.get("style_combos", False))
-        self.source_detach = self.style_out and bool(spec.extra.get("source_detach", False))
-        if self.combos:
-            self.style_shift = nn.Linear(n_combinations(spec.axis_sizes), spec.n_controls, bias=False)
-            nn.init.zeros_(self.style_shift.weight)
-        if self.style_scale:
-            self.style_log_gain = nn.Linear(self.style_shift.in_features, spec.n_controls, bias=False)
-            nn.init.zeros_(self.style_log_gain.weight)
+        self.style_to_output = options.style_to_output
+        if self.style_to_output:
+            self._build_style_path()
+        self._build_affine_group()
+        self.source_pool = options.source_pool
         self.reader: VisemeClassifier | None = None
         self.viseme_causal = False
         self.state_size = spec.hidden
         """Numbers of streaming state per take (``h0 [1, B, state_size]``): the GRU's, and with a
         causal viseme path also V's GRU state, its last probabilities and a started flag."""
-        path = spec.extra.get("viseme_path")
-        if path is not None:
-            self._build_viseme_path(dict(path))
+        if options.viseme_path is not None:
+            self._build_viseme_path(options.viseme_path)
 
-    def _build_viseme_path(self, path: dict[str, Any]) -> None:
+    def _build_style_path(self) -> None:
+        """``style_to_output``: the source-style head, the shift ``B`` and with ``style_scale`` the log-gain ``A``."""
+        spec, options = self.spec, self.options
+        self.recognise = nn.Linear(spec.hidden, spec.n_styles)
+        # Zero-initialised (the trainer may set it from the data): the network starts as the paper's.
+        # Drawn per label even when style_combos replaces it: the draw advances the seeded RNG that
+        # every later layer (and D after G) is initialised from.
+        self.style_shift = nn.Linear(spec.n_styles, spec.n_controls, bias=False)
+        nn.init.zeros_(self.style_shift.weight)
+        if options.style_combos:
+            self.style_shift = nn.Linear(n_combinations(spec.axis_sizes), spec.n_controls, bias=False)
+            nn.init.zeros_(self.style_shift.weight)
+        if options.style_scale:
+            self.style_log_gain = nn.Linear(self.style_shift.in_features, spec.n_controls, bias=False)
+            nn.init.zeros_(self.style_log_gain.weight)
+
+    def _build_affine_group(self) -> None:
+        """``affine_group`` and ``affine_pivot`` as buffers (not persistent: rebuilt from the spec)."""
+        n, options = self.spec.n_controls, self.options
+        affine = list(options.affine_group)
+        if any(not 0 <= c < n for c in affine):
+            raise ValueError(f"affine_group columns {affine} outside the {n} controls")
+        # Columns the trunk's residual does not reach.
+        mask = torch.ones(n)
+        mask[affine] = 0.0
+        self.register_buffer("residual_mask", mask if affine else None, persistent=False)
+        # The rest pose (normalised) of the affine columns, which their gain scales about.
+        pivot = None
+        if options.affine_pivot:
+            pivot = torch.zeros(n)
+            pivot[affine] = torch.as_tensor(options.affine_pivot, dtype=torch.float32)
+        self.register_buffer("affine_pivot", pivot, persistent=False)
+
+    def _build_viseme_path(self, path: VisemeReader) -> None:
         """The frozen viseme reader and the per-combination viseme map (see the module doc)."""
-        spec = self.spec
-        if not (self.combos and self.style_scale):
-            raise ValueError("viseme_path needs style_to_output, style_scale and style_combos")
-        self.reader = VisemeClassifier(NetSpec.from_json(dict(path["reader"]))).eval()
+        spec, options = self.spec, self.options
+        self.reader = VisemeClassifier(path.spec).eval()
         for p in self.reader.parameters():
             p.requires_grad_(False)
-        self.viseme_context = int(path["context"])
-        if self.viseme_context < 0:
-            raise ValueError(f"viseme_path context must be >= 0 frames, got {self.viseme_context}")
-        self.viseme_causal = bool(path.get("causal", False))
+        self.viseme_context = options.viseme_context
+        self.viseme_causal = options.viseme_causal
         if self.viseme_causal:
-            if self.reader.lookahead:
-                raise ValueError("a causal viseme path needs a causal viseme reader (lookahead 0)")
-            n_hist = history_frames(self.viseme_context) * self.reader.spec.n_visemes
-            self._state_parts = (spec.hidden, self.reader.spec.hidden, n_hist, 1)
+            n_hist = history_frames(self.viseme_context) * path.spec.n_visemes
+            self._state_parts = (spec.hidden, path.spec.hidden, n_hist, 1)
             self.state_size = sum(self._state_parts)
-        index = [int(i) for i in path["index"]]
-        if len(index) != self.reader.spec.n_controls or any(not 0 <= i < spec.n_controls for i in index):
+        if len(path.index) != path.spec.n_controls or any(not 0 <= i < spec.n_controls for i in path.index):
             raise ValueError("viseme_path index must give a column of G's controls for each control V reads")
         columns = torch.zeros(spec.n_controls)
-        columns[[int(c) for c in path["columns"]]] = 1.0
+        columns[list(path.columns)] = 1.0
         # From the spec, not the weights (persistent=False): how V reads G's normalised controls.
-        self.register_buffer("reader_index", torch.as_tensor(index, dtype=torch.long), persistent=False)
-        self.register_buffer("reader_scale", torch.as_tensor(path["scale"], dtype=torch.float32), persistent=False)
-        self.register_buffer("reader_shift", torch.as_tensor(path["shift"], dtype=torch.float32), persistent=False)
+        self.register_buffer("reader_index", torch.as_tensor(path.index, dtype=torch.long), persistent=False)
+        self.register_buffer("reader_scale", torch.as_tensor(path.scale, dtype=torch.float32), persistent=False)
+        self.register_buffer("reader_shift", torch.as_tensor(path.shift, dtype=torch.float32), persistent=False)
         self.register_buffer("viseme_columns", columns, persistent=False)
-        features = self.reader.spec.n_visemes * (2 * self.viseme_context + 1)
+        features = path.spec.n_visemes * (2 * self.viseme_context + 1)
         outputs = self.style_shift.in_features * spec.n_controls
-        hidden = int(path.get("hidden", 0))
-        if hidden < 0:
-            raise ValueError(f"viseme_path hidden must be >= 0 (0: a linear map), got {hidden}")
         self.viseme_map: nn.Module
-        if hidden:
-            self.viseme_map = VisemeMap(features, hidden, outputs)
+        if options.viseme_map_hidden:
+            self.viseme_map = VisemeMap(features, options.viseme_map_hidden, outputs)
         else:
             self.viseme_map = nn.Linear(features, outputs, bias=False)
             nn.init.zeros_(self.viseme_map.weight)
@@ -289,8 +405,17 @@ class Generator(nn.Module):
             features, history = causal_features_from(probs, history, self.viseme_context)
         return features, (h_v, history)
 
-    def _split_state(self, h0: torch.Tensor) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-        """A causal viseme path's streaming state ``[1, B, state_size]`` -> G's GRU state and the reader's."""
+    def _split_state(self, h0: torch.Tensor | None
+                     ) -> tuple[torch.Tensor | None, tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None]:
+        """The streaming state ``h0 [1, B, state_size]`` (or None) -> G's GRU state and, with a
+        causal viseme path, the reader's (V's GRU state, probability history, started flag)."""
+        if self.reader is not None and not self.viseme_causal and h0 is not None:
+            raise ValueError("a generator with a viseme path reads frames ahead; it cannot stream from a state")
+        if not self.viseme_causal or h0 is None:
+            return h0, None
+        if h0.shape[-1] != self.state_size:
+            raise ValueError(f"this generator's streaming state has {self.state_size} numbers per take, "
+                             f"got {h0.shape[-1]}")
         h, hv, n_hist, _ = self._state_parts
         b = h0.shape[1]
         # Contiguous: cuDNN's GRU refuses a strided initial state.
@@ -323,45 +448,20 @@ class Generator(nn.Module):
         """:meth:`forward` plus the per-frame source-style logits ``[B, T, C]`` (None without
         ``style_to_output``), which training teaches to recognise the input's own style."""
         _check_input(x, self.spec.n_controls, "the generator")
-        if self.reader is not None and not self.viseme_causal and h0 is not None:
-            raise ValueError("a generator with a viseme path reads frames ahead; it cannot stream from a state")
-        reader_state = None
-        if self.viseme_causal and h0 is not None:
-            if h0.shape[-1] != self.state_size:
-                raise ValueError(f"this generator's streaming state has {self.state_size} numbers per take, "
-                                 f"got {h0.shape[-1]}")
-            h0, reader_state = self._split_state(h0)
-        code = style.to(x.dtype)
-        s = code.unsqueeze(1).expand(-1, x.shape[1], -1)
+        h0, reader_state = self._split_state(h0)
+        s = style.to(x.dtype).unsqueeze(1).expand(-1, x.shape[1], -1)
         z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
         residual = self.out(z) if self.residual_mask is None else self.out(z) * self.residual_mask
         y = x + residual
-        if not self.style_out:
+        if not self.style_to_output:
             return y, h_n, None
-        logits = self.recognise(z)
-        reader_next = None
-        if self.source_pool == "sequence":
-            # One source estimate for the whole sequence: a per-frame one wobbles on unseen takes,
-            # and the shift B q and gain then wobble with it, adding motion the input never had.
-            logits = logits.mean(dim=1, keepdim=True).expand_as(logits)
-        probs = [torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)]
-        if self.source_detach:
-            probs = [p.detach() for p in probs]
-        if self.combos:
-            q, s = combination_code(probs), combination_code(split_axes(s, self.spec.axis_sizes))
-        else:
-            q = torch.cat(probs, dim=-1)
-        if not self.style_scale:
+        logits = self._source_logits(z)
+        q, s = self._source_and_target(logits, s)
+        if not self.options.style_scale:
             return y + self.style_shift(s - q), h_n, logits
         # Bounded to a factor of e either way: a control nearly constant in one style must not explode.
         gain = torch.exp(self.style_log_gain(s - q).clamp(-1.0, 1.0))
-        target_mean, source_mean = self.style_shift(s), self.style_shift(q)
-        if self.reader is not None:
-            features, reader_next = self._viseme_stream(x, reader_state)
-            per_combo = self.viseme_map(features).unflatten(-1, (q.shape[-1], self.spec.n_controls))
-            per_combo = per_combo * self.viseme_columns.to(per_combo.dtype)
-            target_mean = target_mean + (s.unsqueeze(-1) * per_combo).sum(-2)
-            source_mean = source_mean + (q.unsqueeze(-1) * per_combo).sum(-2)
+        target_mean, source_mean, reader_next = self._style_means(x, s, q, reader_state)
         y = target_mean + gain * (x - source_mean) + residual
         if self.affine_pivot is not None:
             # Scaled about the rest pose and not shifted, a control that rests at 0 (a closed jaw)
@@ -371,6 +471,42 @@ class Generator(nn.Module):
         if reader_next is not None:
             h_n = self._join_state(h_n, reader_next)
         return y, h_n, logits
+
+    def _source_logits(self, z: torch.Tensor) -> torch.Tensor:
+        """The source-style logits ``[B, T, C]`` of the trunk's features (with ``source_pool =
+        sequence`` their mean over time on every frame)."""
+        logits = self.recognise(z)
+        if self.source_pool == "sequence":
+            # One source estimate for the whole sequence: a per-frame one wobbles on unseen takes,
+            # and the shift B q and gain then wobble with it, adding motion the input never had.
+            logits = logits.mean(dim=1, keepdim=True).expand_as(logits)
+        return logits
+
+    def _source_and_target(self, logits: torch.Tensor, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The recognised source code ``q`` (from ``logits``) and the target code ``s`` the style
+        path reads: per label, or per combination of labels with ``style_combos``."""
+        options = self.options
+        probs = [torch.softmax(p, dim=-1) for p in split_axes(logits, self.spec.axis_sizes)]
+        if options.source_detach:
+            probs = [p.detach() for p in probs]
+        if options.style_combos:
+            return combination_code(probs), combination_code(split_axes(s, self.spec.axis_sizes))
+        return torch.cat(probs, dim=-1), s
+
+    def _style_means(self, x: torch.Tensor, s: torch.Tensor, q: torch.Tensor,
+                     reader_state: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None
+                     ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
+        """The target and source styles' means ``B s'`` and ``B q``, plus with a viseme path what
+        each style makes of the visemes V reads in ``x``; and the reader's next streaming state."""
+        target_mean, source_mean = self.style_shift(s), self.style_shift(q)
+        if self.reader is None:
+            return target_mean, source_mean, None
+        features, reader_next = self._viseme_stream(x, reader_state)
+        per_combo = self.viseme_map(features).unflatten(-1, (q.shape[-1], self.spec.n_controls))
+        per_combo = per_combo * self.viseme_columns.to(per_combo.dtype)
+        target_mean = target_mean + (s.unsqueeze(-1) * per_combo).sum(-2)
+        source_mean = source_mean + (q.unsqueeze(-1) * per_combo).sum(-2)
+        return target_mean, source_mean, reader_next
 
 
 class Discriminator(nn.Module):
@@ -398,7 +534,7 @@ class Discriminator(nn.Module):
 class VisemeClassifier(nn.Module):
     """V(x): per-frame logits over the 16 visemes.
 
-    ``extra["lookahead"]`` (frames, optional) lets the output at frame t read the input up to
+    ``spec.viseme_lookahead`` (frames, ``k``) lets the output at frame t read the input up to
     t + k (the window's last frame repeated past its end), so a style whose lips lag or lead the
     audio by a few frames reads alike. It lives in the spec, so every user of V applies it; a V
     with lookahead reads whole windows and does not stream.
@@ -409,14 +545,14 @@ class VisemeClassifier(nn.Module):
         self.spec = spec
         self.trunk = Trunk(spec.n_controls, spec)
         self.out = nn.Linear(spec.hidden, spec.n_visemes)
-        self.lookahead = int(spec.extra.get("lookahead", 0))
-        if self.lookahead < 0:
-            raise ValueError(f"lookahead must be >= 0 frames, got {self.lookahead}")
+        self.viseme_lookahead = int(spec.viseme_lookahead)
+        if self.viseme_lookahead < 0:
+            raise ValueError(f"viseme_lookahead must be >= 0 frames, got {self.viseme_lookahead}")
 
     def forward(self, x: torch.Tensor, h0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``x [B, T, N]`` -> ``(logits [B, T, 16], h_n [1, B, H])``."""
         _check_input(x, self.spec.n_controls, "the viseme classifier")
-        k = self.lookahead
+        k = self.viseme_lookahead
         if k == 0:
             z, h_n = self.trunk(x, h0)
             return self.out(z), h_n

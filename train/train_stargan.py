@@ -49,6 +49,7 @@ unknown style axes, or a rig without a mouth group (``cosine``).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from typing import Any
 
 import torch
@@ -63,18 +64,18 @@ from .ema import EMA
 from .foreign_classifier import load_foreign_viseme, viseme_source_line
 from .gru import resolve_gp_mode
 from .losses import (
-    LossWeights,
     discriminator_loss,
     generator_terms,
     gradient_norms_at,
     gradient_penalty,
+    loss_weights,
     mouth_loss,
     sample_target_styles,
     source_style_loss,
     style_accuracy,
 )
 from .motion_loss import motion_columns, motion_loss
-from .networks import Discriminator, Generator, split_axes
+from .networks import Discriminator, Generator, GeneratorOptions, VisemeReader, split_axes
 from .seeding import VALIDATION_STREAM
 from .train_viseme import viseme_weight_vector
 from .trainer import Trainer, frozen, net_spec
@@ -143,40 +144,96 @@ class StarGANTrainer(Trainer):
         super().__init__(cfg, store, run_dir, env)
 
     def build(self) -> None:
-        cfg = self.cfg
-        g_spec = net_spec("generator", cfg, self.store)
-        if cfg.net.style_to_output:
-            extra = {**g_spec.extra, "style_to_output": True, **({"style_scale": True} if cfg.net.style_scale else {}),
-                     **({"style_combos": True} if cfg.net.style_combos else {}),
-                     **({"source_detach": True} if cfg.net.source_detach else {})}
-            if cfg.net.source_pool != "frame":
-                extra["source_pool"] = cfg.net.source_pool
-            g_spec = dataclasses.replace(g_spec, extra=extra)
-        if cfg.net.affine_pivot == "rest" and not cfg.net.affine_group:
-            raise FactsError("net.affine_pivot=rest applies to net.affine_group's controls: name a group (e.g. jaw)")
-        if cfg.net.affine_group:
-            columns = motion_columns(self.store.rig, self.store.control_names, cfg.net.affine_group, "net.affine_group")
-            extra = {**g_spec.extra, "affine_columns": columns}
-            if cfg.net.affine_pivot == "rest":
-                if not (cfg.net.style_to_output and cfg.net.style_scale):
-                    raise FactsError("net.affine_pivot=rest scales about the rest pose with the per-label gain: "
-                                     "it needs net.style_to_output and net.style_scale")
-                mean, std = self.store.mean, self.store.std
-                extra["affine_rest"] = [float(-mean[c] / std[c]) for c in columns]  # raw 0, normalised
-            g_spec = dataclasses.replace(g_spec, extra=extra)
-        if cfg.net.zero_out:
-            g_spec = dataclasses.replace(g_spec, extra={**g_spec.extra, "zero_out": True})
-        reader = None
-        if cfg.net.viseme_causal and not cfg.net.viseme_path:
-            raise FactsError("net.viseme_causal makes the viseme path causal: it needs net.viseme_path (e.g. mouth)")
-        if cfg.net.viseme_path:
-            g_spec, reader = self._viseme_path_spec(g_spec)
-        g = self.nets["generator"] = Generator(g_spec).to(self.device)
+        g = self._build_generator()
+        self._start_style_path(g)
+        self.nets["discriminator"] = Discriminator(net_spec("discriminator", self.cfg, self.store)).to(self.device)
+        self.opts["generator"] = self.make_adam(self.nets["generator"])
+        self.opts["discriminator"] = self.make_adam(self.nets["discriminator"])
+        self.target_gen = self.make_generator("targets", 1)
+        self.gp_gen = self.make_generator("penalty", 2)
+        self.gp_mode = resolve_gp_mode(self.cfg.gan.gp_gru, self.device)
+        self.weights = loss_weights(self.cfg.loss)
+        self.change = self._changed_axes()
+        self.ema = EMA(self.nets["generator"], self.cfg.gan.ema_decay) if self.cfg.gan.ema_decay > 0 else None
+        self._load_classifiers()
+        self._prepare_terms()
+        self._g_metrics: dict[str, torch.Tensor] = {}
+        self._last_gp = torch.zeros((), device=self.device)
+
+    def _build_generator(self) -> Generator:
+        """G from ``net.*`` (:meth:`_generator_options`), with a viseme path's V copied in."""
+        options, reader = self._generator_options()
+        spec = dataclasses.replace(net_spec("generator", self.cfg, self.store), generator=options)
+        g = self.nets["generator"] = Generator(spec).to(self.device)
         if reader is not None:
             g.reader.load_state_dict(reader.state_dict())
-        if cfg.net.style_to_output and cfg.gan.shift_init == "data":
+        return g
+
+    def _generator_options(self) -> tuple[GeneratorOptions, nn.Module | None]:
+        """``net.*`` resolved on the dataset as G's options (the style options only with
+        ``net.style_to_output``), and with ``net.viseme_path`` the V it reads with."""
+        net = self.cfg.net
+        style: dict[str, Any] = {}
+        if net.style_to_output:
+            style = {"style_to_output": True, "style_scale": net.style_scale, "style_combos": net.style_combos,
+                     "source_detach": net.source_detach, "source_pool": net.source_pool}
+        affine = self._affine_options()
+        if net.viseme_causal and not net.viseme_path:
+            raise FactsError("net.viseme_causal makes the viseme path causal: it needs net.viseme_path (e.g. mouth)")
+        path, reader = self._viseme_path_options() if net.viseme_path else ({}, None)
+        return GeneratorOptions(**style, zero_out=net.zero_out, **affine, **path), reader
+
+    def _affine_options(self) -> dict[str, Any]:
+        """``net.affine_group`` as its columns and, with ``net.affine_pivot = rest``, their rest pose."""
+        net = self.cfg.net
+        if net.affine_pivot == "rest" and not net.affine_group:
+            raise FactsError("net.affine_pivot=rest applies to net.affine_group's controls: name a group (e.g. jaw)")
+        if not net.affine_group:
+            return {}
+        columns = motion_columns(self.store.rig, self.store.control_names, net.affine_group, "net.affine_group")
+        if net.affine_pivot != "rest":
+            return {"affine_group": tuple(columns)}
+        if not (net.style_to_output and net.style_scale):
+            raise FactsError("net.affine_pivot=rest scales about the rest pose with the per-label gain: "
+                             "it needs net.style_to_output and net.style_scale")
+        mean, std = self.store.mean, self.store.std
+        # raw 0, normalised
+        return {"affine_group": tuple(columns), "affine_pivot": tuple(float(-mean[c] / std[c]) for c in columns)}
+
+    def _viseme_path_options(self) -> tuple[dict[str, Any], nn.Module]:
+        """``net.viseme_path`` and its ``net.viseme_*`` keys as G's options (a frozen copy of the
+        loss's V, :class:`VisemeReader`), and that V."""
+        cfg = self.cfg
+        if not (cfg.net.style_to_output and cfg.net.style_scale and cfg.net.style_combos):
+            raise FactsError("net.viseme_path conditions the per-combination style path: it needs "
+                             "net.style_to_output, net.style_scale and net.style_combos")
+        if not cfg.viseme_checkpoint:
+            raise FactsError("net.viseme_path reads the input's visemes with V: give viseme_checkpoint=PATH")
+        ckpt = load_checkpoint(cfg.viseme_checkpoint)
+        if ckpt.kind != "viseme":
+            raise FactsError(f"{cfg.viseme_checkpoint}: viseme_checkpoint must be a viseme checkpoint, "
+                             f"this one is a {ckpt.kind}")
+        spec = ckpt.specs[ckpt.default_part()]
+        if cfg.net.viseme_causal and spec.viseme_lookahead:
+            raise FactsError(f"{cfg.viseme_checkpoint}: net.viseme_causal needs a causal V, and this one reads "
+                             f"{spec.viseme_lookahead} frames ahead; train one with net.viseme_lookahead=0")
+        index, scale, shift = reader_input_map(ckpt, self.store)
+        columns = motion_columns(self.store.rig, self.store.control_names, cfg.net.viseme_path, "net.viseme_path")
+        reader = VisemeReader(spec=spec, index=tuple(index), scale=tuple(scale), shift=tuple(shift),
+                              columns=tuple(columns))
+        options = {"viseme_path": reader, "viseme_context": cfg.net.viseme_context,
+                   "viseme_causal": cfg.net.viseme_causal, "viseme_map_hidden": cfg.net.viseme_map_hidden}
+        return options, build_model(ckpt)
+
+    def _start_style_path(self, g: Generator) -> None:
+        """With ``gan.shift_init = data``: G's shift and gain (and viseme map) fitted to the training
+        split; with ``gan.freeze_style_path``: kept there."""
+        cfg = self.cfg
+        if not cfg.net.style_to_output:
+            return
+        if cfg.gan.shift_init == "data":
             shifts, log_gains = (combination_statistics if cfg.net.style_combos else label_statistics)(self.store)
-            if reader is not None:
+            if g.reader is not None:
                 n_train = len(self.store.takes.in_split("train"))
                 kind = (f"a linear map and an MLP correction (width {cfg.net.viseme_map_hidden})"
                         if cfg.net.viseme_map_hidden else "a linear map")
@@ -188,27 +245,24 @@ class StarGANTrainer(Trainer):
                 g.style_shift.weight.copy_(shifts.T.to(self.device))
                 if cfg.net.style_scale:
                     g.style_log_gain.weight.copy_(log_gains.T.to(self.device))
-        if cfg.net.style_to_output and cfg.gan.freeze_style_path:
+        if cfg.gan.freeze_style_path:
             layers = (g.style_shift, *([g.style_log_gain] if cfg.net.style_scale else []),
-                      *([g.viseme_map] if reader is not None else []))
+                      *([g.viseme_map] if g.reader is not None else []))
             for layer in layers:
                 for p in layer.parameters():
                     p.requires_grad_(False)
-        self.nets["discriminator"] = Discriminator(net_spec("discriminator", cfg, self.store)).to(self.device)
-        self.opts["generator"] = self.make_adam(self.nets["generator"])
-        self.opts["discriminator"] = self.make_adam(self.nets["discriminator"])
-        self.target_gen = self.make_generator("targets", 1)
-        self.gp_gen = self.make_generator("penalty", 2)
-        self.gp_mode = resolve_gp_mode(cfg.gan.gp_gru, self.device)
-        lc = cfg.loss
-        self.weights = LossWeights(cls=lc.lambda_cls, cyc=lc.lambda_cyc, gp=lc.lambda_gp, mouth=lc.lambda_mouth,
-                                   ident=lc.lambda_id)
-        names = [n for n, _ in self.axes]
-        unknown = [a for a in cfg.gan.target_axes if a not in names]
+
+    def _changed_axes(self) -> list[int]:
+        """The style axes targets change (``gan.target_axes``; all when empty)."""
+        axes, names = self.cfg.gan.target_axes, [n for n, _ in self.axes]
+        unknown = [a for a in axes if a not in names]
         if unknown:
             raise FactsError(f"gan.target_axes: unknown style axis {unknown[0]!r}; axes: {', '.join(names)}")
-        self.change = [names.index(a) for a in cfg.gan.target_axes] if cfg.gan.target_axes else list(range(len(names)))
-        self.ema = EMA(self.nets["generator"], cfg.gan.ema_decay) if cfg.gan.ema_decay > 0 else None
+        return [names.index(a) for a in axes] if axes else list(range(len(names)))
+
+    def _load_classifiers(self) -> None:
+        """The frozen V of the viseme term and validation, and E for validation (when given)."""
+        cfg, lc = self.cfg, self.cfg.loss
         no_visemes = not self.store.takes.has_visemes.any()
         if lc.mouth == "viseme" and not cfg.viseme_checkpoint:
             raise FactsError("loss.mouth=viseme needs viseme_checkpoint=PATH (train one with facts train viseme"
@@ -221,6 +275,10 @@ class StarGANTrainer(Trainer):
         self.style = (load_classifier(cfg.style_checkpoint, "style", self.store, self.device, "style_checkpoint")
                       if cfg.style_checkpoint else None)
         self.viseme_weights = viseme_weight_vector(lc.viseme_weights, self.device)
+
+    def _prepare_terms(self) -> None:
+        """What the mouth, motion and closure terms read: columns, statistics, the lip gap."""
+        lc = self.cfg.loss
         self.mouth = _mouth_columns(self.store) if lc.mouth == "cosine" else []
         self.motion = (motion_columns(self.store.rig, self.store.control_names, lc.motion_group)
                        if lc.lambda_motion > 0 else [])
@@ -235,32 +293,6 @@ class StarGANTrainer(Trainer):
                 raise FactsError("loss.lambda_closure needs the face mesh's lip gap (facts train stargan computes it "
                                  "from the bundled ARKit face, or from --mesh)")
             self.closure_coef = self.lip_gap.for_controls(tuple(self.store.control_names)).to(self.device)
-        self._g_metrics: dict[str, torch.Tensor] = {}
-        self._last_gp = torch.zeros((), device=self.device)
-
-    def _viseme_path_spec(self, g_spec: Any) -> tuple[Any, nn.Module]:
-        """G's spec with ``net.viseme_path`` (a frozen copy of the loss's V), and that V."""
-        cfg = self.cfg
-        if not (cfg.net.style_to_output and cfg.net.style_scale and cfg.net.style_combos):
-            raise FactsError("net.viseme_path conditions the per-combination style path: it needs "
-                             "net.style_to_output, net.style_scale and net.style_combos")
-        if not cfg.viseme_checkpoint:
-            raise FactsError("net.viseme_path reads the input's visemes with V: give viseme_checkpoint=PATH")
-        ckpt = load_checkpoint(cfg.viseme_checkpoint)
-        if ckpt.kind != "viseme":
-            raise FactsError(f"{cfg.viseme_checkpoint}: viseme_checkpoint must be a viseme checkpoint, "
-                             f"this one is a {ckpt.kind}")
-        lookahead = int(ckpt.specs[ckpt.default_part()].extra.get("lookahead", 0))
-        if cfg.net.viseme_causal and lookahead:
-            raise FactsError(f"{cfg.viseme_checkpoint}: net.viseme_causal needs a causal V, and this one reads "
-                             f"{lookahead} frames ahead; train one with net.viseme_lookahead=0")
-        index, scale, shift = reader_input_map(ckpt, self.store)
-        columns = motion_columns(self.store.rig, self.store.control_names, cfg.net.viseme_path, "net.viseme_path")
-        path = {"reader": ckpt.specs[ckpt.default_part()].to_json(), "context": cfg.net.viseme_context,
-                "index": index, "scale": scale, "shift": shift, "columns": columns,
-                **({"hidden": cfg.net.viseme_map_hidden} if cfg.net.viseme_map_hidden else {}),
-                **({"causal": True} if cfg.net.viseme_causal else {})}
-        return dataclasses.replace(g_spec, extra={**g_spec.extra, "viseme_path": path}), build_model(ckpt)
 
     def checkpoint_parts(self) -> dict[str, nn.Module]:
         parts = dict(self.nets)
@@ -277,6 +309,18 @@ class StarGANTrainer(Trainer):
         amp = self.cfg.gan.gp_precision == "amp"
         with self.autocast() if amp else torch.autocast(device_type=self.device.type, enabled=False):
             return self.nets["discriminator"](z.float(), self.gp_mode)[0].float()
+
+    def _more_generator_terms(self, x: torch.Tensor, x_fake: torch.Tensor, src_logits: torch.Tensor | None,
+                              styles: torch.Tensor) -> Iterator[tuple[str, torch.Tensor]]:
+        """G's terms beyond the paper's that are on, unweighted, each computed as the iteration
+        reaches it: the source style (``net.style_to_output``), motion and closure terms."""
+        if src_logits is not None:
+            yield "src", source_style_loss(src_logits, styles, self.axis_sizes)
+        if self.motion:
+            yield "motion", motion_loss(x, x_fake, self.motion, self.low, self.high)
+        if self.closure_coef is not None:
+            yield "closure", closure_loss(x, x_fake, self.mean, self.std, self.lip_gap.offset, self.closure_coef,
+                                          self.cfg.loss.closure_gap)
 
     def train_step(self, step: int) -> dict[str, torch.Tensor]:
         weights = self.weights
@@ -315,20 +359,9 @@ class StarGANTrainer(Trainer):
                 mouth = mouth_loss(self.cfg.loss.mouth, x, x_fake, viseme_net=self.viseme,
                                    viseme_weights=self.viseme_weights, mouth=self.mouth, mean=self.mean, std=self.std)
                 x_same = G(x, c_org)[0] if weights.ident > 0 else None
-                terms, g_metrics = generator_terms(d_fake, s_trg, self.axis_sizes, x, x_cycle, mouth, weights, x_same)
-                if src_logits is not None:
-                    src = source_style_loss(src_logits, s, self.axis_sizes)
-                    terms["src"] = self.cfg.loss.lambda_src * src
-                    g_metrics["g_src"] = src.detach()
-                if self.motion:
-                    motion = motion_loss(x, x_fake, self.motion, self.low, self.high)
-                    terms["motion"] = self.cfg.loss.lambda_motion * motion
-                    g_metrics["g_motion"] = motion.detach()
-                if self.closure_coef is not None:
-                    shut = closure_loss(x, x_fake, self.mean, self.std, self.lip_gap.offset, self.closure_coef,
-                                        self.cfg.loss.closure_gap)
-                    terms["closure"] = self.cfg.loss.lambda_closure * shut
-                    g_metrics["g_closure"] = shut.detach()
+                more = self._more_generator_terms(x, x_fake, src_logits, s)
+                terms, g_metrics = generator_terms(d_fake, s_trg, self.axis_sizes, x, x_cycle, mouth, weights, x_same,
+                                                   more)
                 loss_g = sum(terms.values())
             if self.cfg.gan.diagnostics:
                 same = {"id": terms.pop("id")} if "id" in terms else {}

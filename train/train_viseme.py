@@ -47,12 +47,8 @@ def viseme_weight_vector(weights: dict[str, float], device: torch.device) -> tor
 
 
 def viseme_spec(cfg: TrainConfig, store: Any) -> NetSpec:
-    """V's :class:`NetSpec`, carrying the lookahead (``net.viseme_lookahead > 0``) when it is set."""
-    spec = net_spec("viseme", cfg, store)
-    extra = dict(spec.extra)
-    if cfg.net.viseme_lookahead > 0:
-        extra["lookahead"] = int(cfg.net.viseme_lookahead)
-    return dataclasses.replace(spec, extra=extra)
+    """V's :class:`NetSpec`, with ``net.viseme_lookahead``."""
+    return dataclasses.replace(net_spec("viseme", cfg, store), viseme_lookahead=cfg.net.viseme_lookahead)
 
 
 class VisemeTrainer(Trainer):
