@@ -60,10 +60,10 @@ from facts.synth.animate import CONTROL_NAMES
 from facts.synth.corpus import rerender_take
 from facts.toolkit.rigs import classify_control
 from facts.train.checkpoint import build_model, load_checkpoint
+from facts.train.foreign_classifier import reader_input_map
 from facts.train.losses import source_style_loss
 from facts.train.networks import Generator, combination_code, split_axes
 from facts.train.train_stargan import combination_statistics, label_statistics
-from facts.train.viseme_path import reader_input_map
 
 GROUP_OF = {"jaw": "mouth", "lips": "mouth", "tongue": "mouth", "eyes": "eyes", "brows": "brows"}
 

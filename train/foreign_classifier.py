@@ -16,7 +16,8 @@ Raises :class:`~facts.toolkit.errors.FactsError`, in one line naming the checkpo
 checkpoint that is not a viseme classifier, another rig, another frame rate, or controls V
 reads that the dataset lacks. :func:`column_map` (those checks) also serves ``facts
 evaluate``, which feeds V and E by name in the same way; :func:`input_map` (the affine map
-alone) also serves G's viseme path (:mod:`facts.train.viseme_path`).
+alone) and :func:`reader_input_map` (the same as plain lists) serve G's viseme path
+(:mod:`facts.train.viseme_path`).
 """
 
 from __future__ import annotations
@@ -82,6 +83,18 @@ def input_map(ckpt: Checkpoint, store: Any) -> tuple[torch.Tensor, torch.Tensor,
         return None
     # x_raw = x * std_d + mean_d; V wants (x_raw - mean_v) / std_v.
     return idx, std_d / std_v, (mean_d - mean_v) / std_v
+
+
+def reader_input_map(ckpt: Checkpoint, store: Any) -> tuple[list[int], list[float], list[float]]:
+    """``(index, scale, shift)`` with which V reads ``store``'s normalised controls ``x``:
+    ``V(x[..., index] * scale + shift)`` (V's controls picked by name, V's normalisation), as
+    plain lists for G's spec (:class:`~facts.train.networks.VisemeReader`)."""
+    mapping = input_map(ckpt, store)
+    if mapping is None:
+        n = len(store.control_names)
+        return list(range(n)), [1.0] * n, [0.0] * n
+    index, scale, shift = mapping
+    return index.tolist(), scale.tolist(), shift.tolist()
 
 
 def load_foreign_viseme(path: str, store: Any, device: torch.device) -> nn.Module:

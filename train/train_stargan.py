@@ -61,7 +61,7 @@ from facts.toolkit.errors import FactsError
 from .checkpoint import build_model, check_controls, frozen_classifier, load_checkpoint
 from .closure_loss import LipGapCoefficients, closure_loss, lip_gap
 from .ema import EMA
-from .foreign_classifier import load_foreign_viseme, viseme_source_line
+from .foreign_classifier import load_foreign_viseme, reader_input_map, viseme_source_line
 from .gru import resolve_gp_mode
 from .losses import (
     discriminator_loss,
@@ -80,7 +80,7 @@ from .seeding import VALIDATION_STREAM
 from .train_viseme import viseme_weight_vector
 from .trainer import Trainer, frozen, net_spec
 from .validation import Tally, agreement_stats, jitter
-from .viseme_path import fit_viseme_path, reader_input_map
+from .viseme_path import fit_viseme_path
 
 
 class Renormalised(nn.Module):

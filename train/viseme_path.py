@@ -31,11 +31,11 @@ and the context end at each frame instead of being centred on it, so G's output 
 no later frame and G streams: its state then carries V's GRU state and the last
 :func:`history_frames` probabilities besides its own GRU state (:func:`causal_features_from`).
 
-Offers :func:`reader_input_map` (how V reads G's normalised controls), :func:`smooth_probs` and
-:func:`context_features` (the smoothed probabilities of the frames around each frame, the map's
-input), :func:`history_frames` and :func:`causal_features_from` (the causal features chunk by
-chunk), :class:`VisemeMap` and :func:`fit_viseme_path`.
-Raises :class:`~facts.toolkit.errors.FactsError` when V's rig, frame rate or controls do not fit.
+Offers :func:`smooth_probs` and :func:`context_features` (the smoothed probabilities of the
+frames around each frame, the map's input), :func:`history_frames` and
+:func:`causal_features_from` (the causal features chunk by chunk), :class:`VisemeMap` and
+:func:`fit_viseme_path`; how V reads G's normalised controls is
+:func:`facts.train.foreign_classifier.reader_input_map`. Raises nothing of its own.
 """
 
 from __future__ import annotations
@@ -146,20 +146,6 @@ def causal_features_from(probs: torch.Tensor, history: torch.Tensor | None, cont
     joined = torch.cat([past, probs], dim=1)
     smoothed = _smoothed_valid(joined, t + 2 * context)
     return _context_valid(smoothed, context, t), joined[:, joined.shape[1] - p :]
-
-
-def reader_input_map(ckpt: Any, store: Any) -> tuple[list[int], list[float], list[float]]:
-    """``(index, scale, shift)`` with which V reads ``store``'s normalised controls ``x``:
-    ``V(x[..., index] * scale + shift)`` (V's controls picked by name, V's normalisation), as
-    plain lists for G's spec."""
-    from .foreign_classifier import input_map  # here: foreign_classifier -> checkpoint -> networks -> us
-
-    mapping = input_map(ckpt, store)
-    if mapping is None:
-        n = len(store.control_names)
-        return list(range(n)), [1.0] * n, [0.0] * n
-    index, scale, shift = mapping
-    return index.tolist(), scale.tolist(), shift.tolist()
 
 
 def _frames_by_combination(store: Any, generator: Any) -> dict[tuple[int, ...], list[tuple[np.ndarray, np.ndarray]]]:
