@@ -6,6 +6,7 @@ term, the training diagnostics, and the shipped TOML recipes.
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,7 @@ from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
 import facts
 from facts.datasets.store import open_dataset
 from facts.render.plots import read_training_log
-from facts.train.config import TrainConfig, load_config
+from facts.train.config import REMOVED_KEYS, TrainConfig, load_config
 from facts.train.losses import gradient_norms_at, identity_loss, source_style_loss
 from facts.train.networks import Generator, GeneratorOptions, NetSpec, split_axes
 from facts.train.train_stargan import StarGANTrainer, label_statistics
@@ -64,6 +65,16 @@ def test_shipped_recipes_load(name):
         assert cfg.net.style_combos and cfg.net.zero_out and cfg.net.source_detach and cfg.gan.freeze_style_path
         assert (cfg.loss.lambda_id, cfg.loss.lambda_src, cfg.gan.shift_init) == (100.0, 10.0, "data")
         assert cfg.net.viseme_path == "mouth" and cfg.net.viseme_context == 4
+
+
+def test_no_recipe_names_a_removed_key():
+    recipes = sorted(RECIPES.glob("*.toml"))
+    assert len(recipes) == 5
+    for path in recipes:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        keys = {f"{k}.{kk}" for k, v in data.items() if isinstance(v, dict) for kk in v} | set(data)
+        assert not keys & set(REMOVED_KEYS), path.name
+        assert load_config(path).steps > 0
 
 
 def test_style_to_output_starts_as_the_paper_network():
@@ -166,8 +177,7 @@ def test_recipe_departures_train_and_log_diagnostics(store, tmp_path):
 
 
 def test_style_to_output_generator_exports_to_onnx_with_parity(tmp_path):
-    from tiny_models import style_generator_checkpoint
-
+    from facts.devkit.tiny_models import style_generator_checkpoint
     from facts.export.onnx_export import export_onnx
 
     ckpt = style_generator_checkpoint(tmp_path / "g.safetensors")
