@@ -13,11 +13,12 @@ aligned clips -> datasets -> models -> checkpoints -> ONNX -> pictures and measu
 - ``export``: ONNX export, model cards, runtime backends, transfer;
 - ``render``: rasteriser, blendshape meshes, PNG/GIF, GLB, OBJ sequences, plots;
 - ``evaluation``: metrics, paired ground truth, reports;
-- ``commands``: one module per CLI subcommand, and the demo/ablation pipeline they run.
+- ``commands``: one module per CLI subcommand, and the demo/ablation pipeline they run;
+- ``devkit``: helpers shared by the ``bench/`` and ``experiments/`` scripts and the tests.
 
-``facts.cli`` sits on top of all of them.
+``facts.cli`` sits on top of the layers up to ``commands``.
 """
 
 __version__ = "0.1.0"
 
-LAYERS = ("toolkit", "phonemes", "synth", "datasets", "train", "export", "render", "evaluation", "commands")
+LAYERS = ("toolkit", "phonemes", "synth", "datasets", "train", "export", "render", "evaluation", "commands", "devkit")

@@ -1,4 +1,4 @@
-"""What checking a dataset store on open costs (issue 14: training and evaluation verify it).
+"""What checking a dataset store on open costs (training and evaluation verify every store they open).
 
 Writes a synthetic store (default: one hour of a 52-control rig at 60 fps, 60 one-minute
 takes) to a temporary folder and times, best of ``--repeat``:
@@ -17,15 +17,12 @@ and prints seconds, MB/s and the ratio of the verified open to the plain read.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_train import synthetic_store
-
 from facts.datasets.store import open_dataset
+from facts.devkit.stores import synthetic_store
 
 
 def _best(fn, repeat: int) -> float:

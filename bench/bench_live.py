@@ -30,7 +30,6 @@ import argparse
 import multiprocessing as mp
 import os
 import socket
-import sys
 import tempfile
 import threading
 import time
@@ -39,16 +38,15 @@ from pathlib import Path
 import numpy as np
 from onnx import TensorProto, helper
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
-from tiny_models import make_checkpoint  # noqa: E402
+from facts.devkit.tiny_models import make_checkpoint
+from facts.export.live import clip_packets, open_socket
+from facts.export.model_card import card_from_onnx, embed_card
+from facts.export.onnx_export import OPSET, export_onnx
+from facts.toolkit.curve_resample import resample_clip
+from facts.toolkit.formats import read_clip
+from facts.toolkit.livelink_udp import encode
 
-from facts.export.live import clip_packets, open_socket  # noqa: E402
-from facts.export.model_card import card_from_onnx, embed_card  # noqa: E402
-from facts.export.onnx_export import OPSET, export_onnx  # noqa: E402
-from facts.toolkit.curve_resample import resample_clip  # noqa: E402
-from facts.toolkit.formats import read_clip  # noqa: E402
-from facts.toolkit.livelink_udp import encode  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def identity_model(like: Path, out: Path) -> Path:

@@ -12,7 +12,6 @@ and the ratio between backends. Goals: offline >= 2000x real time, streaming < 1
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -21,9 +20,7 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from tiny_models import make_checkpoint
-
+from facts.devkit.tiny_models import make_checkpoint
 from facts.export.graph import graph_for
 from facts.export.onnx_export import example_inputs, export_onnx
 from facts.train.checkpoint import load_checkpoint

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -37,11 +36,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_train import synthetic_store
-
 from facts.datasets.store import open_dataset
+from facts.devkit.stores import synthetic_store
 from facts.train.checkpoint import save_checkpoint
 from facts.train.config import load_config
 from facts.train.losses import gradient_penalty

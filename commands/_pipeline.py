@@ -1,4 +1,4 @@
-"""The whole FACTS pipeline as CLI stages, shared by ``facts demo`` and ``bench/ablation.py``.
+"""The whole FACTS pipeline as CLI stages, shared by ``facts demo`` and ``experiments/ablation.py``.
 
 Every stage runs through :func:`facts.cli.main`, so what runs is exactly what a user types.
 The three networks train with the shipped recipes (``recipes/viseme.toml``, ``style.toml``,

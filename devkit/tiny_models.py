@@ -1,4 +1,7 @@
-"""Tiny random-weight facts checkpoints for export and transfer tests (no training needed)."""
+"""Tiny random-weight facts checkpoints for export, transfer and live tests and benchmarks (no training).
+
+Raises what :func:`facts.train.checkpoint.save_checkpoint` raises.
+"""
 
 from __future__ import annotations
 

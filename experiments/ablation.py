@@ -10,7 +10,7 @@ several seeds (``--seeds 0,1,2``: corpus, split and training) each seed's table 
 then the mean and min..max of every cell over the seeds. The figures are from
 short runs of small networks (see commands/_ablation.py for the columns).
 
-    .venv/bin/python bench/ablation.py [-o out/ablation] [--minutes 2] [--actors 2] [--steps 600]
+    .venv/bin/python experiments/ablation.py [-o out/ablation] [--minutes 2] [--actors 2] [--steps 600]
         [--viseme-steps 1000] [--seeds 0,1,2] [--set KEY=VALUE ...]
 
 ``--set`` changes every arm's G recipe alike (for example ``--set loss.lambda_id=0``: the arms

@@ -12,7 +12,7 @@ seeds): ``style_acc`` (E's accuracy on the target style), ``viseme_agreement``, 
 ``cycle``, ``jitter_ratio``; and the unchanged input as the baseline row (its style accuracy
 is E's rate of calling the source the target, its viseme agreement 1 by definition).
 
-    .venv/bin/python bench/bench_objective_options.py [-o out/options] [--g-steps 120] [--seeds 0 1] [--arms 0 3]
+    .venv/bin/python experiments/objective_options.py [-o out/options] [--g-steps 120] [--seeds 0 1] [--arms 0 3]
 """
 
 from __future__ import annotations

@@ -32,10 +32,11 @@ the same of the squared second difference, which weights spikes as training's ji
 Prints one table per run, the sum over runs and the sum per target emotion; writes
 ``results.json``.
 
-    .venv/bin/python bench/bench_real_takes.py --data /work/shared/data/real-emotion \\
+    .venv/bin/python experiments/real_takes.py --data TAKES \\
         [-o out/bench-real] [--recipe recipes/real-emotion.toml] [--splits 0,1] [--seeds 0,1] [--jobs 4]
 
-A work folder is reused: finished stages (their outputs exist) are not run again, so a second
+``TAKES`` is a folder of real takes with a ``manifest.csv`` (take, animation, emotion). A work
+folder is reused: finished stages (their outputs exist) are not run again, so a second
 call with more seeds only trains what is new; G's runs are keyed by the resolved configuration
 (recipe and overrides), so an edited comment trains nothing again; ``--fresh`` starts over.
 """

@@ -16,9 +16,9 @@ time (wall and CPU seconds of this process, with the load average, since the mac
 shared). ``--stargan-recipe recipes/stargan-paper.toml``
 gives the same table for the paper's settings.
 
-    .venv/bin/python bench/bench_recipe.py [-o out/bench-recipe] [--seeds 0,1,2] [--minutes 10]
+    .venv/bin/python experiments/recipe.py [-o out/bench-recipe] [--seeds 0,1,2] [--minutes 10]
         [--stargan-recipe PATH] [--set KEY=VALUE ...] [--reuse] [--tag NAME]
-    .venv/bin/python bench/bench_recipe.py --merge out/b0 out/b1 out/b2   (one table from runs made apart)
+    .venv/bin/python experiments/recipe.py --merge out/b0 out/b1 out/b2   (one table from runs made apart)
 """
 
 from __future__ import annotations
@@ -33,76 +33,17 @@ from typing import Any
 
 import numpy as np
 
-import facts
-from facts.commands._pipeline import Sizes, cli, make_dataset
-
-RECIPES = Path(facts.__file__).resolve().parent / "recipes"
-
-
-def _frames_from_change(labels: np.ndarray) -> np.ndarray:
-    """Per frame, how many frames it is from the nearest change of ``labels`` (a frame next to a
-    change: 0.5); infinite in a take without one."""
-    changes = np.flatnonzero(np.diff(labels) != 0) + 0.5
-    if not len(changes):
-        return np.full(len(labels), np.inf)
-    return np.abs(np.arange(len(labels))[:, None] - changes[None]).min(axis=1)
-
-
-def viseme_invariance(data: Path, viseme_ckpt: Path, split: str = "val") -> dict[str, float]:
-    """Agreement of V's top viseme on the paired takes of ``split`` (frame-matched by their warps),
-    the audio labels' agreement on the same frame pairs, V's frame accuracy, and where V's
-    disagreements lie: the share of the frames where V disagrees and the labels agree that are
-    within 2 frames of a change of the source take's audio viseme (``v_disagree_near_change``)."""
-    import torch
-
-    from facts.datasets.store import open_dataset
-    from facts.evaluation.paired import Pairs
-    from facts.train.checkpoint import build_model, load_checkpoint
-
-    store = open_dataset(data)
-    pairs = Pairs(store)
-    ckpt = load_checkpoint(viseme_ckpt)
-    net = build_model(ckpt).eval()
-    mean, std = np.asarray(ckpt.data.mean), np.asarray(ckpt.data.std)
-    takes = store.takes
-    rows = [int(r) for r in takes.in_split(split)]
-    top, label = {}, {}
-    for r in rows:
-        lo, n = int(takes.offset[r]), int(takes.length[r])
-        x = (np.asarray(store.frames[lo : lo + n], np.float32) - mean) / std
-        with torch.no_grad():
-            logits, _ = net(torch.from_numpy(x.astype(np.float32))[None])
-        top[r] = logits[0].argmax(-1).numpy()
-        label[r] = np.asarray(store.visemes[lo : lo + n]).argmax(-1)
-    v_agree, l_agree, near, apart = [], [], 0, 0
-    for r in rows:
-        from_change = _frames_from_change(label[r])
-        for o in rows:
-            if o == r or takes.pair_group[o] != takes.pair_group[r] or not takes.pair_group[r]:
-                continue
-            f = pairs.frames(r, o)
-            if f is not None:
-                v_agree.append(float((top[r] == top[o][f]).mean()))
-                l_agree.append(float((label[r] == label[o][f]).mean()))
-                differ = (top[r] != top[o][f]) & (label[r] == label[o][f])
-                near += int((differ & (from_change <= 2)).sum())
-                apart += int((differ & (from_change > 2)).sum())
-    acc = [float((top[r] == label[r]).mean()) for r in rows]
-    return {"v_pair_agreement": float(np.mean(v_agree)) if v_agree else float("nan"),
-            "label_pair_agreement": float(np.mean(l_agree)) if l_agree else float("nan"),
-            "v_frame_acc": float(np.mean(acc)),
-            "v_disagree_near_change": near / (near + apart) if near + apart else float("nan")}
+from facts.commands._pipeline import RECIPES, Sizes, cli, make_dataset
+from facts.devkit.paired import control_groups, error_table, ideal_transfer, transfers, viseme_invariance
 
 
 def ideal_error(root: Path) -> dict[str, Any] | None:
-    """Paired error of the ideal transfer on the held-out takes (``bench/dev_stargan_ceiling.py``): the
+    """Paired error of the ideal transfer on the held-out takes (``experiments/stargan_ceiling.py``): the
     target style rendered by the corpus's own renderer with the source take's motion plan, i.e. a
     perfect transfer that keeps the performance's blinks, glances and brow choices. It says how far
     a realistic output can go on this corpus; None without the seed's corpus."""
     if not (root / "corpus" / "corpus.json").is_file():
         return None
-    from dev_stargan_ceiling import control_groups, error_table, ideal_transfer, transfers
-
     from facts.datasets.store import open_dataset
     from facts.evaluation.baselines import StyleStats
     from facts.evaluation.paired import Pairs

@@ -1,6 +1,6 @@
 """Development measurement: where a trained StarGAN generator loses to moment matching, and a ceiling.
 
-Works on one seed's folder of ``bench/bench_recipe.py`` (its ``dataset/`` and a generator
+Works on one seed's folder of ``experiments/recipe.py`` (its ``dataset/`` and a generator
 checkpoint) and prints, per changed axis (actor pairs, emotion pairs) and per control group
 (mouth = jaw + lips + tongue, eyes, brows, the rest), the paired error (mean absolute error to
 the true take of the target style, frame-matched through the stored warps, raw ARKit units) of:
@@ -33,7 +33,7 @@ the true take of the target style, frame-matched through the stored warps, raw A
 
 Everything is measured on the held-out sentences (split ``val``), as ``facts evaluate`` does.
 
-    .venv/bin/python bench/dev_stargan_ceiling.py out/bench-recipe/seed0 \
+    .venv/bin/python experiments/stargan_ceiling.py out/bench-recipe/seed0 \
         --generator out/bench-recipe/seed0/runs/stargan-stargan/final.safetensors [--ceiling-steps 3000] \
         [--frame-map-steps 6000]
 """
@@ -54,64 +54,14 @@ import torch
 
 from facts.datasets.store import open_dataset
 from facts.datasets.styles import one_hot
+from facts.devkit.paired import control_groups, error_table, ideal_transfer, transfers
 from facts.evaluation.baselines import StyleStats
 from facts.evaluation.paired import Pairs
-from facts.synth.animate import CONTROL_NAMES
-from facts.synth.corpus import rerender_take
-from facts.toolkit.rigs import classify_control
 from facts.train.checkpoint import build_model, load_checkpoint
 from facts.train.foreign_classifier import reader_input_map
 from facts.train.losses import source_style_loss
 from facts.train.networks import Generator, combination_code, split_axes
 from facts.train.train_stargan import combination_statistics, label_statistics
-
-GROUP_OF = {"jaw": "mouth", "lips": "mouth", "tongue": "mouth", "eyes": "eyes", "brows": "brows"}
-
-
-def transfers(store: Any, pairs: Pairs, split: str) -> list[dict[str, Any]]:
-    """Every (take, changed axis, target label) of ``split`` that has a true partner take."""
-    takes = store.takes
-    sizes = [len(labels) for _, labels in store.style_axes]
-    out = []
-    for r in takes.in_split(split):
-        src = np.asarray(takes.styles[r], np.int64)
-        lo, n = int(takes.offset[r]), int(takes.length[r])
-        x = np.asarray(store.frames[lo : lo + n], np.float32)
-        for a, size in enumerate(sizes):
-            for j in range(size):
-                if j == src[a]:
-                    continue
-                tgt = src.copy()
-                tgt[a] = j
-                p = pairs.partner(int(r), tgt)
-                idx = pairs.frames(int(r), p) if p is not None else None
-                if idx is None:
-                    continue
-                plo = int(takes.offset[p])
-                out.append({"axis": a, "src": src, "tgt": tgt, "x": x, "idx": idx,
-                            "src_take": takes.take[r], "tgt_take": takes.take[p],
-                            "truth": np.asarray(store.frames[plo + idx], np.float32)})
-    return out
-
-
-def ideal_transfer(corpus: Path, store: Any, stats: StyleStats) -> Callable[[dict[str, Any]], np.ndarray]:
-    """The ideal output of a :func:`transfers` item: the corpus renderer run for the target style with
-    the source take's motion plan (:func:`facts.synth.corpus.rerender_take`), clipped like the baselines."""
-    cols = [CONTROL_NAMES.index(name) for name in store.control_names]
-
-    def run(it: dict[str, Any]) -> np.ndarray:
-        y = rerender_take(corpus, it["tgt_take"], plan_of=it["src_take"])[:, cols][it["idx"]]
-        return np.clip(y, stats.low, stats.high).astype(np.float32)
-
-    return run
-
-
-def control_groups(store: Any) -> dict[str, list[int]]:
-    """Column indices per control group (mouth = jaw + lips + tongue, eyes, brows, the rest)."""
-    groups: dict[str, list[int]] = {}
-    for i, name in enumerate(store.control_names):
-        groups.setdefault(GROUP_OF.get(classify_control(name), "rest"), []).append(i)
-    return groups
 
 
 def style_medians(store: Any, split: str = "train") -> dict[tuple[int, ...], np.ndarray]:
@@ -123,24 +73,6 @@ def style_medians(store: Any, split: str = "train") -> dict[tuple[int, ...], np.
         key = tuple(int(v) for v in takes.styles[r])
         frames.setdefault(key, []).append(np.asarray(store.frames[lo : lo + n], np.float32))
     return {k: np.median(np.concatenate(v), axis=0) for k, v in frames.items()}
-
-
-def error_table(items: list[dict[str, Any]], fn: Callable[[dict[str, Any]], np.ndarray], groups: dict[str, list[int]],
-                axis_names: list[str]) -> dict[str, dict[str, float]]:
-    """``{axis or 'all': {group or 'face': MAE}}`` of ``fn``'s outputs against the truth."""
-    sums: dict[tuple[str, str], list[float]] = {}
-    for it in items:
-        err = np.abs(fn(it).astype(np.float64) - it["truth"])
-        n = len(err)
-        for axis in ("all", axis_names[it["axis"]]):
-            for g, cols in [("face", list(range(err.shape[1])))] + list(groups.items()):
-                acc = sums.setdefault((axis, g), [0.0, 0])
-                acc[0] += float(err[:, cols].mean(1).sum())
-                acc[1] += n
-    out: dict[str, dict[str, float]] = {}
-    for (axis, g), (total, n) in sums.items():
-        out.setdefault(axis, {})[g] = total / n
-    return out
 
 
 class GeneratorRunner:
@@ -315,7 +247,7 @@ def with_group(base: Callable[[dict[str, Any]], np.ndarray], donor: Callable[[di
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("root", type=Path, help="a seed folder of bench/bench_recipe.py (holds dataset/)")
+    ap.add_argument("root", type=Path, help="a seed folder of experiments/recipe.py (holds dataset/)")
     ap.add_argument("--generator", type=Path, action="append", default=[], help="G checkpoint(s) to diagnose")
     ap.add_argument("--ceiling-steps", type=int, default=3000, help="supervised steps (0: no ceiling)")
     ap.add_argument("--ceiling-hidden", type=int, default=0, help="ceiling's hidden size (0: the first G's)")

@@ -8,8 +8,8 @@ true take (ARKit-52, whole face and mouth) and the share of the paired differenc
 ``1 - err(baseline) / err(unchanged input)`` (:func:`facts.evaluation.paired.corpus_shares`).
 The aim for the default styles: the mean shift explains at most 0.6 of the face difference.
 
-    python bench/bench_style_benchmark.py                       # 10 minutes, 3 actors x 3 emotions, seeds 0 1 2
-    python bench/bench_style_benchmark.py --minutes 4 --seeds 0
+    python experiments/style_benchmark.py                       # 10 minutes, 3 actors x 3 emotions, seeds 0 1 2
+    python experiments/style_benchmark.py --minutes 4 --seeds 0
 """
 
 from __future__ import annotations

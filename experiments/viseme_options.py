@@ -1,18 +1,18 @@
 """V's style invariance, option by option: train the viseme classifier with each variant, several seeds.
 
-For each seed, the corpus and dataset of ``bench/bench_recipe.py`` (10-minute synthetic corpus,
+For each seed, the corpus and dataset of ``experiments/recipe.py`` (10-minute synthetic corpus,
 3 actors x neutral/happy/sad, whole sentences held out; reused when ``DATA/seed<N>/dataset``
 exists, so ``-d out/bench-recipe`` measures on the recipe bench's own data), then ``facts train
 viseme --config recipes/viseme.toml`` once per variant (``NAME:KEY=VALUE,KEY=VALUE``; the
 variant ``recipe`` overrides nothing). Each V is measured on the held-out takes by
-:func:`bench_recipe.viseme_invariance`: agreement of V's top viseme on the true paired takes of
+:func:`facts.devkit.paired.viseme_invariance`: agreement of V's top viseme on the true paired takes of
 two styles (frame-matched through the stored warps), beside the audio labels' own agreement on
 the same frames, and V's frame accuracy against the audio labels. The figures that matter are
 the agreement and the gap to the labels' agreement, at a frame accuracy that does not drop;
 the table also gives the share of V's disagreements (where the labels agree) that lie within 2
 frames of a change of viseme, i.e. how much of the gap is timing at the boundaries.
 
-    .venv/bin/python bench/bench_viseme.py [-d out/bench-recipe] [--seeds 0,1,2] \\
+    .venv/bin/python experiments/viseme_options.py [-d out/bench-recipe] [--seeds 0,1,2] \\
         [--variant smooth:loss.viseme_smoothing=0.2 --variant look:net.viseme_lookahead=4 ...]
 """
 
@@ -26,9 +26,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_recipe import RECIPES, viseme_invariance
 
-from facts.commands._pipeline import Sizes, cli, make_dataset
+from facts.commands._pipeline import RECIPES, Sizes, cli, make_dataset
+from facts.devkit.paired import viseme_invariance
 
 
 def _variant(text: str) -> tuple[str, list[str]]:

@@ -1,4 +1,4 @@
-"""The CUDA training paths (skipped without a CUDA device; ``bench/gpu_check.sh`` runs them).
+"""The CUDA training paths (skipped without a CUDA device; ``bench/gpu/gpu_check.sh`` runs them).
 
 - The critic's penalty with the ``unrolled`` and ``cudnn_off`` GRU kernels on CUDA gives the
   CPU kernel's gradients (the penalty differentiates twice, which cuDNN's RNN cannot).

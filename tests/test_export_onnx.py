@@ -9,9 +9,9 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
-from tiny_models import make_checkpoint
 
 from facts.cli import main
+from facts.devkit.tiny_models import make_checkpoint
 from facts.export.graph import graph_for
 from facts.export.model_card import card_from_onnx
 from facts.export.onnx_export import PARITY_CASES, example_inputs, export_onnx

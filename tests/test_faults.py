@@ -28,11 +28,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_dataset_corpus import standard_takes, write_corpus
 from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
-from tiny_models import make_checkpoint
 
 from facts.cli import main
 from facts.datasets.build import BuildOptions, build_dataset
 from facts.datasets.store import FRAMES, open_dataset
+from facts.devkit.tiny_models import make_checkpoint
 from facts.export.backends import Generator, open_generator
 from facts.export.onnx_export import claim_versioned_path
 from facts.phonemes.aligned import read_aligned
@@ -528,7 +528,7 @@ def test_nan_weights_are_a_damaged_model_not_a_bad_take(tmp_path, samples, capsy
     net = build_network(spec)
     with torch.no_grad():
         next(net.parameters())[0] = float("nan")
-    from tiny_models import data_info
+    from facts.devkit.tiny_models import data_info
 
     bad = save_checkpoint(tmp_path / "nan.safetensors", "stargan", {"generator": net}, data_info(), {}, step=1)
     src = str(samples / "livelinkface" / "S07-001.csv")

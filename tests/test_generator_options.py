@@ -127,8 +127,7 @@ def test_freeze_style_path_keeps_the_moments_while_the_trunk_trains(tmp_path):
 
 
 def test_combos_generator_exports_to_onnx(tmp_path):
-    from tiny_models import style_generator_checkpoint
-
+    from facts.devkit.tiny_models import style_generator_checkpoint
     from facts.export.onnx_export import export_onnx
 
     ckpt = style_generator_checkpoint(tmp_path / "g.safetensors", style_scale=True, style_combos=True)

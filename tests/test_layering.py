@@ -144,7 +144,7 @@ def _closed_path(graph: dict[str, set[str]], group: list[str]) -> list[str]:
 
 
 def test_every_package_is_a_layer() -> None:
-    packages = {p.name for p in ROOT.iterdir() if (p / "__init__.py").exists() and p.name not in ("tests", "bench")}
+    packages = {p.name for p in ROOT.iterdir() if (p / "__init__.py").exists()}
     assert packages == set(facts.LAYERS)
 
 
@@ -155,7 +155,7 @@ def test_imports_only_go_down(path: Path) -> None:
         if target in facts.LAYERS:
             assert facts.LAYERS.index(target) <= own, f"{path.relative_to(ROOT)} imports facts.{target}"
         elif target == "cli":  # the demo pipeline runs each stage as a user types it
-            assert facts.LAYERS[own] in ("commands", "devkit"), f"{path.relative_to(ROOT)} imports facts.cli"
+            assert facts.LAYERS[own] == "commands", f"{path.relative_to(ROOT)} imports facts.cli"
         else:
             assert target in ("__version__", "LAYERS"), f"{path.relative_to(ROOT)} imports facts.{target}"
     assert "<dynamic>" not in _imported_names(path), f"{path.relative_to(ROOT)} imports a module it names at run time"

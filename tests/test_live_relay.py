@@ -11,9 +11,9 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from tiny_models import data_info, make_checkpoint
 
 from facts.cli import main
+from facts.devkit.tiny_models import data_info, make_checkpoint
 from facts.export.backends import open_streaming
 from facts.export.live import (
     MAX_SUBJECTS,

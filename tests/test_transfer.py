@@ -6,9 +6,9 @@ import warnings
 
 import numpy as np
 import pytest
-from tiny_models import make_checkpoint
 
 from facts.cli import main
+from facts.devkit.tiny_models import make_checkpoint
 from facts.export.backends import open_generator
 from facts.export.onnx_export import export_onnx
 from facts.export.transfer import parse_style, style_code, transfer_clip

@@ -267,8 +267,7 @@ def test_missing_prerequisites_are_one_line_errors(store, viseme_ckpt, tmp_path,
 
 @pytest.mark.parametrize("hidden", [0, 8])
 def test_export_runs_offline_and_refuses_streaming(tmp_path, hidden):
-    from tiny_models import data_info, style_generator_checkpoint
-
+    from facts.devkit.tiny_models import data_info, style_generator_checkpoint
     from facts.export.onnx_export import export_onnx
     from facts.toolkit.rigs import mouth_indices
 

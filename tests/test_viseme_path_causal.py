@@ -19,8 +19,8 @@ import torch
 from test_generator_options import _code
 from test_train_trainer import CPU, TINY, single_thread, store, viseme_ckpt  # noqa: F401 (fixtures)
 from test_viseme_path import AXES, PATH_KEYS, N
-from tiny_models import data_info, style_generator_checkpoint
 
+from facts.devkit.tiny_models import data_info, style_generator_checkpoint
 from facts.toolkit.errors import FactsError
 from facts.toolkit.rigs import mouth_indices
 from facts.train.checkpoint import build_model, describe, load_checkpoint

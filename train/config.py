@@ -165,7 +165,7 @@ class GanConfig:
     """Precision of the penalty pass: ``fp32`` (autocast off in it, the default) or ``amp``: the
     same bf16 autocast as the rest of the step (with ``precision=bf16`` on the CPU, or on
     CUDA), which lets the CPU's bf16 matrix units run the penalty's double backward too
-    (about half a D step); its effect on quality: bench/bench_objective_options.py."""
+    (about half a D step); its effect on quality: experiments/objective_options.py."""
     target_axes: list[str] = field(default_factory=list)
     """Style axes the generator learns to change (empty: all)."""
     target_mode: str = "one"

@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The GPU check of the training and export paths: one script, under 8 minutes on one H100.
+# Run it on a machine with a CUDA GPU after changing training or export code (networks, losses,
+# the trainers, the GRU kernels, ONNX export): the CPU suite skips every CUDA path it covers.
 #
-#   bash bench/gpu_check.sh            # from the repository root; logs under $OUT or /tmp/facts-gpu-check
+#   bash bench/gpu/gpu_check.sh        # from the repository root; logs under $OUT or /tmp/facts-gpu-check
 #
 # 1. the CUDA tests (tests/test_cuda.py: unrolled and cudnn_off GRU penalties against the CPU
 #    kernel, the fast layers on CUDA, a StarGAN with bf16 autocast, also with the penalty in
@@ -10,13 +12,13 @@
 #    256, T 30, n_critic 5, viseme loss, bf16 autocast, unrolled GRU in the penalty), then
 #    the lazy penalty (gan.gp_every=4) at 1024 and the bf16 penalty (gan.gp_precision=amp) at
 #    32 and 1024;
-# 3. bench/gpu_export_parity.py: a paper-size generator exported to ONNX, run in PyTorch on
+# 3. bench/gpu/gpu_export_parity.py: a paper-size generator exported to ONNX, run in PyTorch on
 #    CUDA, on the CPU and in onnxruntime (CUDA execution provider when present);
 # and prints one table. Works with the repository installed (pip install -e .) or not: without
 # it, the checkout is put on PYTHONPATH as the package `facts`. Each stage has its own timeout
 # (150 + 150 + 45 + 75 + 50 s), so a hung stage shows as a failed row, not a hung script.
 set -uo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 PY=${PYTHON:-python3}
 LOG=${OUT:-/tmp/facts-gpu-check}
 mkdir -p "$LOG"
@@ -37,7 +39,7 @@ timeout 45 "$PY" bench/bench_train.py --device cuda --threads 4 --batches 1024 -
     --set gan.gp_every=4 2>&1 | tee "$LOG/bench_lazy.log"
 timeout 75 "$PY" bench/bench_train.py --device cuda --threads 4 --batches 32 1024 --steps 20 \
     --set gan.gp_precision=amp 2>&1 | tee "$LOG/bench_amp.log"
-timeout 50 "$PY" bench/gpu_export_parity.py --device cuda 2>&1 | tee "$LOG/parity.log"
+timeout 50 "$PY" bench/gpu/gpu_export_parity.py --device cuda 2>&1 | tee "$LOG/parity.log"
 
 "$PY" - "$LOG" "$(( $(date +%s) - start ))" <<'EOF'
 import re, sys

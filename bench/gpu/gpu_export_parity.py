@@ -5,9 +5,9 @@ controls), exports it with :func:`facts.export.onnx_export.export_onnx` (which c
 parity itself), then runs the same inputs (batch 8, 300 frames) through the exported graph
 in PyTorch on CUDA in fp32, in PyTorch on the CPU, and in onnxruntime with the CUDA execution
 provider when this onnxruntime has one (else its CPU provider, and the line says so). Prints
-one ``PARITY`` line with the largest absolute differences, for ``bench/gpu_check.sh``.
+one ``PARITY`` line with the largest absolute differences, for ``bench/gpu/gpu_check.sh``.
 
-    python bench/gpu_export_parity.py [--device cuda]
+    python bench/gpu/gpu_export_parity.py [--device cuda]
 """
 
 from __future__ import annotations
