@@ -18,10 +18,10 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 from test_faults import one_line_error
 from test_train_trainer import TINY, write_synthetic_store
-from tiny_models import make_checkpoint
 
 from facts.cli import main
 from facts.datasets.store import fingerprint, open_dataset
+from facts.devkit.tiny_models import make_checkpoint
 from facts.export.backends import open_generator
 from facts.export.model_card import METADATA_KEY, card_from_onnx, embed_card
 from facts.export.onnx_export import export_onnx

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from retimed import retimed_take
-from tiny_models import make_checkpoint
 
 from facts.cli import main
+from facts.devkit.tiny_models import make_checkpoint
 from facts.export.backends import open_generator, open_streaming
 from facts.export.live import Recorder, Relay, clip_packets
 from facts.export.onnx_export import export_onnx
