@@ -25,9 +25,9 @@ import torch
 from test_dataset_corpus import standard_takes, write_corpus
 from test_faults import _clip_members, _npy, _npz, one_line_error
 from test_train_trainer import TINY, write_synthetic_store
-from tiny_models import make_checkpoint
 
 from facts.cli import main
+from facts.devkit.tiny_models import make_checkpoint
 from facts.phonemes.sources.align_job import _read_audio_16k
 from facts.phonemes.textgrid import read_textgrid
 from facts.toolkit.errors import FactsError, FormatError

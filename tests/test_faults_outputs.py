@@ -20,11 +20,11 @@ import pytest
 from test_dataset_corpus import standard_takes, write_corpus
 from test_faults import hidden, one_line_error
 from test_train_trainer import TINY, write_synthetic_store
-from tiny_models import make_checkpoint
 
 from facts.cli import main
 from facts.datasets.build import BuildOptions, build_dataset
 from facts.datasets.store import open_dataset
+from facts.devkit.tiny_models import make_checkpoint
 from facts.toolkit import atomic
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FactsError
