@@ -6,13 +6,15 @@ import argparse
 from pathlib import Path
 
 NAME = "evaluate"
-HELP = "measure a trained model beside three baselines: style accuracy, lip-sync, content, error to ground truth"
+HELP = "measure a trained model beside the statistics: style (three judges), lip-sync, content, error to truth"
 DESCRIPTION = """\
 Transfer every take of a dataset split to every other label of every style axis and back,
 and measure the result beside the same measurements of the real takes ("captured") and of
-three unpaired baselines estimated on the training split: the unchanged input, the input
-plus the mean per-control difference between the styles, and per-control moment matching
-((x - mean_s) / sd_s * sd_t + mean_t, clipped to the training range).
+four unpaired baselines estimated on the training split, as facts transfer --method runs
+them (clipped to the training range, closed lips kept closed): the unchanged input, the
+mean shift (the input plus the mean per-control difference between the styles), moment
+matching ((x - mean_s) / sd_s * sd_t + mean_t) and spectral matching (the motion reshaped to
+the target style's power spectrum, then moment matching).
 
   style       accuracy of the independent style classifier E on the changed axis, per
               axis, and tables by (source, target) label
@@ -33,13 +35,26 @@ MODEL is a StarGAN checkpoint (run in PyTorch) or an exported generator .onnx (r
 onnxruntime). V and E default to the checkpoints the StarGAN was trained with; they
 may come from another dataset of the same rig and frame rate (e.g. a V from a facts synth
 corpus for takes without audio): their controls are found by name. Writes
-REPORT_DIR/metrics.json (schema facts.metrics v2), REPORT_DIR/report.md with curve,
+REPORT_DIR/metrics.json (schema facts.metrics v3), REPORT_DIR/report.md with curve,
 training, confusion and face-preview pictures, and REPORT_DIR/report.html, the same page
 for a browser with videos of a few held-out takes (source | transferred | true target,
 with their audio; needs the `video` extra) that works offline from the folder.
 
+Style is judged three ways, and the lowest counts: by E (the most frequent label over its
+windows), and by two statistical judges of another family, fitted on the training split: a
+linear classifier of per-second levels and spreads of every control, and one of dynamics
+(autocorrelations and velocity spread, which no offset or gain can move). With a performer
+axis (actor) they read each take relative to its performer's training takes. The last line
+says whether the model beats every statistic (mean shift, moment and spectral matching, as
+facts transfer --method runs them) on this data: judged the target at least as often by the
+lowest judge while keeping as many lip closures and as much mouth motion.
+
+--takes MANIFEST measures takes that are not in the dataset (a manifest with the dataset's
+style columns), e.g. when the dataset was built from every take you have.
+
 examples:
   facts evaluate runs/g/best.safetensors data/corpus -o reports/g
+  facts evaluate exports/real.v1.onnx ds-real --takes held-out/manifest.csv -o reports/real
   facts evaluate exports/stargan.v1.onnx data/corpus --split test \\
       --viseme runs/v/best.safetensors --style-classifier runs/e/best.safetensors -o reports/g-onnx
 """
@@ -49,6 +64,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("model", type=Path, help="StarGAN checkpoint (.safetensors) or generator export (.onnx)")
     p.add_argument("dataset", type=Path, help="dataset directory (facts build-dataset)")
     p.add_argument("--split", default="val", choices=("train", "val", "test"), help="split to measure (default val)")
+    p.add_argument("--takes", type=Path, default=None,
+                   help="measure the takes of this manifest (outside the dataset, with style columns) instead of a "
+                        "split; the baselines and judges still come from the dataset's training split")
     p.add_argument("--viseme", type=Path, default=None, help="viseme classifier V (default: the run's)")
     p.add_argument("--style-classifier", type=Path, default=None, help="style classifier E (default: the run's)")
     p.add_argument("--mesh", type=Path, default=None,
@@ -63,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     from facts.datasets.store import open_dataset
     from facts.evaluation.models import Classifier, default_classifier, open_model, run_dir_of
     from facts.evaluation.report import METRICS_FILE, summary_lines, write_report
-    from facts.evaluation.runner import evaluate
+    from facts.evaluation.runner import evaluate, held_out_takes
     from facts.render.blendshape_mesh import BlendshapeMesh
     from facts.toolkit.errors import FactsError
 
@@ -80,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
     viseme = Classifier(v_path, "viseme", controls, rig, fps) if v_path else None
     style = Classifier(e_path, "style", controls, rig, fps) if e_path else None
     mesh = BlendshapeMesh.load(args.mesh) if args.mesh else None
-    result = evaluate(mut.generator, store, args.split, viseme, style, mesh, args.max_takes)
+    held = held_out_takes(args.takes, store) if args.takes is not None else None
+    result = evaluate(mut.generator, store, args.split, viseme, style, mesh, args.max_takes, held)
     report = write_report(args.out, result.metrics, result, run_dir_of(mut.checkpoint), not args.no_pictures)
     print("\n".join(summary_lines(result.metrics)))
     for note in result.notes:

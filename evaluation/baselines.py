@@ -1,19 +1,20 @@
 """Unpaired baselines of style transfer, estimated on a training split: what a model must beat.
 
-:class:`StyleStats` holds, per style (a tuple of label indices, one per style axis) and per
-control, the mean and standard deviation of the training frames, and each control's training
-range. From them, for a take ``x [T, N]`` in style ``source`` sent to style ``target``:
+The baselines are the statistical transfer methods of :mod:`facts.statistics.methods`, exactly as
+``facts transfer --method`` runs them (clipped the same way, closure-safe when a lip-gap model is
+given), so each has one definition. For a take ``x [T, N]`` sent from style ``source`` to style
+``target`` (label index tuples, one per axis):
 
 - ``unchanged``: ``x`` itself;
-- ``mean_shift``: ``x + mu_t - mu_s``, the mean per-control difference between the styles;
-- ``moment_matching``: ``(x - mu_s) / sd_s * sd_t + mu_t`` per control, clipped to the
-  control's training range (a control constant in the source style is shifted, not scaled).
+- ``mean_shift``: the mean offset, ``x + mu_t - mu_s``;
+- ``moment_matching``: ``(x - mu_s) / sd_s * sd_t + mu_t`` per control;
+- ``spectral_matching``: the motion reshaped to the target style's mean power spectrum, then
+  moment matching.
 
-Both use the full style combination when source and target both occur in training, else
-each changed axis alone (pooled over the other axes' labels): the mean shift adds the
-axes' differences, the moment matching maps axis after axis. A style neither way seen in
-training has no baseline (``None``). :meth:`StyleStats.outputs` gives every baseline's output
-for one take; :func:`take_baselines` does so for a take of a dataset store by name.
+The styles' whole label combinations are used when both occur in training, else the changed
+axes' labels pooled over the others. :class:`StyleStats` gives every baseline's output for one
+take (:meth:`StyleStats.outputs`); :func:`take_baselines` does so for a take of a dataset store by
+name.
 
 Raises :class:`~facts.toolkit.errors.FactsError` for an unknown take or label, or an empty
 training split.
@@ -21,132 +22,62 @@ training split.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 
 import numpy as np
 
+from facts.statistics.closure import LipGapModel
+from facts.statistics.fit import StyleStatistics
+from facts.statistics.methods import transfer_by_indices
 from facts.toolkit.errors import FactsError
 
-BASELINES: tuple[str, ...] = ("unchanged", "mean_shift", "moment_matching")
-_MIN_SD = 1e-6  # below this a control counts as constant in a style
-
-
-@dataclass(frozen=True)
-class Moments:
-    """Per-control mean and standard deviation ``[N]`` of some frames, and how many."""
-
-    mean: np.ndarray
-    sd: np.ndarray
-    frames: int
-
-
-class _Acc:
-    """Running sums for :class:`Moments`."""
-
-    def __init__(self, n: int) -> None:
-        self.s = np.zeros(n)
-        self.s2 = np.zeros(n)
-        self.n = 0
-
-    def add(self, other: _Acc) -> None:
-        self.s += other.s
-        self.s2 += other.s2
-        self.n += other.n
-
-    def moments(self) -> Moments:
-        mean = self.s / self.n
-        return Moments(mean, np.sqrt(np.maximum(self.s2 / self.n - mean * mean, 0.0)), self.n)
+#: The baselines, and the statistical method each is.
+BASELINES: tuple[str, ...] = ("unchanged", "mean_shift", "moment_matching", "spectral_matching")
+METHOD_OF: dict[str, str] = {"mean_shift": "offset", "moment_matching": "moments", "spectral_matching": "spectral"}
 
 
 class StyleStats:
-    """Per-style moments of training frames and the baselines built from them (see the module doc)."""
+    """The baselines of one training split's statistics (see the module doc)."""
 
-    def __init__(self, takes: Iterable[tuple[Sequence[int], np.ndarray]], n_axes: int) -> None:
-        """``takes``: ``(style labels [A], frames [T, N])`` of every training take."""
-        acc: dict[tuple[int, ...], _Acc] = {}
-        lo = hi = None
-        for style, frames in takes:
-            x = np.asarray(frames, np.float64)
-            if not len(x):
-                continue
-            key = tuple(int(v) for v in style)
-            a = acc.setdefault(key, _Acc(x.shape[1]))
-            a.s += x.sum(0)
-            a.s2 += (x * x).sum(0)
-            a.n += len(x)
-            lo = x.min(0) if lo is None else np.minimum(lo, x.min(0))
-            hi = x.max(0) if hi is None else np.maximum(hi, x.max(0))
-        if lo is None or hi is None:
-            raise FactsError("no training frames to estimate the baselines from")
-        self.n_axes = n_axes
-        self.low, self.high = lo, hi
-        self.combo: dict[tuple[int, ...], Moments] = {k: a.moments() for k, a in acc.items()}
-        self.axis: dict[tuple[int, int], Moments] = {}
-        for ax in range(n_axes):
-            for label in sorted({k[ax] for k in acc}):
-                pooled = _Acc(len(lo))
-                for k, a in acc.items():
-                    if k[ax] == label:
-                        pooled.add(a)
-                self.axis[(ax, label)] = pooled.moments()
+    def __init__(self, statistics: StyleStatistics) -> None:
+        self.statistics = statistics
 
     @classmethod
-    def from_store(cls, store, split: str = "train") -> StyleStats:
-        """The moments of a dataset store's ``split`` (raw control units)."""
-        takes = store.takes
-        rows = takes.in_split(split)
-        if len(rows) == 0:
-            raise FactsError(f"{store.path}: the {split} split has no takes to estimate the baselines from")
-        spans = ((r, int(takes.offset[r]), int(takes.length[r])) for r in rows)
-        return cls(((takes.styles[r], store.frames[lo : lo + n]) for r, lo, n in spans), len(store.style_axes))
+    def from_store(cls, store, split: str = "train", lip_gap: LipGapModel | None = None) -> StyleStats:
+        """The baselines of a dataset store's ``split``; with ``lip_gap``, closure-safe."""
+        return cls(StyleStatistics.from_store(store, split).with_lip_gap(lip_gap))
 
-    def _pairs(self, source: Sequence[int], target: Sequence[int]) -> list[tuple[Moments, Moments]] | None:
-        """(source, target) moments to map through: the combination, else one per changed axis."""
-        ks, kt = tuple(int(v) for v in source), tuple(int(v) for v in target)
-        if ks in self.combo and kt in self.combo:
-            return [(self.combo[ks], self.combo[kt])]
-        out = []
-        for a in range(self.n_axes):
-            if ks[a] == kt[a]:
-                continue
-            m_s, m_t = self.axis.get((a, ks[a])), self.axis.get((a, kt[a]))
-            if m_s is None or m_t is None:
-                return None
-            out.append((m_s, m_t))
-        return out
-
-    def mean_shift(self, source: Sequence[int], target: Sequence[int]) -> np.ndarray | None:
-        """Mean difference target - source style, float64 ``[N]`` (None: a style unseen in training)."""
-        pairs = self._pairs(source, target)
-        if pairs is None:
+    def _styles(self, source: Sequence[int], target: Sequence[int]) -> tuple[dict[int, int], dict[int, int]] | None:
+        src = {a: int(v) for a, v in enumerate(source)}
+        tgt = {a: int(v) for a, v in enumerate(target)}
+        changed = [a for a in src if src[a] != tgt[a]]
+        stats = self.statistics
+        if not all(stats.seen({a: src[a]}) and stats.seen({a: tgt[a]}) for a in changed):
             return None
-        return sum((t.mean - s.mean for s, t in pairs), np.zeros(len(self.low)))
+        return src, tgt
 
-    def moment_match(self, x: np.ndarray, source: Sequence[int], target: Sequence[int]) -> np.ndarray | None:
-        """``x [T, N]`` mapped from ``source``'s moments to ``target``'s, clipped to the training range."""
-        pairs = self._pairs(source, target)
-        if pairs is None:
+    def output(self, name: str, x: np.ndarray, source: Sequence[int], target: Sequence[int]) -> np.ndarray | None:
+        """Baseline ``name``'s output (float32 ``[T, N]``) for ``x`` sent from ``source`` to ``target``;
+        None for a style the training split never saw."""
+        if name == "unchanged":
+            return np.asarray(x, np.float32)
+        if name not in METHOD_OF:
+            raise FactsError(f"unknown baseline {name!r}; baselines: {', '.join(BASELINES)}")
+        styles = self._styles(source, target)
+        if styles is None:
             return None
-        y = np.asarray(x, np.float64)
-        for s, t in pairs:
-            scale = np.where(s.sd > _MIN_SD, t.sd / np.maximum(s.sd, _MIN_SD), 1.0)
-            y = (y - s.mean) * scale + t.mean
-        return np.clip(y, self.low, self.high)
+        return transfer_by_indices(x, self.statistics, styles[0], styles[1], METHOD_OF[name])
 
     def outputs(self, x: np.ndarray, source: Sequence[int], target: Sequence[int]) -> dict[str, np.ndarray]:
         """Every baseline's output (float32 ``[T, N]``) for ``x`` sent from ``source`` to ``target``.
 
         Keys are :data:`BASELINES`; one whose styles were not seen in training is left out.
         """
-        x = np.asarray(x, np.float32)
-        out = {"unchanged": x}
-        delta = self.mean_shift(source, target)
-        if delta is not None:
-            out["mean_shift"] = (x + delta).astype(np.float32)
-        mm = self.moment_match(x, source, target)
-        if mm is not None:
-            out["moment_matching"] = mm.astype(np.float32)
+        out = {}
+        for name in BASELINES:
+            y = self.output(name, x, source, target)
+            if y is not None:
+                out[name] = y
         return out
 
 

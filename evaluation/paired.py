@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from facts.statistics.fit import StyleStatistics
 from facts.synth.timewarp import Warp, corresponding_frames, read_warp
 from facts.toolkit.arkit import ARKIT_52
 from facts.toolkit.errors import FactsError
@@ -156,6 +157,14 @@ class BaselineShares:
         return explained_share(err[baseline], err["unchanged"])
 
 
+def _statistics(takes: Sequence[PairedTake], n_axes: int, fps: float = 60.0) -> StyleStatistics:
+    """The style statistics of ``takes`` (labels named by their index, controls by their column)."""
+    width = np.asarray(takes[0].values).shape[1]
+    axes = [(f"axis{a}", tuple(str(i) for i in range(1 + max(int(t.style[a]) for t in takes)))) for a in range(n_axes)]
+    return StyleStatistics.fit(((t.style, t.values) for t in takes), [f"c{i}" for i in range(width)], "custom", fps,
+                               axes)
+
+
 def baseline_shares(
     takes: Sequence[PairedTake], held_out: set[str], n_axes: int, mouth: Sequence[int] | None = None
 ) -> BaselineShares:
@@ -168,7 +177,7 @@ def baseline_shares(
     test = [t for t in takes if t.group in held_out]
     if not train or not test:
         raise FactsError(f"need takes both in and out of the held-out groups, got {len(train)} and {len(test)}")
-    stats = StyleStats(((t.style, t.values) for t in train), n_axes)
+    stats = StyleStats(_statistics(train, n_axes))
     by_group: dict[str, list[PairedTake]] = {}
     for t in test:
         by_group.setdefault(t.group, []).append(t)

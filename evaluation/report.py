@@ -1,9 +1,11 @@
 """The evaluation's outputs: ``metrics.json``, the on-screen table and ``report.md`` with pictures.
 
 - :func:`write_metrics` / :func:`read_metrics`: ``metrics.json``, schema ``facts.metrics``
-  version 2 (the metrics of :func:`facts.evaluation.runner.evaluate` plus the schema fields;
-  v2 adds the content metrics, the ``baselines`` block and the moment-matching baseline; v1
-  files are still read); the reader refuses other schemas and versions
+  version 3 (the metrics of :func:`facts.evaluation.runner.evaluate` plus the schema fields;
+  v2 added the content metrics, the ``baselines`` block and the moment-matching baseline; v3
+  the statistical judges' ``judged_target`` of every output, the spectral-matching baseline, the
+  baselines as ``facts transfer --method`` runs them (clipped, closure-safe) and the
+  ``verdict``; v1 and v2 files are still read); the reader refuses other schemas and versions
   (:class:`SchemaVersionError`).
 - :func:`summary_lines`: the table printed on screen (captured data, the model's transfers
   and the baselines', and the paired ground-truth errors of the model and the baselines).
@@ -33,15 +35,15 @@ from facts.toolkit.json_input import read_json
 from .html_report import HTML_FILE, write_html_report, write_videos
 
 SCHEMA = "facts.metrics"
-VERSION = 2
-KNOWN_VERSIONS = (1, 2)
+VERSION = 3
+KNOWN_VERSIONS = (1, 2, 3)
 METRICS_FILE = "metrics.json"
 REPORT_FILE = "report.md"
 #: Lip-sync controls always drawn in the curve plot, when the rig has them.
 CURVE_CONTROLS = ("jawOpen", "mouthClose")
 #: Rows of the on-screen table: (key, label, format).
 ROWS = (
-    ("style_acc", "style accuracy (E)", "{:.3f}"),
+    ("style_acc", "style accuracy (E, per window)", "{:.3f}"),
     ("viseme_agreement", "viseme agreement V(G(x,s')) vs V(x)", "{:.3f}"),
     ("viseme_audio_agreement", "viseme agreement vs audio", "{:.3f}"),
     ("bilabial_closure", "bilabial closure (frames)", "{:.3f}"),
@@ -55,7 +57,11 @@ ROWS = (
     ("closures_kept", "lip closures kept (< 3 mm)", "{:.3f}"),
 )
 #: The baselines' columns beside the model's: ``metrics["baselines"]`` key and short header.
-BASELINE_COLUMNS = (("unchanged", "unchanged"), ("mean_shift", "mean shift"), ("moment_matching", "moments"))
+BASELINE_COLUMNS = (("unchanged", "unchanged"), ("mean_shift", "mean shift"), ("moment_matching", "moments"),
+                    ("spectral_matching", "spectral"))
+#: The judges' rows: ``judged_target`` key and label.
+JUDGE_ROWS = (("E", "judged the target: E"), ("levels", "judged the target: levels judge"),
+              ("dynamics", "judged the target: dynamics judge"))
 
 
 #: The paired ground-truth comparison's rows: ``metrics["paired"]`` key and label.
@@ -64,6 +70,7 @@ PAIRED_ROWS = (
     ("unchanged", "baseline: unchanged input"),
     ("mean_shift", "baseline: input + mean style difference (train split)"),
     ("moment_matching", "baseline: per-control moment matching (train split)"),
+    ("spectral_matching", "baseline: spectral matching (train split)"),
 )
 
 
@@ -107,7 +114,7 @@ def _fmt(fmt: str, v: Any) -> str:
 def summary_lines(metrics: dict[str, Any]) -> list[str]:
     """The table shown on screen (also the top of ``report.md``)."""
     cols = _columns(metrics)
-    w = max(len(label) for label in [r[1] for r in ROWS] + [r[1] for r in PAIRED_ROWS])
+    w = max(len(label) for label in [r[1] for r in ROWS] + [r[1] for r in PAIRED_ROWS] + [r[1] for r in JUDGE_ROWS])
     lines = [
         f"{metrics['takes']} {metrics['split']} takes, {metrics['frames']} frames, {metrics['transfers']} transfers",
         f"{'metric':<{w}}" + "".join(f"  {head:>11}" for head, _ in cols),
@@ -117,6 +124,13 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
     for axis in (metrics["transferred"].get("style_acc_per_axis") or {}):
         cells = [(block.get("style_acc_per_axis") or {}).get(axis) for _, block in cols]
         lines.append(f"{'  style accuracy, ' + axis:<{w}}" + "".join(f"  {_fmt('{:.3f}', v):>11}" for v in cells))
+    for key, label in JUDGE_ROWS:
+        cells = [(block.get("judged_target") or {}).get(key) for _, block in cols]
+        if any(v is not None for v in cells):
+            lines.append(f"{label:<{w}}" + "".join(f"  {_fmt('{:.3f}', v):>11}" for v in cells))
+    if any(block.get("judged_target_lowest") is not None for _, block in cols):
+        lines.append(f"{'judged the target: lowest judge':<{w}}"
+                     + "".join(f"  {_fmt('{:.3f}', block.get('judged_target_lowest')):>11}" for _, block in cols))
     paired = metrics.get("paired")
     if paired:
         lines.append("")
@@ -127,6 +141,8 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
             e = paired.get(what) or {}
             lines.append(f"{label:<{w}}" + "".join(f"  {_fmt('{:.4f}', e.get(p)):>10}" for p in parts))
         lines += ["whole face by the axis that changed:", *(f"  {line}" for line in _by_axis_lines(paired))]
+    if metrics.get("verdict"):
+        lines += ["", metrics["verdict"]["line"]]
     return lines
 
 

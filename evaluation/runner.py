@@ -41,6 +41,7 @@ import numpy as np
 from facts.toolkit.errors import FactsError
 
 from .baselines import BASELINES, StyleStats
+from .judging import SplitJudges, take_label
 from .metrics import (
     CLOSED_GAP,
     agreement,
@@ -54,6 +55,19 @@ from .metrics import (
     pearson,
 )
 from .paired import Pairs
+
+#: The judges of style, E first: the project's own classifier, then the statistical families.
+JUDGES: tuple[str, ...] = ("E", "levels", "dynamics")
+
+
+@dataclass(frozen=True)
+class HeldOutTake:
+    """A take from outside the dataset to measure: its name, raw values (the dataset's controls, at its
+    rate) and style label indices."""
+
+    name: str
+    values: np.ndarray
+    style: np.ndarray
 
 
 @dataclass
@@ -142,6 +156,7 @@ class _Context:
     style: Any
     pairs: Pairs
     stats: StyleStats | None
+    judges: SplitJudges | None
     #: Control groups whose paired error is reported beside the face's: the mouth, and the
     #: eyes and brows where the rig has them (their blinks and bursts are events the input
     #: may not predict, so a reader sees where the face's error lies).
@@ -155,14 +170,16 @@ class _Context:
 
 @dataclass
 class _Take:
-    """One source take of the split: its table row, values, style, audio visemes and V's visemes."""
+    """One source take: its table row (None: a take from outside the dataset), values, style, audio
+    visemes and V's visemes."""
 
-    row: int
+    row: int | None
     x: np.ndarray
     src: np.ndarray
     audio: np.ndarray | None
     vx: np.ndarray | None
     gap: np.ndarray
+    name: str = ""
 
 
 @dataclass
@@ -209,7 +226,28 @@ def _load_take(ctx: _Context, row: int) -> _Take:
     x = np.array(ctx.store.frames[lo : lo + n], np.float32)  # a writable copy of the mapped rows
     audio = np.asarray(ctx.store.visemes[lo : lo + n]).argmax(-1) if takes.has_visemes[row] else None
     vx = ctx.viseme.viseme_ids(x) if ctx.viseme is not None else None
-    return _Take(row, x, np.asarray(takes.styles[row], np.int64), audio, vx, ctx.gap_model.gap(x))
+    return _Take(row, x, np.asarray(takes.styles[row], np.int64), audio, vx, ctx.gap_model.gap(x), takes.take[row])
+
+
+def _held_out_take(ctx: _Context, take: HeldOutTake) -> _Take:
+    """A take from outside the dataset (no audio visemes, no ground truth)."""
+    x = np.asarray(take.values, np.float32)
+    vx = ctx.viseme.viseme_ids(x) if ctx.viseme is not None else None
+    return _Take(None, x, np.asarray(take.style, np.int64), None, vx, ctx.gap_model.gap(x), take.name)
+
+
+def _judge(ctx: _Context, s: _Sums, prefix: str, y: np.ndarray, axis: int, style: np.ndarray, goal: int,
+           e_windows: np.ndarray | None) -> None:
+    """Whether each judge (E at take level, and the statistical ones) names label ``goal`` on ``axis`` for ``y``."""
+    if e_windows is not None:
+        label = take_label(e_windows)
+        if label is not None:
+            s.add(f"{prefix}judged_E", label == goal, 1)
+            s.add(f"{prefix}judged_E_{ctx.axes[axis][0]}", label == goal, 1)
+    if ctx.judges is not None:
+        for family, label in ctx.judges.judge(y, axis, style).items():
+            s.add(f"{prefix}judged_{family}", label == goal, 1)
+            s.add(f"{prefix}judged_{family}_{ctx.axes[axis][0]}", label == goal, 1)
 
 
 def _measure_captured(ctx: _Context, s: _Sums, t: _Take, tables: _Tables) -> None:
@@ -223,6 +261,9 @@ def _measure_captured(ctx: _Context, s: _Sums, t: _Take, tables: _Tables) -> Non
         for a in range(len(ctx.axes)):
             tables.hits[a][t.src[a], t.src[a]] += (same[:, a] == t.src[a]).sum()
             tables.count[a][t.src[a], t.src[a]] += len(same)
+    pred = ctx.style.style_predictions(t.x) if ctx.style is not None else None
+    for a in range(len(ctx.axes)):
+        _judge(ctx, s, "captured_", t.x, a, t.src, int(t.src[a]), None if pred is None else pred[:, a])
     _lip_sync(s, "captured_", t.x, t.vx, t.audio, t.gap)
     s.add("captured_jitter", jitter_abs(t.x) * len(t.x), len(t.x))
 
@@ -237,6 +278,7 @@ def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarra
         hits = int((pred == tgt[axis]).sum())
         s.add(f"{prefix}style_acc", hits, len(pred))
         s.add(f"{prefix}style_acc_{ctx.axes[axis][0]}", hits, len(pred))
+    _judge(ctx, s, prefix, y, axis, t.src, int(tgt[axis]), pred)
     vy = ctx.viseme.viseme_ids(y) if ctx.viseme is not None else None
     if vy is not None and len(vy):
         s.add(f"{prefix}viseme_agreement", *agreement(vy, t.vx))
@@ -257,7 +299,7 @@ def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarra
 def _measure_paired(ctx: _Context, s: _Sums, t: _Take, axis: int, tgt: np.ndarray,
                     outputs: dict[str, np.ndarray]) -> np.ndarray | None:
     """Errors of each output to the true take in style ``tgt`` (None: no ground truth for it)."""
-    if not ctx.pairs.available:
+    if not ctx.pairs.available or t.row is None:
         return None
     partner = ctx.pairs.partner(t.row, tgt)
     idx = ctx.pairs.frames(t.row, partner) if partner is not None else None
@@ -316,7 +358,17 @@ def _output_block(s: _Sums, prefix: str, axes: list, cycle: bool) -> dict[str, A
         "jaw_correlation": m(f"{prefix}jaw_correlation"),
         "mouth_correlation": m(f"{prefix}mouth_correlation"),
         "closures_kept": m(f"{prefix}closures_kept"),
+        **_judged_block(s, prefix, axes),
     }
+
+
+def _judged_block(s: _Sums, prefix: str, axes: list) -> dict[str, Any]:
+    """The share of transfers each judge names the target style (the real takes: their own style)."""
+    judged = {j: s.mean(f"{prefix}judged_{j}") for j in JUDGES if s.mean(f"{prefix}judged_{j}") is not None}
+    per_axis = {name: {j: s.mean(f"{prefix}judged_{j}_{name}") for j in JUDGES
+                       if s.mean(f"{prefix}judged_{j}_{name}") is not None} for name, _ in axes}
+    return {"judged_target": judged, "judged_target_per_axis": per_axis,
+            "judged_target_lowest": min(judged.values()) if judged else None}
 
 
 def _captured_block(s: _Sums, axes: list, has_viseme: bool, has_jaw: bool) -> dict[str, Any]:
@@ -335,6 +387,7 @@ def _captured_block(s: _Sums, axes: list, has_viseme: bool, has_jaw: bool) -> di
         "jaw_correlation": 1.0 if has_jaw else None,
         "mouth_correlation": 1.0,
         "closures_kept": 1.0 if s.count.get("closures_kept") else None,
+        **_judged_block(s, "captured_", axes),
     }
 
 
@@ -386,8 +439,10 @@ def evaluate(
     style: Any = None,
     mesh: Any = None,
     max_takes: int | None = None,
+    takes: list[HeldOutTake] | None = None,
 ) -> Evaluation:
-    """Measure ``model`` (a :class:`~facts.export.backends.Generator`) on ``store``'s ``split``.
+    """Measure ``model`` (a :class:`~facts.export.backends.Generator`) on ``store``'s ``split``, or on
+    ``takes`` from outside the dataset (the baselines and judges still come from its training split).
 
     ``viseme`` / ``style`` are :class:`~facts.evaluation.models.Classifier` (or None: those
     metrics are left out); ``mesh`` a :class:`~facts.render.blendshape_mesh.BlendshapeMesh`
@@ -399,40 +454,48 @@ def evaluate(
 
     axes = _check_fit(model, store, style)
     names = tuple(store.control_names)
-    rows = store.takes.in_split(split)
-    if len(rows) == 0:
-        raise FactsError(f"{store.path}: the {split} split has no takes")
+    sources: list[int | HeldOutTake] = list(takes) if takes is not None else store.takes.in_split(split).tolist()
+    if not sources:
+        raise FactsError(f"{store.path}: the {split} split has no takes; hold some out when building the dataset "
+                         "(a split column in the manifest) or measure takes from outside it with --takes MANIFEST")
     if max_takes:
-        rows = rows[:max_takes]
+        sources = sources[:max_takes]
     notes = []
+    gap_model = lip_gap_model(mesh or BlendshapeMesh.load(default_mesh_dir()), names)
     try:
-        stats = StyleStats.from_store(store)
+        stats = StyleStats.from_store(store, lip_gap=gap_model)
     except FactsError as e:
         stats = None
         notes.append(f"no baselines but the unchanged input: {e}")
-    gap_model = lip_gap_model(mesh or BlendshapeMesh.load(default_mesh_dir()), names)
+    try:
+        judges = SplitJudges(store)
+        notes += [f"no statistical judge of {why}" for why in judges.skipped]
+    except FactsError as e:
+        judges = None
+        notes.append(f"no statistical judges: {e}")
     mouth = mouth_indices(store.rig, names)
-    ctx = _Context(model, store, axes, [len(labels) for _, labels in axes], names, mouth,
-                   jaw_column(names), gap_model, viseme, style, Pairs(store), stats, _paired_groups(names, mouth))
+    ctx = _Context(model, store, axes, [len(labels) for _, labels in axes], names, mouth, jaw_column(names),
+                   gap_model, viseme, style, Pairs(store), stats, judges, _paired_groups(names, mouth))
     s = _Sums()
     tables = _Tables.empty(ctx.sizes)
     example: Example | None = None
     per_take: dict[int, Example] = {}
-    n_frames = 0
-    with Progress(len(rows), "evaluate", "takes") as bar:
-        for row in rows:
-            t = _load_take(ctx, row)
+    n_frames = n_transfers = 0
+    with Progress(len(sources), "evaluate", "takes") as bar:
+        for i, source in enumerate(sources):
+            t = _held_out_take(ctx, source) if isinstance(source, HeldOutTake) else _load_take(ctx, source)
             n_frames += len(t.x)
             _measure_captured(ctx, s, t, tables)
             for a, tgt in _targets(t.src, ctx.sizes):
+                n_transfers += 1
                 y, truth = _measure_transfer(ctx, s, t, a, tgt, tables)
-                candidate = Example(store.takes.take[row], names, store.fps, t.x, y, truth, t.audio,
+                candidate = Example(t.name, names, store.fps, t.x, y, truth, t.audio,
                                     _style_names(axes, t.src), _style_names(axes, tgt))
                 if _better_example(example, truth, axes[a][0]):
                     example = candidate
-                if (row in per_take or len(per_take) < EXAMPLE_TAKES) and _better_example(per_take.get(row), truth,
-                                                                                           axes[a][0]):
-                    per_take[row] = candidate
+                if (i in per_take or len(per_take) < EXAMPLE_TAKES) and _better_example(per_take.get(i), truth,
+                                                                                         axes[a][0]):
+                    per_take[i] = candidate
             bar.update()
 
     metrics = {
@@ -440,23 +503,105 @@ def evaluate(
         "backend": model.backend,
         "dataset": str(store.path),
         "dataset_fingerprint": store.fingerprint,
-        "split": split,
-        "takes": int(len(rows)),
+        "split": split if takes is None else "held-out takes",
+        "takes": len(sources),
         "frames": int(n_frames),
-        "transfers": int(sum(len(_targets(np.asarray(store.takes.styles[r]), ctx.sizes)) for r in rows)),
+        "transfers": n_transfers,
         "viseme_classifier": str(viseme.path) if viseme is not None else None,
         "style_classifier": str(style.path) if style is not None else None,
         "lip_gap": {"mesh": gap_model.source, "closed_below": CLOSED_GAP, "units": "mesh units (m)"},
+        "judges": {"E": "the style classifier E, the most frequent label over its windows",
+                   "levels": "logistic regression of per-second means and spreads (training split)",
+                   "dynamics": "logistic regression of per-second autocorrelations and velocity spread, "
+                               "blind to offsets and gains (training split)",
+                   "relative_to_performer": judges is not None and judges.performer is not None},
         "captured": _captured_block(s, axes, viseme is not None, ctx.jaw is not None),
         "transferred": _output_block(s, "", axes, cycle=True),
         "baselines": {b: _output_block(s, f"{b}_", axes, cycle=False) for b in BASELINES if f"{b}_jitter" in s.total},
         "confusion": _confusion(tables, axes) if style is not None else None,
         "paired": _paired_block(s, list(ctx.paired_groups), ctx.axes),
     }
+    metrics["verdict"] = verdict(metrics)
     if viseme is None:
         notes.append("no viseme classifier: viseme agreement left out (give --viseme)")
     if style is None:
-        notes.append("no style classifier: style accuracy left out (give --style-classifier)")
+        notes.append("no style classifier: E's style accuracy left out (give --style-classifier)")
     if not ctx.pairs.available:
         notes.append("no paired ground truth in this dataset (pair groups and warps come from facts synth)")
     return Evaluation(metrics, example, notes, list(per_take.values()))
+
+
+def held_out_takes(manifest: Any, store: Any) -> list[HeldOutTake]:
+    """The takes of ``manifest`` (a path) as :class:`HeldOutTake`: the dataset's controls (matched by
+    rig name), resampled to its rate, styled by the manifest's columns for each of its axes."""
+    from facts.toolkit.curve_resample import resample_clip
+    from facts.toolkit.formats import read_clip
+    from facts.toolkit.manifest import read_manifest
+    from facts.toolkit.rigs import control_key
+
+    m = read_manifest(manifest)
+    out = []
+    for row in m.rows:
+        where = f"{m.path}: line {row.line}, take {row.take!r}"
+        labels = []
+        for axis, names in store.style_axes:
+            label = row.styles.get(axis)
+            if label not in names:
+                raise FactsError(f"{where}: style {axis}={label!r} is not one of the dataset's ({', '.join(names)})")
+            labels.append(list(names).index(label))
+        clip = read_clip(row.animation, fps=row.fps, names=row.names)
+        if abs(clip.fps - store.fps) > 1e-6:
+            clip = resample_clip(clip, store.fps)
+        keyed = {control_key(n): i for i, n in enumerate(clip.names)}
+        cols = [keyed.get(control_key(c)) for c in store.control_names]
+        missing = [c for c, i in zip(store.control_names, cols) if i is None]
+        if missing:
+            raise FactsError(f"{where}: the take lacks {len(missing)} of the dataset's controls ({missing[0]}, ...)")
+        out.append(HeldOutTake(row.take, np.asarray(clip.values[:, cols], np.float32), np.asarray(labels, np.int64)))
+    if not out:
+        raise FactsError(f"{m.path}: no takes")
+    return out
+
+
+#: How far a model's content may fall short of a statistic's and still count as keeping as much.
+CONTENT_TOLERANCE = {"closures_kept": 0.02, "mouth_correlation": 0.03}
+#: The statistical baselines a model is compared with.
+STATISTICS = ("mean_shift", "moment_matching", "spectral_matching")
+
+
+def verdict(metrics: dict[str, Any]) -> dict[str, Any] | None:
+    """Whether the model beats every statistical baseline on this data, and one line saying so.
+
+    The model beats a statistic when its transfers are judged the target style at least as often by
+    the lowest of the judges, while it keeps as many lip closures and as much of the mouth's motion
+    (within :data:`CONTENT_TOLERANCE`) and a jitter ratio at least as near 1. ``None`` without judges.
+    """
+    model = metrics["transferred"]
+    rows = {b: metrics["baselines"][b] for b in STATISTICS if b in metrics.get("baselines", {})}
+    if model.get("judged_target_lowest") is None or not rows:
+        return None
+    behind = []
+    for name, b in rows.items():
+        why = []
+        if b.get("judged_target_lowest") is not None and model["judged_target_lowest"] < b["judged_target_lowest"]:
+            why.append(f"judged the target {model['judged_target_lowest']:.3f} vs {b['judged_target_lowest']:.3f}")
+        for key, tol in CONTENT_TOLERANCE.items():
+            if model.get(key) is not None and b.get(key) is not None and model[key] < b[key] - tol:
+                why.append(f"{key.replace('_', ' ')} {model[key]:.3f} vs {b[key]:.3f}")
+        mj, bj = model.get("jitter_ratio"), b.get("jitter_ratio")
+        if mj is not None and bj is not None and abs(mj - 1) > abs(bj - 1) + 0.05:
+            why.append(f"jitter ratio {mj:.3f} vs {bj:.3f}")
+        if why:
+            behind.append((name, why))
+    best = max(rows, key=lambda k: rows[k].get("judged_target_lowest") or 0.0)
+    if not behind:
+        line = (f"the model beats every statistic on this data: judged the target {model['judged_target_lowest']:.3f} "
+                f"by the lowest judge, the best statistic ({best.replace('_', ' ')}) "
+                f"{rows[best]['judged_target_lowest']:.3f}, keeping as much content")
+    else:
+        name, why = behind[0]
+        line = f"the model does not beat {name.replace('_', ' ')} on this data: " + "; ".join(why)
+        if len(behind) > 1:
+            line += f" (nor {', '.join(n.replace('_', ' ') for n, _ in behind[1:])})"
+    return {"beats_statistics": not behind, "line": line,
+            "behind": {name: why for name, why in behind}, "best_statistic": best}

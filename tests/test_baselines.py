@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from facts.evaluation.baselines import StyleStats
+from facts.evaluation.baselines import BASELINES, StyleStats
 from facts.evaluation.metrics import (
     closures_kept,
     jaw_column,
@@ -19,46 +19,55 @@ from facts.evaluation.paired import (
     explained_share,
     held_out_groups,
 )
+from facts.statistics.fit import StyleStatistics
 from facts.synth.timewarp import Warp
 from facts.toolkit.errors import FactsError
+
+
+def _stats(takes, n_axes: int = 1) -> StyleStats:
+    axes = [(f"a{i}", tuple(str(v) for v in range(3))) for i in range(n_axes)]
+    width = takes[0][1].shape[1]
+    return StyleStats(StyleStatistics.fit(takes, [f"c{i}" for i in range(width)], "custom", 60.0, axes))
 
 
 def _two_styles() -> StyleStats:
     # style (0,): mean 1, sd 1 (values 0 and 2); style (1,): mean 10, sd 2 (values 8 and 12)
     a = np.array([[0.0, 5.0], [2.0, 5.0]])
     b = np.array([[8.0, 5.0], [12.0, 7.0]])
-    return StyleStats([((0,), a), ((1,), b)], n_axes=1)
+    return _stats([((0,), a), ((1,), b)])
 
 
 def test_mean_shift_and_moment_matching_known_answers() -> None:
     stats = _two_styles()
-    np.testing.assert_allclose(stats.mean_shift((0,), (1,)), [9.0, 1.0])
-    np.testing.assert_allclose(stats.mean_shift((1,), (0,)), [-9.0, -1.0])
+    x = np.array([[1.0, 5.0], [2.0, 5.5]])
+    np.testing.assert_allclose(stats.output("mean_shift", x, (0,), (1,)), [[10.0, 6.0], [11.0, 6.5]])
+    np.testing.assert_allclose(stats.output("mean_shift", x + 9, (1,), (0,)), [[1.0, 13.0], [2.0, 13.5]])
     # (x - 1) / 1 * 2 + 10 on control 0; control 1 is constant in style 0, so it is shifted (+1)
-    y = stats.moment_match(np.array([[1.0, 5.0], [2.0, 5.5]]), (0,), (1,))
-    np.testing.assert_allclose(y, [[10.0, 6.0], [12.0, 6.5]])
-    # clipped to each control's training range [0, 12] and [5, 7]
-    np.testing.assert_allclose(stats.moment_match(np.array([[3.0, 9.0]]), (0,), (1,)), [[12.0, 7.0]])
+    np.testing.assert_allclose(stats.output("moment_matching", x, (0,), (1,)), [[10.0, 6.0], [12.0, 6.5]])
+    # clipped to each control's training range [0, 12] and [5, 7] (and the input's own span)
+    np.testing.assert_allclose(stats.output("moment_matching", np.array([[3.0, 9.0]]), (0,), (1,)), [[12.0, 9.0]])
     out = stats.outputs(np.array([[1.0, 5.0]]), (0,), (1,))
-    assert set(out) == {"unchanged", "mean_shift", "moment_matching"} and out["mean_shift"].dtype == np.float32
+    assert set(out) == set(BASELINES) and out["mean_shift"].dtype == np.float32
     np.testing.assert_allclose(out["mean_shift"], [[10.0, 6.0]])
 
 
 def test_baselines_fall_back_to_each_changed_axis() -> None:
-    # two axes; style (1, 1) never occurs in training, so its axes' pooled moments are used
+    # two axes; style (1, 1) never occurs in training, so the changed axis's pooled moments are used
     takes = [((0, 0), np.array([[0.0], [2.0]])), ((1, 0), np.array([[4.0], [8.0]])),
              ((0, 1), np.array([[10.0], [10.0]]))]
-    stats = StyleStats(takes, n_axes=2)
-    # axis 0: label 0 pools (0,0) and (0,1): values 0 2 10 10, mean 5.5; label 1: mean 6
-    # axis 1: label 0 pools (0,0) and (1,0): mean 3.5; label 1: mean 10
-    np.testing.assert_allclose(stats.mean_shift((0, 0), (1, 1)), [0.5 + 6.5])
-    assert stats.mean_shift((0, 0), (0, 0)) == pytest.approx([0.0])
-    assert stats.moment_match(np.zeros((1, 1)), (0, 0), (1, 1)) is not None
-    unseen = StyleStats([((0, 0), np.ones((2, 1)))], n_axes=2)
-    assert unseen.mean_shift((0, 0), (1, 0)) is None and unseen.moment_match(np.ones((1, 1)), (0, 0), (1, 0)) is None
+    stats = _stats(takes, n_axes=2)
+    # axis 0 label 0 pools (0,0) and (0,1): values 0 2 10 10, mean 5.5; label 1: mean 6
+    np.testing.assert_allclose(stats.output("mean_shift", np.zeros((1, 1)), (0, 1), (1, 1)), [[0.5]])
+    # the combination (0, 0) -> (1, 0) was seen: its own moments, mean 1 -> 6
+    np.testing.assert_allclose(stats.output("mean_shift", np.zeros((1, 1)), (0, 0), (1, 0)), [[5.0]])
+    assert np.array_equal(stats.output("mean_shift", np.ones((1, 1)), (0, 0), (0, 0)), np.ones((1, 1), np.float32))
+    unseen = _stats([((0, 0), np.ones((2, 1))), ((0, 1), np.zeros((2, 1)))], n_axes=2)
+    assert unseen.output("mean_shift", np.ones((1, 1)), (0, 0), (1, 0)) is None
     assert set(unseen.outputs(np.ones((1, 1)), (0, 0), (1, 0))) == {"unchanged"}
     with pytest.raises(FactsError, match="no training frames"):
-        StyleStats([], n_axes=1)
+        _stats([((0,), np.zeros((0, 1)))])
+    with pytest.raises(FactsError, match="unknown baseline"):
+        stats.output("magic", np.zeros((1, 1)), (0, 0), (1, 0))
 
 
 def test_content_metrics_known_answers() -> None:
@@ -99,7 +108,8 @@ def test_baseline_shares_separate_offsets_from_content() -> None:
     offsets_only = [t for t in takes if t.style[0] < 2]
     r = baseline_shares(offsets_only, held, n_axes=1, mouth=[0])
     assert r.pairs == 2 * 2 and r.frames == 4 * 60
-    assert r.explained("mean_shift") == pytest.approx(1.0, abs=1e-5)  # float32 outputs
+    # float32 outputs, and a few held-out frames clipped to the training range
+    assert r.explained("mean_shift") == pytest.approx(1.0, abs=1e-3)
     assert r.face["unchanged"] == pytest.approx(0.05)  # 0.1 on one of two controls
     r3 = baseline_shares(takes, held, n_axes=1, mouth=[0])
     assert r3.explained("mean_shift") < 0.9 and r3.explained("moment_matching") > r3.explained("mean_shift")

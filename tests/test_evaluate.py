@@ -11,7 +11,7 @@ import torch
 
 from facts.cli import main
 from facts.datasets.store import open_dataset
-from facts.evaluation.baselines import StyleStats, take_baselines
+from facts.evaluation.baselines import BASELINES, StyleStats, take_baselines
 from facts.evaluation.metrics import CLOSED_GAP, agreement, closure_stats, jitter_abs, lip_gap_model, mae
 from facts.evaluation.models import Classifier, open_model
 from facts.evaluation.paired import Pairs
@@ -123,11 +123,17 @@ def test_pairs_map_frames_through_the_warps(corpus: dict[str, Path]) -> None:
 
 def test_mean_shift_is_antisymmetric(corpus: dict[str, Path]) -> None:
     store = open_dataset(corpus["data"])
-    shift = StyleStats.from_store(store)
+    stats = StyleStats.from_store(store)
     a, b = np.array([0, 0]), np.array([0, 1])
-    np.testing.assert_allclose(shift.mean_shift(a, a), 0.0)
-    np.testing.assert_allclose(shift.mean_shift(a, b), -shift.mean_shift(b, a))
-    assert np.abs(shift.mean_shift(a, b)).max() > 0
+    x = np.tile(store.mean, (3, 1))  # the training mean: no shift runs it out of the range
+    shift = lambda s, t: stats.output("mean_shift", x, s, t) - x  # noqa: E731
+    np.testing.assert_allclose(shift(a, a), 0.0)
+    low, high = stats.statistics.low, stats.statistics.high
+    inside = lambda y: (y > low + 1e-6) & (y < high - 1e-6)  # noqa: E731  (the range clips the rest)
+    free = inside(x + shift(a, b)) & inside(x + shift(b, a))
+    assert free.mean() > 0.5
+    np.testing.assert_allclose(shift(a, b)[free], -shift(b, a)[free], atol=1e-6)
+    assert np.abs(shift(a, b)).max() > 0
 
 
 def test_take_baselines_by_name(corpus: dict[str, Path]) -> None:
@@ -138,11 +144,13 @@ def test_take_baselines_by_name(corpus: dict[str, Path]) -> None:
     here = labels[int(store.takes.styles[row][1])]
     there = next(label for label in labels if label != here)
     out = take_baselines(store, take, {axis: there})
-    assert set(out) == {"unchanged", "mean_shift", "moment_matching"} and all(v.shape[0] == n for v in out.values())
+    assert set(out) == set(BASELINES) and all(v.shape[0] == n for v in out.values())
     target = store.takes.styles[row].copy()
     target[1] = list(labels).index(there)
-    shift = StyleStats.from_store(store).mean_shift(store.takes.styles[row], target)
-    np.testing.assert_allclose(out["mean_shift"] - out["unchanged"], np.broadcast_to(shift, (n, len(shift))), atol=1e-5)
+    stats = StyleStats.from_store(store)
+    np.testing.assert_allclose(out["mean_shift"], stats.output("mean_shift", out["unchanged"], store.takes.styles[row],
+                                                               target))
+    assert np.abs(out["mean_shift"] - out["unchanged"]).max() > 0
     with pytest.raises(FactsError, match="no label 'bored'"):
         take_baselines(store, take, {axis: "bored"})
     with pytest.raises(FactsError, match="no take"):
@@ -185,12 +193,18 @@ def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path
             and tr["mouth_correlation"] == pytest.approx(1.0, abs=1e-3))
     assert tr["closures_kept"] == pytest.approx(1.0, abs=0.05)
     base = m["baselines"]
-    assert set(base) == {"unchanged", "mean_shift", "moment_matching"}
+    assert set(base) == set(BASELINES)
     assert base["unchanged"]["jaw_correlation"] == pytest.approx(1.0) and base["unchanged"]["closures_kept"] == 1.0
     assert base["unchanged"]["style_acc"] == pytest.approx(1.0 - cap["style_acc"])
     assert base["unchanged"]["cycle_error"] is None and base["unchanged"]["mouth_error"] == 0.0
-    # the mean shift moves every frame alike, so it keeps correlations exactly
-    assert base["mean_shift"]["mouth_correlation"] == pytest.approx(1.0)
+    # the mean shift moves every frame alike: only clipping and closure keeping bend the correlations
+    assert base["mean_shift"]["mouth_correlation"] > 0.9
+    # every output is judged by E and both statistical judges; the identity is judged as the unchanged input
+    assert set(tr["judged_target"]) == {"E", "levels", "dynamics"}
+    assert tr["judged_target"] == pytest.approx(base["unchanged"]["judged_target"])
+    assert tr["judged_target_lowest"] == min(tr["judged_target"].values())
+    assert set(cap["judged_target"]) == {"E", "levels", "dynamics"}
+    assert m["verdict"]["beats_statistics"] is False and "does not beat" in m["verdict"]["line"]
     assert 0 < base["moment_matching"]["jaw_correlation"] <= 1.0 + 1e-9
     assert all(base[b]["style_acc_per_axis"].keys() == {"actor", "emotion"} for b in base)
     acc = m["confusion"]["emotion"]["transfer_accuracy"]
@@ -202,10 +216,11 @@ def test_cli_writes_metrics_and_report(corpus: dict[str, Path], tmp_path: Path, 
     out = tmp_path / "rep"
     assert main(["evaluate", str(corpus["random"]), str(corpus["data"]), "-o", str(out), "--no-pictures"]) == 0
     printed = capsys.readouterr().out
-    assert "style accuracy (E)" in printed and "baseline: unchanged input" in printed
+    assert "style accuracy (E, per window)" in printed and "baseline: unchanged input" in printed
+    assert "judged the target: dynamics judge" in printed and "the model does not beat" in printed
     assert "whole face by the axis that changed:" in printed and "  emotion changed: model 0." in printed
     m = read_metrics(out / "metrics.json")
-    assert m["schema"] == "facts.metrics" and m["version"] == 2
+    assert m["schema"] == "facts.metrics" and m["version"] == 3
     assert m["viseme_classifier"] == str(corpus["v"])  # found through the run's configuration
     assert m["transferred"]["cycle_error"] > 0
     assert (out / "report.md").read_text(encoding="utf-8").startswith("# facts evaluate")
@@ -218,7 +233,7 @@ def test_metrics_file_refuses_unknown_versions(tmp_path: Path) -> None:
     doc["version"] = 1
     p.write_text(json.dumps(doc))
     assert read_metrics(p)["takes"] == 3  # version 1 files are still read
-    doc["version"] = 3
+    doc["version"] = 4
     p.write_text(json.dumps(doc))
     with pytest.raises(SchemaVersionError):
         read_metrics(p)
