@@ -135,11 +135,12 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _lip_gap(cfg: Any, store: Any, mesh_dir: Path | None) -> Any:
-    """The face mesh's linear lip gap for ``store``'s controls when ``loss.lambda_closure`` needs it, else None.
+    """The face mesh's linear lip gap for ``store``'s controls when ``loss.lambda_closure`` or
+    ``net.keep_closures`` needs it, else None.
 
     Computed here because ``train`` sits below ``render`` and ``evaluation``.
     """
-    if cfg.loss.lambda_closure <= 0:
+    if cfg.loss.lambda_closure <= 0 and not cfg.net.keep_closures:
         return None
     from facts.evaluation.metrics import lip_gap_model
     from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir

@@ -162,10 +162,14 @@ class _Context:
     #: may not predict, so a reader sees where the face's error lies).
     paired_groups: dict[str, list[int]]
 
-    def G(self, x: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    def G(self, x: np.ndarray, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """The model's transfer of ``x`` (in style ``source``) to ``target`` (label indices)."""
         from facts.datasets.styles import one_hot
 
-        return self.model.run(x[None], one_hot(idx[None], self.axes))[0]
+        code = one_hot(target[None], self.axes)
+        if getattr(self.model, "needs_source", False):
+            code = np.concatenate([one_hot(source[None], self.axes), code], axis=-1)
+        return self.model.run(x[None], code)[0]
 
 
 @dataclass
@@ -257,7 +261,7 @@ def _measure_captured(ctx: _Context, s: _Sums, t: _Take, tables: _Tables) -> Non
         for a in range(len(ctx.axes)):
             s.add("captured_style_acc", (pred[:, a] == t.src[a]).sum(), len(pred))
             s.add(f"captured_style_acc_{ctx.axes[a][0]}", (pred[:, a] == t.src[a]).sum(), len(pred))
-        same = ctx.style.style_predictions(ctx.G(t.x, t.src))
+        same = ctx.style.style_predictions(ctx.G(t.x, t.src, t.src))
         for a in range(len(ctx.axes)):
             tables.hits[a][t.src[a], t.src[a]] += (same[:, a] == t.src[a]).sum()
             tables.count[a][t.src[a], t.src[a]] += len(same)
@@ -321,8 +325,8 @@ def _measure_transfer(ctx: _Context, s: _Sums, t: _Take, axis: int, tgt: np.ndar
                       tables: _Tables) -> tuple[np.ndarray, np.ndarray | None]:
     """The model's transfer of take ``t`` to ``tgt`` and the baselines beside it; (output, truth)."""
     n = len(t.x)
-    y = ctx.G(t.x, tgt)
-    back = ctx.G(y, t.src)
+    y = ctx.G(t.x, t.src, tgt)
+    back = ctx.G(y, tgt, t.src)
     pred = _measure_output(ctx, s, "", t, y, axis, tgt)
     if pred is not None:
         tables.hits[axis][t.src[axis], tgt[axis]] += int((pred == tgt[axis]).sum())

@@ -31,7 +31,7 @@ import numpy as np
 from facts.toolkit.errors import FactsError, FormatError
 from facts.toolkit.input_files import check_input
 
-from .model_card import check_card
+from .model_card import check_card, style_width
 
 BACKENDS = ("onnx", "torch")
 
@@ -47,9 +47,11 @@ class Generator:
     fps: float
     style_axes: list[tuple[str, tuple[str, ...]]]
     _run: Callable[[np.ndarray, np.ndarray], np.ndarray] = field(repr=False)
+    needs_source: bool = False
+    """Whether ``style`` holds the take's own code before the target's (card ``style_input``)."""
 
     def run(self, controls: np.ndarray, style: np.ndarray) -> np.ndarray:
-        """Transfer raw ``controls [B, T, N]`` to the styles ``style [B, C]``."""
+        """Transfer raw ``controls [B, T, N]`` to the styles ``style [B, C]`` (``[B, 2C]``: source, target)."""
         controls = np.ascontiguousarray(controls, np.float32)
         out = np.asarray(self._run(controls, np.ascontiguousarray(style, np.float32)))
         if out.shape != controls.shape:
@@ -104,7 +106,7 @@ def _onnx_model(path: Path, threads: int | None, streaming: bool) -> tuple[Any, 
     except Exception as e:  # onnxruntime raises its own exception types for unreadable models
         raise FormatError(path, f"onnxruntime cannot load it: {ort_reason(e)}") from None
     widths = {"controls": len(card["controls"]), "controls_out": len(card["controls"]),
-              "style": card["style_code_length"], "state_in": card["hidden"], "state_out": card["hidden"]}
+              "style": style_width(card), "state_in": card["hidden"], "state_out": card["hidden"]}
     have = {a.name: a.shape for a in [*sess.get_inputs(), *sess.get_outputs()]}
     for name in (*inputs, *outputs):
         if name not in have:
@@ -134,7 +136,8 @@ def _check_generator(source: Path, card: dict[str, Any]) -> None:
 def _from_card(source: Path, backend: str, card: dict[str, Any], run) -> Generator:
     _check_generator(source, card)
     axes = [(a["name"], tuple(a["labels"])) for a in card["style_axes"]]
-    return Generator(source, backend, tuple(card["controls"]), card["rig"], float(card["fps"]), axes, run)
+    return Generator(source, backend, tuple(card["controls"]), card["rig"], float(card["fps"]), axes, run,
+                     card.get("style_input") == "source+target")
 
 
 def open_generator(path: str | Path, backend: str = "onnx", threads: int | None = None) -> Generator:

@@ -107,6 +107,9 @@ def graph_for(ckpt: Checkpoint, what: str, streaming: bool = False) -> tuple[nn.
         if streaming and getattr(net, "source_pool", "frame") == "sequence":
             raise FactsError(f"{ckpt.path}: this generator pools the source style over the whole take "
                              "(net.source_pool = sequence); it has no streaming variant, export it without --streaming")
+        if streaming and getattr(net, "base", None) is not None:
+            raise FactsError(f"{ckpt.path}: this generator starts from the statistics' transfer of the whole take "
+                             "(net.base); it has no streaming variant, export it without --streaming")
         if streaming and getattr(net, "reader", None) is not None and not net.viseme_causal:
             raise FactsError(f"{ckpt.path}: this generator reads the visemes of frames ahead (net.viseme_path); "
                              "it has no streaming variant: export it without --streaming, or train one with "

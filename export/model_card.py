@@ -47,6 +47,8 @@ KNOWN_VERSIONS = (2,)
 METADATA_KEY = "facts.model_card"
 HASH_KEY = "model_sha256"
 #: What an export can hold.
+#: What a generator's ``style`` input holds: the target's code, or the take's own code then the target's.
+STYLE_INPUTS = ("target", "source+target")
 WHAT = ("generator", "viseme", "style-classifier")
 # ModelProto's field number of metadata_props (onnx.proto).
 _METADATA_FIELD = 14
@@ -62,6 +64,7 @@ CARD_SPEC = Obj({
     "style_axes": List(Obj({"name": Str(), "labels": List(Str(), min_len=1, unique=True),
                             "offset": Num(0, whole=True), "size": Num(1, whole=True)})),
     "style_code_length": Num(0, whole=True),
+    "style_input": Str(choices=STYLE_INPUTS),
     "visemes": Nullable(List(Str(), min_len=1, unique=True)),
     "hidden": Num(1, 1 << 20, whole=True),
     "inputs": List(_NAMED, min_len=1),
@@ -74,7 +77,8 @@ CARD_SPEC = Obj({
 _IO_DOC = {
     "controls_in": "float32 [batch, frames, N]: rig controls in raw units, in card 'controls' order",
     "style": "float32 [batch, C]: target style code, per-axis one-hot blocks (see 'style_axes'); "
-             "blends of codes are allowed",
+             "blends of codes are allowed; with 'style_input' source+target, [batch, 2C]: the take's own "
+             "code, then the target's",
     "state_in": "float32 [1, batch, hidden]: streaming state from the previous chunk (zeros to start; "
                 "the GRU's, and for a causal viseme path also V's and its last viseme probabilities)",
     "controls_out": "float32 [batch, frames, N]: transferred controls in raw units, clamped to the training range",
@@ -82,6 +86,17 @@ _IO_DOC = {
     "style_logits": "float32 [batch, C]: per-axis style logits, concatenated as the style code",
     "state_out": "float32 [1, batch, hidden]: streaming state to feed as the next chunk's state_in",
 }
+
+
+def needs_source(ckpt: Any) -> bool:
+    """Whether a checkpoint's generator reads the take's own style code before the target's (``net.base``)."""
+    spec = ckpt.specs.get("generator") if ckpt.kind == "stargan" else None
+    return bool(spec is not None and spec.generator.base)
+
+
+def style_width(card: dict[str, Any]) -> int:
+    """The width of a generator card's ``style`` input: the code's, or twice it for ``source+target``."""
+    return card["style_code_length"] * (2 if card.get("style_input") == "source+target" else 1)
 
 
 def build_card(
@@ -115,6 +130,7 @@ def build_card(
             for name, labels in axes
         ],
         "style_code_length": sum(len(labels) for _, labels in axes),
+        "style_input": "source+target" if needs_source(ckpt) else "target",
         "visemes": ckpt.header.get("data", {}).get("visemes"),
         "hidden": hidden,
         # Lists, not objects: the card is written with sorted keys and the order matters.

@@ -38,7 +38,7 @@ from facts.toolkit.hashing import file_sha256
 from facts.train.checkpoint import Checkpoint, load_checkpoint
 
 from .graph import GraphIO, graph_for
-from .model_card import build_card, card_text, embed_card, sealed_card
+from .model_card import build_card, card_text, embed_card, needs_source, sealed_card
 
 OPSET = 17
 PARITY_TOLERANCE = 1e-4
@@ -65,7 +65,9 @@ def example_inputs(ckpt: Checkpoint, io_: GraphIO, batch: int, frames: int, seed
         "controls": (lo + (hi - lo) * rng.random((batch, frames, len(lo)))).astype(np.float32)
     }
     if "style" in io_.inputs:
-        blocks = [np.eye(n, dtype=np.float32)[rng.integers(0, n, batch)] for n in ckpt.data.axis_sizes]
+        # A generator on a statistical base reads the take's own code before the target's.
+        sizes = list(ckpt.data.axis_sizes) * (2 if needs_source(ckpt) else 1)
+        blocks = [np.eye(n, dtype=np.float32)[rng.integers(0, n, batch)] for n in sizes]
         feeds["style"] = np.concatenate(blocks, axis=1)
     if "state_in" in io_.inputs:
         hidden = state_size or next(iter(ckpt.specs.values())).hidden

@@ -65,7 +65,8 @@ def parse_style(text: str, option: str = "--style") -> dict[str, str]:
 def style_code(
     gen: Generator, target: Mapping[str, str], source: Mapping[str, str] | None = None, strength: float = 1.0
 ) -> np.ndarray:
-    """The float32 ``[C]`` style code for ``target`` (see the module doc)."""
+    """The float32 ``[C]`` style code for ``target`` (see the module doc); for a generator that reads
+    the take's own style too, ``[2C]``: the source's code, then the (blended) target's."""
     if not 0.0 <= strength <= 1.0:
         raise FactsError(f"--strength must be between 0 and 1, got {strength:g}")
     axes = gen.style_axes
@@ -80,12 +81,15 @@ def style_code(
         raise FactsError(f"no label for style axis {missing[0]!r}: give --style or --from "
                          f"{missing[0]}=LABEL (known: {', '.join(labels)})")
     code = encode(full, axes)
+    lacking = [n for n in names if n not in (source or {})]
+    if lacking and (strength < 1.0 or gen.needs_source):
+        why = ("this model reads the take's own style too (it starts from the statistics' transfer)"
+               if gen.needs_source else "--strength below 1 blends from the source style")
+        raise FactsError(f"{why}: give --from {lacking[0]}=LABEL (known: {', '.join(dict(axes)[lacking[0]])})")
     if strength < 1.0:
-        lacking = [n for n in names if n not in (source or {})]
-        if lacking:
-            raise FactsError(f"--strength below 1 blends from the source style: give --from {lacking[0]}=LABEL "
-                             f"(known: {', '.join(dict(axes)[lacking[0]])})")
         code = (1.0 - strength) * encode(dict(source or {}), axes) + strength * code
+    if gen.needs_source:
+        code = np.concatenate([encode(dict(source or {}), axes), code])
     return code.astype(np.float32)
 
 

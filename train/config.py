@@ -94,6 +94,21 @@ class NetConfig:
     gradient, so only ``loss.lambda_src``'s cross-entropy trains the recognition; otherwise the
     adversarial term also moves ``q`` and uses it as a second style knob (measured: the emotion
     axis recognised at 0.667 on held-out takes with ``style_combos``). False: gradients flow."""
+    base: str = ""
+    """``moments``: G is told the take's own style as well as the target, starts from per-control
+    moment matching between the two styles' training moments (per combination of labels, frozen:
+    the map of ``facts transfer --method moments``), and its trunk, reading the input and that
+    base, adds a residual (smoothed over 5 frames at 60 fps) trained adversarially: training can
+    only add to the statistic (:mod:`facts.train.statistics_path`). Excludes
+    ``style_to_output``; offline only (no ``--streaming``). Empty: the paper's G."""
+    speech_group: str = ""
+    """With ``base``: a rig control group (``mouth``) whose controls that move in the input keep
+    their slow motion (the residual's half-second moving average taken off), so the speech
+    passes through; its still controls stay free. Empty: none."""
+    keep_closures: bool = False
+    """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
+    lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and
+    its export."""
     zero_out: bool = False
     """G's output layer (the trunk's change) starts at zero, so G starts as its skip connection
     and style path alone (false: PyTorch's default initialisation, the paper's)."""
@@ -140,6 +155,15 @@ class LossConfig:
     """Rig control group whose motion that term keeps (``mouth``, ``jaw``, ``lips``, ... or ``all``)."""
     viseme_smoothing: float = 0.0
     """Label smoothing of the viseme classifier's targets: ``(1 - e) p + e / 16`` (0: the paper)."""
+    lambda_residual: float = 0.0
+    """With ``net.base``: weight of ``|G(x, s') - base(x)|``, the residual's size in normalised
+    units (0: off; not in the paper)."""
+    lambda_speech: float = 0.0
+    """Weight of one minus the correlation, per window, of each moving control of ``motion_group``
+    with the input (:func:`facts.train.motion_loss.correlation_loss`; 0: off; not in the paper)."""
+    lambda_jitter: float = 0.0
+    """Weight of the output's jitter beyond 1.1 times the input's
+    (:func:`facts.train.motion_loss.jitter_hinge`; 0: off; not in the paper)."""
     lambda_closure: float = 0.0
     """Weight of the closure-keeping term (:mod:`facts.train.closure_loss`; not in the paper,
     0: off): input frames whose lips are closed on the face mesh stay closed in the output."""
@@ -258,6 +282,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "gan.shift_init": ("zero", "data"),
     "net.source_pool": ("frame", "sequence"),
     "net.affine_pivot": ("mean", "rest"),
+    "net.base": ("", "moments"),
     "ckpt.best_mode": ("max", "min"),
 }
 
@@ -292,6 +317,9 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "loss.lambda_mouth": _AT_LEAST_0,
     "loss.lambda_motion": _AT_LEAST_0,
     "loss.lambda_closure": _AT_LEAST_0,
+    "loss.lambda_residual": _AT_LEAST_0,
+    "loss.lambda_speech": _AT_LEAST_0,
+    "loss.lambda_jitter": _AT_LEAST_0,
     "loss.closure_gap": _POSITIVE,
     "loss.lambda_id": _AT_LEAST_0,
     "loss.lambda_src": _AT_LEAST_0,

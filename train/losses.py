@@ -107,6 +107,9 @@ class LossWeights:
     src: float = 1.0
     motion: float = 0.0
     closure: float = 0.0
+    residual: float = 0.0
+    speech: float = 0.0
+    jitter: float = 0.0
 
     def weigh(self, term: str, value: torch.Tensor) -> torch.Tensor:
         """``value`` times the weight of the term named ``term`` (``id`` is weighed by ``ident``)."""
@@ -117,7 +120,8 @@ def loss_weights(loss: Any) -> LossWeights:
     """The :class:`LossWeights` of a ``loss`` config section (its ``lambda_*`` keys)."""
     return LossWeights(cls=loss.lambda_cls, cyc=loss.lambda_cyc, gp=loss.lambda_gp, mouth=loss.lambda_mouth,
                        ident=loss.lambda_id, src=loss.lambda_src, motion=loss.lambda_motion,
-                       closure=loss.lambda_closure)
+                       closure=loss.lambda_closure, residual=loss.lambda_residual, speech=loss.lambda_speech,
+                       jitter=loss.lambda_jitter)
 
 
 def discriminator_loss(

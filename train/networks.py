@@ -74,11 +74,14 @@ from facts.phonemes.visemes import N_VISEMES
 
 from .gru import GRU
 from .layers import Dropout, LeakyReLU
+from .statistics_path import ClosureKeeper, MomentBase, box_smooth, combination_code, speech_highpass
 from .viseme_path import VisemeMap, causal_features_from, context_features, history_frames, smooth_probs
 
 NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
 #: How G's source-style head pools over time: per ``frame`` (causal, streams) or over the ``sequence``.
 SOURCE_POOLS: tuple[str, ...] = ("frame", "sequence")
+#: What G may start from: nothing (the paper's skip connection) or per-control ``moments`` matching.
+BASES: tuple[str, ...] = ("", "moments")
 
 
 def _check_keys(d: dict[str, Any], cls: type, what: str) -> None:
@@ -136,10 +139,32 @@ class GeneratorOptions:
     viseme_context: int = 4
     viseme_causal: bool = False
     viseme_map_hidden: int = 0
+    base: str = ""
+    """``moments``: G is told the source style too and adds a learned residual to per-control moment
+    matching between the two styles (:mod:`facts.train.statistics_path`); empty: the paper's G."""
+    residual_window: int = 1
+    """With ``base``: frames the residual is averaged over (5 at 60 fps)."""
+    speech_group: tuple[int, ...] = ()
+    """With ``base``: the columns of ``net.speech_group``, whose moving controls keep their slow motion."""
+    speech_window: int = 0
+    """With ``speech_group``: frames of the slow part taken off their residual (half a second)."""
+    keep_closures: float = 0.0
+    """With ``base``: ``net.keep_closures`` on, as the frames a closure correction fades over (0: off)."""
 
     def __post_init__(self) -> None:
         if self.source_pool not in SOURCE_POOLS:
             raise ValueError(f"unknown source_pool {self.source_pool!r}; known: {', '.join(SOURCE_POOLS)}")
+        if self.base not in BASES:
+            raise ValueError(f"unknown base {self.base!r}; known: moments, or empty")
+        if self.base and (self.style_to_output or self.viseme_path is not None or self.affine_group):
+            raise ValueError("the generator option base replaces the style path: it excludes style_to_output, "
+                             "viseme_path and affine_group")
+        for option, on in (("speech_group", bool(self.speech_group)), ("keep_closures", self.keep_closures > 0),
+                           ("residual_window", self.residual_window != 1)):
+            if on and not self.base:
+                raise ValueError(f"the generator option {option} needs base")
+        if self.speech_group and self.speech_window < 2:
+            raise ValueError(f"speech_window must be at least 2 frames, got {self.speech_window}")
         needs = [("style_scale", self.style_scale, "style_to_output", self.style_to_output),
                  ("style_combos", self.style_combos, "style_to_output", self.style_to_output),
                  ("source_detach", self.source_detach, "style_to_output", self.style_to_output),
@@ -167,6 +192,7 @@ class GeneratorOptions:
         """A JSON-ready dict (:meth:`from_json` reverses it)."""
         d: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
         d["affine_group"], d["affine_pivot"] = list(self.affine_group), list(self.affine_pivot)
+        d["speech_group"] = list(self.speech_group)
         d["viseme_path"] = None if self.viseme_path is None else self.viseme_path.to_json()
         return d
 
@@ -177,6 +203,7 @@ class GeneratorOptions:
         d = dict(d)
         d["affine_group"] = tuple(int(c) for c in d.get("affine_group", ()))
         d["affine_pivot"] = tuple(float(r) for r in d.get("affine_pivot", ()))
+        d["speech_group"] = tuple(int(c) for c in d.get("speech_group", ()))
         if d.get("viseme_path") is not None:
             d["viseme_path"] = VisemeReader.from_json(d["viseme_path"])
         return cls(**d)
@@ -288,13 +315,26 @@ class Generator(nn.Module):
             raise ValueError("the generator needs at least one style code entry")
         self.spec = spec
         self.options = options = spec.generator
-        self.trunk = Trunk(spec.n_controls + spec.n_styles, spec)
+        n, c = spec.n_controls, spec.n_styles
+        # With a base the trunk reads the input, the base and both codes.
+        self.trunk = Trunk(2 * n + 2 * c if options.base else n + c, spec)
         self.out = nn.Linear(spec.hidden, spec.n_controls)
-        if options.zero_out:
+        self.base: MomentBase | None = MomentBase(n, spec.axis_sizes) if options.base else None
+        self.closures: ClosureKeeper | None = None
+        if options.keep_closures:
+            self.closures = ClosureKeeper(n, options.keep_closures, causal=False)
+        speech = torch.zeros(n)
+        speech[list(options.speech_group)] = 1.0
+        self.register_buffer("speech_columns", speech if options.speech_group else None, persistent=False)
+        # Raw spread per normalised unit (the dataset's std), set by the trainer: the speech gate reads raw motion.
+        self.register_buffer("raw_std", torch.ones(n) if options.speech_group else None)
+        if options.zero_out or options.base:
             # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
             nn.init.zeros_(self.out.weight)
             nn.init.zeros_(self.out.bias)
         self.style_to_output = options.style_to_output
+        self.needs_source = bool(options.base)
+        """Whether the style input is ``[source code, target code]`` (``2 C`` wide) rather than the target's."""
         if self.style_to_output:
             self._build_style_path()
         self._build_affine_group()
@@ -448,6 +488,8 @@ class Generator(nn.Module):
         """:meth:`forward` plus the per-frame source-style logits ``[B, T, C]`` (None without
         ``style_to_output``), which training teaches to recognise the input's own style."""
         _check_input(x, self.spec.n_controls, "the generator")
+        if self.base is not None:
+            return self._forward_on_base(x, style, h0)
         h0, reader_state = self._split_state(h0)
         s = style.to(x.dtype).unsqueeze(1).expand(-1, x.shape[1], -1)
         z, h_n = self.trunk(torch.cat([x, s], dim=-1), h0)
@@ -471,6 +513,32 @@ class Generator(nn.Module):
         if reader_next is not None:
             h_n = self._join_state(h_n, reader_next)
         return y, h_n, logits
+
+    def start(self, x: torch.Tensor, style: torch.Tensor) -> torch.Tensor:
+        """With ``base``: the statistics' transfer G starts from, ``x [B, T, N]`` moved from the
+        source code to the target code of ``style [B, 2C]``."""
+        if self.base is None:
+            raise ValueError("this generator has no base")
+        c = self.spec.n_styles
+        if style.shape[-1] != 2 * c:
+            raise ValueError(f"this generator reads [source code, target code] ({2 * c} numbers), "
+                             f"got {style.shape[-1]}")
+        return self.base(x, style[:, :c], style[:, c:])
+
+    def _forward_on_base(self, x: torch.Tensor, style: torch.Tensor, h0: torch.Tensor | None
+                         ) -> tuple[torch.Tensor, torch.Tensor, None]:
+        """``base``: the statistics' transfer plus the trunk's residual (smoothed; the speech
+        group's moving controls high-passed), closed lips kept closed."""
+        base = self.start(x, style)
+        codes = style.to(x.dtype).unsqueeze(1).expand(-1, x.shape[1], -1)
+        z, h_n = self.trunk(torch.cat([x, base, codes], dim=-1), h0)
+        residual = box_smooth(self.out(z), self.options.residual_window)
+        if self.speech_columns is not None:
+            residual = speech_highpass(residual, x, self.speech_columns, self.raw_std, self.options.speech_window)
+        y = base + residual
+        if self.closures is not None:
+            y = self.closures(x, y)
+        return y, h_n, None
 
     def _source_logits(self, z: torch.Tensor) -> torch.Tensor:
         """The source-style logits ``[B, T, C]`` of the trunk's features (with ``source_pool =
@@ -603,16 +671,6 @@ def n_combinations(axis_sizes: tuple[int, ...]) -> int:
     for size in axis_sizes:
         n *= int(size)
     return n
-
-
-def combination_code(per_axis: list[torch.Tensor]) -> torch.Tensor:
-    """Per-axis codes ``[..., C_a]`` (one-hot or probabilities) -> the code of their label
-    combinations ``[..., prod C_a]``, the outer product (first axis slowest); it sums to 1
-    when each axis does, so blended codes blend the combinations."""
-    out = per_axis[0]
-    for p in per_axis[1:]:
-        out = (out.unsqueeze(-1) * p.unsqueeze(-2)).flatten(-2)
-    return out
 
 
 def split_axes(logits: torch.Tensor, axis_sizes: tuple[int, ...]) -> list[torch.Tensor]:

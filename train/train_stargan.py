@@ -49,13 +49,17 @@ unknown style axes, or a rig without a mouth group (``cosine``).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
 from facts.datasets.styles import one_hot
+from facts.statistics.closure import SPREAD
+from facts.statistics.fit import StyleStatistics
 from facts.toolkit.errors import FactsError
 
 from .checkpoint import build_model, check_controls, frozen_classifier, load_checkpoint
@@ -74,7 +78,7 @@ from .losses import (
     source_style_loss,
     style_accuracy,
 )
-from .motion_loss import motion_columns, motion_loss
+from .motion_loss import correlation_loss, jitter_hinge, motion_columns, motion_loss
 from .networks import Discriminator, Generator, GeneratorOptions, VisemeReader, split_axes
 from .seeding import VALIDATION_STREAM
 from .train_viseme import viseme_weight_vector
@@ -173,6 +177,12 @@ class StarGANTrainer(Trainer):
         """``net.*`` resolved on the dataset as G's options (the style options only with
         ``net.style_to_output``), and with ``net.viseme_path`` the V it reads with."""
         net = self.cfg.net
+        if net.base:
+            return self._base_options(), None
+        for key, on in (("net.speech_group", bool(net.speech_group)), ("net.keep_closures", net.keep_closures),
+                        ("loss.lambda_residual", self.cfg.loss.lambda_residual > 0)):
+            if on:
+                raise FactsError(f"{key} belongs to a generator on a statistical base: set net.base=moments")
         style: dict[str, Any] = {}
         if net.style_to_output:
             style = {"style_to_output": True, "style_scale": net.style_scale, "style_combos": net.style_combos,
@@ -182,6 +192,25 @@ class StarGANTrainer(Trainer):
             raise FactsError("net.viseme_causal makes the viseme path causal: it needs net.viseme_path (e.g. mouth)")
         path, reader = self._viseme_path_options() if net.viseme_path else ({}, None)
         return GeneratorOptions(**style, zero_out=net.zero_out, **affine, **path), reader
+
+    def _base_options(self) -> GeneratorOptions:
+        """``net.base`` and the keys that go with it, resolved on the dataset's rig and frame rate."""
+        net = self.cfg.net
+        clash = [k for k, on in (("net.style_to_output", net.style_to_output), ("net.viseme_path", net.viseme_path),
+                                 ("net.affine_group", net.affine_group)) if on]
+        if clash:
+            raise FactsError(f"net.base={net.base} starts G from the statistics' transfer, which replaces the style "
+                             f"path: turn off {', '.join(clash)}")
+        if net.keep_closures and self.lip_gap is None:
+            raise FactsError("net.keep_closures needs the face mesh's lip gap (facts train stargan computes it from "
+                             "the bundled ARKit face, or from --mesh)")
+        fps = float(self.store.fps)
+        odd = lambda seconds: max(1, 2 * round(seconds * fps / 2) + 1)  # noqa: E731  (a centred window)
+        speech = (tuple(motion_columns(self.store.rig, self.store.control_names, net.speech_group, "net.speech_group"))
+                  if net.speech_group else ())
+        return GeneratorOptions(base=net.base, residual_window=odd(RESIDUAL_SECONDS), speech_group=speech,
+                                speech_window=odd(SPEECH_SECONDS) if speech else 0,
+                                keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0)
 
     def _affine_options(self) -> dict[str, Any]:
         """``net.affine_group`` as its columns and, with ``net.affine_pivot = rest``, their rest pose."""
@@ -225,10 +254,43 @@ class StarGANTrainer(Trainer):
                    "viseme_causal": cfg.net.viseme_causal, "viseme_map_hidden": cfg.net.viseme_map_hidden}
         return options, build_model(ckpt)
 
+    def _start_base(self, g: Generator) -> None:
+        """With ``net.base``: its moments per label combination (the training split's, normalised),
+        the training range, the raw scale the speech gate reads and the lip gap in normalised units."""
+        if g.base is None:
+            return
+        store = self.store
+        mean, std = np.asarray(store.mean, np.float64), np.asarray(store.std, np.float64)
+        stats = StyleStatistics.from_store(store)
+        means, sds = [], []
+        for key in itertools.product(*(range(len(labels)) for _, labels in store.style_axes)):
+            m = _seen_moments(stats, key)
+            means.append((m.mean - mean) / std)
+            sds.append(m.sd / std)
+        with torch.no_grad():
+            g.base.mean.copy_(torch.as_tensor(np.stack(means), dtype=torch.float32))
+            g.base.sd.copy_(torch.as_tensor(np.stack(sds), dtype=torch.float32))
+            g.base.low.copy_(torch.as_tensor((np.asarray(store.min, np.float64) - mean) / std, dtype=torch.float32))
+            g.base.high.copy_(torch.as_tensor((np.asarray(store.max, np.float64) - mean) / std, dtype=torch.float32))
+            if g.raw_std is not None:
+                g.raw_std.copy_(torch.as_tensor(std, dtype=torch.float32))
+            if g.closures is not None:
+                coef = self.lip_gap.for_controls(tuple(store.control_names)).double().numpy()
+                g.closures.coef.copy_(torch.as_tensor(coef * std, dtype=torch.float32))
+                g.closures.offset.fill_(float(self.lip_gap.offset + mean @ coef))
+
+    def _g_code(self, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """G's style input for windows of style ``source`` sent to ``target``: the target's code, or
+        with ``net.base`` the source's and the target's side by side."""
+        if self.nets["generator"].needs_source:
+            return torch.cat([self._code(source), self._code(target)], dim=-1)
+        return self._code(target)
+
     def _start_style_path(self, g: Generator) -> None:
         """With ``gan.shift_init = data``: G's shift and gain (and viseme map) fitted to the training
         split; with ``gan.freeze_style_path``: kept there."""
         cfg = self.cfg
+        self._start_base(g)
         if not cfg.net.style_to_output:
             return
         if cfg.gan.shift_init == "data":
@@ -282,6 +344,8 @@ class StarGANTrainer(Trainer):
         self.mouth = _mouth_columns(self.store) if lc.mouth == "cosine" else []
         self.motion = (motion_columns(self.store.rig, self.store.control_names, lc.motion_group)
                        if lc.lambda_motion > 0 else [])
+        self.speech = (motion_columns(self.store.rig, self.store.control_names, lc.motion_group)
+                       if lc.lambda_speech > 0 else [])
         self.mean = torch.as_tensor(self.store.mean, device=self.device)
         self.std = torch.as_tensor(self.store.std, device=self.device)
         # The training range in normalised units: what an export clamps G's output to.
@@ -311,13 +375,22 @@ class StarGANTrainer(Trainer):
             return self.nets["discriminator"](z.float(), self.gp_mode)[0].float()
 
     def _more_generator_terms(self, x: torch.Tensor, x_fake: torch.Tensor, src_logits: torch.Tensor | None,
-                              styles: torch.Tensor) -> Iterator[tuple[str, torch.Tensor]]:
+                              styles: torch.Tensor, code: torch.Tensor) -> Iterator[tuple[str, torch.Tensor]]:
         """G's terms beyond the paper's that are on, unweighted, each computed as the iteration
-        reaches it: the source style (``net.style_to_output``), motion and closure terms."""
+        reaches it: the source style (``net.style_to_output``), motion, closure, residual (``net.base``),
+        speech-correlation and jitter terms."""
         if src_logits is not None:
             yield "src", source_style_loss(src_logits, styles, self.axis_sizes)
         if self.motion:
             yield "motion", motion_loss(x, x_fake, self.motion, self.low, self.high)
+        if self.weights.residual > 0:
+            with torch.no_grad():
+                start = self.nets["generator"].start(x, code)
+            yield "residual", (x_fake.float() - start.float()).abs().mean()
+        if self.speech:
+            yield "speech", correlation_loss(x, x_fake, self.speech, self.std)
+        if self.weights.jitter > 0:
+            yield "jitter", jitter_hinge(x, x_fake)
         if self.closure_coef is not None:
             yield "closure", closure_loss(x, x_fake, self.mean, self.std, self.lip_gap.offset, self.closure_coef,
                                           self.cfg.loss.closure_gap)
@@ -327,7 +400,7 @@ class StarGANTrainer(Trainer):
         batch = self.sampler.sample()
         x, s = batch.controls, batch.styles
         s_trg = sample_target_styles(s, self.axis_sizes, self.change, self.cfg.gan.target_mode, self.target_gen)
-        c_org, c_trg = self._code(s), self._code(s_trg)
+        c_trg, c_back, c_same = self._g_code(s, s_trg), self._g_code(s_trg, s), self._g_code(s, s)
         G, D = self.fwd["generator"], self.fwd["discriminator"]
 
         # Critic step: real and fake windows in one forward pass.
@@ -355,11 +428,11 @@ class StarGANTrainer(Trainer):
             with frozen(self.nets["discriminator"]), self.autocast():
                 x_fake, _, src_logits = self.nets["generator"].forward_with_source(x, c_trg)
                 d_fake = D(x_fake)
-                x_cycle, _ = G(x_fake, c_org)
+                x_cycle, _ = G(x_fake, c_back)
                 mouth = mouth_loss(self.cfg.loss.mouth, x, x_fake, viseme_net=self.viseme,
                                    viseme_weights=self.viseme_weights, mouth=self.mouth, mean=self.mean, std=self.std)
-                x_same = G(x, c_org)[0] if weights.ident > 0 else None
-                more = self._more_generator_terms(x, x_fake, src_logits, s)
+                x_same = G(x, c_same)[0] if weights.ident > 0 else None
+                more = self._more_generator_terms(x, x_fake, src_logits, s, c_trg)
                 terms, g_metrics = generator_terms(d_fake, s_trg, self.axis_sizes, x, x_cycle, mouth, weights, x_same,
                                                    more)
                 loss_g = sum(terms.values())
@@ -391,8 +464,8 @@ class StarGANTrainer(Trainer):
             b = x.shape[0]
             s_trg = sample_target_styles(s, self.axis_sizes, self.change, self.cfg.gan.target_mode, gen)
             changed = s_trg != s
-            x_fake, _ = G(x, self._code(s_trg))
-            x_cycle, _ = G(x_fake, self._code(s))
+            x_fake, _ = G(x, self._g_code(s, s_trg))
+            x_cycle, _ = G(x_fake, self._g_code(s_trg, s))
             critic_real, _ = D(x)
             critic_fake, d_logits = D(x_fake)
             tally.add_mean("wasserstein", critic_real.float().mean() - critic_fake.float().mean(), b)
@@ -426,12 +499,24 @@ class StarGANTrainer(Trainer):
         self._g_metrics = {k: v.to(self.device) for k, v in state.get("g_metrics", {}).items()}
 
 
+#: With ``net.base``: the residual's smoothing and the speech gate's slow part, in seconds.
+RESIDUAL_SECONDS, SPEECH_SECONDS = 5 / 60, 0.5
+
+
+def _seen_moments(stats: StyleStatistics, key: tuple[int, ...]) -> Any:
+    """The moments of label combination ``key``, or, for one the training split lacks, of the
+    frames sharing as many of its labels (first axes first) as were seen."""
+    for n in range(len(key), 0, -1):
+        style = dict(enumerate(key[:n]))
+        if stats.seen(style):
+            return stats.moments(style)
+    return stats.moments({})
+
+
 def label_statistics(store: Any) -> tuple[torch.Tensor, torch.Tensor]:
     """``(shifts [C, N], log_gains [C, N])``: per style label, the training split's mean
     normalised controls of its frames and the log of their standard deviations, each minus
     its mean over the axis's labels (the start of G's per-label shift and gain)."""
-    import numpy as np
-
     takes = store.takes
     n = len(store.control_names)
     mean, std = np.asarray(store.mean, np.float64), np.asarray(store.std, np.float64)
@@ -461,10 +546,6 @@ def combination_statistics(store: Any) -> tuple[torch.Tensor, torch.Tensor]:
     order of :func:`~facts.train.networks.combination_code`): the training split's mean
     normalised controls of its frames and the log of their standard deviations. A combination
     without training frames gets the sum over the axes of :func:`label_statistics`."""
-    import itertools
-
-    import numpy as np
-
     takes = store.takes
     n = len(store.control_names)
     mean, std = np.asarray(store.mean, np.float64), np.asarray(store.std, np.float64)

@@ -1,0 +1,151 @@
+"""A generator on a statistical base (net.base = moments): it starts as the statistic, keeps closures,
+keeps the speech's slow motion, trains, exports and transfers with the take's own style."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from facts.cli import main
+from facts.datasets.store import open_dataset
+from facts.datasets.styles import one_hot
+from facts.evaluation.metrics import lip_gap_model
+from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
+from facts.statistics.closure import CLOSED_GAP
+from facts.statistics.fit import StyleStatistics
+from facts.statistics.methods import transfer_by_statistics
+from facts.toolkit.arkit import ARKIT_52
+from facts.toolkit.clip import Clip
+from facts.toolkit.errors import FactsError
+from facts.toolkit.formats import read_clip, write_clip
+from facts.toolkit.manifest import write_manifest
+from facts.train.closure_loss import LipGapCoefficients
+from facts.train.config import load_config
+from facts.train.statistics_path import speech_highpass
+from facts.train.train_stargan import StarGANTrainer
+
+CPU = None
+RECIPE = ["net.base=moments", "net.speech_group=mouth", "net.keep_closures=true", "net.hidden=16",
+          "net.enc_blocks=0", "net.dec_blocks=1", "net.dropout=0", "loss.mouth=none", "loss.lambda_cyc=0",
+          "loss.lambda_residual=10", "loss.lambda_speech=10", "loss.lambda_jitter=1", "loss.lambda_cls=10",
+          "gan.n_critic=2", "batch_size=8", "window=60", "val.every=0", "log.every=0", "threads=1"]
+
+
+def _take(rng: np.random.Generator, emotion: str, frames: int = 480) -> np.ndarray:
+    """ARKit takes: 'calm' sits low and moves slowly, 'keen' smiles and blinks; both close the lips."""
+    x = np.zeros((frames, len(ARKIT_52)), np.float32)
+    t = np.arange(frames) / 60.0
+    col = {n: i for i, n in enumerate(ARKIT_52)}
+    speech = 0.5 + 0.5 * np.sin(2 * np.pi * 3.0 * t + rng.uniform(0, 6))
+    x[:, col["jawOpen"]] = 0.25 * speech * (np.sin(2 * np.pi * 0.4 * t) > -0.3)
+    level, quick = (0.1, 0.5) if emotion == "calm" else (0.5, 4.0)
+    x[:, col["mouthSmileLeft"]] = x[:, col["mouthSmileRight"]] = level + 0.05 * np.sin(2 * np.pi * 0.2 * t)
+    x[:, col["browInnerUp"]] = 0.3 + 0.1 * np.sin(2 * np.pi * quick * t + rng.uniform(0, 6))
+    x[:, col["eyeBlinkLeft"]] = x[:, col["eyeBlinkRight"]] = (np.sin(2 * np.pi * quick * 0.3 * t) > 0.95) * 0.9
+    return np.clip(x + rng.normal(0, 0.003, x.shape), 0, 1).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    d = tmp_path_factory.mktemp("stats-g")
+    rng = np.random.default_rng(0)
+    rows = []
+    for k in range(6):
+        emotion = ("calm", "keen")[k % 2]
+        path = write_clip(Clip(_take(rng, emotion), ARKIT_52, 60.0), d / f"{emotion}{k}.csv")
+        rows.append({"take": f"{emotion}{k}", "animation": str(path), "emotion": emotion,
+                     "split": "val" if k >= 4 else "train"})
+    write_manifest(d / "m.csv", rows)
+    assert main(["build-dataset", str(d / "m.csv"), "-o", str(d / "ds"), "--styles", "emotion"]) == 0
+    return d
+
+
+def _trainer(store, run, extra=()):
+    gap = lip_gap_model(BlendshapeMesh.load(default_mesh_dir()), store.control_names)
+    lips = LipGapCoefficients(gap.names, gap.offset, gap.coef, gap.source)
+    return StarGANTrainer(load_config(None, RECIPE + list(extra)), store, run, CPU, lip_gap=lips)
+
+
+def test_it_starts_as_closure_safe_moment_matching(data, tmp_path):
+    store = open_dataset(data / "ds")
+    trainer = _trainer(store, tmp_path / "g", ["steps=1"])
+    g = trainer.nets["generator"].eval()
+    stats = StyleStatistics.from_store(store).with_lip_gap(lip_gap_model(BlendshapeMesh.load(default_mesh_dir()),
+                                                                        store.control_names))
+    row = int(store.takes.in_split("train")[0])
+    lo, n = int(store.takes.offset[row]), int(store.takes.length[row])
+    x = np.asarray(store.frames[lo : lo + n], np.float64)
+    src = int(store.takes.styles[row][0])
+    code = torch.as_tensor(np.concatenate([one_hot(np.array([[src]]), store.style_axes),
+                                           one_hot(np.array([[1 - src]]), store.style_axes)], -1))
+    z = torch.as_tensor(((x - store.mean) / store.std)[None], dtype=torch.float32)
+    with torch.no_grad():
+        y = g(z, code)[0][0].numpy() * store.std + store.mean
+    labels = store.style_axes[0][1]
+    expected = transfer_by_statistics(x, stats, {"emotion": labels[src]}, {"emotion": labels[1 - src]}, "moments")
+    assert np.abs(y - expected).max() < 1e-3
+    assert np.abs(y - x).max() > 0.2  # it does move the take
+
+
+def test_it_keeps_closures_and_the_speech(data, tmp_path):
+    store = open_dataset(data / "ds")
+    trainer = _trainer(store, tmp_path / "g", ["steps=1"])
+    g = trainer.nets["generator"].eval()
+    with torch.no_grad():
+        g.out.bias.fill_(1.0)  # a residual that would open every mouth
+    gap = lip_gap_model(BlendshapeMesh.load(default_mesh_dir()), store.control_names)
+    row = int(store.takes.in_split("train")[0])
+    lo, n = int(store.takes.offset[row]), int(store.takes.length[row])
+    x = np.asarray(store.frames[lo : lo + n], np.float64)
+    src = int(store.takes.styles[row][0])
+    code = torch.as_tensor(np.concatenate([one_hot(np.array([[src]]), store.style_axes)] * 2, -1))
+    z = torch.as_tensor(((x - store.mean) / store.std)[None], dtype=torch.float32)
+    with torch.no_grad():
+        y = g(z, code)[0][0].numpy() * store.std + store.mean
+    shut = gap.gap(x) < CLOSED_GAP
+    assert shut.sum() > 50 and (gap.gap(y)[shut] < CLOSED_GAP).all()
+    # a constant residual is all slow: on the moving jaw it is taken off, on still controls it stays
+    jaw, still = store.control_names.index("jawOpen"), store.control_names.index("cheekPuff")
+    free = ~np.convolve(shut, np.ones(25), "same").astype(bool)
+    assert np.abs(y[free, jaw] - x[free, jaw]).max() < 0.05
+    assert (y[:, still] - x[:, still]).mean() > 0.5 * store.std[still]
+
+
+def test_speech_highpass_takes_only_the_slow_part_of_moving_controls() -> None:
+    t = torch.arange(240, dtype=torch.float32) / 60
+    x = torch.stack([torch.sin(2 * torch.pi * 2 * t), torch.zeros(240)], -1)[None]  # moving, still
+    slow = torch.ones(1, 240, 2) * 0.5
+    quick = torch.stack([torch.sin(2 * torch.pi * 12 * t)] * 2, -1)[None] * 0.1
+    out = speech_highpass(slow + quick, x, torch.tensor([1.0, 1.0]), torch.ones(2), 31)
+    mid = out[0, 40:-40, 0]
+    assert abs(float(mid.mean())) < 0.01  # the slow 0.5 is gone
+    assert abs(float(mid.abs().mean()) - 0.1 * 2 / np.pi) < 0.01  # the quick part is kept
+    assert torch.allclose(out[0, :, 1], (slow + quick)[0, :, 1])  # a still control is left free
+
+
+def test_it_trains_exports_and_transfers_with_the_takes_own_style(data, tmp_path):
+    run = tmp_path / "g"
+    assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(run), *RECIPE, "steps=6",
+                 "ckpt.every=6"]) == 0
+    assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "g.onnx")]) == 0
+    take = data / "calm0.csv"
+    assert main(["transfer", str(take), "--model", str(tmp_path / "g.v1.onnx"), "--from", "emotion=calm",
+                 "--style", "emotion=keen", "-o", str(tmp_path / "keen.csv")]) == 0
+    a, b = read_clip(take), read_clip(tmp_path / "keen.csv")
+    smile = a.names.index("MouthSmileLeft")  # written as Live Link Face spells it
+    assert b.values[:, smile].mean() > a.values[:, smile].mean() + 0.2
+    with pytest.raises(FactsError, match="reads the take's own style too"):
+        from facts.export.backends import open_generator
+        from facts.export.transfer import style_code
+        style_code(open_generator(tmp_path / "g.v1.onnx"), {"emotion": "keen"})
+    assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "s.onnx"), "--streaming"]) == 1
+
+
+def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
+    store = open_dataset(data / "ds")
+    with pytest.raises(FactsError, match="net.speech_group belongs to a generator on a statistical base"):
+        StarGANTrainer(load_config(None, ["net.speech_group=mouth", "loss.mouth=none", "steps=1"]), store,
+                       tmp_path / "a", CPU)
+    with pytest.raises(FactsError, match="turn off net.style_to_output"):
+        _trainer(store, tmp_path / "b", ["net.style_to_output=true", "steps=1"])

@@ -1,0 +1,115 @@
+"""The generator's statistics path: G as a learned correction on top of closure-safe moment matching.
+
+With ``net.base = "moments"`` (:class:`facts.train.networks.GeneratorOptions`) the generator is told
+the take's own style as well as the target (its style input is ``[source code, target code]``) and
+starts from what the statistics alone would do: per-control moment matching between the two
+styles' training moments, per combination of labels (:class:`MomentBase`, frozen at the training
+split, the same map as ``facts transfer --method moments``), clipped to the training range. Its
+trunk reads the input and that base and adds a residual, so training can only add to the best
+statistic: where the data shows no more, G stays the statistic. The pieces:
+
+- :class:`MomentBase`: the moment-matching map between codes (one-hot or blended);
+- :func:`box_smooth`: a centred moving average along time (the residual is smoothed over a few
+  frames, so a critic cannot be satisfied with frame-to-frame noise);
+- :func:`speech_highpass`: with ``net.speech_group`` (e.g. ``mouth``), the residual of a control
+  that moves in the input (its spread, in raw units, from 1e-3 to 1e-2 and above) loses its slow
+  part (a moving average of ``speech_window`` frames, half a second), so the speech's own motion
+  passes through and only the quick detail may change; a control still in the input stays free,
+  so a style may give it motion it did not have;
+- :class:`ClosureKeeper`: the output's closed lips kept closed where the input's are
+  (:func:`facts.statistics.closure.keep_closures`, in normalised units), spread only forward in
+  time when the generator must stream.
+
+:func:`combination_code` is the code of label combinations from per-axis codes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from facts.statistics.closure import CLOSED_GAP, MARGIN, keep_closures
+
+#: Raw spread over which a control of the speech group goes from "still" (free residual) to
+#: "moving" (its slow motion kept): the evaluation's "moves" threshold, and ten times it.
+SPEECH_STILL, SPEECH_MOVING = 1e-3, 1e-2
+_MIN_SD = 1e-6
+
+
+def combination_code(per_axis: list[torch.Tensor]) -> torch.Tensor:
+    """Per-axis codes ``[..., C_a]`` (one-hot or probabilities) -> the code of their label
+    combinations ``[..., prod C_a]``, the outer product (first axis slowest); it sums to 1
+    when each axis does, so blended codes blend the combinations."""
+    out = per_axis[0]
+    for p in per_axis[1:]:
+        out = (out.unsqueeze(-1) * p.unsqueeze(-2)).flatten(-2)
+    return out
+
+
+def box_smooth(r: torch.Tensor, frames: int) -> torch.Tensor:
+    """``r [B, T, N]`` averaged over a centred window of ``frames`` (odd; the ends repeated)."""
+    if frames <= 1 or r.shape[1] < 2:
+        return r
+    b, t, n = r.shape
+    z = r.transpose(1, 2).reshape(b * n, 1, t)
+    z = nn.functional.pad(z, (frames // 2, frames // 2), mode="replicate")
+    return nn.functional.avg_pool1d(z, frames, 1).reshape(b, n, t).transpose(1, 2)
+
+
+def speech_highpass(residual: torch.Tensor, x: torch.Tensor, columns: torch.Tensor, raw_std: torch.Tensor,
+                    frames: int) -> torch.Tensor:
+    """The residual with its slow part taken off the ``columns`` (mask ``[N]``) that move in ``x``
+    (normalised ``[B, T, N]``; ``raw_std`` turns its spread to raw units); see the module doc."""
+    spread = (x.std(dim=1, keepdim=True) * raw_std).clamp_min(1e-12) if x.shape[1] > 1 else x.new_zeros(x.shape)
+    moving = ((torch.log10(spread) - math.log10(SPEECH_STILL)) / math.log10(SPEECH_MOVING / SPEECH_STILL))
+    moving = moving.clamp(0.0, 1.0) * columns
+    return residual - moving * box_smooth(residual, frames)
+
+
+class MomentBase(nn.Module):
+    """Per-control moment matching between label combinations, in normalised units.
+
+    ``mean`` and ``sd`` ``[K, N]`` hold each combination's training moments (a persistent buffer:
+    saved with the weights, set by the trainer); ``low`` and ``high`` the training range.
+    """
+
+    def __init__(self, n_controls: int, axis_sizes: tuple[int, ...]) -> None:
+        super().__init__()
+        self.axis_sizes = tuple(int(a) for a in axis_sizes)
+        k = math.prod(self.axis_sizes)
+        self.register_buffer("mean", torch.zeros(k, n_controls))
+        self.register_buffer("sd", torch.ones(k, n_controls))
+        self.register_buffer("low", torch.full((n_controls,), -1e4))
+        self.register_buffer("high", torch.full((n_controls,), 1e4))
+
+    def _moments(self, code: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        w = combination_code(list(torch.split(code, list(self.axis_sizes), dim=-1))).to(self.mean.dtype)
+        return w @ self.mean, w @ self.sd
+
+    def forward(self, x: torch.Tensor, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """``x [B, T, N]`` moved from codes ``source`` to ``target`` ``[B, C]``, clipped to the range."""
+        ms, ss = self._moments(source)
+        mt, st = self._moments(target)
+        gain = torch.where(ss > _MIN_SD, st / ss.clamp_min(_MIN_SD), torch.ones_like(ss))
+        y = (x - ms.unsqueeze(1).to(x.dtype)) * gain.unsqueeze(1).to(x.dtype) + mt.unsqueeze(1).to(x.dtype)
+        return torch.maximum(torch.minimum(y, self.high.to(x.dtype)), self.low.to(x.dtype))
+
+
+class ClosureKeeper(nn.Module):
+    """Closed lips kept closed (see the module doc); ``coef`` and ``offset`` are the lip gap in
+    normalised units (persistent buffers, set by the trainer from the face mesh); ``spread`` the
+    frames over which a correction fades in and out."""
+
+    def __init__(self, n_controls: int, spread: float, causal: bool) -> None:
+        super().__init__()
+        self.spread = float(spread)
+        self.causal = bool(causal)
+        self.register_buffer("coef", torch.zeros(n_controls))
+        self.register_buffer("offset", torch.zeros(()))
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        # keep_closures reads the spread in frames at 60 fps: at that rate it is this spread's own.
+        return keep_closures(x, y, self.coef.to(y.dtype), float(self.offset), CLOSED_GAP, MARGIN, self.spread, 60.0,
+                             self.causal)
