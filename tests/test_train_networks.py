@@ -6,14 +6,19 @@ import pytest
 import torch
 
 from facts.phonemes.visemes import N_VISEMES
+from facts.toolkit import limits
+from facts.toolkit.errors import FactsError
 from facts.train.gru import GRU, resolve_gp_mode, unrolled_gru
 from facts.train.networks import (
     Discriminator,
     Generator,
+    GeneratorOptions,
     NetSpec,
     StyleClassifier,
     VisemeClassifier,
+    VisemeReader,
     build_network,
+    parameter_count,
     split_axes,
 )
 
@@ -141,3 +146,31 @@ def test_spec_round_trip_and_errors():
         build_network(spec("viseme", dropout=1.0))
     with pytest.raises(ValueError, match="style"):
         build_network(NetSpec(kind="generator", n_controls=3))
+
+
+_READER = NetSpec(kind="viseme", n_controls=4, hidden=8, enc_blocks=1, dec_blocks=1, viseme_lookahead=1)
+_PATH = VisemeReader(spec=_READER, index=(0, 1, 2, 5), scale=(1.0,) * 4, shift=(0.0,) * 4, columns=(0, 1))
+_STYLED = {"style_to_output": True}
+
+
+@pytest.mark.parametrize("kind,options", [
+    ("generator", {}), ("discriminator", {}), ("viseme", {}), ("style", {}),
+    ("generator", {**_STYLED, "style_scale": True}),
+    ("generator", {**_STYLED, "style_combos": True}),
+    ("generator", {**_STYLED, "style_scale": True, "style_combos": True, "viseme_path": _PATH}),
+    ("generator", {**_STYLED, "style_scale": True, "style_combos": True, "viseme_path": _PATH, "viseme_context": 2,
+                   "viseme_map_hidden": 5}),
+])
+def test_parameter_count_is_what_building_allocates(kind, options):
+    s = NetSpec(kind=kind, n_controls=N, axis_sizes=AXES, hidden=16, enc_blocks=2, dec_blocks=1,
+                generator=GeneratorOptions(**options))
+    assert parameter_count(s) == sum(p.numel() for p in build_network(s).parameters())
+
+
+def test_a_spec_past_the_size_bound_is_refused_before_building():
+    with pytest.raises(FactsError, match=r"hidden 1048576, enc_blocks 1, dec_blocks 1, n_controls 7, axis_sizes "
+                                         r"\[3, 2\] makes a network of 1\.1e\+13 parameters"):
+        NetSpec(kind="generator", n_controls=N, axis_sizes=AXES, hidden=2**20, enc_blocks=1, dec_blocks=1)
+    with pytest.raises(FactsError, match=f"more than the {limits.MAX_NETWORK_BLOCKS} facts builds"):
+        NetSpec(kind="viseme", n_controls=N, hidden=1, enc_blocks=limits.MAX_NETWORK_BLOCKS)
+    assert parameter_count(NetSpec(kind="viseme", n_controls=N, hidden=2048)) < limits.MAX_NETWORK_PARAMETERS

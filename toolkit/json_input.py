@@ -74,12 +74,14 @@ ANY: Spec = _Any()
 @dataclass(frozen=True)
 class Num(Spec):
     """A finite number (never a boolean) from ``lo`` to ``hi``; ``above`` makes ``lo`` exclusive;
-    ``whole`` asks for an integer value."""
+    ``whole`` asks for an integer value; ``finite=False`` also takes NaN and the infinities
+    (written by Python's ``json`` as ``NaN``, ``Infinity``)."""
 
     lo: float | None = None
     hi: float | None = None
     above: bool = False
     whole: bool = False
+    finite: bool = True
 
     def _wanted(self) -> str:
         kind = "a whole number" if self.whole else "a number"
@@ -91,9 +93,12 @@ class Num(Spec):
         return kind + (" " + " and ".join(parts) if parts else "")
 
     def check(self, value: Any, where: str) -> None:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        # An int is never converted to a float: one of 400 digits would overflow it.
+        if ok and isinstance(value, float) and not math.isfinite(value):
+            ok = not self.finite and self.lo is None and self.hi is None and not self.whole
         if ok and self.whole:
-            ok = float(value).is_integer()
+            ok = isinstance(value, int) or value.is_integer()
         if ok and self.lo is not None:
             ok = value > self.lo if self.above else value >= self.lo
         if ok and self.hi is not None:

@@ -11,7 +11,10 @@ its config key), control names
 and rig, frame rate, style axes and labels, normalisation mean/std, per-control min/max of the
 training data (raw units), the viseme set, the dataset fingerprint, the step, the latest
 validation metrics and ``tensors_sha256``, a content hash of every tensor (name, dtype, shape,
-bytes). Loading never unpickles anything, verifies that hash (a flipped byte is a damaged
+bytes). Loading never unpickles anything, checks the header against :data:`HEADER_SPEC`
+(``step: "x"``, ``parts: 5`` or ``data.fps: 0`` is one line naming the checkpoint and the
+field; a part's network larger than :func:`facts.toolkit.limits.check_network_size` allows is
+refused before anything is allocated), verifies that hash (a flipped byte is a damaged
 checkpoint, not a slightly different model) and refuses non-finite weights, naming the tensor.
 
 - :func:`save_checkpoint` writes one atomically; :func:`load_checkpoint` reads it back as a
@@ -42,17 +45,56 @@ from torch import nn
 
 from facts import __version__
 from facts.phonemes.visemes import VISEMES
+from facts.toolkit import limits
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
-from facts.toolkit.json_input import Obj, loads
+from facts.toolkit.json_input import ANY, Bool, List, Map, Nullable, Num, Obj, Str, check, loads
 
-from .networks import NetSpec, build_network
+from .networks import NETWORK_KINDS, SOURCE_POOLS, NetSpec, build_network
 
 SCHEMA = "facts.checkpoint"
 VERSION = 2
 KNOWN_VERSIONS: tuple[int, ...] = (1, 2)
 MODEL_KINDS: tuple[str, ...] = ("viseme", "style", "stargan")
 _DEFAULT_PART = {"viseme": ("viseme",), "style": ("style",), "stargan": ("generator_ema", "generator")}
+
+# Header fields as this build reads them (versions 1 and 2). Sizes only need to be whole and
+# positive here: what they would allocate is bounded when the spec is made (NetSpec).
+_COUNT, _SIZE = Num(0, whole=True), Num(1, whole=True)
+_FLOAT32 = float(np.finfo(np.float32).max)
+_VALUES = List(Num(-_FLOAT32, _FLOAT32))
+_NET_FIELDS: dict[str, Any] = {
+    "kind": Str(choices=NETWORK_KINDS), "n_controls": _SIZE, "hidden": _SIZE, "enc_blocks": _COUNT,
+    "dec_blocks": _COUNT,
+}
+_NET_OPTIONAL: dict[str, Any] = {
+    "axis_sizes": List(_SIZE), "dropout": Num(0, 1), "leaky_slope": Num(0), "n_visemes": _SIZE,
+    "viseme_lookahead": _COUNT, "extra": Map(),
+}
+_READER = Obj({"spec": Obj(_NET_FIELDS, _NET_OPTIONAL), "index": List(_COUNT), "scale": _VALUES,
+               "shift": _VALUES, "columns": List(_COUNT)})
+_GENERATOR = Obj(optional={
+    **{key: Bool() for key in ("style_to_output", "style_scale", "style_combos", "source_detach", "zero_out",
+                               "viseme_causal")},
+    "source_pool": Str(choices=SOURCE_POOLS), "affine_group": List(_COUNT), "affine_pivot": _VALUES,
+    "viseme_path": Nullable(_READER), "viseme_context": _COUNT, "viseme_map_hidden": _COUNT,
+})
+HEADER_SPEC = Obj({
+    "kind": Str(choices=MODEL_KINDS),
+    "step": _COUNT,
+    "parts": Map(Obj(_NET_FIELDS, {**_NET_OPTIONAL, "generator": _GENERATOR})),
+    "data": Obj({
+        "controls": List(Str(), min_len=1, unique=True), "rig": Str(),
+        "fps": Num(0, limits.MAX_FPS, above=True),
+        "style_axes": List(List(ANY, min_len=2, max_len=2)),
+        "mean": _VALUES, "std": List(Num(0, _FLOAT32, above=True)), "min": _VALUES, "max": _VALUES,
+        "dataset_fingerprint": Str(empty=True),
+    }, optional={"visemes": List(Str())}),
+}, optional={
+    "config": Map(), "metrics": Map(Num(finite=False)), "tensors_sha256": Str(), "facts_version": Str(empty=True),
+    "git_commit": Nullable(Str()), "created": Str(empty=True),
+})
+"""What a checkpoint header must hold (:func:`read_header` checks it once schema and version are known)."""
 
 
 @dataclass(frozen=True)
@@ -193,12 +235,16 @@ def _generator_options_v1(extra: dict[str, Any]) -> dict[str, Any]:
 
 def _specs(path: Path, header: dict[str, Any]) -> dict[str, NetSpec]:
     """Each part's spec from a checked header (:func:`read_header`)."""
-    try:
-        return {name: spec_from_json(s, header["version"]) for name, s in header["parts"].items()}
-    except _RemovedOption as e:
-        raise FactsError(f"{path}: {e}") from None
-    except (KeyError, TypeError, ValueError) as e:
-        raise FormatError(path, f"incomplete checkpoint header: {e}") from None
+    specs = {}
+    for name, s in header["parts"].items():
+        try:
+            specs[name] = spec_from_json(s, header["version"])
+        except _RemovedOption as e:
+            raise FactsError(f"{path}: {e}") from None
+        except (KeyError, TypeError, ValueError, FactsError) as e:
+            # FactsError: a network larger than facts.toolkit.limits allows (a damaged or hostile header).
+            raise FormatError(path, f"checkpoint part {name!r}: {e}") from None
+    return specs
 
 
 def git_commit() -> str | None:
@@ -276,16 +322,17 @@ def read_header(path: str | Path) -> dict[str, Any]:
         raise FormatError(path, f"not a safetensors checkpoint ({e})") from None
     if "facts" not in meta:
         raise FormatError(path, "a safetensors file without a facts checkpoint header")
-    try:
-        header = loads(meta["facts"], path, "the checkpoint header", Obj())
-    except json.JSONDecodeError as e:
-        raise FormatError(path, f"damaged checkpoint header: {e}") from None
+    header = loads(meta["facts"], path, "the checkpoint header", Obj())
     if header.get("schema") != SCHEMA:
         raise FormatError(path, f"schema {header.get('schema')!r} is not {SCHEMA!r}")
     if header.get("version") not in KNOWN_VERSIONS:
         raise SchemaVersionError(path, SCHEMA, header.get("version"), KNOWN_VERSIONS)
-    if header.get("kind") not in MODEL_KINDS:
-        raise FormatError(path, f"unknown model kind {header.get('kind')!r}")
+    check(header, HEADER_SPEC, path, "the checkpoint header")
+    data = header["data"]
+    for key in ("mean", "std", "min", "max"):
+        if len(data[key]) != len(data["controls"]):
+            raise FormatError(path, f"the checkpoint header field 'data.{key}' holds {len(data[key])} values for "
+                              f"{len(data['controls'])} controls")
     return header
 
 
@@ -330,7 +377,10 @@ def build_model(ckpt: Checkpoint, part: str | None = None) -> nn.Module:
     """Rebuild ``part`` (default :meth:`Checkpoint.default_part`) with its weights, in eval mode."""
     part = part or ckpt.default_part()
     state = ckpt.state_dict(part)
-    model = build_network(ckpt.specs[part])
+    try:
+        model = build_network(ckpt.specs[part])
+    except ValueError as e:
+        raise FormatError(ckpt.path, f"checkpoint part {part!r}: {e}") from None
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as e:

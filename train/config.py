@@ -26,7 +26,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from facts.toolkit import limits
 from facts.toolkit.errors import FactsError
+
+from .networks import trunk_parameters
 
 
 class ConfigError(FactsError):
@@ -382,7 +385,8 @@ def _check_value(key: str, tp: Any, value: Any, where: str) -> Any:
     raise TypeError(f"unsupported config field type {tp!r}")  # a schema bug, not user input
 
 
-def _apply(obj: Any, data: dict[str, Any], prefix: str, where: str) -> None:
+def _apply(obj: Any, data: dict[str, Any], prefix: str, where: str, origins: dict[str, str]) -> None:
+    """Set ``data``'s keys on ``obj``, recording in ``origins`` where each key was set."""
     hints = typing.get_type_hints(type(obj))
     names = {f.name for f in dataclasses.fields(obj)}
     for k, v in data.items():
@@ -396,9 +400,10 @@ def _apply(obj: Any, data: dict[str, Any], prefix: str, where: str) -> None:
         if dataclasses.is_dataclass(tp):
             if not isinstance(v, dict):
                 raise ConfigError(f"{where}{key}: expected a table of settings, got {v!r}")
-            _apply(getattr(obj, k), v, f"{key}.", where)
+            _apply(getattr(obj, k), v, f"{key}.", where, origins)
         else:
             setattr(obj, k, _check_value(key, tp, v, where))
+            origins[key] = where
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -418,6 +423,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
     """Defaults, then the TOML file at ``path``, then each ``key=value`` override, checked."""
     cfg = TrainConfig()
+    origins: dict[str, str] = {}
     if path is not None:
         p = Path(path)
         try:
@@ -430,14 +436,52 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
             raise ConfigError(f"{p}: not UTF-8 text ({e.reason} at byte {e.start})") from None
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{p}: not valid TOML: {e}") from None
-        _apply(cfg, data, "", f"{p}: ")
+        _apply(cfg, data, "", f"{p}: ", origins)
     for text in overrides:
         parts, value = parse_override(text)
         nested: dict[str, Any] = {parts[-1]: value}
         for part in reversed(parts[:-1]):
             nested = {part: nested}
-        _apply(cfg, nested, "", f"override {text!r}: ")
+        _apply(cfg, nested, "", f"override {text!r}: ", origins)
+    _check_network_size(cfg, origins)
     return cfg
+
+
+_SIZE_KEYS = ("net.hidden", "net.enc_blocks", "net.dec_blocks", "net.viseme_map_hidden")
+
+
+def _smallest_network(sizes: dict[str, int]) -> tuple[int, int]:
+    """Parameters and residual blocks of the smallest network of these ``net.*`` sizes: one control,
+    one style (the viseme map's width counts with its square, its middle layer)."""
+    blocks = sizes["net.enc_blocks"] + sizes["net.dec_blocks"]
+    return trunk_parameters(1, sizes["net.hidden"], blocks) + sizes["net.viseme_map_hidden"] ** 2, blocks
+
+
+def _check_network_size(cfg: TrainConfig, origins: dict[str, str]) -> None:
+    """Refuse network sizes whose smallest network would already hold more than
+    :func:`facts.toolkit.limits.check_network_size` allows, naming the keys to blame (those whose
+    default would make it fit, else every one that was set) and where each was set; the exact
+    bound is checked again on each network's spec."""
+    sizes = {key: getattr(cfg.net, key.removeprefix("net.")) for key in _SIZE_KEYS}
+    parameters, blocks = _smallest_network(sizes)
+    if parameters <= limits.MAX_NETWORK_PARAMETERS and blocks <= limits.MAX_NETWORK_BLOCKS:
+        return
+    defaults = NetConfig()
+
+    def fits_without(key: str) -> bool:
+        n, b = _smallest_network({**sizes, key: getattr(defaults, key.removeprefix("net."))})
+        return n <= limits.MAX_NETWORK_PARAMETERS and b <= limits.MAX_NETWORK_BLOCKS
+
+    named = [k for k in _SIZE_KEYS if k in origins and fits_without(k)] or [k for k in _SIZE_KEYS if k in origins]
+    sources = {origins[k] for k in named}
+    if len(sources) == 1:
+        where, subject = sources.pop(), ", ".join(f"{k} = {sizes[k]}" for k in named)
+    else:
+        where, subject = "", ", ".join(f"{k} = {sizes[k]} ({origins[k].removesuffix(': ')})" for k in named)
+    try:
+        limits.check_network_size(parameters, blocks, subject, "networks of at least")
+    except FactsError as e:
+        raise ConfigError(f"{where}{e}") from None
 
 
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:

@@ -58,8 +58,10 @@ layer except the GRU and the output heads. They run on any sequence length.
 
 Style logits concatenate the axes in dataset order; :func:`split_axes` cuts them per axis.
 :class:`NetSpec` holds every hyperparameter needed to rebuild a network
-(:func:`build_network`); checkpoints store it (:meth:`NetSpec.to_json`). Raises
-:class:`ValueError` on a bad spec.
+(:func:`build_network`); checkpoints store it (:meth:`NetSpec.to_json`).
+:func:`parameter_count` counts a spec's parameters without building it, and a spec larger than
+:func:`facts.toolkit.limits.check_network_size` allows is refused when it is made. Raises
+:class:`ValueError` on a bad spec, :class:`~facts.toolkit.errors.FactsError` on one too large.
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ import torch
 from torch import nn
 
 from facts.phonemes.visemes import N_VISEMES
+from facts.toolkit import limits
 
 from .gru import GRU
 from .layers import Dropout, LeakyReLU
@@ -206,6 +209,14 @@ class NetSpec:
             raise ValueError(f"a {self.kind} network has no generator options")
         if self.kind != "viseme" and self.viseme_lookahead:
             raise ValueError(f"a {self.kind} network has no viseme_lookahead")
+        subject = (f"hidden {self.hidden}, enc_blocks {self.enc_blocks}, dec_blocks {self.dec_blocks}, "
+                   f"n_controls {self.n_controls}")
+        if self.axis_sizes:
+            sizes = str(list(self.axis_sizes))
+            subject += f", axis_sizes {sizes if len(sizes) <= 40 else sizes[:36] + ' ...]'}"
+        if self.generator.viseme_map_hidden:
+            subject += f", viseme_map_hidden {self.generator.viseme_map_hidden}"
+        limits.check_network_size(parameter_count(self), self.enc_blocks + self.dec_blocks, subject)
 
     @property
     def n_styles(self) -> int:
@@ -595,6 +606,46 @@ def build_network(spec: NetSpec) -> nn.Module:
     except KeyError:
         raise ValueError(f"unknown network kind {spec.kind!r}; known: {', '.join(NETWORK_KINDS)}") from None
     return cls(spec)
+
+
+def _linear(n_in: int, n_out: int, bias: bool = True) -> int:
+    return n_in * n_out + (n_out if bias else 0)
+
+
+def trunk_parameters(in_features: int, hidden: int, blocks: int) -> int:
+    """Parameters of a :class:`Trunk` reading ``in_features`` with ``blocks`` residual blocks in
+    all (encoder and decoder): its input layer, the blocks and the GRU's two gate matrices."""
+    h = max(int(hidden), 0)
+    return _linear(in_features, h) + max(int(blocks), 0) * 2 * _linear(h, h) + 2 * _linear(h, 3 * h)
+
+
+def parameter_count(spec: NetSpec) -> int:
+    """How many parameters :func:`build_network` of ``spec`` holds, counted from the spec alone
+    (no memory is taken), so a hostile size can be refused before anything is allocated; an
+    unknown kind counts its trunk."""
+    n, h, c = max(spec.n_controls, 0), max(spec.hidden, 0), max(spec.n_styles, 0)
+    blocks = spec.enc_blocks + spec.dec_blocks
+    if spec.kind == "discriminator":
+        return trunk_parameters(n, h, blocks) + _linear(h, 1) + _linear(h, max(c, 1))
+    if spec.kind == "viseme":
+        return trunk_parameters(n, h, blocks) + _linear(h, spec.n_visemes)
+    if spec.kind == "style":
+        return trunk_parameters(n, h, blocks) + _linear(h, c)
+    if spec.kind != "generator":
+        return trunk_parameters(n, h, blocks)
+    g = spec.generator
+    total = trunk_parameters(n + c, h, blocks) + _linear(h, n)
+    codes = n_combinations(spec.axis_sizes) if g.style_combos else c
+    if g.style_to_output:
+        total += _linear(h, c) + _linear(codes, n, bias=False) * (2 if g.style_scale else 1)
+    if g.viseme_path is not None:
+        reader = g.viseme_path.spec
+        features, outputs = reader.n_visemes * (2 * g.viseme_context + 1), codes * n
+        total += parameter_count(reader) + _linear(features, outputs, bias=False)
+        if g.viseme_map_hidden:
+            m = g.viseme_map_hidden
+            total += _linear(features, m) + _linear(m, m) + _linear(m, outputs, bias=False)
+    return total
 
 
 def n_combinations(axis_sizes: tuple[int, ...]) -> int:

@@ -140,12 +140,15 @@ def data_info(store: Any) -> DataInfo:
 def net_spec(kind: str, cfg: TrainConfig, store: Any) -> NetSpec:
     """The :class:`NetSpec` of a ``kind`` network for ``store``'s controls and styles."""
     n = cfg.net
-    return NetSpec(
-        kind=kind, n_controls=len(store.control_names),
-        axis_sizes=tuple(len(labels) for _, labels in store.style_axes),
-        hidden=n.hidden, enc_blocks=n.enc_blocks, dec_blocks=n.dec_blocks,
-        dropout=n.dropout, leaky_slope=n.leaky_slope,
-    )
+    try:
+        return NetSpec(
+            kind=kind, n_controls=len(store.control_names),
+            axis_sizes=tuple(len(labels) for _, labels in store.style_axes),
+            hidden=n.hidden, enc_blocks=n.enc_blocks, dec_blocks=n.dec_blocks,
+            dropout=n.dropout, leaky_slope=n.leaky_slope,
+        )
+    except FactsError as e:  # a network too large for this dataset's controls and styles
+        raise FactsError(f"{store.path}: {e}") from None
 
 
 @contextlib.contextmanager
