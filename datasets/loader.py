@@ -16,7 +16,8 @@ for a ``torch.utils.data.DataLoader``; item ``i`` is window ``i`` of the sampler
 Both return :class:`WindowBatch` (a ``NamedTuple``, which the DataLoader's default collate
 stacks field by field). A ``window`` T other than the build's recomputes the valid starts
 (takes shorter than T give no windows). Raises :class:`FactsError` for an empty split or a
-state from a different dataset.
+state from a different dataset; :class:`FormatError` naming the dataset's ``meta.json`` and the
+control when its normalisation statistics make a control's values non-finite (a std of 0).
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from facts.toolkit.errors import FactsError
+from facts.toolkit.errors import FactsError, FormatError
 
-from .store import DatasetStore
+from .store import META, DatasetStore
 
 
 class WindowBatch(NamedTuple):
@@ -53,6 +54,21 @@ def _split_windows(
         )
     takes = store.window_takes(split, T)
     return T, starts, store.takes.styles[takes], store.takes.has_visemes[takes]
+
+
+def check_normalised(store: DatasetStore, finite: np.ndarray) -> None:
+    """Refuse ``store`` when normalising a control gives non-finite values (``finite``: bool
+    ``[N]``, whether each control's normalised frames all are), naming the first such control
+    and its statistics: a zero or vanishing std, or a mean or std float32 cannot hold, would
+    otherwise reach training as a NaN loss."""
+    bad = np.flatnonzero(~np.asarray(finite, bool))
+    if not len(bad):
+        return
+    i = int(bad[0])
+    more = f" (and {len(bad) - 1} other controls)" if len(bad) > 1 else ""
+    raise FormatError(store.path / META, f"the normalisation of control {store.control_names[i]!r}{more} "
+                      f"(mean {float(store.mean[i]):.6g}, std {float(store.std[i]):.6g}) makes its values non-finite; "
+                      "std must be above 0 (facts build-dataset keeps it at 0.001 or more): rebuild the dataset")
 
 
 class DeviceWindowSampler:
@@ -79,6 +95,7 @@ class DeviceWindowSampler:
         mean = torch.from_numpy(store.mean).to(self.device)
         std = torch.from_numpy(store.std).to(self.device)
         self._frames = torch.tensor(np.asarray(store.frames), device=self.device).sub_(mean).div_(std)
+        check_normalised(store, torch.isfinite(self._frames).all(dim=0).cpu().numpy())
         self._visemes = torch.tensor(np.asarray(store.visemes), device=self.device)
         self._has = torch.from_numpy(store.takes.frame_has_visemes()).to(self.device)
         self._starts = torch.from_numpy(starts).to(self.device)
