@@ -3,10 +3,12 @@
 Every error a user can cause is a :class:`FactsError`; the CLI prints its message on one line
 and exits non-zero (tracebacks only with ``--debug``). Messages name the file and, where it
 applies, the line or frame and the column, so the user can go straight to the problem.
+:func:`first_sentence` shortens a library's exception to what fits in such a line.
 """
 
 from __future__ import annotations
 
+import re
 from os import PathLike
 
 
@@ -80,3 +82,12 @@ class MissingDependencyError(FactsError):
 
     def __reduce__(self):
         return (MissingDependencyError, self._args)
+
+
+def first_sentence(e: BaseException, limit: int = 200) -> str:
+    """The first sentence of ``e``'s message (its type's name when it has none), without a leading
+    ``[file.cc:123]`` source location: libraries' messages run to paragraphs of advice, and a
+    :class:`FactsError` quoting one must stay one line."""
+    text = re.sub(r"^\[[^\]]*\]\s*", "", str(e).strip())
+    first = text.splitlines()[0].split(". ")[0] if text else type(e).__name__
+    return first if len(first) <= limit else first[: limit - 3] + "..."

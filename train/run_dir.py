@@ -11,26 +11,31 @@
 
 A step's pair of files is complete when both exist (each is written atomically, the state
 first), so :meth:`RunDir.latest` never picks a half-written step. State files hold only
-tensors and plain numbers and are read with ``torch.load(weights_only=True)``.
+tensors and plain numbers and are read with ``torch.load(weights_only=True)``: a state file
+holding any other Python object (a pickle facts did not write) is refused, never unpickled.
 Raises :class:`~facts.toolkit.errors.FactsError` when there is nothing to resume.
 """
 
 from __future__ import annotations
 
 import io
+import pickle
 import re
 import shutil
+import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from facts.toolkit.atomic import atomic_file
-from facts.toolkit.errors import FactsError, SchemaVersionError
+from facts.toolkit.errors import FactsError, SchemaVersionError, first_sentence
+from facts.toolkit.input_files import read_head
 
 STATE_SCHEMA = "facts.train_state"
 STATE_VERSION = 1
 _STEP_RE = re.compile(r"^step-(\d+)\.safetensors$")
+_ZIP_MAGIC = b"PK\x03\x04"  # torch.save's archive format
 
 
 class RunDir:
@@ -108,10 +113,20 @@ def save_state(path: Path, state: dict[str, Any]) -> None:
 
 def load_state(path: Path) -> dict[str, Any]:
     """Read a resume-state file (no code is unpickled) and check its version."""
+    if read_head(path, 4, "resume-state file") != _ZIP_MAGIC:
+        raise FactsError(f"{path}: not a facts resume-state file (not the zip archive torch.save writes; a bare "
+                         "pickle is never loaded)")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch's notes on foreign pickle protocols: the refusal says it
+            state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        # torch's weights-only loader refused a Python object (its message, six lines, suggests
+        # weights_only=False, which would run whatever the file holds).
+        raise FactsError(f"{path}: not a facts resume-state file: it holds Python objects, not only tensors "
+                         "and numbers (facts never loads those; resume from a checkpoint facts wrote)") from None
     except Exception as e:  # torch raises several error types for damaged or foreign files
-        raise FactsError(f"{path}: cannot read resume state ({e})") from None
+        raise FactsError(f"{path}: cannot read resume state, a damaged file ({first_sentence(e)})") from None
     if not isinstance(state, dict) or state.get("schema") != STATE_SCHEMA:
         raise FactsError(f"{path}: not a facts resume-state file")
     if state.get("version") != STATE_VERSION:
