@@ -1,8 +1,8 @@
 """The ``facts`` command line: one subcommand per module in :mod:`facts.commands`.
 
 Errors a user can cause (:class:`~facts.toolkit.errors.FactsError`) print one line and exit
-with status 1; ``--debug`` shows the traceback instead. Ctrl-C exits with 130, a closed
-output pipe with 141.
+with status 1; ``--debug`` shows the traceback instead. Ctrl-C exits with 130 (a training
+run stopped by SIGTERM, once it saved its checkpoint, with 143), a closed output pipe with 141.
 
 Before a command runs, every path it was given is checked: an input that is a FIFO, device
 or socket is refused (reading one would block or never end), an output that is one is
@@ -17,6 +17,7 @@ import argparse
 import importlib
 import os
 import pkgutil
+import signal
 import sys
 import traceback
 from collections.abc import Iterator, Sequence
@@ -129,9 +130,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         # `facts info x | head` closed our stdout: stop quietly, as other Unix tools do.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    except KeyboardInterrupt:
-        print(f"facts {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        # Training turns SIGTERM into an interrupt carrying its number (facts.train.trainer.Interrupted).
+        signum = int(getattr(e, "signum", signal.SIGINT))
+        how = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
+        print(f"facts {args.command}: {how}", file=sys.stderr)
+        return 128 + signum
 
 
 if __name__ == "__main__":

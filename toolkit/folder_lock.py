@@ -8,7 +8,9 @@ is refused at once, with one line naming the folder and the process that holds i
 kernel releases the lock when its process dies, so a run killed with ``kill -9`` never
 blocks the next one; the lock file is removed when the block ends (a killed run leaves it
 behind, unlocked, and the next writer takes it over). A folder the lock created is removed
-again when the block leaves it empty (a run that failed at once leaves nothing).
+again when the block leaves it empty (a run that failed at once leaves nothing). A block asked
+to be ``reentrant`` inside another block of the same thread on the same folder (the CLI's lock
+around a trainer that locks its run itself) holds that one; any other second lock is refused.
 
 Raises :class:`~facts.toolkit.errors.FactsError`.
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
@@ -25,6 +28,8 @@ from .atomic import os_error_reason
 from .errors import FactsError
 
 LOCK_NAME = ".facts.lock"
+# The folders this process holds (real path, thread), for a reentrant block nested in one of them.
+_HELD: set[tuple[str, int]] = set()
 
 
 def _holder(fd: int) -> str:
@@ -36,14 +41,20 @@ def _holder(fd: int) -> str:
 
 
 @contextmanager
-def folder_lock(folder: str | os.PathLike[str], what: str = "output folder", enabled: bool = True) -> Iterator[Path]:
+def folder_lock(folder: str | os.PathLike[str], what: str = "output folder", enabled: bool = True,
+                reentrant: bool = False) -> Iterator[Path]:
     """Hold ``folder``'s lock for the block (creating the folder if needed); yield the folder.
 
     ``what`` names the folder in the refusal ("training run"); ``enabled=False`` takes no
-    lock (the other ranks of a multi-process run, whose main process holds it).
+    lock (the other ranks of a multi-process run, whose main process holds it);
+    ``reentrant=True`` holds the lock of an enclosing block of this thread on ``folder``, if any.
     """
     folder = Path(folder)
     if not enabled:
+        yield folder
+        return
+    key = (os.path.realpath(folder), threading.get_ident())
+    if reentrant and key in _HELD:
         yield folder
         return
     if folder.exists() and not folder.is_dir():
@@ -55,11 +66,13 @@ def folder_lock(folder: str | os.PathLike[str], what: str = "output folder", ena
         raise FactsError(f"{folder}: cannot create the {what} ({os_error_reason(e)})") from None
     lock = folder / LOCK_NAME
     fd = _acquire(lock, folder, what)
+    _HELD.add(key)
     try:
         os.ftruncate(fd, 0)
         os.pwrite(fd, str(os.getpid()).encode("ascii"), 0)
         yield folder
     finally:
+        _HELD.discard(key)
         with suppress(OSError):
             lock.unlink()
         os.close(fd)

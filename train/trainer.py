@@ -14,8 +14,9 @@ validation pass. The machinery:
   restored so it never changes what training does; a one-line summary per pass;
 - metrics in ``metrics.jsonl`` (and TensorBoard when installed), a progress bar with rate
   and ETA;
-- checkpoints every ``ckpt.every`` steps, at the end and on Ctrl-C (the step in flight is
-  finished first; a second Ctrl-C stops at once, without saving), the last ``ckpt.keep_last`` kept plus
+- checkpoints every ``ckpt.every`` steps, at the end and on Ctrl-C or SIGTERM (the step in
+  flight is finished first; a second signal stops at once, without saving; either raises
+  :class:`Interrupted`), the last ``ckpt.keep_last`` kept plus
   ``best.safetensors`` by the validation metric (written from the validated weights;
   a copy of the final one when there is no validation);
 - a non-finite training loss or weight stops the run with a :class:`FactsError` naming the
@@ -27,7 +28,10 @@ validation pass. The machinery:
   from the environment, rank 0's initial weights are broadcast, and gradients are averaged
   with ``all_reduce`` after each backward pass, which is what DistributedDataParallel does but
   also holds for the critic's double-backward penalty, which DDP's reducer does not support.
-  Each rank draws its own batches; rank 0 alone writes files.
+  Each rank draws its own batches; rank 0 alone writes files;
+- one writer per run folder: :meth:`Trainer.fit` and :meth:`Trainer.resume` hold the folder's
+  lock (:func:`facts.toolkit.folder_lock.folder_lock`; hold it around both to keep another
+  writer out between them, as ``facts train`` does).
 
 Raises :class:`~facts.toolkit.errors.FactsError` for unusable data, devices or checkpoints.
 """
@@ -53,6 +57,7 @@ from torch import nn
 from facts.datasets.loader import DeviceWindowSampler
 from facts.toolkit.atomic import atomic_file
 from facts.toolkit.errors import FactsError
+from facts.toolkit.folder_lock import folder_lock
 from facts.toolkit.progress import Progress
 
 from .checkpoint import DataInfo, check_controls, load_checkpoint, save_checkpoint
@@ -164,30 +169,51 @@ def frozen(module: nn.Module) -> Iterator[None]:
             p.requires_grad_(True)
 
 
-class _StepBoundaryStop(KeyboardInterrupt):
-    """Ctrl-C honoured between two steps, where the training state is consistent."""
+#: The signals that stop training after the step in flight, with a checkpoint: Ctrl-C, and the
+#: SIGTERM that schedulers, ``kill`` and ``docker stop`` send before they kill.
+STOP_SIGNALS: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(KeyboardInterrupt):
+    """Training stopped by a signal (:data:`STOP_SIGNALS`); ``signum`` says which (the CLI
+    exits with 128 + it, as a shell reports a process the signal ended)."""
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+class _StepBoundaryStop(Interrupted):
+    """A stop signal honoured between two steps, where the training state is consistent."""
 
 
 class _StopFlag:
-    """Turns the first Ctrl-C into a request to stop after the current step."""
+    """Turns the first stop signal into a request to stop after the current step; a second
+    one stops at once."""
 
     def __init__(self) -> None:
-        self.requested = False
-        self._old: Any = None
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    @property
+    def requested(self) -> bool:
+        """Whether a stop signal arrived."""
+        return self.signum is not None
 
     def __enter__(self) -> "_StopFlag":
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
+            for sig in STOP_SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handle)
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
+        if self.signum is not None:
+            raise Interrupted(signum)
+        self.signum = signum
 
     def __exit__(self, *exc: object) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 class Trainer:
@@ -421,8 +447,19 @@ class Trainer:
         raise FactsError(f"{self.run.path}: step {self.step}: {what}; training stopped, nothing more was saved "
                          f"({kept}; lower optim.lr or check the data)")
 
+    def _locked(self) -> contextlib.AbstractContextManager:
+        """The run folder's lock (:mod:`facts.toolkit.folder_lock`), held by the main process only:
+        a second writer of the folder, another process or this one, is refused. Nested inside a
+        caller's own ``folder_lock`` of the run (the CLI's), it holds that one."""
+        return folder_lock(self.run.path, "training run", enabled=self.env.is_main, reentrant=True)
+
     def resume(self, ckpt_path: str | Path | None = None) -> Path:
-        """Restore everything from ``ckpt_path`` (default: the run's latest checkpoint)."""
+        """Restore everything from ``ckpt_path`` (default: the run's latest checkpoint), holding
+        the run folder's lock."""
+        with self._locked():
+            return self._resume(ckpt_path)
+
+    def _resume(self, ckpt_path: str | Path | None) -> Path:
         path = self.run.resume_target(ckpt_path)
         ckpt = load_checkpoint(path)
         if ckpt.kind != self.kind:
@@ -452,15 +489,15 @@ class Trainer:
             truncate_metrics(self.run.path / "metrics.jsonl", self.step)
         return path
 
-    def _stop_everywhere(self, requested: bool) -> bool:
-        """Whether any rank was asked to stop (all ranks must stop at the same step)."""
+    def _stop_everywhere(self, signum: int | None) -> int:
+        """The stop signal any rank received (0: none); all ranks must stop at the same step."""
         if self.env.world <= 1:
-            return requested
+            return signum or 0
         import torch.distributed as dist
 
-        flag = torch.tensor([1.0 if requested else 0.0], device=self.device)
+        flag = torch.tensor([float(signum or 0)], device=self.device)
         dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-        return bool(flag.item() > 0)
+        return int(flag.item())
 
     def _say(self, text: str) -> None:
         if not self.env.is_main:
@@ -475,7 +512,12 @@ class Trainer:
                 tmp.write_text(config_to_toml(self.cfg), encoding="utf-8")
 
     def fit(self) -> Path | None:
-        """Train from the current step to ``total_steps``; returns the final checkpoint (rank 0)."""
+        """Train from the current step to ``total_steps``, holding the run folder's lock; returns
+        the final checkpoint (rank 0)."""
+        with self._locked():
+            return self._fit()
+
+    def _fit(self) -> Path | None:
         cfg = self.cfg
         self._write_config()
         log = MetricsLog(self.run.path, enabled=self.env.is_main, tensorboard=cfg.log.tensorboard)
@@ -516,13 +558,15 @@ class Trainer:
                     elif cfg.ckpt.every and self.step % cfg.ckpt.every == 0:
                         last = self.save()
                     bar.update(1)
-                    if self._stop_everywhere(stop.requested):
-                        raise _StepBoundaryStop
-        except _StepBoundaryStop:
-            # A mid-step interrupt (a second Ctrl-C) is not caught here: its state is half-updated.
+                    signum = self._stop_everywhere(stop.signum)
+                    if signum:
+                        raise _StepBoundaryStop(signum)
+        except _StepBoundaryStop as e:
+            # A mid-step interrupt (a second signal) is not caught here: its state is half-updated.
             if self.step < self.total_steps:
                 saved = self.save()
-                self._say(f"interrupted at step {self.step}; saved {saved} (resume with --resume)")
+                how = "interrupted" if e.signum == signal.SIGINT else f"stopped by {signal.Signals(e.signum).name}"
+                self._say(f"{how} at step {self.step}; saved {saved} (resume with --resume)")
             raise
         finally:
             log.close()
