@@ -1,6 +1,7 @@
 """Faults of training: hostile sizes in a configuration or a checkpoint header, header fields of
 the wrong type or range, normalisation statistics that make a control non-finite, a resume state
-that is a pickle, SIGTERM, and a second writer through the library.
+that is a pickle, SIGTERM, a second writer through the library, and a data-parallel rank that
+fails.
 
 Each is refused in one line naming the file (or the setting) and what is wrong, exit status 1,
 with nothing half-written; SIGTERM saves a checkpoint as Ctrl-C does.
@@ -25,6 +26,7 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 from test_faults import hidden, one_line_error
 from test_faults_outputs import _holder
+from test_train_parallel import SETTINGS, finish, start_ranks
 from test_train_trainer import CPU, TINY, single_thread, write_synthetic_store
 
 from facts.cli import main
@@ -287,3 +289,36 @@ def test_the_library_trainer_takes_the_run_folder_lock(ds, tmp_path):
         again.resume()
         again.fit()
     assert load_checkpoint(run / "final.safetensors").step == 4 and hidden(run) == []
+
+
+# -- a data-parallel rank that fails ----------------------------------------------------------------------------------
+
+def test_a_rank_killed_mid_training_stops_the_other_with_one_line(ds, tmp_path):
+    run = tmp_path / "r"
+    argv = ["train", "viseme", "--data", str(ds), "--run", str(run), *SETTINGS, "steps=100000"]
+    procs = start_ranks([argv, argv])
+    metrics = run / "metrics.jsonl"
+    deadline = time.monotonic() + 120
+    while not (metrics.is_file() and len(metrics.read_text().splitlines()) >= 3):
+        assert all(p.poll() is None for p in procs) and time.monotonic() < deadline
+        time.sleep(0.05)
+    procs[1].kill()  # kill -9: the OOM killer, a lost node
+    (code, err), (killed, _) = finish(procs, timeout=60)
+    assert killed == -signal.SIGKILL and code == 1
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"facts train: error: {run}: step "), err
+    assert "another of the 2 training processes stopped, so this one stops too (the last checkpoint is" in lines[0]
+    assert hidden(run) == [] and RunDir(run).steps()
+
+
+def test_a_rank_that_refuses_its_data_stops_the_other_with_one_line(ds, tmp_path):
+    bad = _zero_std_store(ds, tmp_path / "bad")
+    run = tmp_path / "r"
+    argv = ["train", "viseme", "--run", str(run), *SETTINGS, "steps=100"]
+    (code0, err0), (code1, err1) = finish(start_ranks([argv + ["--data", str(ds)], argv + ["--data", str(bad)]]),
+                                          timeout=60)
+    assert (code0, code1) == (1, 1)
+    assert err1.strip().splitlines() == [err1.strip()] and "the normalisation of control 'mouthClose'" in err1
+    assert err0.strip().splitlines() == [err0.strip()]
+    assert f"{run}: step 0: another of the 2 training processes stopped" in err0 and "no checkpoint was written" in err0
+    assert not run.exists()

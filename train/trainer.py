@@ -28,7 +28,9 @@ validation pass. The machinery:
   from the environment, rank 0's initial weights are broadcast, and gradients are averaged
   with ``all_reduce`` after each backward pass, which is what DistributedDataParallel does but
   also holds for the critic's double-backward penalty, which DDP's reducer does not support.
-  Each rank draws its own batches; rank 0 alone writes files;
+  Each rank draws its own batches; rank 0 alone writes files. A rank that dies or fails makes
+  the others' next collective fail, and they stop with one line naming the run and the step;
+  a checkpoint resumes in another number of processes (:meth:`Trainer.resume`);
 - one writer per run folder: :meth:`Trainer.fit` and :meth:`Trainer.resume` hold the folder's
   lock (:func:`facts.toolkit.folder_lock.folder_lock`; hold it around both to keep another
   writer out between them, as ``facts train`` does).
@@ -56,7 +58,7 @@ from torch import nn
 
 from facts.datasets.loader import DeviceWindowSampler
 from facts.toolkit.atomic import atomic_file
-from facts.toolkit.errors import FactsError
+from facts.toolkit.errors import FactsError, first_sentence
 from facts.toolkit.folder_lock import folder_lock
 from facts.toolkit.progress import Progress
 
@@ -312,12 +314,11 @@ class Trainer:
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if self.env.world > 1:
-            import torch.distributed as dist
-
-            for p in params:
-                if p.grad is not None:
-                    dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
-                    p.grad.div_(self.env.world)
+            with self._collective() as dist:
+                for p in params:
+                    if p.grad is not None:
+                        dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
+                        p.grad.div_(self.env.world)
         if self.cfg.optim.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(params, self.cfg.optim.grad_clip)
         opt.step()
@@ -339,14 +340,28 @@ class Trainer:
         return (sampler.batch(chunk) for chunk in torch.split(index, self.cfg.val.batch_size))
 
     # -- machinery -------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _collective(self) -> Iterator[Any]:
+        """``torch.distributed`` for a collective; its failure (gloo and NCCL raise RuntimeError when
+        another rank died or stopped with an error) becomes one line naming the run and the step,
+        so every rank stops instead of printing a backend's traceback or waiting."""
+        import torch.distributed as dist
+
+        try:
+            yield dist
+        except RuntimeError as e:
+            latest = self.run.latest()
+            kept = f"the last checkpoint is {latest}; resume with --resume" if latest else "no checkpoint was written"
+            raise FactsError(f"{self.run.path}: step {self.step}: another of the {self.env.world} training processes "
+                             f"stopped, so this one stops too ({kept}; {first_sentence(e, 120)})") from None
+
     def _broadcast_initial_weights(self) -> None:
         if self.env.world <= 1:
             return
-        import torch.distributed as dist
-
-        for net in self.nets.values():
-            for t in list(net.parameters()) + list(net.buffers()):
-                dist.broadcast(t.data, src=0)
+        with self._collective() as dist:
+            for net in self.nets.values():
+                for t in list(net.parameters()) + list(net.buffers()):
+                    dist.broadcast(t.data, src=0)
 
     def lr(self, step: int) -> float:
         """Learning rate of ``step``."""
@@ -383,10 +398,9 @@ class Trainer:
         mine = self._rank_state()
         if self.env.world <= 1:
             return [mine]
-        import torch.distributed as dist
-
         states: list[Any] = [None] * self.env.world
-        dist.all_gather_object(states, mine)
+        with self._collective() as dist:
+            dist.all_gather_object(states, mine)
         return states
 
     def save(self, final: bool = False) -> Path | None:
@@ -470,33 +484,50 @@ class Trainer:
                 raise FactsError(f"{path}: network {name!r} was built with other hyperparameters "
                                  f"({ckpt.specs.get(name)}) than this configuration ({net.spec})")
             net.load_state_dict(ckpt.state_dict(name))
-        state = load_state(self.run.state_path_for(path))
-        if int(state["world"]) != self.env.world:
-            raise FactsError(f"{path}: saved by {state['world']} processes; resume it with the same number "
-                             f"(this run has {self.env.world})")
-        for name, opt in self.opts.items():
-            opt.load_state_dict(state["optim"][name])
-        mine = state["ranks"][self.env.rank]
-        for name, gen in self.generators.items():
-            gen.set_state(mine["generators"][name])
-        self.sampler.load_state_dict(mine["sampler"])
-        self.load_extra_state(state["extra"])
-        restore_rng(mine["rng"])
-        self.step = int(state["step"])
-        self.best = state["best"]
+        state_path = self.run.state_path_for(path)
+        state = load_state(state_path)
+        try:
+            self._restore(path, state)
+        except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as e:
+            raise FactsError(f"{state_path}: a resume state that does not fit this run ({first_sentence(e)})") from None
         self.last_val = dict(ckpt.metrics)
         if self.env.is_main:
             truncate_metrics(self.run.path / "metrics.jsonl", self.step)
         return path
 
+    def _restore(self, path: Path, state: dict[str, Any]) -> None:
+        """Optimisers, step, best and this rank's streams from resume ``state`` (of checkpoint ``path``).
+
+        Another number of processes may continue a run: the weights and optimisers are the
+        same on every rank, so they carry over; rank r takes saved rank r's RNG, generators and
+        data order, and a rank the saved run did not have starts its streams as a new run's
+        rank r would. The global batch is then ``batch_size`` times the new number of processes.
+        """
+        saved = int(state["world"])
+        if saved != self.env.world:
+            b, world = self.cfg.batch_size, self.env.world
+            self._say(f"note: {path} was saved by {saved} training processes and {world} continue it: each step "
+                      f"now trains on {world} x {b} windows instead of {saved} x {b}")
+        for name, opt in self.opts.items():
+            opt.load_state_dict(state["optim"][name])
+        ranks = state["ranks"]
+        if self.env.rank < len(ranks):
+            mine = ranks[self.env.rank]
+            for name, gen in self.generators.items():
+                gen.set_state(mine["generators"][name])
+            self.sampler.load_state_dict(mine["sampler"])
+            restore_rng(mine["rng"])
+        self.load_extra_state(state["extra"])
+        self.step = int(state["step"])
+        self.best = state["best"]
+
     def _stop_everywhere(self, signum: int | None) -> int:
         """The stop signal any rank received (0: none); all ranks must stop at the same step."""
         if self.env.world <= 1:
             return signum or 0
-        import torch.distributed as dist
-
         flag = torch.tensor([float(signum or 0)], device=self.device)
-        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        with self._collective() as dist:
+            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
         return int(flag.item())
 
     def _say(self, text: str) -> None:
