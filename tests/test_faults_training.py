@@ -265,6 +265,27 @@ def test_sigterm_in_the_library_finishes_the_step_and_raises_interrupted(ds, tmp
     assert signal.getsignal(signal.SIGTERM) is before  # the handler is put back
 
 
+class _KilledAt(VisemeTrainer):
+    """Dies (as a kill -9 would: nothing runs after) in step 3, before its first checkpoint."""
+
+    def train_step(self, step):
+        if step == 3:
+            raise SystemExit("killed")
+        return super().train_step(step)
+
+
+def test_a_fresh_start_drops_the_rows_of_a_run_killed_before_its_first_checkpoint(ds, tmp_path):
+    cfg = load_config(None, TINY + ["steps=6", "ckpt.every=5", "log.every=1", "val.every=0"])
+    store, run = open_dataset(ds), tmp_path / "r"
+    with single_thread():
+        with pytest.raises(SystemExit):
+            _KilledAt(cfg, store, run, CPU).fit()
+        assert RunDir(run).latest() is None and (run / "metrics.jsonl").read_text().count('"train"') == 3
+        VisemeTrainer(cfg, store, run, CPU).fit()
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if r["phase"] == "train"] == [1, 2, 3, 4, 5, 6]
+
+
 # -- one writer per run folder, through the library too --------------------------------------------------------------
 
 def test_the_library_trainer_takes_the_run_folder_lock(ds, tmp_path):

@@ -23,7 +23,8 @@ validation pass. The machinery:
   step, writing nothing more (earlier checkpoints stay);
 - resume from a run's latest (or a named) checkpoint: networks, optimisers, EMA, step, RNG
   states and data order, so ``N`` steps, resume, ``N`` steps equals ``2N`` steps; metric rows
-  logged after that checkpoint (by a run that crashed later) are dropped, so none repeat;
+  logged after that checkpoint (by a run that crashed later; for a fresh start, any) are
+  dropped when training starts, so none repeat;
 - data parallel over ``torchrun`` processes (``WORLD_SIZE > 1``): the process group starts
   from the environment, rank 0's initial weights are broadcast, and gradients are averaged
   with ``all_reduce`` after each backward pass, which is what DistributedDataParallel does but
@@ -491,8 +492,6 @@ class Trainer:
         except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as e:
             raise FactsError(f"{state_path}: a resume state that does not fit this run ({first_sentence(e)})") from None
         self.last_val = dict(ckpt.metrics)
-        if self.env.is_main:
-            truncate_metrics(self.run.path / "metrics.jsonl", self.step)
         return path
 
     def _restore(self, path: Path, state: dict[str, Any]) -> None:
@@ -551,6 +550,10 @@ class Trainer:
     def _fit(self) -> Path | None:
         cfg = self.cfg
         self._write_config()
+        if self.env.is_main:
+            # Rows past the step training starts from were logged by a run killed before its next
+            # checkpoint (for a fresh start: before its first); they are logged again.
+            truncate_metrics(self.run.path / "metrics.jsonl", self.step)
         log = MetricsLog(self.run.path, enabled=self.env.is_main, tensorboard=cfg.log.tensorboard)
         for net in self.nets.values():
             net.train()
