@@ -16,14 +16,12 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from safetensors import safe_open
-from safetensors.torch import save_file
+from test_checkpoint import _rewrite_header
 from test_faults import hidden, one_line_error
 from test_faults_outputs import _holder
 from test_train_parallel import SETTINGS, finish, start_ranks
@@ -49,16 +47,6 @@ def ds(tmp_path_factory) -> Path:
 
 def train_argv(data: Path, run: Path, *extra: str) -> list[str]:
     return ["train", "viseme", "--data", str(data), "--run", str(run), *TINY, "val.every=0", "threads=1", *extra]
-
-
-def rewritten(src: Path, out: Path, change: Callable[[dict], None]) -> Path:
-    """Checkpoint ``src`` with its header changed by ``change`` (as a hand edit would: the tensors kept)."""
-    with safe_open(str(src), framework="pt") as f:
-        header = json.loads(f.metadata()["facts"])
-        tensors = {k: f.get_tensor(k) for k in f.keys()}
-    change(header)
-    save_file(tensors, str(out), metadata={"facts": json.dumps(header)})
-    return out
 
 
 # -- network sizes that would allocate terabytes ----------------------------------------------------------------
@@ -98,7 +86,7 @@ def test_a_configuration_file_with_a_hostile_size_is_named(tmp_path):
      h["parts"]["generator"].update(axis_sizes=[1000] * 8), "axis_sizes [1000, 1000, 1000"),
 ])
 def test_a_checkpoint_header_with_a_hostile_size_is_one_line(tmp_path, capsys, change, named):
-    bad = rewritten(make_checkpoint(tmp_path / "g.safetensors"), tmp_path / "bad.safetensors", change)
+    bad = _rewrite_header(make_checkpoint(tmp_path / "g.safetensors"), tmp_path / "bad.safetensors", change)
     with pytest.raises(FormatError, match="makes a network of .* parameters"):
         load_checkpoint(bad)
     for argv in (["info", str(bad)], ["export-onnx", str(bad), "-o", str(tmp_path / "m.onnx")]):
@@ -135,7 +123,7 @@ def test_a_checkpoint_header_field_of_the_wrong_kind_is_one_line(tmp_path, capsy
         else:
             header[key] = value
 
-    bad = rewritten(make_checkpoint(tmp_path / "g.safetensors"), tmp_path / "bad.safetensors", change)
+    bad = _rewrite_header(make_checkpoint(tmp_path / "g.safetensors"), tmp_path / "bad.safetensors", change)
     with pytest.raises(FormatError, match="bad.safetensors: the checkpoint header"):
         load_checkpoint(bad)
     for argv in (["info", str(bad)], ["export-onnx", str(bad), "-o", str(tmp_path / "m.onnx")]):
@@ -145,7 +133,7 @@ def test_a_checkpoint_header_field_of_the_wrong_kind_is_one_line(tmp_path, capsy
 
 
 def test_non_finite_metrics_still_load(tmp_path):
-    ckpt = rewritten(make_checkpoint(tmp_path / "g.safetensors"), tmp_path / "nan.safetensors",
+    ckpt = _rewrite_header(make_checkpoint(tmp_path / "g.safetensors"), tmp_path / "nan.safetensors",
                      lambda h: h["metrics"].update(score=float("nan")))
     assert np.isnan(load_checkpoint(ckpt).metrics["score"])
 
