@@ -38,16 +38,11 @@ def test_info_reports_range_problems_and_aligned_takes(tmp_path, capsys):
 
 
 def test_info_describes_checkpoints_and_says_what_is_wrong_with_other_safetensors(tmp_path, capsys):
-    import json
-
     from safetensors.numpy import save_file
 
-    from facts.train.checkpoint import MODEL_KINDS, SCHEMA, VERSION
+    from facts.devkit.tiny_models import make_checkpoint
 
-    header = {"schema": SCHEMA, "version": VERSION, "kind": sorted(MODEL_KINDS)[0], "step": 3, "parts": {},
-              "data": {"rig": "arkit", "controls": ["jawOpen"], "fps": 60}}
-    ours = tmp_path / "m.safetensors"
-    save_file({"w": np.zeros(1, np.float32)}, str(ours), metadata={"facts": json.dumps(header)})
+    ours = make_checkpoint(tmp_path / "m.safetensors", "viseme")
     assert main(["info", str(ours)]) == 0
     assert "facts checkpoint" in capsys.readouterr().out
     other = tmp_path / "o.safetensors"
