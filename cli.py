@@ -131,11 +131,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     except KeyboardInterrupt as e:
-        # Training turns SIGTERM into an interrupt carrying its number (facts.train.trainer.Interrupted).
-        signum = int(getattr(e, "signum", signal.SIGINT))
-        how = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
-        print(f"facts {args.command}: {how}", file=sys.stderr)
-        return 128 + signum
+        # Training turns SIGTERM into an interrupt that carries its number and says so
+        # (facts.train.trainer.Interrupted); Python's own Ctrl-C says nothing.
+        print(f"facts {args.command}: {str(e) or 'interrupted'}", file=sys.stderr)
+        return 128 + int(getattr(e, "signum", signal.SIGINT))
 
 
 if __name__ == "__main__":

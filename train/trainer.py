@@ -182,7 +182,7 @@ class Interrupted(KeyboardInterrupt):
     exits with 128 + it, as a shell reports a process the signal ended)."""
 
     def __init__(self, signum: int = signal.SIGINT) -> None:
-        super().__init__(signal.Signals(signum).name)
+        super().__init__("interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}")
         self.signum = int(signum)
 
 
@@ -196,12 +196,8 @@ class _StopFlag:
 
     def __init__(self) -> None:
         self.signum: int | None = None
+        """The first stop signal that arrived (None: none yet)."""
         self._old: dict[int, Any] = {}
-
-    @property
-    def requested(self) -> bool:
-        """Whether a stop signal arrived."""
-        return self.signum is not None
 
     def __enter__(self) -> "_StopFlag":
         if threading.current_thread() is threading.main_thread():
@@ -599,8 +595,7 @@ class Trainer:
             # A mid-step interrupt (a second signal) is not caught here: its state is half-updated.
             if self.step < self.total_steps:
                 saved = self.save()
-                how = "interrupted" if e.signum == signal.SIGINT else f"stopped by {signal.Signals(e.signum).name}"
-                self._say(f"{how} at step {self.step}; saved {saved} (resume with --resume)")
+                self._say(f"{e} at step {self.step}; saved {saved} (resume with --resume)")
             raise
         finally:
             log.close()
