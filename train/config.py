@@ -4,7 +4,9 @@
 command-line overrides such as ``optim.lr=3e-4`` or ``loss.mouth=cosine`` (dotted keys; the
 value is read as a TOML value, and as a plain string when it is not one, so paths need no
 quotes). Unknown keys, values of the wrong type and numbers out of range (a negative rate,
-dropout 1) are :class:`ConfigError` naming the key (and the file). A key that was removed
+dropout 1) are :class:`ConfigError` naming the key (and the file), and so are network sizes
+(``net.hidden``, ``net.*_blocks``) that would build more than
+:func:`facts.toolkit.limits.check_network_size` allows. A key that was removed
 (:data:`REMOVED_KEYS`) is still read from older files and run directories when it holds the
 value it had by default, which is what facts does now; any other value is a ConfigError
 saying that the key was removed. :func:`config_to_toml`
