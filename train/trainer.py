@@ -14,20 +14,27 @@ validation pass. The machinery:
   restored so it never changes what training does; a one-line summary per pass;
 - metrics in ``metrics.jsonl`` (and TensorBoard when installed), a progress bar with rate
   and ETA;
-- checkpoints every ``ckpt.every`` steps, at the end and on Ctrl-C (the step in flight is
-  finished first; a second Ctrl-C stops at once, without saving), the last ``ckpt.keep_last`` kept plus
+- checkpoints every ``ckpt.every`` steps, at the end and on Ctrl-C or SIGTERM (the step in
+  flight is finished first; a second signal stops at once, without saving; either raises
+  :class:`Interrupted`), the last ``ckpt.keep_last`` kept plus
   ``best.safetensors`` by the validation metric (written from the validated weights;
   a copy of the final one when there is no validation);
 - a non-finite training loss or weight stops the run with a :class:`FactsError` naming the
   step, writing nothing more (earlier checkpoints stay);
 - resume from a run's latest (or a named) checkpoint: networks, optimisers, EMA, step, RNG
   states and data order, so ``N`` steps, resume, ``N`` steps equals ``2N`` steps; metric rows
-  logged after that checkpoint (by a run that crashed later) are dropped, so none repeat;
+  logged after that checkpoint (by a run that crashed later; for a fresh start, any) are
+  dropped when training starts, so none repeat;
 - data parallel over ``torchrun`` processes (``WORLD_SIZE > 1``): the process group starts
   from the environment, rank 0's initial weights are broadcast, and gradients are averaged
   with ``all_reduce`` after each backward pass, which is what DistributedDataParallel does but
   also holds for the critic's double-backward penalty, which DDP's reducer does not support.
-  Each rank draws its own batches; rank 0 alone writes files.
+  Each rank draws its own batches; rank 0 alone writes files. A rank that dies or fails makes
+  the others' next collective fail, and they stop with one line naming the run and the step;
+  a checkpoint resumes in another number of processes (:meth:`Trainer.resume`);
+- one writer per run folder: :meth:`Trainer.fit` and :meth:`Trainer.resume` hold the folder's
+  lock (:func:`facts.toolkit.folder_lock.folder_lock`; hold it around both to keep another
+  writer out between them, as ``facts train`` does).
 
 Raises :class:`~facts.toolkit.errors.FactsError` for unusable data, devices or checkpoints.
 """
@@ -52,7 +59,8 @@ from torch import nn
 
 from facts.datasets.loader import DeviceWindowSampler
 from facts.toolkit.atomic import atomic_file
-from facts.toolkit.errors import FactsError
+from facts.toolkit.errors import FactsError, first_sentence
+from facts.toolkit.folder_lock import folder_lock
 from facts.toolkit.progress import Progress
 
 from .checkpoint import DataInfo, check_controls, load_checkpoint, save_checkpoint
@@ -140,12 +148,15 @@ def data_info(store: Any) -> DataInfo:
 def net_spec(kind: str, cfg: TrainConfig, store: Any) -> NetSpec:
     """The :class:`NetSpec` of a ``kind`` network for ``store``'s controls and styles."""
     n = cfg.net
-    return NetSpec(
-        kind=kind, n_controls=len(store.control_names),
-        axis_sizes=tuple(len(labels) for _, labels in store.style_axes),
-        hidden=n.hidden, enc_blocks=n.enc_blocks, dec_blocks=n.dec_blocks,
-        dropout=n.dropout, leaky_slope=n.leaky_slope,
-    )
+    try:
+        return NetSpec(
+            kind=kind, n_controls=len(store.control_names),
+            axis_sizes=tuple(len(labels) for _, labels in store.style_axes),
+            hidden=n.hidden, enc_blocks=n.enc_blocks, dec_blocks=n.dec_blocks,
+            dropout=n.dropout, leaky_slope=n.leaky_slope,
+        )
+    except FactsError as e:  # a network too large for this dataset's controls and styles
+        raise FactsError(f"{store.path}: {e}") from None
 
 
 @contextlib.contextmanager
@@ -161,30 +172,47 @@ def frozen(module: nn.Module) -> Iterator[None]:
             p.requires_grad_(True)
 
 
-class _StepBoundaryStop(KeyboardInterrupt):
-    """Ctrl-C honoured between two steps, where the training state is consistent."""
+#: The signals that stop training after the step in flight, with a checkpoint: Ctrl-C, and the
+#: SIGTERM that schedulers, ``kill`` and ``docker stop`` send before they kill.
+STOP_SIGNALS: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(KeyboardInterrupt):
+    """Training stopped by a signal (:data:`STOP_SIGNALS`); ``signum`` says which (the CLI
+    exits with 128 + it, as a shell reports a process the signal ended)."""
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__("interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}")
+        self.signum = int(signum)
+
+
+class _StepBoundaryStop(Interrupted):
+    """A stop signal honoured between two steps, where the training state is consistent."""
 
 
 class _StopFlag:
-    """Turns the first Ctrl-C into a request to stop after the current step."""
+    """Turns the first stop signal into a request to stop after the current step; a second
+    one stops at once."""
 
     def __init__(self) -> None:
-        self.requested = False
-        self._old: Any = None
+        self.signum: int | None = None
+        """The first stop signal that arrived (None: none yet)."""
+        self._old: dict[int, Any] = {}
 
     def __enter__(self) -> "_StopFlag":
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
+            for sig in STOP_SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handle)
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
+        if self.signum is not None:
+            raise Interrupted(signum)
+        self.signum = signum
 
     def __exit__(self, *exc: object) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 class Trainer:
@@ -283,12 +311,11 @@ class Trainer:
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if self.env.world > 1:
-            import torch.distributed as dist
-
-            for p in params:
-                if p.grad is not None:
-                    dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
-                    p.grad.div_(self.env.world)
+            with self._collective() as dist:
+                for p in params:
+                    if p.grad is not None:
+                        dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
+                        p.grad.div_(self.env.world)
         if self.cfg.optim.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(params, self.cfg.optim.grad_clip)
         opt.step()
@@ -310,14 +337,28 @@ class Trainer:
         return (sampler.batch(chunk) for chunk in torch.split(index, self.cfg.val.batch_size))
 
     # -- machinery -------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _collective(self) -> Iterator[Any]:
+        """``torch.distributed`` for a collective; its failure (gloo and NCCL raise RuntimeError when
+        another rank died or stopped with an error) becomes one line naming the run and the step,
+        so every rank stops instead of printing a backend's traceback or waiting."""
+        import torch.distributed as dist
+
+        try:
+            yield dist
+        except RuntimeError as e:
+            latest = self.run.latest()
+            kept = f"the last checkpoint is {latest}; resume with --resume" if latest else "no checkpoint was written"
+            raise FactsError(f"{self.run.path}: step {self.step}: another of the {self.env.world} training processes "
+                             f"stopped, so this one stops too ({kept}; {first_sentence(e, 120)})") from None
+
     def _broadcast_initial_weights(self) -> None:
         if self.env.world <= 1:
             return
-        import torch.distributed as dist
-
-        for net in self.nets.values():
-            for t in list(net.parameters()) + list(net.buffers()):
-                dist.broadcast(t.data, src=0)
+        with self._collective() as dist:
+            for net in self.nets.values():
+                for t in list(net.parameters()) + list(net.buffers()):
+                    dist.broadcast(t.data, src=0)
 
     def lr(self, step: int) -> float:
         """Learning rate of ``step``."""
@@ -354,10 +395,9 @@ class Trainer:
         mine = self._rank_state()
         if self.env.world <= 1:
             return [mine]
-        import torch.distributed as dist
-
         states: list[Any] = [None] * self.env.world
-        dist.all_gather_object(states, mine)
+        with self._collective() as dist:
+            dist.all_gather_object(states, mine)
         return states
 
     def save(self, final: bool = False) -> Path | None:
@@ -418,8 +458,19 @@ class Trainer:
         raise FactsError(f"{self.run.path}: step {self.step}: {what}; training stopped, nothing more was saved "
                          f"({kept}; lower optim.lr or check the data)")
 
+    def _locked(self) -> contextlib.AbstractContextManager:
+        """The run folder's lock (:mod:`facts.toolkit.folder_lock`), held by the main process only:
+        a second writer of the folder, another process or this one, is refused. Nested inside a
+        caller's own ``folder_lock`` of the run (the CLI's), it holds that one."""
+        return folder_lock(self.run.path, "training run", enabled=self.env.is_main, reentrant=True)
+
     def resume(self, ckpt_path: str | Path | None = None) -> Path:
-        """Restore everything from ``ckpt_path`` (default: the run's latest checkpoint)."""
+        """Restore everything from ``ckpt_path`` (default: the run's latest checkpoint), holding
+        the run folder's lock."""
+        with self._locked():
+            return self._resume(ckpt_path)
+
+    def _resume(self, ckpt_path: str | Path | None) -> Path:
         path = self.run.resume_target(ckpt_path)
         ckpt = load_checkpoint(path)
         if ckpt.kind != self.kind:
@@ -430,34 +481,49 @@ class Trainer:
                 raise FactsError(f"{path}: network {name!r} was built with other hyperparameters "
                                  f"({ckpt.specs.get(name)}) than this configuration ({net.spec})")
             net.load_state_dict(ckpt.state_dict(name))
-        state = load_state(self.run.state_path_for(path))
-        if int(state["world"]) != self.env.world:
-            raise FactsError(f"{path}: saved by {state['world']} processes; resume it with the same number "
-                             f"(this run has {self.env.world})")
-        for name, opt in self.opts.items():
-            opt.load_state_dict(state["optim"][name])
-        mine = state["ranks"][self.env.rank]
-        for name, gen in self.generators.items():
-            gen.set_state(mine["generators"][name])
-        self.sampler.load_state_dict(mine["sampler"])
-        self.load_extra_state(state["extra"])
-        restore_rng(mine["rng"])
-        self.step = int(state["step"])
-        self.best = state["best"]
+        state_path = self.run.state_path_for(path)
+        state = load_state(state_path)
+        try:
+            self._restore(path, state)
+        except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as e:
+            raise FactsError(f"{state_path}: a resume state that does not fit this run ({first_sentence(e)})") from None
         self.last_val = dict(ckpt.metrics)
-        if self.env.is_main:
-            truncate_metrics(self.run.path / "metrics.jsonl", self.step)
         return path
 
-    def _stop_everywhere(self, requested: bool) -> bool:
-        """Whether any rank was asked to stop (all ranks must stop at the same step)."""
-        if self.env.world <= 1:
-            return requested
-        import torch.distributed as dist
+    def _restore(self, path: Path, state: dict[str, Any]) -> None:
+        """Optimisers, step, best and this rank's streams from resume ``state`` (of checkpoint ``path``).
 
-        flag = torch.tensor([1.0 if requested else 0.0], device=self.device)
-        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-        return bool(flag.item() > 0)
+        Another number of processes may continue a run: the weights and optimisers are the
+        same on every rank, so they carry over; rank r takes saved rank r's RNG, generators and
+        data order, and a rank the saved run did not have starts its streams as a new run's
+        rank r would. The global batch is then ``batch_size`` times the new number of processes.
+        """
+        saved = int(state["world"])
+        if saved != self.env.world:
+            b, world = self.cfg.batch_size, self.env.world
+            self._say(f"note: {path} was saved by {saved} training processes and {world} continue it: each step "
+                      f"now trains on {world} x {b} windows instead of {saved} x {b}")
+        for name, opt in self.opts.items():
+            opt.load_state_dict(state["optim"][name])
+        ranks = state["ranks"]
+        if self.env.rank < len(ranks):
+            mine = ranks[self.env.rank]
+            for name, gen in self.generators.items():
+                gen.set_state(mine["generators"][name])
+            self.sampler.load_state_dict(mine["sampler"])
+            restore_rng(mine["rng"])
+        self.load_extra_state(state["extra"])
+        self.step = int(state["step"])
+        self.best = state["best"]
+
+    def _stop_everywhere(self, signum: int | None) -> int:
+        """The stop signal any rank received (0: none); all ranks must stop at the same step."""
+        if self.env.world <= 1:
+            return signum or 0
+        flag = torch.tensor([float(signum or 0)], device=self.device)
+        with self._collective() as dist:
+            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        return int(flag.item())
 
     def _say(self, text: str) -> None:
         if not self.env.is_main:
@@ -472,9 +538,18 @@ class Trainer:
                 tmp.write_text(config_to_toml(self.cfg), encoding="utf-8")
 
     def fit(self) -> Path | None:
-        """Train from the current step to ``total_steps``; returns the final checkpoint (rank 0)."""
+        """Train from the current step to ``total_steps``, holding the run folder's lock; returns
+        the final checkpoint (rank 0)."""
+        with self._locked():
+            return self._fit()
+
+    def _fit(self) -> Path | None:
         cfg = self.cfg
         self._write_config()
+        if self.env.is_main:
+            # Rows past the step training starts from were logged by a run killed before its next
+            # checkpoint (for a fresh start: before its first); they are logged again.
+            truncate_metrics(self.run.path / "metrics.jsonl", self.step)
         log = MetricsLog(self.run.path, enabled=self.env.is_main, tensorboard=cfg.log.tensorboard)
         for net in self.nets.values():
             net.train()
@@ -513,13 +588,14 @@ class Trainer:
                     elif cfg.ckpt.every and self.step % cfg.ckpt.every == 0:
                         last = self.save()
                     bar.update(1)
-                    if self._stop_everywhere(stop.requested):
-                        raise _StepBoundaryStop
-        except _StepBoundaryStop:
-            # A mid-step interrupt (a second Ctrl-C) is not caught here: its state is half-updated.
+                    signum = self._stop_everywhere(stop.signum)
+                    if signum:
+                        raise _StepBoundaryStop(signum)
+        except _StepBoundaryStop as e:
+            # A mid-step interrupt (a second signal) is not caught here: its state is half-updated.
             if self.step < self.total_steps:
                 saved = self.save()
-                self._say(f"interrupted at step {self.step}; saved {saved} (resume with --resume)")
+                self._say(f"{e} at step {self.step}; saved {saved} (resume with --resume)")
             raise
         finally:
             log.close()
