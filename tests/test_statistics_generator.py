@@ -22,13 +22,13 @@ from facts.toolkit.formats import read_clip, write_clip
 from facts.toolkit.manifest import write_manifest
 from facts.train.closure_loss import LipGapCoefficients
 from facts.train.config import load_config
-from facts.train.statistics_path import speech_highpass
+from facts.train.statistics_path import still_share
 from facts.train.train_stargan import StarGANTrainer
 
 CPU = None
-RECIPE = ["net.base=moments", "net.speech_group=mouth", "net.keep_closures=true", "net.hidden=16",
+RECIPE = ["net.base=moments", "net.still_only=true", "net.keep_closures=true", "net.hidden=16",
           "net.enc_blocks=0", "net.dec_blocks=1", "net.dropout=0", "loss.mouth=none", "loss.lambda_cyc=0",
-          "loss.lambda_residual=10", "loss.lambda_speech=10", "loss.lambda_jitter=1", "loss.lambda_cls=10",
+          "loss.lambda_residual=10", "loss.lambda_jitter=1", "loss.lambda_cls=10",
           "gan.n_critic=2", "batch_size=8", "window=60", "val.every=0", "log.every=0", "threads=1"]
 
 
@@ -43,7 +43,9 @@ def _take(rng: np.random.Generator, emotion: str, frames: int = 480) -> np.ndarr
     x[:, col["mouthSmileLeft"]] = x[:, col["mouthSmileRight"]] = level + 0.05 * np.sin(2 * np.pi * 0.2 * t)
     x[:, col["browInnerUp"]] = 0.3 + 0.1 * np.sin(2 * np.pi * quick * t + rng.uniform(0, 6))
     x[:, col["eyeBlinkLeft"]] = x[:, col["eyeBlinkRight"]] = (np.sin(2 * np.pi * quick * 0.3 * t) > 0.95) * 0.9
-    return np.clip(x + rng.normal(0, 0.003, x.shape), 0, 1).astype(np.float32)
+    x = np.clip(x + rng.normal(0, 0.003, x.shape), 0, 1)
+    x[:, col["cheekPuff"]] = 0.0  # a control the performer never moves
+    return x.astype(np.float32)
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +90,7 @@ def test_it_starts_as_closure_safe_moment_matching(data, tmp_path):
     assert np.abs(y - x).max() > 0.2  # it does move the take
 
 
-def test_it_keeps_closures_and_the_speech(data, tmp_path):
+def test_it_keeps_closures_and_moves_only_what_the_input_leaves_still(data, tmp_path):
     store = open_dataset(data / "ds")
     trainer = _trainer(store, tmp_path / "g", ["steps=1"])
     g = trainer.nets["generator"].eval()
@@ -105,23 +107,21 @@ def test_it_keeps_closures_and_the_speech(data, tmp_path):
         y = g(z, code)[0][0].numpy() * store.std + store.mean
     shut = gap.gap(x) < CLOSED_GAP
     assert shut.sum() > 50 and (gap.gap(y)[shut] < CLOSED_GAP).all()
-    # a constant residual is all slow: on the moving jaw it is taken off, on still controls it stays
-    jaw, still = store.control_names.index("jawOpen"), store.control_names.index("cheekPuff")
+    # the residual reaches only what is still in the input: the moving jaw and brows keep the statistic's
+    # transfer (here the take's own style: the input), a still control takes the residual
+    jaw, brow = store.control_names.index("jawOpen"), store.control_names.index("browInnerUp")
+    still = store.control_names.index("cheekPuff")
     free = ~np.convolve(shut, np.ones(25), "same").astype(bool)
-    assert np.abs(y[free, jaw] - x[free, jaw]).max() < 0.05
+    assert np.abs(y[free, jaw] - x[free, jaw]).max() < 1e-4
+    assert np.abs(y[:, brow] - x[:, brow]).max() < 1e-4
     assert (y[:, still] - x[:, still]).mean() > 0.5 * store.std[still]
 
 
-def test_speech_highpass_takes_only_the_slow_part_of_moving_controls() -> None:
+def test_still_share_is_one_for_still_controls_and_zero_for_moving_ones() -> None:
     t = torch.arange(240, dtype=torch.float32) / 60
-    x = torch.stack([torch.sin(2 * torch.pi * 2 * t), torch.zeros(240)], -1)[None]  # moving, still
-    slow = torch.ones(1, 240, 2) * 0.5
-    quick = torch.stack([torch.sin(2 * torch.pi * 12 * t)] * 2, -1)[None] * 0.1
-    out = speech_highpass(slow + quick, x, torch.tensor([1.0, 1.0]), torch.ones(2), 31)
-    mid = out[0, 40:-40, 0]
-    assert abs(float(mid.mean())) < 0.01  # the slow 0.5 is gone
-    assert abs(float(mid.abs().mean()) - 0.1 * 2 / np.pi) < 0.01  # the quick part is kept
-    assert torch.allclose(out[0, :, 1], (slow + quick)[0, :, 1])  # a still control is left free
+    x = torch.stack([0.01 * torch.sin(2 * torch.pi * t), 1e-5 * torch.sin(t), 3e-4 * torch.sin(t)], -1)[None]
+    share = still_share(x, torch.ones(3))[0, 0]
+    assert share[0] == 0.0 and share[1] == 1.0 and 0.0 < share[2] < 1.0
 
 
 def test_it_trains_exports_and_transfers_with_the_takes_own_style(data, tmp_path):
@@ -144,8 +144,8 @@ def test_it_trains_exports_and_transfers_with_the_takes_own_style(data, tmp_path
 
 def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     store = open_dataset(data / "ds")
-    with pytest.raises(FactsError, match="net.speech_group belongs to a generator on a statistical base"):
-        StarGANTrainer(load_config(None, ["net.speech_group=mouth", "loss.mouth=none", "steps=1"]), store,
+    with pytest.raises(FactsError, match="net.still_only belongs to a generator on a statistical base"):
+        StarGANTrainer(load_config(None, ["net.still_only=true", "loss.mouth=none", "steps=1"]), store,
                        tmp_path / "a", CPU)
     with pytest.raises(FactsError, match="turn off net.style_to_output"):
         _trainer(store, tmp_path / "b", ["net.style_to_output=true", "steps=1"])

@@ -106,10 +106,11 @@ class NetConfig:
     base, adds a residual (smoothed over 5 frames at 60 fps) trained adversarially: training can
     only add to the statistic (:mod:`facts.train.statistics_path`). Excludes
     ``style_to_output``; offline only (no ``--streaming``). Empty: the paper's G."""
-    speech_group: str = ""
-    """With ``base``: a rig control group (``mouth``) whose controls that move in the input keep
-    their slow motion (the residual's half-second moving average taken off), so the speech
-    passes through; its still controls stay free. Empty: none."""
+    still_only: bool = False
+    """With ``base``: G's residual reaches only the controls still in the input (raw spread over the
+    take under 1e-4, fading out by 1e-3, the evaluation's "moves"): every control that moves keeps
+    the statistic's transfer exactly, and G gives motion only to what the input leaves still (false:
+    the residual reaches every control)."""
     keep_closures: bool = False
     """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
     lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and
@@ -163,9 +164,6 @@ class LossConfig:
     lambda_residual: float = 0.0
     """With ``net.base``: weight of ``|G(x, s') - base(x)|``, the residual's size in normalised
     units (0: off; not in the paper)."""
-    lambda_speech: float = 0.0
-    """Weight of one minus the correlation, per window, of each moving control of ``motion_group``
-    with the input (:func:`facts.train.motion_loss.correlation_loss`; 0: off; not in the paper)."""
     lambda_jitter: float = 0.0
     """Weight of the output's jitter beyond 1.1 times the input's
     (:func:`facts.train.motion_loss.jitter_hinge`; 0: off; not in the paper)."""
@@ -323,7 +321,6 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "loss.lambda_motion": _AT_LEAST_0,
     "loss.lambda_closure": _AT_LEAST_0,
     "loss.lambda_residual": _AT_LEAST_0,
-    "loss.lambda_speech": _AT_LEAST_0,
     "loss.lambda_jitter": _AT_LEAST_0,
     "loss.closure_gap": _POSITIVE,
     "loss.lambda_id": _AT_LEAST_0,

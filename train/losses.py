@@ -108,7 +108,6 @@ class LossWeights:
     motion: float = 0.0
     closure: float = 0.0
     residual: float = 0.0
-    speech: float = 0.0
     jitter: float = 0.0
 
     def weigh(self, term: str, value: torch.Tensor) -> torch.Tensor:
@@ -120,7 +119,7 @@ def loss_weights(loss: Any) -> LossWeights:
     """The :class:`LossWeights` of a ``loss`` config section (its ``lambda_*`` keys)."""
     return LossWeights(cls=loss.lambda_cls, cyc=loss.lambda_cyc, gp=loss.lambda_gp, mouth=loss.lambda_mouth,
                        ident=loss.lambda_id, src=loss.lambda_src, motion=loss.lambda_motion,
-                       closure=loss.lambda_closure, residual=loss.lambda_residual, speech=loss.lambda_speech,
+                       closure=loss.lambda_closure, residual=loss.lambda_residual,
                        jitter=loss.lambda_jitter)
 
 

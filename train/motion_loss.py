@@ -17,9 +17,6 @@ trainer also passes the training range, since exports clamp to it (see :func:`mo
 - :func:`motion_columns` picks a rig group's columns (``mouth``, ``jaw``, ``lips``, ... or
   ``all``);
 - :func:`motion_loss` computes the term;
-- :func:`correlation_loss` (``loss.lambda_speech``): a gentler keeper of the same thing, one minus
-  the correlation of each moving control with the input per window, so the motion's shape is kept
-  and its size may change with the style;
 - :func:`jitter_hinge` (``loss.lambda_jitter``): nothing up to 1.1 times the input's jitter,
   linear beyond.
 
@@ -83,32 +80,6 @@ def motion_loss(
         lo, hi = low.to(fake).index_select(0, idx), high.to(fake).index_select(0, idx)
         loss = loss + ((lo - fake).clamp_min(0) ** 2 + (fake - hi).clamp_min(0) ** 2).mean()
     return loss
-
-
-def correlation_loss(
-    x: torch.Tensor,
-    x_fake: torch.Tensor,
-    columns: Sequence[int],
-    raw_std: torch.Tensor,
-    moving: float = 1e-3,
-) -> torch.Tensor:
-    """``1 -`` the Pearson correlation over time of ``x_fake`` with ``x`` per window and column of
-    ``columns`` (``[B, T, N]``, normalised), averaged over the pairs whose input moves (raw spread,
-    ``raw_std`` per normalised unit, above ``moving``; the evaluation's "moves"). It keeps the shape
-    of the speech's motion and leaves its level and size to the style; a window with no moving
-    column costs an exact zero."""
-    if x.shape[1] < 2:
-        return x_fake.new_zeros(())
-    idx = torch.as_tensor(list(columns), device=x.device, dtype=torch.long)
-    real = x.float().index_select(-1, idx)
-    fake = x_fake.float().index_select(-1, idx)
-    real = real - real.mean(1, keepdim=True)
-    fake = fake - fake.mean(1, keepdim=True)
-    sr = (real.pow(2).mean(1) + 1e-8).sqrt()
-    sf = (fake.pow(2).mean(1) + 1e-8).sqrt()
-    corr = (real * fake).mean(1) / (sr * sf + 1e-4)
-    live = (sr * raw_std.to(sr).index_select(0, idx) > moving).to(corr.dtype)
-    return ((1.0 - corr) * live).sum() / live.sum().clamp_min(1.0)
 
 
 def jitter_hinge(x: torch.Tensor, x_fake: torch.Tensor, allowed: float = 1.1) -> torch.Tensor:

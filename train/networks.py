@@ -77,7 +77,7 @@ from facts.toolkit import limits
 
 from .gru import GRU
 from .layers import Dropout, LeakyReLU
-from .statistics_path import ClosureKeeper, MomentBase, box_smooth, combination_code, speech_highpass
+from .statistics_path import ClosureKeeper, MomentBase, box_smooth, combination_code, still_share
 from .viseme_path import VisemeMap, causal_features_from, context_features, history_frames, smooth_probs
 
 NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
@@ -147,10 +147,8 @@ class GeneratorOptions:
     matching between the two styles (:mod:`facts.train.statistics_path`); empty: the paper's G."""
     residual_window: int = 1
     """With ``base``: frames the residual is averaged over (5 at 60 fps)."""
-    speech_group: tuple[int, ...] = ()
-    """With ``base``: the columns of ``net.speech_group``, whose moving controls keep their slow motion."""
-    speech_window: int = 0
-    """With ``speech_group``: frames of the slow part taken off their residual (half a second)."""
+    still_only: bool = False
+    """With ``base``: the residual reaches only controls still in the input (``net.still_only``)."""
     keep_closures: float = 0.0
     """With ``base``: ``net.keep_closures`` on, as the frames a closure correction fades over (0: off)."""
 
@@ -162,12 +160,10 @@ class GeneratorOptions:
         if self.base and (self.style_to_output or self.viseme_path is not None or self.affine_group):
             raise ValueError("the generator option base replaces the style path: it excludes style_to_output, "
                              "viseme_path and affine_group")
-        for option, on in (("speech_group", bool(self.speech_group)), ("keep_closures", self.keep_closures > 0),
+        for option, on in (("still_only", self.still_only), ("keep_closures", self.keep_closures > 0),
                            ("residual_window", self.residual_window != 1)):
             if on and not self.base:
                 raise ValueError(f"the generator option {option} needs base")
-        if self.speech_group and self.speech_window < 2:
-            raise ValueError(f"speech_window must be at least 2 frames, got {self.speech_window}")
         needs = [("style_scale", self.style_scale, "style_to_output", self.style_to_output),
                  ("style_combos", self.style_combos, "style_to_output", self.style_to_output),
                  ("source_detach", self.source_detach, "style_to_output", self.style_to_output),
@@ -195,7 +191,6 @@ class GeneratorOptions:
         """A JSON-ready dict (:meth:`from_json` reverses it)."""
         d: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
         d["affine_group"], d["affine_pivot"] = list(self.affine_group), list(self.affine_pivot)
-        d["speech_group"] = list(self.speech_group)
         d["viseme_path"] = None if self.viseme_path is None else self.viseme_path.to_json()
         return d
 
@@ -206,7 +201,6 @@ class GeneratorOptions:
         d = dict(d)
         d["affine_group"] = tuple(int(c) for c in d.get("affine_group", ()))
         d["affine_pivot"] = tuple(float(r) for r in d.get("affine_pivot", ()))
-        d["speech_group"] = tuple(int(c) for c in d.get("speech_group", ()))
         if d.get("viseme_path") is not None:
             d["viseme_path"] = VisemeReader.from_json(d["viseme_path"])
         return cls(**d)
@@ -334,11 +328,8 @@ class Generator(nn.Module):
         self.closures: ClosureKeeper | None = None
         if options.keep_closures:
             self.closures = ClosureKeeper(n, options.keep_closures, causal=False)
-        speech = torch.zeros(n)
-        speech[list(options.speech_group)] = 1.0
-        self.register_buffer("speech_columns", speech if options.speech_group else None, persistent=False)
-        # Raw spread per normalised unit (the dataset's std), set by the trainer: the speech gate reads raw motion.
-        self.register_buffer("raw_std", torch.ones(n) if options.speech_group else None)
+        # Raw spread per normalised unit (the dataset's std), set by the trainer: stillness is read in raw units.
+        self.register_buffer("raw_std", torch.ones(n) if options.still_only else None)
         if options.zero_out or options.base:
             # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
             nn.init.zeros_(self.out.weight)
@@ -538,14 +529,14 @@ class Generator(nn.Module):
 
     def _forward_on_base(self, x: torch.Tensor, style: torch.Tensor, h0: torch.Tensor | None
                          ) -> tuple[torch.Tensor, torch.Tensor, None]:
-        """``base``: the statistics' transfer plus the trunk's residual (smoothed; the speech
-        group's moving controls high-passed), closed lips kept closed."""
+        """``base``: the statistics' transfer plus the trunk's residual (smoothed; with ``still_only``
+        on the input's still controls alone), closed lips kept closed."""
         base = self.start(x, style)
         codes = style.to(x.dtype).unsqueeze(1).expand(-1, x.shape[1], -1)
         z, h_n = self.trunk(torch.cat([x, base, codes], dim=-1), h0)
         residual = box_smooth(self.out(z), self.options.residual_window)
-        if self.speech_columns is not None:
-            residual = speech_highpass(residual, x, self.speech_columns, self.raw_std, self.options.speech_window)
+        if self.raw_std is not None:
+            residual = residual * still_share(x, self.raw_std)
         y = base + residual
         if self.closures is not None:
             y = self.closures(x, y)

@@ -11,11 +11,10 @@ statistic: where the data shows no more, G stays the statistic. The pieces:
 - :class:`MomentBase`: the moment-matching map between codes (one-hot or blended);
 - :func:`box_smooth`: a centred moving average along time (the residual is smoothed over a few
   frames, so a critic cannot be satisfied with frame-to-frame noise);
-- :func:`speech_highpass`: with ``net.speech_group`` (e.g. ``mouth``), the residual of a control
-  that moves in the input (its spread, in raw units, from 1e-3 to 1e-2 and above) loses its slow
-  part (a moving average of ``speech_window`` frames, half a second), so the speech's own motion
-  passes through and only the quick detail may change; a control still in the input stays free,
-  so a style may give it motion it did not have;
+- :func:`still_share`: with ``net.still_only``, the residual reaches only the controls that are
+  still in the input (spread under 1e-4 in raw units, fading out by 1e-3): every control that moves
+  keeps exactly the statistic's transfer, its motion the input's, and G gives motion only where the
+  input has none (a neutral face's unused gaze or brows, in the target style's manner);
 - :class:`ClosureKeeper`: the output's closed lips kept closed where the input's are
   (:func:`facts.statistics.closure.keep_closures`, in normalised units), spread only forward in
   time when the generator must stream.
@@ -32,9 +31,9 @@ from torch import nn
 
 from facts.statistics.closure import CLOSED_GAP, MARGIN, keep_closures
 
-#: Raw spread over which a control of the speech group goes from "still" (free residual) to
-#: "moving" (its slow motion kept): the evaluation's "moves" threshold, and ten times it.
-SPEECH_STILL, SPEECH_MOVING = 1e-3, 1e-2
+#: Raw spread (over a take or window) under which a control is still, and from which it moves (the
+#: evaluation's threshold for a control whose correlation with the input counts).
+STILL, MOVES = 1e-4, 1e-3
 _MIN_SD = 1e-6
 
 
@@ -58,14 +57,15 @@ def box_smooth(r: torch.Tensor, frames: int) -> torch.Tensor:
     return nn.functional.avg_pool1d(z, frames, 1).reshape(b, n, t).transpose(1, 2)
 
 
-def speech_highpass(residual: torch.Tensor, x: torch.Tensor, columns: torch.Tensor, raw_std: torch.Tensor,
-                    frames: int) -> torch.Tensor:
-    """The residual with its slow part taken off the ``columns`` (mask ``[N]``) that move in ``x``
-    (normalised ``[B, T, N]``; ``raw_std`` turns its spread to raw units); see the module doc."""
-    spread = (x.std(dim=1, keepdim=True) * raw_std).clamp_min(1e-12) if x.shape[1] > 1 else x.new_zeros(x.shape)
-    moving = ((torch.log10(spread) - math.log10(SPEECH_STILL)) / math.log10(SPEECH_MOVING / SPEECH_STILL))
-    moving = moving.clamp(0.0, 1.0) * columns
-    return residual - moving * box_smooth(residual, frames)
+def still_share(x: torch.Tensor, raw_std: torch.Tensor) -> torch.Tensor:
+    """Per window and control, how still ``x [B, T, N]`` (normalised; ``raw_std`` turns its spread to
+    raw units) is: 1 for a spread under :data:`STILL`, 0 from :data:`MOVES` (the evaluation's
+    "moves"), log-linear between; ``[B, 1, N]``."""
+    if x.shape[1] < 2:
+        return torch.ones_like(x[:, :1])
+    spread = (x.std(dim=1, keepdim=True) * raw_std.to(x.dtype)).clamp_min(1e-12)
+    moving = (torch.log10(spread) - math.log10(STILL)) / math.log10(MOVES / STILL)
+    return 1.0 - moving.clamp(0.0, 1.0)
 
 
 class MomentBase(nn.Module):

@@ -78,7 +78,7 @@ from .losses import (
     source_style_loss,
     style_accuracy,
 )
-from .motion_loss import correlation_loss, jitter_hinge, motion_columns, motion_loss
+from .motion_loss import jitter_hinge, motion_columns, motion_loss
 from .networks import Discriminator, Generator, GeneratorOptions, VisemeReader, split_axes
 from .seeding import VALIDATION_STREAM
 from .train_viseme import viseme_weight_vector
@@ -179,7 +179,7 @@ class StarGANTrainer(Trainer):
         net = self.cfg.net
         if net.base:
             return self._base_options(), None
-        for key, on in (("net.speech_group", bool(net.speech_group)), ("net.keep_closures", net.keep_closures),
+        for key, on in (("net.still_only", net.still_only), ("net.keep_closures", net.keep_closures),
                         ("loss.lambda_residual", self.cfg.loss.lambda_residual > 0)):
             if on:
                 raise FactsError(f"{key} belongs to a generator on a statistical base: set net.base=moments")
@@ -205,11 +205,8 @@ class StarGANTrainer(Trainer):
             raise FactsError("net.keep_closures needs the face mesh's lip gap (facts train stargan computes it from "
                              "the bundled ARKit face, or from --mesh)")
         fps = float(self.store.fps)
-        odd = lambda seconds: max(1, 2 * round(seconds * fps / 2) + 1)  # noqa: E731  (a centred window)
-        speech = (tuple(motion_columns(self.store.rig, self.store.control_names, net.speech_group, "net.speech_group"))
-                  if net.speech_group else ())
-        return GeneratorOptions(base=net.base, residual_window=odd(RESIDUAL_SECONDS), speech_group=speech,
-                                speech_window=odd(SPEECH_SECONDS) if speech else 0,
+        window = max(1, 2 * round(RESIDUAL_SECONDS * fps / 2) + 1)  # centred, so odd
+        return GeneratorOptions(base=net.base, residual_window=window, still_only=net.still_only,
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0)
 
     def _affine_options(self) -> dict[str, Any]:
@@ -344,8 +341,6 @@ class StarGANTrainer(Trainer):
         self.mouth = _mouth_columns(self.store) if lc.mouth == "cosine" else []
         self.motion = (motion_columns(self.store.rig, self.store.control_names, lc.motion_group)
                        if lc.lambda_motion > 0 else [])
-        self.speech = (motion_columns(self.store.rig, self.store.control_names, lc.motion_group)
-                       if lc.lambda_speech > 0 else [])
         self.mean = torch.as_tensor(self.store.mean, device=self.device)
         self.std = torch.as_tensor(self.store.std, device=self.device)
         # The training range in normalised units: what an export clamps G's output to.
@@ -377,8 +372,8 @@ class StarGANTrainer(Trainer):
     def _more_generator_terms(self, x: torch.Tensor, x_fake: torch.Tensor, src_logits: torch.Tensor | None,
                               styles: torch.Tensor, code: torch.Tensor) -> Iterator[tuple[str, torch.Tensor]]:
         """G's terms beyond the paper's that are on, unweighted, each computed as the iteration
-        reaches it: the source style (``net.style_to_output``), motion, closure, residual (``net.base``),
-        speech-correlation and jitter terms."""
+        reaches it: the source style (``net.style_to_output``), motion, closure, residual (``net.base``)
+        and jitter terms."""
         if src_logits is not None:
             yield "src", source_style_loss(src_logits, styles, self.axis_sizes)
         if self.motion:
@@ -387,8 +382,6 @@ class StarGANTrainer(Trainer):
             with torch.no_grad():
                 start = self.nets["generator"].start(x, code)
             yield "residual", (x_fake.float() - start.float()).abs().mean()
-        if self.speech:
-            yield "speech", correlation_loss(x, x_fake, self.speech, self.std)
         if self.weights.jitter > 0:
             yield "jitter", jitter_hinge(x, x_fake)
         if self.closure_coef is not None:
@@ -499,8 +492,8 @@ class StarGANTrainer(Trainer):
         self._g_metrics = {k: v.to(self.device) for k, v in state.get("g_metrics", {}).items()}
 
 
-#: With ``net.base``: the residual's smoothing and the speech gate's slow part, in seconds.
-RESIDUAL_SECONDS, SPEECH_SECONDS = 5 / 60, 0.5
+#: With ``net.base``: the residual's smoothing, in seconds.
+RESIDUAL_SECONDS = 5 / 60
 
 
 def _seen_moments(stats: StyleStatistics, key: tuple[int, ...]) -> Any:
