@@ -44,10 +44,10 @@ Style is judged three ways, and the lowest counts: by E (the most frequent label
 windows), and by two statistical judges of another family, fitted on the training split: a
 linear classifier of per-second levels and spreads of every control, and one of dynamics
 (autocorrelations and velocity spread, which no offset or gain can move). With a performer
-axis (actor) they read each take relative to its performer's training takes. The last line
-says whether the model beats every statistic (mean shift, moment and spectral matching, as
-facts transfer --method runs them) on this data: judged the target at least as often by the
-lowest judge while keeping as many lip closures and as much mouth motion.
+axis (actor) they read each take relative to its performer's training takes. The table's
+last line says whether the model beats every statistic (mean shift, moment and spectral
+matching, as facts transfer --method runs them) on this data: judged the target at least as
+often by the lowest judge while keeping as many lip closures and as much mouth motion.
 
 --takes MANIFEST measures takes that are not in the dataset (a manifest with the dataset's
 style columns), e.g. when the dataset was built from every take you have.
