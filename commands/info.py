@@ -203,6 +203,30 @@ def _describe_names_npy(path: Path, args: argparse.Namespace) -> list[str] | Non
     ]
 
 
+def _is_statistics(path: Path) -> bool:
+    from facts.toolkit.input_files import read_head
+
+    return path.suffix.lower() == ".json" and b'"facts.style-statistics"' in read_head(path, 256)
+
+
+def _describe_statistics(path: Path, args: argparse.Namespace) -> list[str]:
+    """A statistics file of ``facts fit-statistics``: its styles, controls and closure model."""
+    from facts.statistics.fit import read_statistics
+
+    stats = read_statistics(path)
+    lines = [f"format: facts statistics (facts.style-statistics v1) from {stats.source}",
+             f"rig: {stats.rig}  controls: {len(stats.controls)}  fps: {stats.fps:g}  spectra: {stats.nfft} frames",
+             "styles:"]
+    for key, m in sorted(stats.styles.items()):
+        shown = ", ".join(f"{a}={labels[v]}" for (a, labels), v in zip(stats.axes, key))
+        lines.append(f"  {shown}: {m.frames} frames ({m.frames / stats.fps:.1f} s)")
+    lines.append(f"closures: kept, lip gap of {stats.lip_gap.source}" if stats.lip_gap is not None
+                 else "closures: not kept (no face mesh drives these controls)")
+    lines.append("use: facts transfer TAKE --method offset|moments|spectral --statistics " + path.name
+                 + " --from AXIS=LABEL --style AXIS=LABEL -o OUT")
+    return lines
+
+
 def _describe_textgrid(path: Path, args: argparse.Namespace) -> list[str]:
     from facts.phonemes.textgrid import describe, read_textgrid
 
@@ -250,6 +274,7 @@ def _describe_onnx(path: Path, args: argparse.Namespace) -> list[str]:
 #: Tried in order; the first whose ``claims`` is true describes the file.
 DESCRIBERS: list[Describer] = [
     Describer("aligned take", _is_aligned, _describe_aligned),
+    Describer("statistics file", _is_statistics, _describe_statistics),
     Describer("training checkpoint", lambda path: path.suffix.lower() == ".safetensors", _describe_checkpoint),
     Describer("TextGrid", lambda path: path.suffix.lower() == ".textgrid", _describe_textgrid),
     Describer("time warp", _is_warp, _describe_warp),

@@ -186,15 +186,23 @@ def headline_lines(metrics: dict[str, Any]) -> list[str]:
     ]
     paired = metrics.get("paired")
     if paired:
-        face = {k: (paired.get(k) or {}).get("face") for k in ("model", "unchanged", "mean_shift", "moment_matching")}
+        face = {k: (paired.get(k) or {}).get("face")
+                for k in ("model", "unchanged", "mean_shift", "moment_matching", "spectral_matching")}
         lines.append("error to the true target take (face MAE): model "
                      f"{_fmt('{:.4f}', face['model'])}, unchanged input {_fmt('{:.4f}', face['unchanged'])}, "
                      f"input + mean style difference {_fmt('{:.4f}', face['mean_shift'])}, "
-                     f"moment matching {_fmt('{:.4f}', face['moment_matching'])}")
+                     f"moment matching {_fmt('{:.4f}', face['moment_matching'])}, "
+                     f"spectral matching {_fmt('{:.4f}', face['spectral_matching'])}")
     tr = metrics["transferred"]
     if tr.get("jaw_correlation") is not None or tr.get("closures_kept") is not None:
         lines.append(f"content kept: jawOpen correlation {f3(tr.get('jaw_correlation'))}, mouth correlation "
                      f"{f3(tr.get('mouth_correlation'))}, lip closures kept {f3(tr.get('closures_kept'))}")
+    judged = tr.get("judged_target") or {}
+    if judged:
+        lines.append("judged the target style: " + ", ".join(f"{j} {f3(v)}" for j, v in judged.items())
+                     + f" (lowest {f3(tr.get('judged_target_lowest'))})")
+    if metrics.get("verdict"):
+        lines.append(metrics["verdict"]["line"])
     return lines
 
 
@@ -215,6 +223,13 @@ def _markdown_table(metrics: dict[str, Any]) -> list[str]:
     for axis in (metrics["transferred"].get("style_acc_per_axis") or {}):
         cells = [(block.get("style_acc_per_axis") or {}).get(axis) for _, block in cols]
         out.append(f"| style accuracy, {axis} axis | " + " | ".join(_fmt("{:.3f}", v) for v in cells) + " |")
+    for key, label in (*JUDGE_ROWS, ("lowest", "judged the target: lowest judge")):
+        cells = [block.get("judged_target_lowest") if key == "lowest" else (block.get("judged_target") or {}).get(key)
+                 for _, block in cols]
+        if any(v is not None for v in cells):
+            out.append(f"| {label} | " + " | ".join(_fmt("{:.3f}", v) for v in cells) + " |")
+    if metrics.get("verdict"):
+        out += ["", f"**{metrics['verdict']['line']}**"]
     paired = metrics.get("paired")
     if paired:
         title = f"Error to the true take in the target style (mean absolute, raw units, {paired['pairs']} pairs):"

@@ -20,10 +20,12 @@ back to its own style for the cycle. Measured, over all (take, target) pairs:
   true take in the target style, whole face, mouth, and eyes and brows where the rig has them,
   and the face's by the axis that changed.
 
-The unpaired baselines of :mod:`facts.evaluation.baselines` (the unchanged input, the input
-plus the training split's mean style difference, per-control moment matching) are measured
-the same way (style accuracy, lip-sync, content, paired error), so the model is always shown
-beside them.
+The unpaired baselines of :mod:`facts.evaluation.baselines` (the unchanged input and the
+statistical methods as ``facts transfer --method`` runs them: the mean shift, moment matching
+and spectral matching) are measured the same way (style accuracy, lip-sync, content, paired
+error), so the model is always shown beside them. Every output is judged by E (at take level)
+and by the statistical judges of :mod:`facts.evaluation.judging`; :func:`verdict` says whether
+the model beats every statistic.
 
 The real takes themselves are measured the same way as the ``captured`` reference. All
 errors are in the rig's raw units (ARKit: 0..1). Returns an :class:`Evaluation` (metrics as
@@ -507,7 +509,7 @@ def evaluate(
         "backend": model.backend,
         "dataset": str(store.path),
         "dataset_fingerprint": store.fingerprint,
-        "split": split if takes is None else "held-out takes",
+        "split": split if takes is None else "held-out",
         "takes": len(sources),
         "frames": int(n_frames),
         "transfers": n_transfers,
