@@ -44,7 +44,8 @@ def _take(rng: np.random.Generator, emotion: str, frames: int = 480) -> np.ndarr
     x[:, col["browInnerUp"]] = 0.3 + 0.1 * np.sin(2 * np.pi * quick * t + rng.uniform(0, 6))
     x[:, col["eyeBlinkLeft"]] = x[:, col["eyeBlinkRight"]] = (np.sin(2 * np.pi * quick * 0.3 * t) > 0.95) * 0.9
     x = np.clip(x + rng.normal(0, 0.003, x.shape), 0, 1)
-    x[:, col["cheekPuff"]] = 0.0  # a control the performer never moves
+    # a control the calm performer never moves, and the keen one does
+    x[:, col["cheekPuff"]] = 0.0 if emotion == "calm" else 0.2 + 0.1 * np.sin(2 * np.pi * 1.3 * t)
     return x.astype(np.float32)
 
 
@@ -94,27 +95,32 @@ def test_it_keeps_closures_and_moves_only_what_the_input_leaves_still(data, tmp_
     store = open_dataset(data / "ds")
     trainer = _trainer(store, tmp_path / "g", ["steps=1"])
     g = trainer.nets["generator"].eval()
-    with torch.no_grad():
-        g.out.bias.fill_(1.0)  # a residual that would open every mouth
+    torch.manual_seed(0)
+    with torch.no_grad():  # a residual that would open every mouth and move everything
+        g.out.weight.normal_(0, 1.0)
+        g.out.bias.fill_(1.0)
     gap = lip_gap_model(BlendshapeMesh.load(default_mesh_dir()), store.control_names)
-    row = int(store.takes.in_split("train")[0])
+    labels = store.style_axes[0][1]
+    row = next(int(r) for r in store.takes.in_split("train") if labels[int(store.takes.styles[r][0])] == "calm")
     lo, n = int(store.takes.offset[row]), int(store.takes.length[row])
     x = np.asarray(store.frames[lo : lo + n], np.float64)
-    src = int(store.takes.styles[row][0])
-    code = torch.as_tensor(np.concatenate([one_hot(np.array([[src]]), store.style_axes)] * 2, -1))
+    calm, keen = labels.index("calm"), labels.index("keen")
+    code = torch.as_tensor(np.concatenate([one_hot(np.array([[calm]]), store.style_axes),
+                                           one_hot(np.array([[keen]]), store.style_axes)], -1))
     z = torch.as_tensor(((x - store.mean) / store.std)[None], dtype=torch.float32)
     with torch.no_grad():
         y = g(z, code)[0][0].numpy() * store.std + store.mean
+        base = g.start(z, code)[0].numpy() * store.std + store.mean
     shut = gap.gap(x) < CLOSED_GAP
     assert shut.sum() > 50 and (gap.gap(y)[shut] < CLOSED_GAP).all()
-    # the residual reaches only what is still in the input: the moving jaw and brows keep the statistic's
-    # transfer (here the take's own style: the input), a still control takes the residual
-    jaw, brow = store.control_names.index("jawOpen"), store.control_names.index("browInnerUp")
-    still = store.control_names.index("cheekPuff")
-    free = ~np.convolve(shut, np.ones(25), "same").astype(bool)
-    assert np.abs(y[free, jaw] - x[free, jaw]).max() < 1e-4
-    assert np.abs(y[:, brow] - x[:, brow]).max() < 1e-4
-    assert (y[:, still] - x[:, still]).mean() > 0.5 * store.std[still]
+    # what moves in the input keeps the statistic's transfer; what is still gets motion, within the
+    # target style's spread and about the statistic's level
+    brow, puff = store.control_names.index("browInnerUp"), store.control_names.index("cheekPuff")
+    assert np.abs(y[:, brow] - base[:, brow]).max() < 1e-4
+    keen_sd = StyleStatistics.from_store(store).moments({0: keen}).sd[puff]
+    assert y[:, puff].std() > 0.1 * keen_sd
+    assert np.abs(y[:, puff] - base[:, puff]).max() <= keen_sd + 1e-5
+    assert abs(y[:, puff].mean() - base[:, puff].mean()) < 0.05 * keen_sd
 
 
 def test_still_share_is_one_for_still_controls_and_zero_for_moving_ones() -> None:

@@ -109,8 +109,9 @@ class NetConfig:
     still_only: bool = False
     """With ``base``: G's residual reaches only the controls still in the input (raw spread over the
     take under 1e-4, fading out by 1e-3, the evaluation's "moves"): every control that moves keeps
-    the statistic's transfer exactly, and G gives motion only to what the input leaves still (false:
-    the residual reaches every control)."""
+    the statistic's transfer exactly, and G gives motion only to what the input leaves still, within
+    the target style's spread of that control and about the statistic's level (false: the residual
+    reaches every control, unbounded)."""
     keep_closures: bool = False
     """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
     lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and

@@ -530,13 +530,17 @@ class Generator(nn.Module):
     def _forward_on_base(self, x: torch.Tensor, style: torch.Tensor, h0: torch.Tensor | None
                          ) -> tuple[torch.Tensor, torch.Tensor, None]:
         """``base``: the statistics' transfer plus the trunk's residual (smoothed; with ``still_only``
-        on the input's still controls alone), closed lips kept closed."""
+        on the input's still controls alone, bounded by the target style's spread and without a mean
+        of its own), closed lips kept closed."""
         base = self.start(x, style)
         codes = style.to(x.dtype).unsqueeze(1).expand(-1, x.shape[1], -1)
         z, h_n = self.trunk(torch.cat([x, base, codes], dim=-1), h0)
         residual = box_smooth(self.out(z), self.options.residual_window)
         if self.raw_std is not None:
-            residual = residual * still_share(x, self.raw_std)
+            # Motion for still controls only: within the target style's own spread, about the statistic's level.
+            spread = self.base.spread(style[:, self.spec.n_styles:]).unsqueeze(1).to(x.dtype)
+            residual = torch.tanh(residual) * spread * still_share(x, self.raw_std)
+            residual = residual - residual.mean(dim=1, keepdim=True)
         y = base + residual
         if self.closures is not None:
             y = self.closures(x, y)

@@ -14,7 +14,9 @@ statistic: where the data shows no more, G stays the statistic. The pieces:
 - :func:`still_share`: with ``net.still_only``, the residual reaches only the controls that are
   still in the input (spread under 1e-4 in raw units, fading out by 1e-3): every control that moves
   keeps exactly the statistic's transfer, its motion the input's, and G gives motion only where the
-  input has none (a neutral face's unused gaze or brows, in the target style's manner);
+  input has none (a neutral face's unused gaze or brows, in the target style's manner); that motion
+  is ``tanh``-bounded by the target style's own spread of the control and has no mean of its own,
+  so the statistic sets every level;
 - :class:`ClosureKeeper`: the output's closed lips kept closed where the input's are
   (:func:`facts.statistics.closure.keep_closures`, in normalised units), spread only forward in
   time when the generator must stream.
@@ -87,6 +89,10 @@ class MomentBase(nn.Module):
     def _moments(self, code: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         w = combination_code(list(torch.split(code, list(self.axis_sizes), dim=-1))).to(self.mean.dtype)
         return w @ self.mean, w @ self.sd
+
+    def spread(self, code: torch.Tensor) -> torch.Tensor:
+        """The standard deviation ``[B, N]`` (normalised) of each control in the style of ``code [B, C]``."""
+        return self._moments(code)[1]
 
     def forward(self, x: torch.Tensor, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """``x [B, T, N]`` moved from codes ``source`` to ``target`` ``[B, C]``, clipped to the range."""
