@@ -144,8 +144,6 @@ def _lip_gap(cfg: Any, store: Any, mesh_dir: Path | None) -> Any:
         return None
     from facts.evaluation.metrics import lip_gap_model
     from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
-    from facts.train.closure_loss import LipGapCoefficients
-
     names = tuple(store.control_names)
     gap = lip_gap_model(BlendshapeMesh.load(mesh_dir or default_mesh_dir()), names)
-    return LipGapCoefficients(names, float(gap.offset), tuple(float(c) for c in gap.coef), gap.source)
+    return gap

@@ -44,3 +44,20 @@ def synthetic_store(out: Path, n_controls: int, takes: int = 8, frames: int = 60
     }
     write_store(out, meta, table, windows)
     return out
+
+
+def emotion_takes(out: Path, takes: list[tuple[str, str, np.ndarray]], held_out: int = 0) -> Path:
+    """ARKit-52 takes ``(name, emotion, values [T, 52])`` written as Live Link Face CSVs under
+    ``out`` with a manifest (take, animation, emotion, split: the last ``held_out`` in val); the
+    manifest's path."""
+    from facts.toolkit.arkit import ARKIT_52
+    from facts.toolkit.clip import Clip
+    from facts.toolkit.formats import write_clip
+    from facts.toolkit.manifest import write_manifest
+
+    rows = []
+    for k, (name, emotion, values) in enumerate(takes):
+        path = write_clip(Clip(np.asarray(values, np.float32), ARKIT_52, 60.0), out / f"{name}.csv")
+        rows.append({"take": name, "animation": str(path), "emotion": emotion,
+                     "split": "val" if k >= len(takes) - held_out else "train"})
+    return write_manifest(out / "manifest.csv", rows)

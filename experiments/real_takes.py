@@ -32,12 +32,10 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
+from facts.devkit.cli_runs import run_facts
 from facts.toolkit.formats import read_clip, write_clip
 from facts.toolkit.manifest import read_manifest, write_manifest
 
@@ -48,19 +46,6 @@ JUDGE_RUN = ["net.hidden=48", "net.enc_blocks=1", "net.dec_blocks=1", "optim.lr=
 HELD_OUT_SHARE = 0.3
 METHODS = ("model", "unchanged", "mean_shift", "moment_matching", "spectral_matching")
 JUDGES = ("E", "levels", "dynamics")
-
-
-def facts(args: list[str], log: Path) -> None:
-    """Run one facts CLI command, appending its output to ``log``; fail loudly with its tail."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "FACTS_NO_PROGRESS": "1"}
-    with open(log, "a", encoding="utf-8") as f:
-        f.write("$ facts " + " ".join(args) + "\n")
-        f.flush()
-        done = subprocess.run([sys.executable, "-m", "facts", *args], stdout=f, stderr=subprocess.STDOUT, env=env,
-                              check=False)
-    if done.returncode != 0:
-        tail = log.read_text(encoding="utf-8").splitlines()[-15:]
-        raise SystemExit("facts " + " ".join(args[:2]) + " failed:\n" + "\n".join(tail))
 
 
 def folds(data: Path, protocol: str) -> list[str]:
@@ -125,20 +110,20 @@ def run_fold(data: Path, work: Path, protocol: str, fold: str, seed: int, recipe
     train, held = make_fold(data, fold_dir, protocol, fold)
     ds = fold_dir / "ds"
     if not (ds / "meta.json").is_file():
-        facts(["build-dataset", str(train), "-o", str(ds), "--styles", "emotion", "--rig", "arkit", "--force"], log)
+        run_facts(["build-dataset", str(train), "-o", str(ds), "--styles", "emotion", "--rig", "arkit", "--force"], log)
     e = fold_dir / f"seed{seed}" / "e" / "final.safetensors"
     if not e.is_file():
-        facts(["train", "style-classifier", "--data", str(ds), "--run", str(e.parent), f"seed={1000 + seed}",
+        run_facts(["train", "style-classifier", "--data", str(ds), "--run", str(e.parent), f"seed={1000 + seed}",
                *JUDGE_RUN], log)
     run = fold_dir / f"seed{seed}" / tag
     g = run / "g" / "final.safetensors"
     if not g.is_file():
-        facts(["train", "stargan", "--data", str(ds), "--run", str(g.parent), "--config", str(recipe),
+        run_facts(["train", "stargan", "--data", str(ds), "--run", str(g.parent), "--config", str(recipe),
                f"seed={seed}", "threads=1", *overrides], log)
     onnx = run / "g.v1.onnx"
     if not onnx.is_file():
-        facts(["export-onnx", str(g), "-o", str(run / "g.onnx")], log)
-    facts(["evaluate", str(onnx), str(ds), "--takes", str(held), "--style-classifier", str(e), "--no-pictures",
+        run_facts(["export-onnx", str(g), "-o", str(run / "g.onnx")], log)
+    run_facts(["evaluate", str(onnx), str(ds), "--takes", str(held), "--style-classifier", str(e), "--no-pictures",
            "-o", str(run / "report")], log)
     return json.loads(done.read_text())
 

@@ -30,13 +30,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from facts.devkit.cli_runs import run_facts
 from facts.evaluation.judges import StatisticalJudge, reference_features
 from facts.evaluation.metrics import closures_kept, jitter_abs, lip_gap_model, mae, mouth_correlation
 from facts.evaluation.paired import read_paired_corpus
@@ -56,18 +54,6 @@ METHODS = ("model", "unchanged", "offset", "moments", "spectral", "offset+ref", 
 FAMILIES = ("levels", "dynamics")
 
 
-def facts(args: list[str], log: Path) -> None:
-    """Run one facts CLI command, appending its output to ``log``; fail loudly with its tail."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "FACTS_NO_PROGRESS": "1"}
-    with open(log, "a", encoding="utf-8") as f:
-        f.write("$ facts " + " ".join(args) + "\n")
-        f.flush()
-        done = subprocess.run([sys.executable, "-m", "facts", *args], stdout=f, stderr=subprocess.STDOUT, env=env,
-                              check=False)
-    if done.returncode != 0:
-        raise SystemExit("facts " + " ".join(args[:2]) + " failed:\n" + "\n".join(log.read_text().splitlines()[-15:]))
-
-
 def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, overrides: list[str]) -> list[dict]:
     """Train on every actor but ``actor``; measure every transfer of ``actor``'s takes."""
     work.mkdir(parents=True, exist_ok=True)
@@ -78,16 +64,16 @@ def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, over
     write_manifest(work / "train.csv", train)
     ds, stats_path = work / "ds", work / "stats.json"
     if not (ds / "meta.json").is_file():
-        facts(["build-dataset", str(work / "train.csv"), "-o", str(ds), "--styles", "emotion", "--force"], log)
+        run_facts(["build-dataset", str(work / "train.csv"), "-o", str(ds), "--styles", "emotion", "--force"], log)
     if not stats_path.is_file():
-        facts(["fit-statistics", str(ds), "-o", str(stats_path)], log)
+        run_facts(["fit-statistics", str(ds), "-o", str(stats_path)], log)
     g = work / "g" / "final.safetensors"
     if not g.is_file():
-        facts(["train", "stargan", "--data", str(ds), "--run", str(g.parent), "--config", str(recipe),
+        run_facts(["train", "stargan", "--data", str(ds), "--run", str(g.parent), "--config", str(recipe),
                f"seed={seed}", "threads=1", *overrides], log)
     onnx = work / "g.v1.onnx"
     if not onnx.is_file():
-        facts(["export-onnx", str(g), "-o", str(work / "g.onnx")], log)
+        run_facts(["export-onnx", str(g), "-o", str(work / "g.onnx")], log)
     gen, stats = open_generator(onnx), read_statistics(stats_path)
     pc = read_paired_corpus(corpus / "manifest.csv")
     axes = dict(pc.axes)
@@ -172,7 +158,7 @@ def main() -> None:
         corpus = root / "corpus"
         root.mkdir(parents=True, exist_ok=True)
         if not (corpus / "manifest.csv").is_file():
-            facts(["synth", "-o", str(corpus), "--actors", str(args.actors), "--emotions", EMOTIONS,
+            run_facts(["synth", "-o", str(corpus), "--actors", str(args.actors), "--emotions", EMOTIONS,
                    "--sentences", str(args.sentences), "--seed", str(seed)], root / "log.txt")
         actors = sorted({r.styles["actor"] for r in read_manifest(corpus / "manifest.csv").rows})
         folds = actors if args.folds == "all" else args.folds.split(",")

@@ -167,11 +167,11 @@ def test_motion_loss_counts_excursions_outside_the_exported_range():
 # -- the closure-keeping term (facts.train.closure_loss) -------------------------------------
 
 def _gap_coefficients():
-    from facts.train.closure_loss import LipGapCoefficients
+    from facts.statistics.closure import LipGapModel
 
     # gap = 0.044 (jawOpen - mouthClose), the bundled ARKit face's two main terms
     coef = tuple(0.044 if c == "jawOpen" else -0.044 if c == "mouthClose" else 0.0 for c in CONTROLS)
-    return LipGapCoefficients(CONTROLS, 0.0, coef, "face")
+    return LipGapModel(CONTROLS, 0.0, tuple(coef), "face")
 
 
 def test_closure_loss_is_zero_when_closures_are_kept_and_grows_as_they_open():
@@ -217,7 +217,7 @@ def test_closure_loss_without_closed_input_frames_is_zero_and_coefficients_must_
     y.requires_grad_(True)
     loss = closure_loss(x, y, torch.zeros(n), torch.ones(n), 0.0, g.for_controls(CONTROLS), 0.003)
     assert loss.item() == 0.0 and loss.requires_grad
-    with pytest.raises(FactsError, match=r"lip-gap coefficients are for other controls \(6\) than the dataset's \(3\)"):
+    with pytest.raises(FactsError, match=r"a lip-gap model for other controls \(6\) than the data's \(3\)"):
         g.for_controls(CONTROLS[:3])
 
 

@@ -7,18 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from facts.devkit.signals import ar_noise
 from facts.evaluation.judges import StatisticalJudge, features, reference_features
 from facts.toolkit.errors import FactsError
 
 FPS = 60.0
-
-
-def ar(rng: np.random.Generator, frames: int, width: int, keep: float) -> np.ndarray:
-    e = rng.standard_normal((frames + 100, width))
-    x = np.zeros_like(e)
-    for t in range(1, len(e)):
-        x[t] = keep * x[t - 1] + e[t]
-    return x[100:] / x[100:].std(0)
 
 
 def takes(seed: int, kind: str) -> list[tuple[int, np.ndarray]]:
@@ -27,9 +20,9 @@ def takes(seed: int, kind: str) -> list[tuple[int, np.ndarray]]:
     out = []
     for label in (0, 1, 0, 1):
         if kind == "level":
-            x = 0.3 + 0.2 * label + 0.05 * ar(rng, 600, 4, 0.9)
+            x = 0.3 + 0.2 * label + 0.05 * ar_noise(rng, 600, 4, 0.9)
         else:
-            x = 0.3 + 0.05 * ar(rng, 600, 4, (0.97, 0.5)[label])
+            x = 0.3 + 0.05 * ar_noise(rng, 600, 4, (0.97, 0.5)[label])
         out.append((label, x))
     return out
 
@@ -37,7 +30,7 @@ def takes(seed: int, kind: str) -> list[tuple[int, np.ndarray]]:
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**16), offset=st.floats(-2, 2), gain=st.floats(0.1, 10))
 def test_dynamics_features_ignore_offsets_and_gains(seed: int, offset: float, gain: float) -> None:
-    x = 0.5 + 0.1 * ar(np.random.default_rng(seed), 240, 3, 0.8)
+    x = 0.5 + 0.1 * ar_noise(np.random.default_rng(seed), 240, 3, 0.8)
     assert np.allclose(features(x, FPS, "dynamics"), features(offset + gain * x, FPS, "dynamics"), atol=1e-6)
 
 
@@ -65,15 +58,15 @@ def test_a_reference_reads_the_style_and_not_the_performer() -> None:
     rng = np.random.default_rng(2)
     rows, refs = [], []
     for performer in (0.0, 0.4):  # the second performer's face sits higher than the first's style gap
-        ref = performer + 0.3 + 0.05 * ar(rng, 600, 4, 0.9)
+        ref = performer + 0.3 + 0.05 * ar_noise(rng, 600, 4, 0.9)
         for label in (0, 1):
-            rows.append((label, performer + 0.3 + 0.1 * label + 0.05 * ar(rng, 600, 4, 0.9)))
+            rows.append((label, performer + 0.3 + 0.1 * label + 0.05 * ar_noise(rng, 600, 4, 0.9)))
             refs.append(reference_features([ref], FPS, "levels"))
     judge = StatisticalJudge.fit(rows, ("a", "b"), FPS, "levels", refs)
     newcomer = 0.8
-    ref = reference_features([newcomer + 0.3 + 0.05 * ar(rng, 600, 4, 0.9)], FPS, "levels")
+    ref = reference_features([newcomer + 0.3 + 0.05 * ar_noise(rng, 600, 4, 0.9)], FPS, "levels")
     for label in (0, 1):
-        x = newcomer + 0.3 + 0.1 * label + 0.05 * ar(rng, 600, 4, 0.9)
+        x = newcomer + 0.3 + 0.1 * label + 0.05 * ar_noise(rng, 600, 4, 0.9)
         assert judge.judge(x, ref) == ("a", "b")[label]
     with pytest.raises(FactsError, match="relative to a performer reference"):
         judge.judge(x)

@@ -10,6 +10,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from facts.devkit.signals import ar_noise
 from facts.statistics.closure import CLOSED_GAP, LipGapModel, keep_closures
 from facts.statistics.fit import StyleStatistics, read_statistics, write_statistics
 from facts.statistics.methods import transfer_by_statistics
@@ -19,22 +20,13 @@ from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 FPS = 60.0
 
 
-def ar_noise(rng: np.random.Generator, frames: int, width: int, keep: float) -> np.ndarray:
-    """First-order autoregressive noise: each frame keeps ``keep`` of the last (near 1: slow motion)."""
-    e = rng.standard_normal((frames + 200, width))
-    x = np.zeros_like(e)
-    for t in range(1, len(e)):
-        x[t] = keep * x[t - 1] + e[t]
-    return x[200:]
-
-
 def two_styles(seed: int = 0) -> tuple[StyleStatistics, dict[str, np.ndarray]]:
     """A 'calm' style (slow, low, small) and a 'lively' one (quick, higher, larger), 3 controls."""
     rng = np.random.default_rng(seed)
     takes = {}
     for name, keep, level, size in (("calm", 0.98, 0.2, 0.03), ("lively", 0.3, 0.4, 0.06)):
         x = ar_noise(rng, 1800, 3, keep)
-        takes[name] = level + size * (x - x.mean(0)) / x.std(0)
+        takes[name] = level + size * x
     stats = StyleStatistics.fit([((0,), takes["calm"]), ((1,), takes["lively"])], ("a", "b", "c"), "custom", FPS,
                                 [("mood", ("calm", "lively"))])
     return stats, takes

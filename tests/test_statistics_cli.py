@@ -8,13 +8,12 @@ import numpy as np
 import pytest
 
 from facts.cli import main
+from facts.devkit.stores import emotion_takes
 from facts.evaluation.metrics import lip_gap_model
 from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
 from facts.statistics.closure import CLOSED_GAP
 from facts.toolkit.arkit import ARKIT_52
-from facts.toolkit.clip import Clip
-from facts.toolkit.formats import read_clip, write_clip
-from facts.toolkit.manifest import write_manifest
+from facts.toolkit.formats import read_clip
 
 
 def _take(rng: np.random.Generator, emotion: str, frames: int = 360) -> np.ndarray:
@@ -32,13 +31,8 @@ def _take(rng: np.random.Generator, emotion: str, frames: int = 360) -> np.ndarr
 def data(tmp_path_factory):
     d = tmp_path_factory.mktemp("stats-cli")
     rng = np.random.default_rng(3)
-    rows = []
-    for k in range(4):
-        emotion = ("flat", "wide")[k % 2]
-        path = write_clip(Clip(_take(rng, emotion), ARKIT_52, 60.0), d / f"{emotion}{k}.csv")
-        rows.append({"take": f"{emotion}{k}", "animation": str(path), "emotion": emotion, "split": "train"})
-    write_manifest(d / "m.csv", rows)
-    assert main(["build-dataset", str(d / "m.csv"), "-o", str(d / "ds"), "--styles", "emotion"]) == 0
+    takes = [(f"{e}{k}", e, _take(rng, e)) for k, e in enumerate(("flat", "wide") * 2)]
+    assert main(["build-dataset", str(emotion_takes(d, takes)), "-o", str(d / "ds"), "--styles", "emotion"]) == 0
     assert main(["fit-statistics", str(d / "ds"), "-o", str(d / "stats.json")]) == 0
     return d
 

@@ -10,17 +10,15 @@ import torch
 from facts.cli import main
 from facts.datasets.store import open_dataset
 from facts.datasets.styles import one_hot
+from facts.devkit.stores import emotion_takes
 from facts.evaluation.metrics import lip_gap_model
 from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
 from facts.statistics.closure import CLOSED_GAP
 from facts.statistics.fit import StyleStatistics
 from facts.statistics.methods import transfer_by_statistics
 from facts.toolkit.arkit import ARKIT_52
-from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError
-from facts.toolkit.formats import read_clip, write_clip
-from facts.toolkit.manifest import write_manifest
-from facts.train.closure_loss import LipGapCoefficients
+from facts.toolkit.formats import read_clip
 from facts.train.config import load_config
 from facts.train.statistics_path import still_share
 from facts.train.train_stargan import StarGANTrainer
@@ -53,20 +51,15 @@ def _take(rng: np.random.Generator, emotion: str, frames: int = 480) -> np.ndarr
 def data(tmp_path_factory):
     d = tmp_path_factory.mktemp("stats-g")
     rng = np.random.default_rng(0)
-    rows = []
-    for k in range(6):
-        emotion = ("calm", "keen")[k % 2]
-        path = write_clip(Clip(_take(rng, emotion), ARKIT_52, 60.0), d / f"{emotion}{k}.csv")
-        rows.append({"take": f"{emotion}{k}", "animation": str(path), "emotion": emotion,
-                     "split": "val" if k >= 4 else "train"})
-    write_manifest(d / "m.csv", rows)
-    assert main(["build-dataset", str(d / "m.csv"), "-o", str(d / "ds"), "--styles", "emotion"]) == 0
+    takes = [(f"{e}{k}", e, _take(rng, e)) for k, e in enumerate(("calm", "keen") * 3)]
+    manifest = emotion_takes(d, takes, held_out=2)
+    assert main(["build-dataset", str(manifest), "-o", str(d / "ds"), "--styles", "emotion"]) == 0
     return d
 
 
 def _trainer(store, run, extra=()):
     gap = lip_gap_model(BlendshapeMesh.load(default_mesh_dir()), store.control_names)
-    lips = LipGapCoefficients(gap.names, gap.offset, gap.coef, gap.source)
+    lips = gap
     return StarGANTrainer(load_config(None, RECIPE + list(extra)), store, run, CPU, lip_gap=lips)
 
 

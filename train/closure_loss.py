@@ -6,7 +6,7 @@ face the midline lip gap is linear in the rig's weights (``offset + raw @ coef``
 the mesh; :class:`facts.evaluation.metrics.LipGap`), so it is differentiable in G's output.
 This module takes those coefficients as plain numbers, since ``train`` sits below ``render``
 and ``evaluation``: ``facts train stargan`` computes them from the face mesh and hands them to
-the trainer (:class:`LipGapCoefficients`).
+the trainer as a :class:`facts.statistics.closure.LipGapModel`.
 
 For the input frames with a gap under ``closed`` (the evaluation's closed threshold, 3 mm on
 the bundled ARKit face) the term is the mean squared hinge::
@@ -18,7 +18,6 @@ nothing, and opening them costs in proportion to how far. Frames open in the inp
 the style may close or open them. Being unitless, ``loss.lambda_closure`` means the same on
 any mesh scale.
 
-- :class:`LipGapCoefficients` holds ``offset`` and ``coef`` (per control, mesh units);
 - :func:`lip_gap` is the (unclamped) gap of normalised windows;
 - :func:`closure_loss` computes the term.
 
@@ -27,28 +26,7 @@ Raises :class:`~facts.toolkit.errors.FactsError` for coefficients that do not fi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
-
-from facts.toolkit.errors import FactsError
-
-
-@dataclass(frozen=True)
-class LipGapCoefficients:
-    """The midline lip gap ``offset + raw @ coef`` of a face (mesh units) for controls ``names``."""
-
-    names: tuple[str, ...]
-    offset: float
-    coef: tuple[float, ...]
-    source: str
-
-    def for_controls(self, controls: tuple[str, ...]) -> torch.Tensor:
-        """``coef`` ordered as ``controls`` ``[N]`` (float32); a one-line FactsError if they differ."""
-        if tuple(controls) != self.names:
-            raise FactsError(f"{self.source}: lip-gap coefficients are for other controls "
-                             f"({len(self.names)}) than the dataset's ({len(controls)})")
-        return torch.tensor(self.coef, dtype=torch.float32)
 
 
 def lip_gap(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor, offset: float, coef: torch.Tensor) -> torch.Tensor:

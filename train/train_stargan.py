@@ -58,12 +58,12 @@ import torch
 from torch import nn
 
 from facts.datasets.styles import one_hot
-from facts.statistics.closure import SPREAD
+from facts.statistics.closure import SPREAD, LipGapModel
 from facts.statistics.fit import StyleStatistics
 from facts.toolkit.errors import FactsError
 
 from .checkpoint import build_model, check_controls, frozen_classifier, load_checkpoint
-from .closure_loss import LipGapCoefficients, closure_loss, lip_gap
+from .closure_loss import closure_loss, lip_gap
 from .ema import EMA
 from .foreign_classifier import load_foreign_viseme, reader_input_map, viseme_source_line
 from .gru import resolve_gp_mode
@@ -135,7 +135,7 @@ def _mouth_columns(store: Any) -> list[int]:
 class StarGANTrainer(Trainer):
     """Trains G and D with the FACTS objective.
 
-    ``lip_gap`` (the face mesh's linear lip gap, :class:`LipGapCoefficients`) is needed by
+    ``lip_gap`` (the face mesh's linear lip gap, :class:`LipGapModel`) is needed by
     ``loss.lambda_closure``; ``facts train stargan`` computes it from the mesh.
     """
 
@@ -143,7 +143,7 @@ class StarGANTrainer(Trainer):
     default_best = ("score", "max")
 
     def __init__(self, cfg: Any, store: Any, run_dir: Any, env: Any = None,
-                 lip_gap: LipGapCoefficients | None = None) -> None:
+                 lip_gap: LipGapModel | None = None) -> None:
         self.lip_gap = lip_gap
         super().__init__(cfg, store, run_dir, env)
 
@@ -272,7 +272,7 @@ class StarGANTrainer(Trainer):
             if g.raw_std is not None:
                 g.raw_std.copy_(torch.as_tensor(std, dtype=torch.float32))
             if g.closures is not None:
-                coef = self.lip_gap.for_controls(tuple(store.control_names)).double().numpy()
+                coef = self.lip_gap.for_controls(tuple(store.control_names))
                 g.closures.coef.copy_(torch.as_tensor(coef * std, dtype=torch.float32))
                 g.closures.offset.fill_(float(self.lip_gap.offset + mean @ coef))
 
@@ -351,7 +351,8 @@ class StarGANTrainer(Trainer):
             if self.lip_gap is None:
                 raise FactsError("loss.lambda_closure needs the face mesh's lip gap (facts train stargan computes it "
                                  "from the bundled ARKit face, or from --mesh)")
-            self.closure_coef = self.lip_gap.for_controls(tuple(self.store.control_names)).to(self.device)
+            self.closure_coef = torch.as_tensor(self.lip_gap.for_controls(tuple(self.store.control_names)),
+                                                dtype=torch.float32, device=self.device)
 
     def checkpoint_parts(self) -> dict[str, nn.Module]:
         parts = dict(self.nets)

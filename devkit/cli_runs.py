@@ -1,0 +1,27 @@
+"""Running the facts CLI from a development script, one command after another, into a log.
+
+:func:`run_facts` runs ``python -m facts ARGS`` with one thread and no progress bars, appends the
+command and its output to a log file, and stops the script with the log's tail when it fails.
+Raises :class:`SystemExit` on a failed command.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+
+def run_facts(args: list[str], log: Path) -> None:
+    """Run one facts CLI command, appending its output to ``log``; fail loudly with its tail."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "FACTS_NO_PROGRESS": "1"}
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "a", encoding="utf-8") as f:
+        f.write("$ facts " + " ".join(args) + "\n")
+        f.flush()
+        done = subprocess.run([sys.executable, "-m", "facts", *args], stdout=f, stderr=subprocess.STDOUT, env=env,
+                              check=False)
+    if done.returncode != 0:
+        tail = log.read_text(encoding="utf-8").splitlines()[-15:]
+        raise SystemExit("facts " + " ".join(args[:2]) + " failed:\n" + "\n".join(tail))
