@@ -25,3 +25,16 @@ def run_facts(args: list[str], log: Path) -> None:
     if done.returncode != 0:
         tail = log.read_text(encoding="utf-8").splitlines()[-15:]
         raise SystemExit("facts " + " ".join(args[:2]) + " failed:\n" + "\n".join(tail))
+
+
+def trained_export(ds: Path, run: Path, recipe: Path, seed: int, overrides: list[str], log: Path) -> Path:
+    """The ONNX export of a StarGAN trained on dataset ``ds`` in ``run`` with ``recipe`` (and
+    ``overrides``) from ``seed``, training and exporting only what is not there yet."""
+    g = run / "g" / "final.safetensors"
+    if not g.is_file():
+        run_facts(["train", "stargan", "--data", str(ds), "--run", str(g.parent), "--config", str(recipe),
+                   f"seed={seed}", "threads=1", *overrides], log)
+    onnx = run / "g.v1.onnx"
+    if not onnx.is_file():
+        run_facts(["export-onnx", str(g), "-o", str(run / "g.onnx")], log)
+    return onnx

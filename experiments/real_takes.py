@@ -35,7 +35,7 @@ import json
 import shutil
 from pathlib import Path
 
-from facts.devkit.cli_runs import run_facts
+from facts.devkit.cli_runs import run_facts, trained_export
 from facts.toolkit.formats import read_clip, write_clip
 from facts.toolkit.manifest import read_manifest, write_manifest
 
@@ -114,17 +114,11 @@ def run_fold(data: Path, work: Path, protocol: str, fold: str, seed: int, recipe
     e = fold_dir / f"seed{seed}" / "e" / "final.safetensors"
     if not e.is_file():
         run_facts(["train", "style-classifier", "--data", str(ds), "--run", str(e.parent), f"seed={1000 + seed}",
-               *JUDGE_RUN], log)
+                   *JUDGE_RUN], log)
     run = fold_dir / f"seed{seed}" / tag
-    g = run / "g" / "final.safetensors"
-    if not g.is_file():
-        run_facts(["train", "stargan", "--data", str(ds), "--run", str(g.parent), "--config", str(recipe),
-               f"seed={seed}", "threads=1", *overrides], log)
-    onnx = run / "g.v1.onnx"
-    if not onnx.is_file():
-        run_facts(["export-onnx", str(g), "-o", str(run / "g.onnx")], log)
+    onnx = trained_export(ds, run, recipe, seed, overrides, log)
     run_facts(["evaluate", str(onnx), str(ds), "--takes", str(held), "--style-classifier", str(e), "--no-pictures",
-           "-o", str(run / "report")], log)
+               "-o", str(run / "report")], log)
     return json.loads(done.read_text())
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facts.devkit.cli_runs import run_facts
+from facts.devkit.cli_runs import run_facts, trained_export
 from facts.evaluation.judges import StatisticalJudge, reference_features
 from facts.evaluation.metrics import closures_kept, jitter_abs, lip_gap_model, mae, mouth_correlation
 from facts.evaluation.paired import read_paired_corpus
@@ -67,13 +67,7 @@ def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, over
         run_facts(["build-dataset", str(work / "train.csv"), "-o", str(ds), "--styles", "emotion", "--force"], log)
     if not stats_path.is_file():
         run_facts(["fit-statistics", str(ds), "-o", str(stats_path)], log)
-    g = work / "g" / "final.safetensors"
-    if not g.is_file():
-        run_facts(["train", "stargan", "--data", str(ds), "--run", str(g.parent), "--config", str(recipe),
-               f"seed={seed}", "threads=1", *overrides], log)
-    onnx = work / "g.v1.onnx"
-    if not onnx.is_file():
-        run_facts(["export-onnx", str(g), "-o", str(work / "g.onnx")], log)
+    onnx = trained_export(ds, work, recipe, seed, overrides, log)
     gen, stats = open_generator(onnx), read_statistics(stats_path)
     pc = read_paired_corpus(corpus / "manifest.csv")
     axes = dict(pc.axes)
