@@ -142,7 +142,7 @@ def table(rows: dict[str, list[dict]]) -> list[str]:
     lines = ["| method | judged target: E | levels | dynamics | lip closures kept | mouth corr. | jitter ratio |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for method in METHODS:
-        got = [r[method] for r in rows.get(method, []) if r]
+        got = rows.get(method, [])
         if not got:
             continue
         n = sum(g["n"] for g in got)
