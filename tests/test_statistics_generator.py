@@ -121,6 +121,14 @@ def test_still_share_is_one_for_still_controls_and_zero_for_moving_ones() -> Non
     x = torch.stack([0.01 * torch.sin(2 * torch.pi * t), 1e-5 * torch.sin(t), 3e-4 * torch.sin(t)], -1)[None]
     share = still_share(x, torch.ones(3))[0, 0]
     assert share[0] == 0.0 and share[1] == 1.0 and 0.0 < share[2] < 1.0
+    # net.still_below moves the threshold: a control moving by 3e-4 is then still
+    wider = still_share(x, torch.ones(3), 1e-3)[0, 0]
+    assert wider[1] == 1.0 and wider[2] == 1.0 and 0.0 < wider[0] < 1.0
+
+
+def test_still_below_must_be_a_positive_spread() -> None:
+    with pytest.raises(FactsError, match="net.still_below"):
+        load_config(None, ["net.still_below=0"])
 
 
 def test_it_trains_exports_and_transfers_with_the_takes_own_style(data, tmp_path):

@@ -51,7 +51,8 @@ def test_paper_defaults_stay_available():
         load_config(None, ["gan.shift_init=mean"])
 
 
-@pytest.mark.parametrize("name", ["viseme.toml", "style.toml", "stargan.toml", "stargan-paper.toml"])
+@pytest.mark.parametrize("name", ["viseme.toml", "style.toml", "stargan.toml", "stargan-paper.toml",
+                                  "real-takes.toml"])
 def test_shipped_recipes_load(name):
     cfg = load_config(RECIPES / name)
     assert cfg.steps > 0
@@ -65,11 +66,15 @@ def test_shipped_recipes_load(name):
         assert cfg.net.style_combos and cfg.net.zero_out and cfg.net.source_detach and cfg.gan.freeze_style_path
         assert (cfg.loss.lambda_id, cfg.loss.lambda_src, cfg.gan.shift_init) == (100.0, 10.0, "data")
         assert cfg.net.viseme_path == "mouth" and cfg.net.viseme_context == 4
+    if name == "real-takes.toml":
+        assert cfg.net.base == "moments" and cfg.net.still_only and cfg.net.keep_closures
+        assert cfg.loss.mouth == "none" and cfg.loss.lambda_cyc == 0.0
 
 
 def test_no_recipe_names_a_removed_key():
     recipes = sorted(RECIPES.glob("*.toml"))
-    assert len(recipes) == 5
+    assert [p.name for p in recipes] == ["real-emotion.toml", "real-takes.toml", "stargan-paper.toml",
+                                         "stargan.toml", "style.toml", "viseme.toml"]
     for path in recipes:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
         keys = {f"{k}.{kk}" for k, v in data.items() if isinstance(v, dict) for kk in v} | set(data)

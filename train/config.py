@@ -112,6 +112,10 @@ class NetConfig:
     the statistic's transfer exactly, and G gives motion only to what the input leaves still, within
     the target style's spread of that control and about the statistic's level (false: the residual
     reaches every control, unbounded)."""
+    still_below: float = 1e-4
+    """With ``still_only``: the raw spread over a take under which a control counts as still; the
+    residual fades out between it and ten times it (the default ends at 1e-3, the evaluation's
+    "moves"; 1e-3 also lets G reach controls that barely move)."""
     keep_closures: bool = False
     """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
     lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and
@@ -297,6 +301,7 @@ _POSITIVE = (lambda v: v > 0, "a number > 0")
 _FRACTION = (lambda v: 0 <= v < 1, "a number in [0, 1)")
 _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "threads": _AT_LEAST_0,
+    "net.still_below": _POSITIVE,
     "steps": _AT_LEAST_0,
     "epochs": _POSITIVE,
     "batch_size": _AT_LEAST_1,

@@ -149,6 +149,8 @@ class GeneratorOptions:
     """With ``base``: frames the residual is averaged over (5 at 60 fps)."""
     still_only: bool = False
     """With ``base``: the residual reaches only controls still in the input (``net.still_only``)."""
+    still_below: float = 1e-4
+    """With ``still_only``: the raw spread under which a control counts as still (``net.still_below``)."""
     keep_closures: float = 0.0
     """With ``base``: ``net.keep_closures`` on, as the frames a closure correction fades over (0: off)."""
 
@@ -180,6 +182,8 @@ class GeneratorOptions:
         if self.affine_pivot and len(self.affine_pivot) != len(self.affine_group):
             raise ValueError(f"affine_pivot has {len(self.affine_pivot)} rest values for "
                              f"{len(self.affine_group)} affine_group columns")
+        if not self.still_below > 0:
+            raise ValueError(f"still_below must be a spread > 0, got {self.still_below}")
         if self.viseme_context < 0:
             raise ValueError(f"viseme_context must be >= 0 frames, got {self.viseme_context}")
         if self.viseme_map_hidden < 0:
@@ -539,7 +543,7 @@ class Generator(nn.Module):
         if self.raw_std is not None:
             # Motion for still controls only: within the target style's own spread, about the statistic's level.
             spread = self.base.spread(style[:, self.spec.n_styles:]).unsqueeze(1).to(x.dtype)
-            residual = torch.tanh(residual) * spread * still_share(x, self.raw_std)
+            residual = torch.tanh(residual) * spread * still_share(x, self.raw_std, self.options.still_below)
             residual = residual - residual.mean(dim=1, keepdim=True)
         y = base + residual
         if self.closures is not None:

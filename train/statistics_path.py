@@ -33,9 +33,10 @@ from torch import nn
 
 from facts.statistics.closure import CLOSED_GAP, MARGIN, keep_closures
 
-#: Raw spread (over a take or window) under which a control is still, and from which it moves (the
-#: evaluation's threshold for a control whose correlation with the input counts).
-STILL, MOVES = 1e-4, 1e-3
+#: Raw spread (over a take or window) under which a control is still by default: from ten times that
+#: it moves (1e-3, the evaluation's threshold for a control whose correlation with the input counts).
+STILL = 1e-4
+_MOVES_OVER_STILL = 10.0
 _MIN_SD = 1e-6
 
 
@@ -59,14 +60,14 @@ def box_smooth(r: torch.Tensor, frames: int) -> torch.Tensor:
     return nn.functional.avg_pool1d(z, frames, 1).reshape(b, n, t).transpose(1, 2)
 
 
-def still_share(x: torch.Tensor, raw_std: torch.Tensor) -> torch.Tensor:
+def still_share(x: torch.Tensor, raw_std: torch.Tensor, still: float = STILL) -> torch.Tensor:
     """Per window and control, how still ``x [B, T, N]`` (normalised; ``raw_std`` turns its spread to
-    raw units) is: 1 for a spread under :data:`STILL`, 0 from :data:`MOVES` (the evaluation's
-    "moves"), log-linear between; ``[B, 1, N]``."""
+    raw units) is: 1 for a spread under ``still``, 0 from ten times that (by default 1e-3, the
+    evaluation's "moves"), log-linear between; ``[B, 1, N]``."""
     if x.shape[1] < 2:
         return torch.ones_like(x[:, :1])
     spread = (x.std(dim=1, keepdim=True) * raw_std.to(x.dtype)).clamp_min(1e-12)
-    moving = (torch.log10(spread) - math.log10(STILL)) / math.log10(MOVES / STILL)
+    moving = (torch.log10(spread) - math.log10(still)) / math.log10(_MOVES_OVER_STILL)
     return 1.0 - moving.clamp(0.0, 1.0)
 
 

@@ -207,6 +207,7 @@ class StarGANTrainer(Trainer):
         fps = float(self.store.fps)
         window = max(1, 2 * round(RESIDUAL_SECONDS * fps / 2) + 1)  # centred, so odd
         return GeneratorOptions(base=net.base, residual_window=window, still_only=net.still_only,
+                                still_below=net.still_below,
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0)
 
     def _affine_options(self) -> dict[str, Any]:
