@@ -1,12 +1,14 @@
 """Running the facts CLI from a development script, one command after another, into a log.
 
 :func:`run_facts` runs ``python -m facts ARGS`` with one thread and no progress bars, appends the
-command and its output to a log file, and stops the script with the log's tail when it fails.
-Raises :class:`SystemExit` on a failed command.
+command and its output to a log file, and stops the script with the log's tail when it fails;
+:func:`run_tag` names a recipe and its overrides, so that work folders of different settings stay
+apart; :func:`trained_export` trains and exports a StarGAN once. Raises :class:`SystemExit` on a failed command.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import subprocess
 import sys
@@ -25,6 +27,12 @@ def run_facts(args: list[str], log: Path) -> None:
     if done.returncode != 0:
         tail = log.read_text(encoding="utf-8").splitlines()[-15:]
         raise SystemExit("facts " + " ".join(args[:2]) + " failed:\n" + "\n".join(tail))
+
+
+def run_tag(recipe: Path, overrides: list[str]) -> str:
+    """``STEM-HASH``: the recipe file's stem and 8 hex digits of a hash of its text and ``overrides``."""
+    text = recipe.read_text(encoding="utf-8") + "\n".join(overrides)
+    return recipe.stem + "-" + hashlib.sha256(text.encode()).hexdigest()[:8]
 
 
 def trained_export(ds: Path, run: Path, recipe: Path, seed: int, overrides: list[str], log: Path) -> Path:

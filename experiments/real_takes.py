@@ -30,12 +30,11 @@ the options go to ``facts train stargan`` (e.g. ``loss.lambda_cls=5``) and name 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import shutil
 from pathlib import Path
 
-from facts.devkit.cli_runs import run_facts, trained_export
+from facts.devkit.cli_runs import run_facts, run_tag, trained_export
 from facts.toolkit.formats import read_clip, write_clip
 from facts.toolkit.manifest import read_manifest, write_manifest
 
@@ -173,8 +172,7 @@ def main() -> None:
         shutil.rmtree(args.out)
     names = folds(args.data, args.protocol) if args.folds == "all" else args.folds.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
-    recipe_text = args.recipe.read_text(encoding="utf-8") + "\n".join(args.overrides)
-    tag = args.recipe.stem + "-" + hashlib.sha256(recipe_text.encode()).hexdigest()[:8]
+    tag = run_tag(args.recipe, args.overrides)
     results: dict[str, dict] = {}
     per_seed: dict[int, dict[str, list[dict]]] = {}
     for seed in seeds:

@@ -22,8 +22,9 @@ jitter ratio).
     .venv/bin/python experiments/unseen_performer.py [-o out/unseen] [--actors 4] [--sentences 8]
         [--seeds 0,1] [--recipe recipes/real-takes.toml] [KEY=VALUE ...]
 
-Work folders are reused (finished stages are not run again); prints one table per seed and one
-over all seeds, and writes ``results.json``.
+Work folders are reused (finished stages are not run again; a model's folder is named for the
+recipe and overrides, TAG); prints one table per seed and one over all seeds, and writes
+``results-TAG.json``.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facts.devkit.cli_runs import run_facts, trained_export
+from facts.devkit.cli_runs import run_facts, run_tag, trained_export
 from facts.evaluation.judges import StatisticalJudge, reference_features
 from facts.evaluation.metrics import closures_kept, jitter_abs, lip_gap_model, mae, mouth_correlation
 from facts.evaluation.paired import read_paired_corpus
@@ -54,8 +55,10 @@ METHODS = ("model", "unchanged", "offset", "moments", "spectral", "offset+ref", 
 FAMILIES = ("levels", "dynamics")
 
 
-def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, overrides: list[str]) -> list[dict]:
-    """Train on every actor but ``actor``; measure every transfer of ``actor``'s takes."""
+def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, overrides: list[str], tag: str
+             ) -> list[dict]:
+    """Train on every actor but ``actor`` (the model in ``work / tag``); measure every transfer of
+    ``actor``'s takes."""
     work.mkdir(parents=True, exist_ok=True)
     log = work / "log.txt"
     rows = read_manifest(corpus / "manifest.csv").rows
@@ -67,7 +70,7 @@ def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, over
         run_facts(["build-dataset", str(work / "train.csv"), "-o", str(ds), "--styles", "emotion", "--force"], log)
     if not stats_path.is_file():
         run_facts(["fit-statistics", str(ds), "-o", str(stats_path)], log)
-    onnx = trained_export(ds, work, recipe, seed, overrides, log)
+    onnx = trained_export(ds, work / tag, recipe, seed, overrides, log)
     gen, stats = open_generator(onnx), read_statistics(stats_path)
     pc = read_paired_corpus(corpus / "manifest.csv")
     axes = dict(pc.axes)
@@ -146,6 +149,7 @@ def main() -> None:
     ap.add_argument("--recipe", type=Path, default=RECIPE)
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE for facts train stargan")
     args = ap.parse_args()
+    tag = run_tag(args.recipe, args.overrides)
     everything = []
     for seed in (int(s) for s in args.seeds.split(",")):
         root = args.out / f"seed{seed}"
@@ -158,13 +162,13 @@ def main() -> None:
         folds = actors if args.folds == "all" else args.folds.split(",")
         rows = []
         for actor in folds:
-            rows += run_fold(corpus, root / f"without-{actor}", actor, seed, args.recipe, args.overrides)
+            rows += run_fold(corpus, root / f"without-{actor}", actor, seed, args.recipe, args.overrides, tag)
         print(f"\nseed {seed} ({len(folds)} actors held out in turn, {len(rows) // len(METHODS)} transfers):")
         print("\n".join(table(rows)))
         everything += [{**r, "seed": seed} for r in rows]
     print(f"\nall seeds ({len(everything) // len(METHODS)} transfers):")
     print("\n".join(table(everything)))
-    path = args.out / "results.json"
+    path = args.out / f"results-{tag}.json"
     path.write_text(json.dumps({"recipe": str(args.recipe), "overrides": args.overrides, "rows": everything},
                                indent=1, default=float) + "\n")
     print(f"\nwrote {path}")
