@@ -258,6 +258,7 @@ def _judge(ctx: _Context, s: _Sums, prefix: str, y: np.ndarray, axis: int, style
 
 def _measure_captured(ctx: _Context, s: _Sums, t: _Take, tables: _Tables) -> None:
     """The real take itself (the reference column), and the model sending it to its own style."""
+    pred = None
     if ctx.style is not None:
         pred = ctx.style.style_predictions(t.x)
         for a in range(len(ctx.axes)):
@@ -267,7 +268,6 @@ def _measure_captured(ctx: _Context, s: _Sums, t: _Take, tables: _Tables) -> Non
         for a in range(len(ctx.axes)):
             tables.hits[a][t.src[a], t.src[a]] += (same[:, a] == t.src[a]).sum()
             tables.count[a][t.src[a], t.src[a]] += len(same)
-    pred = ctx.style.style_predictions(t.x) if ctx.style is not None else None
     for a in range(len(ctx.axes)):
         _judge(ctx, s, "captured_", t.x, a, t.src, int(t.src[a]), None if pred is None else pred[:, a])
     _lip_sync(s, "captured_", t.x, t.vx, t.audio, t.gap)

@@ -13,7 +13,7 @@ closed``, it blends the output's lip-gap controls (those with a non-zero coeffic
 input's by the smallest share that brings the gap down to ``margin * closed``; the gap being
 linear, that share is exact. The share is then spread to the neighbouring frames (a maximum
 weighted by a Gaussian of ``spread`` frames), so the correction fades in and out instead of
-stepping; ``causal=True`` spreads it only forward in time (for a streaming model). Frames whose
+stepping. Frames whose
 input lips are open are left alone: the style may open or close them. The same function runs in
 ``facts transfer --method``, in the evaluation's baselines and inside a generator's ONNX graph.
 
@@ -91,8 +91,8 @@ def spread_weights(spread: float, fps: float = 60.0) -> torch.Tensor:
     return torch.exp(-0.5 * (k / max(sigma, 1e-9)) ** 2) if r else torch.ones(1, dtype=torch.float64)
 
 
-def _envelope(share: torch.Tensor, weights: torch.Tensor, causal: bool) -> torch.Tensor:
-    """``max_k share[t + k] * w[k]`` along the last axis (``k <= 0`` only when causal); zeros beyond the ends."""
+def _envelope(share: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``max_k share[t + k] * w[k]`` along the last axis; zeros beyond the ends."""
     r = (len(weights) - 1) // 2
     if r == 0:
         return share
@@ -101,7 +101,7 @@ def _envelope(share: torch.Tensor, weights: torch.Tensor, causal: bool) -> torch
     out = share
     for i, w in enumerate(weights.tolist()):
         k = i - r
-        if k == 0 or (causal and k > 0):
+        if k == 0:
             continue
         out = torch.maximum(out, padded[..., r + k : r + k + t] * w)
     return out
@@ -128,7 +128,6 @@ def keep_closures(
     margin: float = MARGIN,
     spread: float = SPREAD,
     fps: float = 60.0,
-    causal: bool = False,
 ) -> Any:
     """``y`` with the lips closed wherever ``x``'s are (see the module doc); same type and shape as ``y``.
 
@@ -145,7 +144,7 @@ def keep_closures(
     with torch.no_grad():
         gx = offset + xt.to(yt.dtype) @ c
         gy = offset + yt @ c
-        share = _envelope(closure_share(gx, gy, closed, margin), spread_weights(spread, fps).to(yt.dtype), causal)
+        share = _envelope(closure_share(gx, gy, closed, margin), spread_weights(spread, fps).to(yt.dtype))
     mask = (c != 0).to(yt.dtype)
     out = yt + (share[..., None] * mask) * (xt.to(yt.dtype) - yt)
     return out.numpy().astype(np.asarray(y).dtype) if as_numpy else out

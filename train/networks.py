@@ -331,7 +331,7 @@ class Generator(nn.Module):
         self.base: MomentBase | None = MomentBase(n, spec.axis_sizes) if options.base else None
         self.closures: ClosureKeeper | None = None
         if options.keep_closures:
-            self.closures = ClosureKeeper(n, options.keep_closures, causal=False)
+            self.closures = ClosureKeeper(n, options.keep_closures)
         # Raw spread per normalised unit (the dataset's std), set by the trainer: stillness is read in raw units.
         self.register_buffer("raw_std", torch.ones(n) if options.still_only else None)
         if options.zero_out or options.base:

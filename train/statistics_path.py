@@ -12,14 +12,14 @@ statistic: where the data shows no more, G stays the statistic. The pieces:
 - :func:`box_smooth`: a centred moving average along time (the residual is smoothed over a few
   frames, so a critic cannot be satisfied with frame-to-frame noise);
 - :func:`still_share`: with ``net.still_only``, the residual reaches only the controls that are
-  still in the input (spread under 1e-4 in raw units, fading out by 1e-3): every control that moves
+  still in the input (raw spread under ``net.still_below``, 1e-4 by default, fading out by ten
+  times that): every control that moves
   keeps exactly the statistic's transfer, its motion the input's, and G gives motion only where the
   input has none (a neutral face's unused gaze or brows, in the target style's manner); that motion
   is ``tanh``-bounded by the target style's own spread of the control and has no mean of its own,
   so the statistic sets every level;
 - :class:`ClosureKeeper`: the output's closed lips kept closed where the input's are
-  (:func:`facts.statistics.closure.keep_closures`, in normalised units), spread only forward in
-  time when the generator must stream.
+  (:func:`facts.statistics.closure.keep_closures`, in normalised units).
 
 :func:`combination_code` is the code of label combinations from per-axis codes.
 """
@@ -109,14 +109,12 @@ class ClosureKeeper(nn.Module):
     normalised units (persistent buffers, set by the trainer from the face mesh); ``spread`` the
     frames over which a correction fades in and out."""
 
-    def __init__(self, n_controls: int, spread: float, causal: bool) -> None:
+    def __init__(self, n_controls: int, spread: float) -> None:
         super().__init__()
         self.spread = float(spread)
-        self.causal = bool(causal)
         self.register_buffer("coef", torch.zeros(n_controls))
         self.register_buffer("offset", torch.zeros(()))
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         # keep_closures reads the spread in frames at 60 fps: at that rate it is this spread's own.
-        return keep_closures(x, y, self.coef.to(y.dtype), float(self.offset), CLOSED_GAP, MARGIN, self.spread, 60.0,
-                             self.causal)
+        return keep_closures(x, y, self.coef.to(y.dtype), float(self.offset), CLOSED_GAP, MARGIN, self.spread, 60.0)

@@ -254,7 +254,7 @@ class StarGANTrainer(Trainer):
 
     def _start_base(self, g: Generator) -> None:
         """With ``net.base``: its moments per label combination (the training split's, normalised),
-        the training range, the raw scale the speech gate reads and the lip gap in normalised units."""
+        the training range, the raw scale the stillness test reads and the lip gap in normalised units."""
         if g.base is None:
             return
         store = self.store
