@@ -168,6 +168,7 @@ def main() -> None:
     ap.add_argument("--fresh", action="store_true", help="start the work folder over")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE for facts train stargan")
     args = ap.parse_args()
+    args.data = args.data.resolve()  # the fold manifests name its takes from another folder
     if args.fresh and args.out.exists():
         shutil.rmtree(args.out)
     names = folds(args.data, args.protocol) if args.folds == "all" else args.folds.split(",")

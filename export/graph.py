@@ -2,7 +2,8 @@
 
 An engine feeds raw rig values, so the exported graph normalises its input with the training
 statistics, runs the network and, for the generator, de-normalises and clamps the output to
-each control's training range. Each wrapper's ``forward`` is exactly what the ONNX graph
+each control's training range (for a G on a statistical base, widened to the input's own span,
+as the statistics clip). Each wrapper's ``forward`` is exactly what the ONNX graph
 computes, which is what the parity check compares against.
 
 - :class:`GeneratorGraph` ``(controls [B,T,N] raw, style [B,C]) -> controls_out [B,T,N] raw``
@@ -57,7 +58,9 @@ class _Normalised(nn.Module):
 
 
 class GeneratorGraph(_Normalised):
-    """G in raw units: normalise, transfer, de-normalise, clamp to the training range."""
+    """G in raw units: normalise, transfer, de-normalise, clamp to the training range (for a G on a
+    statistical base, widened to the input's own span, as the statistics clip; with a closure
+    keeper, closed lips are then kept closed again)."""
 
     def __init__(self, net: nn.Module, ckpt: Checkpoint, streaming: bool = False) -> None:
         super().__init__(net, ckpt)
@@ -67,8 +70,17 @@ class GeneratorGraph(_Normalised):
 
     def forward(self, controls: torch.Tensor, style: torch.Tensor, state_in: torch.Tensor | None = None):
         y, h = self.net(self.norm(controls), style, state_in)
+        lo, hi = self.lo, self.hi
+        if getattr(self.net, "base", None) is not None:
+            # A G on the statistics clips as they do: a take reaching past the training range keeps its own span.
+            lo = torch.minimum(lo, controls.amin(dim=1, keepdim=True))
+            hi = torch.maximum(hi, controls.amax(dim=1, keepdim=True))
         # ONNX Clip takes scalar bounds only; per-control bounds need Min and Max.
-        out = torch.maximum(torch.minimum(y * self.std + self.mean, self.hi), self.lo)
+        out = torch.maximum(torch.minimum(y * self.std + self.mean, hi), lo)
+        if getattr(self.net, "closures", None) is not None:
+            # The clamp can reopen lips the network closed (a closing control cut at its bound):
+            # closed again, as the statistics do after their clip; a blend toward the input stays in range.
+            out = self.net.closures(self.norm(controls), self.norm(out)) * self.std + self.mean
         return (out, h) if self.streaming else out
 
 

@@ -11,10 +11,15 @@ arrays): for each frame whose input gap is under ``closed`` (the evaluation's th
 :data:`CLOSED_GAP`: 3 mm on the bundled ARKit face) and whose output gap is over ``margin *
 closed``, it blends the output's lip-gap controls (those with a non-zero coefficient) toward the
 input's by the smallest share that brings the gap down to ``margin * closed``; the gap being
-linear, that share is exact. The share is then spread to the neighbouring frames (a maximum
-weighted by a Gaussian of ``spread`` frames), so the correction fades in and out instead of
-stepping. Frames whose
-input lips are open are left alone: the style may open or close them. The same function runs in
+linear, that share is exact. Input frames just open (within ``band``, :data:`BAND`, over the
+threshold) get a ceiling that rises from ``margin * closed`` to no limit across the band, so the
+output is a continuous function of the input: a hard threshold would let float32 and float64 (an
+ONNX export and its checkpoint) disagree by a whole correction on a frame that sits on it; for
+the same reason the share fades to 0 where the output's gap is within :data:`ROOM` of the
+input's (so a closed frame may end up to ``ROOM / 4`` over its input's gap). The share is then
+spread to the neighbouring frames (a maximum weighted by a Gaussian of ``spread`` frames), so
+the correction fades in and out instead of stepping. Frames whose input lips are open are left
+alone: the style may open or close them. The same function runs in
 ``facts transfer --method``, in the evaluation's baselines and inside a generator's ONNX graph.
 
 Raises :class:`~facts.toolkit.errors.FactsError` for a model whose controls do not match, and
@@ -37,6 +42,10 @@ from facts.toolkit.errors import FactsError, FormatError
 CLOSED_GAP = 0.003
 #: Closed input frames are brought to this share of :data:`CLOSED_GAP` (a margin under the threshold).
 MARGIN = 0.8
+#: Over this much input gap above :data:`CLOSED_GAP` the corrections fade out (mesh units).
+BAND = 0.001
+#: Output gaps within this much of the input's are blended in proportion (mesh units): see :func:`closure_share`.
+ROOM = 1e-4
 #: The Gaussian width, in frames at 60 fps, over which a correction fades in and out.
 SPREAD = 3.0
 
@@ -96,27 +105,35 @@ def _envelope(share: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     r = (len(weights) - 1) // 2
     if r == 0:
         return share
-    t = share.shape[-1]
     padded = torch.nn.functional.pad(share, (r, r))
     out = share
     for i, w in enumerate(weights.tolist()):
         k = i - r
         if k == 0:
             continue
-        out = torch.maximum(out, padded[..., r + k : r + k + t] * w)
+        # slice ends counted from the end, not from a length: a traced ONNX graph then holds for any length
+        out = torch.maximum(out, padded[..., r + k : (k - r) or None] * w)
     return out
 
 
 def closure_share(
     gap_in: torch.Tensor, gap_out: torch.Tensor, closed: float = CLOSED_GAP, margin: float = MARGIN,
+    band: float = BAND,
 ) -> torch.Tensor:
-    """Per frame, the share of the way back to the input that closes the output's lips (0 where nothing is needed)."""
-    goal = margin * closed
-    excess = gap_out - goal
+    """Per frame, the share of the way back to the input that closes the output's lips (0 where nothing is needed).
+
+    The output's gap may reach ``margin * closed`` where the input's is under ``closed``, and
+    ``margin * closed / (1 - u)`` where it is ``u`` of the way across the ``band`` above it.
+    """
+    u = ((gap_in - closed) / max(band, 1e-12)).clamp(0.0, 1.0)
+    ceiling = margin * closed / (1.0 - u).clamp_min(1e-6)
+    excess = gap_out - ceiling
     room = gap_out - gap_in
-    need = (gap_in < closed) & (excess > 0) & (room > 1e-12)
-    return torch.where(need, excess / torch.where(need, room, torch.ones_like(room)), torch.zeros_like(room)).clamp(
-        0.0, 1.0)
+    need = (u < 1.0) & (excess > 0) & (room > 0)
+    share = torch.where(need, excess / torch.where(need, room, torch.ones_like(room)), torch.zeros_like(room))
+    # Where the output's lips are barely more open than the input's the blend fades to nothing, so a
+    # share that jumps to 1 there (the input's own gap above the ceiling) moves no frame, nor its neighbours.
+    return share.clamp(0.0, 1.0) * (room / ROOM).clamp(0.0, 1.0)
 
 
 def keep_closures(

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from facts.devkit.signals import ar_noise
-from facts.statistics.closure import CLOSED_GAP, LipGapModel, keep_closures
+from facts.statistics.closure import CLOSED_GAP, ROOM, LipGapModel, keep_closures
 from facts.statistics.fit import StyleStatistics, read_statistics, write_statistics
 from facts.statistics.methods import transfer_by_statistics
 from facts.statistics.spectra import SpectrumSums, segment_length, shaping_gain, zero_phase_filter
@@ -171,6 +171,25 @@ def test_the_correction_fades_in_and_out() -> None:
     steps = np.abs(np.diff(kept[:, 0] - y[:, 0]))
     assert steps.max() < 0.5 * 0.2  # no frame takes the whole correction at once
     assert np.allclose(kept[:80], y[:80]) and np.allclose(kept[120:], y[120:])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-2e-4, 2e-3), st.floats(0.0, 0.4))
+def test_the_correction_is_continuous_across_the_threshold(above: float, opening: float) -> None:
+    # An input gap a hair either side of any point, the 3 mm threshold among them, gives nearly the
+    # same output: float32 and float64 runs of one model must not differ by a whole correction.
+    lips = _lips()
+    a = 0.15 + (above - 1e-9) / 0.02  # input gap CLOSED_GAP + above - 1e-9
+    x = np.full((9, 3), 0.0)
+    x[:, 0] = a
+    y = x + np.array([opening, 0.0, 0.0])
+    nudged = x.copy()
+    nudged[4, 0] += 2e-9 / 0.02  # the middle frame's gap moved by 2e-9 m
+    out, out_nudged = keep_closures(x, y, lips.coefficients, lips.offset), keep_closures(
+        nudged, y, lips.coefficients, lips.offset)
+    assert np.abs(out - out_nudged).max() < 1e-4
+    if above < -ROOM:  # closed input lips stay closed (within ROOM / 4 of the input's gap at worst)
+        assert (lips.gap(out) < CLOSED_GAP).all()
 
 
 def test_closure_keeping_is_the_same_in_torch_with_a_gradient_for_the_output() -> None:

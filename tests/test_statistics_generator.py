@@ -63,7 +63,9 @@ def _trainer(store, run, extra=()):
     return StarGANTrainer(load_config(None, RECIPE + list(extra)), store, run, CPU, lip_gap=lips)
 
 
-def test_it_starts_as_closure_safe_moment_matching(data, tmp_path):
+@pytest.mark.parametrize("beyond", [0.0, 0.4])
+def test_it_starts_as_closure_safe_moment_matching(data, tmp_path, beyond):
+    # beyond > 0: a performer whose brows reach past every training take's, kept as the method keeps them
     store = open_dataset(data / "ds")
     trainer = _trainer(store, tmp_path / "g", ["steps=1"])
     g = trainer.nets["generator"].eval()
@@ -72,6 +74,7 @@ def test_it_starts_as_closure_safe_moment_matching(data, tmp_path):
     row = int(store.takes.in_split("train")[0])
     lo, n = int(store.takes.offset[row]), int(store.takes.length[row])
     x = np.asarray(store.frames[lo : lo + n], np.float64)
+    x[:, list(ARKIT_52).index("browInnerUp")] += beyond
     src = int(store.takes.styles[row][0])
     code = torch.as_tensor(np.concatenate([one_hot(np.array([[src]]), store.style_axes),
                                            one_hot(np.array([[1 - src]]), store.style_axes)], -1))
@@ -142,10 +145,20 @@ def test_it_trains_exports_and_transfers_with_the_takes_own_style(data, tmp_path
     a, b = read_clip(take), read_clip(tmp_path / "keen.csv")
     smile = a.names.index("MouthSmileLeft")  # written as Live Link Face spells it
     assert b.values[:, smile].mean() > a.values[:, smile].mean() + 0.2
+    from facts.export.backends import open_generator
+    from facts.export.transfer import style_code
+
+    gen = open_generator(tmp_path / "g.v1.onnx")
     with pytest.raises(FactsError, match="reads the take's own style too"):
-        from facts.export.backends import open_generator
-        from facts.export.transfer import style_code
-        style_code(open_generator(tmp_path / "g.v1.onnx"), {"emotion": "keen"})
+        style_code(gen, {"emotion": "keen"})
+    # brows past every training take's keep their reach through the export, as the statistics keep them
+    store = open_dataset(data / "ds")
+    brow = list(store.control_names).index("browInnerUp")
+    x = np.array(read_clip(take).values[:, [list(map(str.lower, a.names)).index(c.lower())
+                                            for c in store.control_names]], np.float32)
+    x[:, brow] += 0.4
+    out = gen.run(x[None], style_code(gen, {"emotion": "keen"}, {"emotion": "calm"})[None])[0]
+    assert out[:, brow].max() > float(store.max[brow]) + 0.2
     assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "s.onnx"), "--streaming"]) == 1
 
 
@@ -156,3 +169,45 @@ def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
                        tmp_path / "a", CPU)
     with pytest.raises(FactsError, match="turn off net.style_to_output"):
         _trainer(store, tmp_path / "b", ["net.style_to_output=true", "steps=1"])
+
+
+def test_the_export_keeps_closures_its_clamp_would_reopen(data, tmp_path):
+    from facts.export.graph import graph_for
+    from facts.train.checkpoint import load_checkpoint
+
+    run = tmp_path / "g"
+    assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(run), *RECIPE, "steps=2",
+                 "ckpt.every=2"]) == 0
+    graph, _ = graph_for(load_checkpoint(run / "final.safetensors"), "generator")
+    store = open_dataset(data / "ds")
+    names = list(store.control_names)
+    gap = lip_gap_model(BlendshapeMesh.load(default_mesh_dir()), names)
+    close = int(np.argmin(gap.coefficients))  # the control that closes the lips most
+    assert gap.coefficients[close] < 0
+    opening = np.flatnonzero(gap.coefficients > 0)  # and the ones that open them, pushed to their bounds
+    inner = graph.net
+
+    class PressesPastTheRange(torch.nn.Module):
+        """The trained G, lips opened, a closing control pushed far past its range to shut them (the clamp cuts it)."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.inner, self.base, self.closures = inner, inner.base, inner.closures
+
+        def forward(self, x, style, h=None):
+            y, h = self.inner(x, style, h)
+            y = y.clone()
+            y[..., close] = y[..., close] + 1e4
+            y[..., opening] = y[..., opening] + torch.as_tensor(0.5 / store.std[opening], dtype=y.dtype)
+            return self.closures(x, y), h
+
+    graph.net = PressesPastTheRange()
+    x = torch.as_tensor(np.array(store.frames[:240], np.float32))[None]
+    code = torch.as_tensor(np.concatenate([one_hot(np.array([[0]]), store.style_axes),
+                                           one_hot(np.array([[1]]), store.style_axes)], -1), dtype=torch.float32)
+    with torch.no_grad():
+        out = graph(x, code)[0].numpy()
+    shut = gap.gap(x[0].numpy()) < CLOSED_GAP
+    assert shut.sum() > 10
+    assert (gap.gap(out)[shut] < CLOSED_GAP).all()
+    assert (out <= np.maximum(store.max, x[0].numpy().max(0)) + 1e-5).all()

@@ -4,7 +4,9 @@ With ``net.base = "moments"`` (:class:`facts.train.networks.GeneratorOptions`) t
 the take's own style as well as the target (its style input is ``[source code, target code]``) and
 starts from what the statistics alone would do: per-control moment matching between the two
 styles' training moments, per combination of labels (:class:`MomentBase`, frozen at the training
-split, the same map as ``facts transfer --method moments``), clipped to the training range. Its
+split, the same map as ``facts transfer --method moments``), clipped to the training range widened
+to the input's own span, as that method is (a performer whose face reaches beyond the training
+takes' is not flattened to theirs). Its
 trunk reads the input and that base and adds a residual, so training can only add to the best
 statistic: where the data shows no more, G stays the statistic. The pieces:
 
@@ -96,12 +98,15 @@ class MomentBase(nn.Module):
         return self._moments(code)[1]
 
     def forward(self, x: torch.Tensor, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """``x [B, T, N]`` moved from codes ``source`` to ``target`` ``[B, C]``, clipped to the range."""
+        """``x [B, T, N]`` moved from codes ``source`` to ``target`` ``[B, C]``, clipped to the training
+        range and ``x``'s own span together."""
         ms, ss = self._moments(source)
         mt, st = self._moments(target)
         gain = torch.where(ss > _MIN_SD, st / ss.clamp_min(_MIN_SD), torch.ones_like(ss))
         y = (x - ms.unsqueeze(1).to(x.dtype)) * gain.unsqueeze(1).to(x.dtype) + mt.unsqueeze(1).to(x.dtype)
-        return torch.maximum(torch.minimum(y, self.high.to(x.dtype)), self.low.to(x.dtype))
+        high = torch.maximum(self.high.to(x.dtype), x.amax(dim=1, keepdim=True))
+        low = torch.minimum(self.low.to(x.dtype), x.amin(dim=1, keepdim=True))
+        return torch.maximum(torch.minimum(y, high), low)
 
 
 class ClosureKeeper(nn.Module):
