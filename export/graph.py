@@ -28,6 +28,7 @@ from torch import nn
 
 from facts.toolkit.errors import FactsError
 from facts.train.checkpoint import Checkpoint, build_model
+from facts.train.statistics_path import clip_to_span
 
 from .model_card import WHAT
 
@@ -69,18 +70,19 @@ class GeneratorGraph(_Normalised):
         self.hidden = int(net.state_size)
 
     def forward(self, controls: torch.Tensor, style: torch.Tensor, state_in: torch.Tensor | None = None):
-        y, h = self.net(self.norm(controls), style, state_in)
-        lo, hi = self.lo, self.hi
+        xn = self.norm(controls)
+        y, h = self.net(xn, style, state_in)
+        y = y * self.std + self.mean
         if getattr(self.net, "base", None) is not None:
             # A G on the statistics clips as they do: a take reaching past the training range keeps its own span.
-            lo = torch.minimum(lo, controls.amin(dim=1, keepdim=True))
-            hi = torch.maximum(hi, controls.amax(dim=1, keepdim=True))
-        # ONNX Clip takes scalar bounds only; per-control bounds need Min and Max.
-        out = torch.maximum(torch.minimum(y * self.std + self.mean, hi), lo)
+            out = clip_to_span(y, controls, self.lo, self.hi)
+        else:
+            # ONNX Clip takes scalar bounds only; per-control bounds need Min and Max.
+            out = torch.maximum(torch.minimum(y, self.hi), self.lo)
         if getattr(self.net, "closures", None) is not None:
             # The clamp can reopen lips the network closed (a closing control cut at its bound):
             # closed again, as the statistics do after their clip; a blend toward the input stays in range.
-            out = self.net.closures(self.norm(controls), self.norm(out)) * self.std + self.mean
+            out = self.net.closures(xn, self.norm(out)) * self.std + self.mean
         return (out, h) if self.streaming else out
 
 

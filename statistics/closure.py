@@ -117,19 +117,18 @@ def _envelope(share: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
 
 
 def closure_share(
-    gap_in: torch.Tensor, gap_out: torch.Tensor, closed: float = CLOSED_GAP, margin: float = MARGIN,
-    band: float = BAND, room: torch.Tensor | None = None,
+    gap_in: torch.Tensor, room: torch.Tensor, closed: float = CLOSED_GAP, margin: float = MARGIN, band: float = BAND,
 ) -> torch.Tensor:
     """Per frame, the share of the way back to the input that closes the output's lips (0 where nothing is needed).
 
-    The output's gap may reach ``margin * closed`` where the input's is under ``closed``, and
+    ``room`` is how much more open the output's lips are than the input's (the output's gap minus
+    the input's, taken from the controls' difference so that two rounded gaps do not cancel). The
+    output's gap may reach ``margin * closed`` where the input's is under ``closed``, and
     ``margin * closed / (1 - u)`` where it is ``u`` of the way across the ``band`` above it.
-    ``room`` is ``gap_out - gap_in`` when the caller has it without the two gaps' rounding.
     """
     u = ((gap_in - closed) / max(band, 1e-12)).clamp(0.0, 1.0)
     ceiling = margin * closed / (1.0 - u).clamp_min(1e-6)
-    excess = gap_out - ceiling
-    room = gap_out - gap_in if room is None else room
+    excess = gap_in + room - ceiling
     need = (u < 1.0) & (excess > 0) & (room > 0)
     share = torch.where(need, excess / torch.where(need, room, torch.ones_like(room)), torch.zeros_like(room))
     # Where the output's lips are barely more open than the input's the blend fades to nothing, so a
@@ -161,10 +160,8 @@ def keep_closures(
                          f"{c.shape[-1]} coefficients do not fit together")
     with torch.no_grad():
         gx = offset + xt.to(yt.dtype) @ c
-        gy = offset + yt @ c
-        # the gaps' difference from the controls' difference: no cancellation of two rounded gaps
         room = (yt - xt.to(yt.dtype)) @ c
-        share = _envelope(closure_share(gx, gy, closed, margin, room=room), spread_weights(spread, fps).to(yt.dtype))
+        share = _envelope(closure_share(gx, room, closed, margin), spread_weights(spread, fps).to(yt.dtype))
     mask = (c != 0).to(yt.dtype)
     out = yt + (share[..., None] * mask) * (xt.to(yt.dtype) - yt)
     return out.numpy().astype(np.asarray(y).dtype) if as_numpy else out

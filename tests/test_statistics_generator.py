@@ -19,6 +19,7 @@ from facts.statistics.methods import transfer_by_statistics
 from facts.toolkit.arkit import ARKIT_52
 from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import read_clip
+from facts.toolkit.rigs import control_key
 from facts.train.config import load_config
 from facts.train.statistics_path import still_share
 from facts.train.train_stargan import StarGANTrainer
@@ -154,8 +155,8 @@ def test_it_trains_exports_and_transfers_with_the_takes_own_style(data, tmp_path
     # brows past every training take's keep their reach through the export, as the statistics keep them
     store = open_dataset(data / "ds")
     brow = list(store.control_names).index("browInnerUp")
-    x = np.array(read_clip(take).values[:, [list(map(str.lower, a.names)).index(c.lower())
-                                            for c in store.control_names]], np.float32)
+    keyed = {control_key(n): i for i, n in enumerate(a.names)}
+    x = np.array(a.values[:, [keyed[control_key(c)] for c in store.control_names]], np.float32)
     x[:, brow] += 0.4
     out = gen.run(x[None], style_code(gen, {"emotion": "keen"}, {"emotion": "calm"})[None])[0]
     assert out[:, brow].max() > float(store.max[brow]) + 0.2

@@ -23,7 +23,8 @@ statistic: where the data shows no more, G stays the statistic. The pieces:
 - :class:`ClosureKeeper`: the output's closed lips kept closed where the input's are
   (:func:`facts.statistics.closure.keep_closures`, in normalised units).
 
-:func:`combination_code` is the code of label combinations from per-axis codes.
+:func:`combination_code` is the code of label combinations from per-axis codes; :func:`clip_to_span`
+the statistics' clip (the training range widened to the input's span), also the export's for such a G.
 """
 
 from __future__ import annotations
@@ -73,6 +74,14 @@ def still_share(x: torch.Tensor, raw_std: torch.Tensor, still: float = STILL) ->
     return 1.0 - moving.clamp(0.0, 1.0)
 
 
+def clip_to_span(y: torch.Tensor, x: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """``y [B, T, N]`` clipped per control to ``[low, high]`` widened to the input ``x``'s own span
+    over time, as the statistics clip (units of ``x``; ONNX Clip takes scalar bounds only, so Min and Max)."""
+    high = torch.maximum(high, x.amax(dim=1, keepdim=True))
+    low = torch.minimum(low, x.amin(dim=1, keepdim=True))
+    return torch.maximum(torch.minimum(y, high), low)
+
+
 class MomentBase(nn.Module):
     """Per-control moment matching between label combinations, in normalised units.
 
@@ -104,9 +113,7 @@ class MomentBase(nn.Module):
         mt, st = self._moments(target)
         gain = torch.where(ss > _MIN_SD, st / ss.clamp_min(_MIN_SD), torch.ones_like(ss))
         y = (x - ms.unsqueeze(1).to(x.dtype)) * gain.unsqueeze(1).to(x.dtype) + mt.unsqueeze(1).to(x.dtype)
-        high = torch.maximum(self.high.to(x.dtype), x.amax(dim=1, keepdim=True))
-        low = torch.minimum(self.low.to(x.dtype), x.amin(dim=1, keepdim=True))
-        return torch.maximum(torch.minimum(y, high), low)
+        return clip_to_span(y, x, self.low.to(x.dtype), self.high.to(x.dtype))
 
 
 class ClosureKeeper(nn.Module):
