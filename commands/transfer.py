@@ -41,15 +41,20 @@ matching; spectral matching: the motion reshaped to the target style's power spe
 moment matching), keeping closed lips closed. These need the take's own style (--from, or a
 manifest's style columns). --reference TAKE (the same performer in --reference-style, by
 default emotion=neutral when the statistics have that label) moves the take relative to that
-performer's own face, for a performer the training takes never saw.
+performer's own face, for a performer the training takes never saw. It works with --model too
+(give the statistics of the model's dataset): the take is moved by how far the reference sits
+from the training performers' face in that style, the model run, and the result moved back,
+clipped to the rig's range, with closed lips kept closed.
 
 examples:
   facts transfer take.csv --model exports/stargan.v1.onnx --style emotion=happy -o happy.csv
   facts transfer take.csv --model runs/stargan/best.safetensors --backend torch \\
       --style emotion=sad --from emotion=neutral,actor=A --strength 0.5 -o sad-half.csv
   facts transfer corpus/manifest.csv --model exports/stargan.v1.onnx --style emotion=happy -o out/happy/
-  facts transfer take.csv --method spectral --statistics ds/statistics.json --from emotion=sad \
+  facts transfer take.csv --method spectral --statistics ds/statistics.json --from emotion=sad \\
       --style emotion=happy -o happy.csv
+  facts transfer new_actor/sad.csv --model exports/real.v1.onnx --from emotion=sad --style emotion=happy \
+      --reference new_actor/neutral.csv --statistics ds/statistics.json -o happy.csv
 """
 
 
@@ -60,9 +65,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     how.add_argument("--model", type=Path, help="exported .onnx or checkpoint .safetensors")
     how.add_argument("--method", choices=METHODS, help="no model: a statistical transfer (needs --statistics)")
     p.add_argument("--statistics", type=Path, default=None,
-                   help="statistics file for --method (facts fit-statistics)")
+                   help="statistics file for --method, or with --model for --reference (facts fit-statistics)")
     p.add_argument("--reference", type=Path, default=None,
-                   help="with --method: a take of the same performer in --reference-style")
+                   help="a take of the same performer in --reference-style (with --model, needs --statistics)")
     p.add_argument("--reference-style", default=None,
                    help="the reference take's style (default emotion=neutral when the statistics know it)")
     p.add_argument("--style", required=True, help="target style, e.g. emotion=happy[,actor=B]")
@@ -93,15 +98,14 @@ def run(args: argparse.Namespace) -> int:
     target = parse_style(args.style)
     source = parse_style(args.source, "--from") if args.source else None
     if args.method is None:
-        for option, value in (("--statistics", args.statistics), ("--reference", args.reference)):
-            if value is not None:
-                raise FactsError(f"{option} is for --method (a statistical transfer), not for --model")
+        performer = _performer(args)
         gen = open_generator(args.model, args.backend, args.threads)
         known_axes = {n for n, _ in gen.style_axes}
 
         def one(src: Path, dst: Path, src_style: dict[str, str] | None) -> None:
-            transfer_file(src, dst, gen, target, src_style, args.strength, args.format, args.lost, args.reset_after)
-        how = args.backend
+            transfer_file(src, dst, gen, target, src_style, args.strength, args.format, args.lost, args.reset_after,
+                          performer)
+        how = args.backend + (", relative to the reference's face" if performer is not None else "")
     else:
         one, known_axes = _statistical(args, target)
         how = {"offset": "mean offset", "moments": "moment matching", "spectral": "spectral matching"}[args.method]
@@ -144,29 +148,63 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _statistical(args: argparse.Namespace, target: dict[str, str]):
-    """The per-take transfer by ``--method`` and the statistics' style axes."""
-    from facts.export.transfer import model_columns, parse_style, statistics_file
-    from facts.statistics.fit import read_statistics
+def _reference(args: argparse.Namespace, stats):
+    """The reference take's frames (the statistics' controls) and style from ``--reference``/``--reference-style``,
+    or ``(None, None)``."""
+    from facts.export.transfer import model_columns, parse_style
     from facts.toolkit.errors import FactsError
     from facts.toolkit.formats import read_clip
+
+    if args.reference_style is not None and args.reference is None:
+        raise FactsError("--reference-style describes --reference: give the reference take too")
+    if args.reference is None:
+        return None, None
+    axes = {n: labels for n, labels in stats.axes}
+    if args.reference_style is not None:
+        style = parse_style(args.reference_style, "--reference-style")
+    elif "neutral" in axes.get("emotion", ()):
+        style = {"emotion": "neutral"}
+    else:
+        raise FactsError("--reference needs --reference-style (the reference take's style, e.g. emotion=calm)")
+    clip = read_clip(args.reference, lost=args.lost)
+    return clip.values[:, model_columns(clip, stats.controls)], style
+
+
+def _performer(args: argparse.Namespace):
+    """For ``--model``: the performer of ``--reference`` (which needs ``--statistics``), or None."""
+    from facts.statistics.fit import read_statistics
+    from facts.statistics.performer import Performer
+    from facts.toolkit.errors import FactsError
+
+    if args.reference_style is not None and args.reference is None:
+        raise FactsError("--reference-style describes --reference: give the reference take too")
+    if args.reference is None:
+        if args.statistics is not None:
+            raise FactsError("--statistics with --model is for --reference (a performer the training never saw); "
+                             "give --reference TAKE too, or leave --statistics out")
+        return None
+    if args.statistics is None:
+        raise FactsError("--reference with --model needs --statistics FILE, the statistics of the model's dataset "
+                         "(facts fit-statistics DATASET writes one): they hold the training performers' face")
+    stats = read_statistics(args.statistics)
+    reference, style = _reference(args, stats)
+    try:
+        return Performer.of(stats, reference, style)
+    except FactsError as e:
+        raise FactsError(f"{args.reference}: {e}") from None
+
+
+def _statistical(args: argparse.Namespace, target: dict[str, str]):
+    """The per-take transfer by ``--method`` and the statistics' style axes."""
+    from facts.export.transfer import statistics_file
+    from facts.statistics.fit import read_statistics
+    from facts.toolkit.errors import FactsError
 
     if args.statistics is None:
         raise FactsError(f"--method {args.method} needs --statistics FILE (facts fit-statistics DATASET writes one)")
     stats = read_statistics(args.statistics)
     axes = {n: labels for n, labels in stats.axes}
-    reference = reference_style = None
-    if args.reference_style is not None and args.reference is None:
-        raise FactsError("--reference-style describes --reference: give the reference take too")
-    if args.reference is not None:
-        if args.reference_style is not None:
-            reference_style = parse_style(args.reference_style, "--reference-style")
-        elif "neutral" in axes.get("emotion", ()):
-            reference_style = {"emotion": "neutral"}
-        else:
-            raise FactsError("--reference needs --reference-style (the reference take's style, e.g. emotion=calm)")
-        clip = read_clip(args.reference, lost=args.lost)
-        reference = clip.values[:, model_columns(clip, stats.controls)]
+    reference, reference_style = _reference(args, stats)
 
     def one(src: Path, dst: Path, src_style: dict[str, str] | None) -> None:
         statistics_file(src, dst, stats, args.method, target, src_style, args.strength, args.format, args.lost,

@@ -8,7 +8,7 @@ RECIPE``, exported). The held-out actor's neutral take of the first sentence is 
 each of their other sentences is sent from neutral to every emotion and from every emotion to
 neutral, by:
 
-- the model (``--from`` the source emotion);
+- the model (``--from`` the source emotion), without and with ``--reference``;
 - the mean offset, moment matching and spectral matching, as ``facts transfer --method`` runs them,
   without and with ``--reference`` (the performer's own neutral take).
 
@@ -40,10 +40,11 @@ from facts.evaluation.judges import StatisticalJudge, reference_features
 from facts.evaluation.metrics import closures_kept, jitter_abs, lip_gap_model, mae, mouth_correlation
 from facts.evaluation.paired import read_paired_corpus
 from facts.export.backends import open_generator
-from facts.export.transfer import style_code
+from facts.export.transfer import on_performer_run, style_code
 from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
 from facts.statistics.fit import read_statistics
 from facts.statistics.methods import transfer_by_statistics
+from facts.statistics.performer import Performer
 from facts.synth.timewarp import corresponding_frames
 from facts.toolkit.manifest import read_manifest, write_manifest
 from facts.toolkit.rigs import mouth_indices
@@ -51,7 +52,8 @@ from facts.toolkit.rigs import mouth_indices
 HERE = Path(__file__).resolve().parent.parent
 RECIPE = HERE / "recipes" / "real-takes.toml"
 EMOTIONS = "neutral,happy,sad,angry"
-METHODS = ("model", "unchanged", "offset", "moments", "spectral", "offset+ref", "moments+ref", "spectral+ref")
+METHODS = ("model", "model+ref", "unchanged", "offset", "moments", "spectral", "offset+ref", "moments+ref",
+           "spectral+ref")
 FAMILIES = ("levels", "dynamics")
 
 
@@ -93,6 +95,7 @@ def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, over
     groups = sorted({t.group for t in mine})
     ref = next(t for t in mine if t.group == groups[0] and label(t, a_emotion) == "neutral")
     ref_feats = {f: reference_features([ref.values], fps, f) for f in FAMILIES}
+    performer = Performer.of(stats, ref.values, {"emotion": "neutral"})
     out = []
     for group in groups[1:]:
         takes = {label(t, a_emotion): t for t in mine if t.group == group}
@@ -101,8 +104,9 @@ def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, over
         for src, tgt in pairs:
             x = np.asarray(takes[src].values, np.float64)
             truth = np.asarray(takes[tgt].values, np.float64)[corresponding_frames(takes[src].warp, takes[tgt].warp)]
-            outputs = {"model": gen.run(x[None].astype(np.float32),
-                                        style_code(gen, {"emotion": tgt}, {"emotion": src})[None])[0],
+            code = style_code(gen, {"emotion": tgt}, {"emotion": src})
+            outputs = {"model": gen.run(x[None].astype(np.float32), code[None])[0],
+                       "model+ref": on_performer_run(gen, code, performer, {"emotion": src}, {"emotion": tgt})(x),
                        "unchanged": x}
             for m in ("offset", "moments", "spectral"):
                 outputs[m] = transfer_by_statistics(x, stats, {"emotion": src}, {"emotion": tgt}, m)

@@ -16,12 +16,15 @@ lost are filled by the ``lost`` policy for the network's input (:mod:`facts.tool
 and written back as lost rows by the Live Link Face and CSV writers, which also keep every
 byte of the columns the model does not change.
 
+:func:`on_performer_run` runs the model relative to a performer's reference take (``--reference``).
+
 :func:`style_code` builds the code: axes named in the target take the target label, the
 others keep the source label; ``strength`` blends ``(1 - s) * source + s * target``, so 0 is
 the source's own code (the generator's reconstruction of the take) and 1 the full target.
 
 Raises :class:`~facts.toolkit.errors.FactsError`: controls the take lacks (all listed), an
-unknown style axis or label (the known ones listed), a strength outside 0..1.
+unknown style axis or label (the known ones listed), a strength outside 0..1, statistics of other
+controls than the model's.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import numpy as np
 from facts.datasets.styles import encode
 from facts.statistics.fit import StyleStatistics
 from facts.statistics.methods import transfer_by_statistics
+from facts.statistics.performer import Performer
 from facts.toolkit.clip import Clip
 from facts.toolkit.curve_resample import resample_curves, resample_values, rows_uniform, sample_at
 from facts.toolkit.errors import FactsError
@@ -114,8 +118,32 @@ def model_columns(clip: Clip, gen: Generator | Sequence[str]) -> list[int]:
 
 def transfer_clip(clip: Clip, gen: Generator, code: np.ndarray, reset_after: float = DEFAULT_RESET_AFTER) -> Clip:
     """The clip with the model's controls replaced by their transferred values (see the module doc)."""
+    return run_on_clip(clip, gen.controls, gen.fps, _frames_run(gen, code), reset_after)
+
+
+def _frames_run(gen: Generator, code: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     style = code[None].astype(np.float32)
-    return run_on_clip(clip, gen.controls, gen.fps, lambda frames: gen.run(frames[None], style)[0], reset_after)
+    return lambda frames: gen.run(frames[None], style)[0]
+
+
+def on_performer_run(
+    gen: Generator,
+    code: np.ndarray,
+    performer: Performer,
+    source: Mapping[str, str] | None,
+    target: Mapping[str, str],
+    strength: float = 1.0,
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The model's run over frames ``[T, N]`` relative to ``performer``'s face (:mod:`facts.statistics.performer`):
+    for a generator on the statistics, moment matching with the reference plus what G adds to it."""
+    if tuple(performer.stats.controls) != tuple(gen.controls):
+        raise FactsError("the statistics are of other controls than the model's: give the statistics of "
+                         "the model's own dataset (facts fit-statistics DATASET)")
+    run = _frames_run(gen, code)
+    if not gen.needs_source:
+        return lambda frames: performer.run(frames, run)
+    own = dict(source or {})
+    return lambda frames: performer.run_on_statistics(frames, run, own, {**own, **target}, strength)
 
 
 def run_on_clip(
@@ -150,13 +178,18 @@ def transfer_file(
     format: str | None = None,
     lost: str = DEFAULT_POLICY,
     reset_after: float = DEFAULT_RESET_AFTER,
+    performer: Performer | None = None,
 ) -> Path:
     """Read ``src`` (format detected; lost frames filled by ``lost``), transfer it (gaps over
     ``reset_after`` seconds from a fresh state), and write ``dst`` in ``src``'s format or, when
-    given, in the output ``format``."""
+    given, in the output ``format``. With a ``performer`` (a reference take's,
+    :mod:`facts.statistics.performer`) the model runs on the take moved onto the training performers' face."""
     clip = read_clip(src, lost=lost)
-    return write_like(transfer_clip(clip, gen, style_code(gen, target, source, strength), reset_after), src, dst,
-                      format)
+    code = style_code(gen, target, source, strength)
+    if performer is None:
+        return write_like(transfer_clip(clip, gen, code, reset_after), src, dst, format)
+    run = on_performer_run(gen, code, performer, source, target, strength)
+    return write_like(run_on_clip(clip, gen.controls, gen.fps, run, reset_after), src, dst, format)
 
 
 def write_like(out: Clip, src: Path, dst: Path, format: str | None = None) -> Path:

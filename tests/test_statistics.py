@@ -1,4 +1,5 @@
-"""Style statistics, spectral shaping, closure keeping and the statistical transfer methods."""
+"""Style statistics, spectral shaping, closure keeping, the statistical transfer methods and transfers
+relative to a performer's reference take."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from facts.devkit.signals import ar_noise
 from facts.statistics.closure import CLOSED_GAP, ROOM, LipGapModel, keep_closures
 from facts.statistics.fit import StyleStatistics, read_statistics, write_statistics
 from facts.statistics.methods import transfer_by_statistics
+from facts.statistics.performer import Performer, on_performer, performer_offset
 from facts.statistics.spectra import SpectrumSums, segment_length, shaping_gain, zero_phase_filter
 from facts.toolkit.errors import FactsError, FormatError, SchemaVersionError
 
@@ -242,3 +244,56 @@ def test_the_statistics_file_round_trips_and_refuses_other_versions(tmp_path) ->
     (tmp_path / "other.json").write_text(json.dumps({"schema": "facts.metrics", "version": 2}))
     with pytest.raises(FormatError, match="not a facts statistics file"):
         read_statistics(tmp_path / "other.json")
+
+
+CALM, LIVELY = {"mood": "calm"}, {"mood": "lively"}
+
+
+def _moments(stats):
+    return lambda f: transfer_by_statistics(f, stats, CALM, LIVELY, "moments")
+
+
+def test_the_offset_is_the_references_mean_over_the_training_styles() -> None:
+    stats, takes = two_styles()
+    ref = takes["calm"] + np.array([0.05, -0.02, 0.0])
+    assert np.allclose(performer_offset(stats, ref, CALM), [0.05, -0.02, 0.0], atol=1e-9)
+    with pytest.raises(FactsError, match=r"reference take of shape \(10, 2\) does not fit statistics of 3"):
+        performer_offset(stats, ref[:10, :2], CALM)
+    with pytest.raises(FactsError, match="no label 'sad'"):
+        performer_offset(stats, ref, {"mood": "sad"})
+
+
+def test_moved_there_and_back_moment_matching_is_the_statistics_reference_map() -> None:
+    stats, takes = two_styles()
+    # a performer whose face sits 0.05 higher than the training one's, moving as it does
+    own = takes["calm"] + 0.05
+    expected = transfer_by_statistics(own, stats, CALM, LIVELY, "moments", reference=own, reference_style=CALM)
+    y = on_performer(own, _moments(stats), stats, performer_offset(stats, own, CALM))
+    calm, lively = stats.moments({0: 0}), stats.moments({0: 1})
+    unclipped = (takes["calm"] - calm.mean) * lively.sd / calm.sd + lively.mean
+    inside = (unclipped > stats.low) & (unclipped < stats.high)  # the shifted run clips to the training range
+    assert inside.mean() > 0.9
+    assert np.abs(y - expected)[inside].max() < 1e-5
+    # without the reference the statistics read the raised face as livelier than it is
+    plain = transfer_by_statistics(own, stats, CALM, LIVELY, "moments")
+    assert np.abs(plain.mean(0) - expected.mean(0)).max() > 0.02
+
+
+def test_a_generator_on_the_statistics_adds_to_the_reference_map_what_it_adds_to_moment_matching() -> None:
+    stats, takes = two_styles()
+    # moving 1.5 times as much: moved onto the training face, moment matching clips to the training range
+    calm = stats.moments({0: 0}).mean
+    own = calm + 0.05 + 1.5 * (takes["calm"] - calm)
+    performer = Performer.of(stats, own, CALM)
+    expected = transfer_by_statistics(own, stats, CALM, LIVELY, "moments", reference=own, reference_style=CALM)
+    same = performer.run_on_statistics(own, _moments(stats), CALM, LIVELY)
+    assert np.abs(same - expected).max() < 1e-5
+    assert np.abs(performer.run(own, _moments(stats)) - expected).max() > 1e-3  # the training range cut it
+
+    def adds(f: np.ndarray) -> np.ndarray:
+        out = _moments(stats)(f)
+        out[:, 2] += 0.01 * np.sin(np.arange(len(f)) / 7.0)
+        return out
+    y = performer.run_on_statistics(own, adds, CALM, LIVELY)
+    assert np.abs(y[:, :2] - expected[:, :2]).max() < 1e-5
+    assert np.allclose(y[:, 2] - expected[:, 2], 0.01 * np.sin(np.arange(len(own)) / 7.0), atol=1e-5)

@@ -135,7 +135,7 @@ def test_still_below_must_be_a_positive_spread() -> None:
         load_config(None, ["net.still_below=0"])
 
 
-def test_it_trains_exports_and_transfers_with_the_takes_own_style(data, tmp_path):
+def test_it_trains_exports_and_transfers_with_the_takes_own_style(data, tmp_path, capsys):
     run = tmp_path / "g"
     assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(run), *RECIPE, "steps=6",
                  "ckpt.every=6"]) == 0
@@ -161,6 +161,42 @@ def test_it_trains_exports_and_transfers_with_the_takes_own_style(data, tmp_path
     out = gen.run(x[None], style_code(gen, {"emotion": "keen"}, {"emotion": "calm"})[None])[0]
     assert out[:, brow].max() > float(store.max[brow]) + 0.2
     assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "s.onnx"), "--streaming"]) == 1
+    _another_performer_through_a_reference(data, tmp_path, tmp_path / "g.v1.onnx", capsys)
+
+
+def _another_performer_through_a_reference(data, tmp_path, model, capsys) -> None:
+    """A performer whose smile and brows sit higher: with --reference G moves every moving control as
+    moment matching with that reference does, so its levels follow the performer's own face."""
+    from facts.toolkit.formats import write_clip
+
+    stats = tmp_path / "stats.json"
+    assert main(["fit-statistics", str(data / "ds"), "-o", str(stats)]) == 0
+    raised = {}
+    for name in ("calm0", "calm2"):
+        clip = read_clip(data / f"{name}.csv")
+        lift = np.array([0.08 if control_key(n) in {control_key("browInnerUp"), control_key("mouthSmileLeft"),
+                                                    control_key("mouthSmileRight")} else 0.0 for n in clip.names])
+        raised[name] = tmp_path / f"raised-{name}.csv"
+        write_clip(clip.replace(values=(clip.values + lift).astype(np.float32)), raised[name])
+    common = [str(raised["calm0"]), "--from", "emotion=calm", "--style", "emotion=keen", "--reference",
+              str(raised["calm2"]), "--reference-style", "emotion=calm", "--statistics", str(stats)]
+    assert main(["transfer", *common, "--model", str(model), "-o", str(tmp_path / "g-ref.csv")]) == 0
+    assert main(["transfer", *common, "--method", "moments", "-o", str(tmp_path / "m-ref.csv")]) == 0
+    assert main(["transfer", str(raised["calm0"]), "--from", "emotion=calm", "--style", "emotion=keen",
+                 "--model", str(model), "-o", str(tmp_path / "g.csv")]) == 0
+    g, m, plain = (read_clip(tmp_path / f"{n}.csv") for n in ("g-ref", "m-ref", "g"))
+    moving = [g.names.index(n) for n in ("JawOpen", "BrowInnerUp", "MouthSmileLeft")]
+    assert np.abs(g.values[:, moving] - m.values[:, moving]).max() < 1e-3
+    smile = g.names.index("MouthSmileLeft")
+    # with the reference the smile lands at the performer's own calm level plus keen's lift over calm;
+    # without it, at the training takes' keen level (cut to their range)
+    assert g.values[:, smile].mean() > plain.values[:, smile].mean() + 0.02
+    assert main(["transfer", *common[:-2], "--model", str(model), "-o", str(tmp_path / "x.csv")]) == 1
+    assert main(["transfer", *common[:5], "--statistics", str(stats), "--model", str(model),
+                 "-o", str(tmp_path / "x.csv")]) == 1
+    err = capsys.readouterr().err
+    assert "--reference with --model needs --statistics" in err
+    assert "--statistics with --model is for --reference" in err
 
 
 def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
