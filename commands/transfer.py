@@ -42,9 +42,10 @@ moment matching), keeping closed lips closed. These need the take's own style (-
 manifest's style columns). --reference TAKE (the same performer in --reference-style, by
 default emotion=neutral when the statistics have that label) moves the take relative to that
 performer's own face, for a performer the training takes never saw. It works with --model too
-(give the statistics of the model's dataset): the take is moved by how far the reference sits
-from the training performers' face in that style, the model run, and the result moved back,
-clipped to the rig's range, with closed lips kept closed.
+(give the statistics of the model's dataset): the model reads the take moved by how far the
+reference sits from the training performers' face in that style; a model on the statistics
+(net.base) then gives moment matching with the reference plus what it adds to moment matching,
+any other its output moved back; clipped to the rig's range, closed lips kept closed.
 
 examples:
   facts transfer take.csv --model exports/stargan.v1.onnx --style emotion=happy -o happy.csv
@@ -53,7 +54,7 @@ examples:
   facts transfer corpus/manifest.csv --model exports/stargan.v1.onnx --style emotion=happy -o out/happy/
   facts transfer take.csv --method spectral --statistics ds/statistics.json --from emotion=sad \\
       --style emotion=happy -o happy.csv
-  facts transfer new_actor/sad.csv --model exports/real.v1.onnx --from emotion=sad --style emotion=happy \
+  facts transfer new_actor/sad.csv --model exports/real.v1.onnx --from emotion=sad --style emotion=happy \\
       --reference new_actor/neutral.csv --statistics ds/statistics.json -o happy.csv
 """
 

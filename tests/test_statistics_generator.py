@@ -88,9 +88,11 @@ def test_it_starts_as_closure_safe_moment_matching(data, tmp_path, beyond):
     assert np.abs(y - x).max() > 0.2  # it does move the take
 
 
-def test_it_keeps_closures_and_moves_only_what_the_input_leaves_still(data, tmp_path):
+@pytest.mark.parametrize("group", ["", "mouth"])
+def test_it_keeps_closures_and_moves_only_what_the_input_leaves_still(data, tmp_path, group):
+    # group "mouth": only the mouth's moving controls keep the statistic; the brows' motion is G's too
     store = open_dataset(data / "ds")
-    trainer = _trainer(store, tmp_path / "g", ["steps=1"])
+    trainer = _trainer(store, tmp_path / "g", ["steps=1"] + ([f"net.still_only_group={group}"] if group else []))
     g = trainer.nets["generator"].eval()
     torch.manual_seed(0)
     with torch.no_grad():  # a residual that would open every mouth and move everything
@@ -112,8 +114,14 @@ def test_it_keeps_closures_and_moves_only_what_the_input_leaves_still(data, tmp_
     assert shut.sum() > 50 and (gap.gap(y)[shut] < CLOSED_GAP).all()
     # what moves in the input keeps the statistic's transfer; what is still gets motion, within the
     # target style's spread and about the statistic's level
-    brow, puff = store.control_names.index("browInnerUp"), store.control_names.index("cheekPuff")
-    assert np.abs(y[:, brow] - base[:, brow]).max() < 1e-4
+    names = list(store.control_names)
+    brow, puff, jaw = names.index("browInnerUp"), names.index("cheekPuff"), names.index("jawOpen")
+    assert np.abs(y[:, jaw] - base[:, jaw])[~shut].max() < 1e-4
+    brow_sd = StyleStatistics.from_store(store).moments({0: keen}).sd[brow]
+    if group:
+        assert np.abs(y[:, brow] - base[:, brow]).max() > 0.1 * brow_sd
+    else:
+        assert np.abs(y[:, brow] - base[:, brow]).max() < 1e-4
     keen_sd = StyleStatistics.from_store(store).moments({0: keen}).sd[puff]
     assert y[:, puff].std() > 0.1 * keen_sd
     assert np.abs(y[:, puff] - base[:, puff]).max() <= keen_sd + 1e-5
@@ -201,6 +209,11 @@ def _another_performer_through_a_reference(data, tmp_path, model, capsys) -> Non
 
 def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     store = open_dataset(data / "ds")
+    with pytest.raises(FactsError, match="net.still_only_group belongs to a generator on a statistical base"):
+        StarGANTrainer(load_config(None, ["net.still_only_group=mouth", "loss.mouth=none", "steps=1"]), store,
+                       tmp_path / "c", CPU)
+    with pytest.raises(FactsError, match="net.still_only_group narrows net.still_only"):
+        _trainer(store, tmp_path / "d", ["net.still_only=false", "net.still_only_group=mouth", "steps=1"])
     with pytest.raises(FactsError, match="net.still_only belongs to a generator on a statistical base"):
         StarGANTrainer(load_config(None, ["net.still_only=true", "loss.mouth=none", "steps=1"]), store,
                        tmp_path / "a", CPU)
@@ -248,3 +261,34 @@ def test_the_export_keeps_closures_its_clamp_would_reopen(data, tmp_path):
     assert shut.sum() > 10
     assert (gap.gap(out)[shut] < CLOSED_GAP).all()
     assert (out <= np.maximum(store.max, x[0].numpy().max(0)) + 1e-5).all()
+
+
+def test_a_generator_without_a_base_reads_a_performer_relative_to_the_training_face(data, tmp_path):
+    """The paper's G through --reference: a performer whose brows sit 0.05 higher than another's (the
+    same takes otherwise) gets that performer's transfer, 0.05 higher."""
+    from facts.toolkit.formats import write_clip
+
+    run = tmp_path / "g"
+    assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(run), "loss.mouth=none",
+                 "net.hidden=16", "net.enc_blocks=0", "net.dec_blocks=1", "batch_size=8", "steps=2", "ckpt.every=2",
+                 "val.every=0", "log.every=0", "threads=1"]) == 0
+    assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "g.onnx")]) == 0
+    stats = tmp_path / "stats.json"
+    assert main(["fit-statistics", str(data / "ds"), "-o", str(stats)]) == 0
+    outs = {}
+    for lift in (0.0, 0.05):
+        files = {}
+        for name in ("calm0", "calm2"):
+            clip = read_clip(data / f"{name}.csv")
+            up = np.array([lift if control_key(n) == control_key("browInnerUp") else 0.0 for n in clip.names])
+            files[name] = tmp_path / f"{name}-{lift}.csv"
+            write_clip(clip.replace(values=(clip.values + up).astype(np.float32)), files[name])
+        out = tmp_path / f"out-{lift}.csv"
+        assert main(["transfer", str(files["calm0"]), "--model", str(tmp_path / "g.v1.onnx"), "--style", "emotion=keen",
+                     "--reference", str(files["calm2"]), "--reference-style", "emotion=calm", "--statistics",
+                     str(stats), "-o", str(out)]) == 0
+        outs[lift] = read_clip(out)
+    brow = outs[0.0].names.index("BrowInnerUp")
+    moved = outs[0.05].values - outs[0.0].values
+    assert np.allclose(moved[:, brow], 0.05, atol=1e-4)
+    assert np.abs(np.delete(moved, brow, axis=1)).max() < 1e-4

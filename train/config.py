@@ -116,6 +116,10 @@ class NetConfig:
     """With ``still_only``: the raw spread over a take under which a control counts as still; the
     residual fades out between it and ten times it (the default ends at 1e-3, the evaluation's
     "moves"; 1e-3 also lets G reach controls that barely move)."""
+    still_only_group: str = ""
+    """With ``still_only``: a control group (e.g. ``mouth``), the only controls held to the
+    statistic where they move; G's residual reaches every other control whether it moves or not
+    (within the target style's spread, about the statistic's level). Empty: every control."""
     keep_closures: bool = False
     """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
     lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and

@@ -151,6 +151,9 @@ class GeneratorOptions:
     """With ``base``: the residual reaches only controls still in the input (``net.still_only``)."""
     still_below: float = 1e-4
     """With ``still_only``: the raw spread under which a control counts as still (``net.still_below``)."""
+    still_group: tuple[int, ...] = ()
+    """With ``still_only``: the columns of ``net.still_only_group``'s controls, the only ones the
+    stillness gate holds to the statistic where they move (empty: every control)."""
     keep_closures: float = 0.0
     """With ``base``: ``net.keep_closures`` on, as the frames a closure correction fades over (0: off)."""
 
@@ -162,6 +165,8 @@ class GeneratorOptions:
         if self.base and (self.style_to_output or self.viseme_path is not None or self.affine_group):
             raise ValueError("the generator option base replaces the style path: it excludes style_to_output, "
                              "viseme_path and affine_group")
+        if self.still_group and not self.still_only:
+            raise ValueError("the generator option still_group narrows still_only: it needs still_only")
         for option, on in (("still_only", self.still_only), ("keep_closures", self.keep_closures > 0),
                            ("residual_window", self.residual_window != 1)):
             if on and not self.base:
@@ -195,6 +200,7 @@ class GeneratorOptions:
         """A JSON-ready dict (:meth:`from_json` reverses it)."""
         d: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
         d["affine_group"], d["affine_pivot"] = list(self.affine_group), list(self.affine_pivot)
+        d["still_group"] = list(self.still_group)
         d["viseme_path"] = None if self.viseme_path is None else self.viseme_path.to_json()
         return d
 
@@ -205,6 +211,7 @@ class GeneratorOptions:
         d = dict(d)
         d["affine_group"] = tuple(int(c) for c in d.get("affine_group", ()))
         d["affine_pivot"] = tuple(float(r) for r in d.get("affine_pivot", ()))
+        d["still_group"] = tuple(int(c) for c in d.get("still_group", ()))
         if d.get("viseme_path") is not None:
             d["viseme_path"] = VisemeReader.from_json(d["viseme_path"])
         return cls(**d)
@@ -334,6 +341,12 @@ class Generator(nn.Module):
             self.closures = ClosureKeeper(n, options.keep_closures)
         # Raw spread per normalised unit (the dataset's std), set by the trainer: stillness is read in raw units.
         self.register_buffer("raw_std", torch.ones(n) if options.still_only else None)
+        gated = None
+        if options.still_group:
+            gated = torch.zeros(n)
+            gated[list(options.still_group)] = 1.0
+        # 1 where the stillness gate applies, 0 where the residual is free of it (net.still_only_group)
+        self.register_buffer("still_gated", gated)
         if options.zero_out or options.base:
             # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
             nn.init.zeros_(self.out.weight)
@@ -543,7 +556,10 @@ class Generator(nn.Module):
         if self.raw_std is not None:
             # Motion for still controls only: within the target style's own spread, about the statistic's level.
             spread = self.base.spread(style[:, self.spec.n_styles:]).unsqueeze(1).to(x.dtype)
-            residual = torch.tanh(residual) * spread * still_share(x, self.raw_std, self.options.still_below)
+            share = still_share(x, self.raw_std, self.options.still_below)
+            if self.still_gated is not None:
+                share = 1.0 - self.still_gated.to(x.dtype) * (1.0 - share)
+            residual = torch.tanh(residual) * spread * share
             residual = residual - residual.mean(dim=1, keepdim=True)
         y = base + residual
         if self.closures is not None:

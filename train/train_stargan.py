@@ -179,7 +179,8 @@ class StarGANTrainer(Trainer):
         net = self.cfg.net
         if net.base:
             return self._base_options(), None
-        for key, on in (("net.still_only", net.still_only), ("net.keep_closures", net.keep_closures),
+        for key, on in (("net.still_only", net.still_only), ("net.still_only_group", net.still_only_group),
+                        ("net.keep_closures", net.keep_closures),
                         ("loss.lambda_residual", self.cfg.loss.lambda_residual > 0)):
             if on:
                 raise FactsError(f"{key} belongs to a generator on a statistical base: set net.base=moments")
@@ -206,8 +207,14 @@ class StarGANTrainer(Trainer):
                              "the bundled ARKit face, or from --mesh)")
         fps = float(self.store.fps)
         window = max(1, 2 * round(RESIDUAL_SECONDS * fps / 2) + 1)  # centred, so odd
+        group: tuple[int, ...] = ()
+        if net.still_only_group:
+            if not net.still_only:
+                raise FactsError("net.still_only_group narrows net.still_only to a group: set net.still_only=true")
+            group = tuple(motion_columns(self.store.rig, self.store.control_names, net.still_only_group,
+                                         "net.still_only_group"))
         return GeneratorOptions(base=net.base, residual_window=window, still_only=net.still_only,
-                                still_below=net.still_below,
+                                still_below=net.still_below, still_group=group,
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0)
 
     def _affine_options(self) -> dict[str, Any]:
