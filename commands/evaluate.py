@@ -50,11 +50,17 @@ matching, as facts transfer --method runs them) on this data: judged the target 
 often by the lowest judge while keeping as many lip closures and as much mouth motion.
 
 --takes MANIFEST measures takes that are not in the dataset (a manifest with the dataset's
-style columns), e.g. when the dataset was built from every take you have.
+style columns), e.g. when the dataset was built from every take you have. When they are of a
+performer the training never saw, --reference TAKE (that performer in --reference-style, by
+default emotion=neutral) runs the model and the statistics relative to their face, as facts
+transfer --reference does, and the statistical judges read every training take relative to its
+performer's takes in that style and the measured takes relative to the reference.
 
 examples:
   facts evaluate runs/g/best.safetensors data/corpus -o reports/g
   facts evaluate exports/real.v1.onnx ds-real --takes held-out/manifest.csv -o reports/real
+  facts evaluate exports/real.v1.onnx ds-real --takes new_actor/manifest.csv \\
+      --reference new_actor/neutral.csv -o reports/new-actor
   facts evaluate exports/stargan.v1.onnx data/corpus --split test \\
       --viseme runs/v/best.safetensors --style-classifier runs/e/best.safetensors -o reports/g-onnx
 """
@@ -67,6 +73,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--takes", type=Path, default=None,
                    help="measure the takes of this manifest (outside the dataset, with style columns) instead of a "
                         "split; the baselines and judges still come from the dataset's training split")
+    p.add_argument("--reference", type=Path, default=None,
+                   help="with --takes: a take of their performer in --reference-style (a performer the training "
+                        "never saw), so the model, the statistics and the judges read them relative to it")
+    p.add_argument("--reference-style", default=None,
+                   help="the reference take's style (default emotion=neutral when the dataset has that label)")
     p.add_argument("--viseme", type=Path, default=None, help="viseme classifier V (default: the run's)")
     p.add_argument("--style-classifier", type=Path, default=None, help="style classifier E (default: the run's)")
     p.add_argument("--mesh", type=Path, default=None,
@@ -99,10 +110,34 @@ def run(args: argparse.Namespace) -> int:
     style = Classifier(e_path, "style", controls, rig, fps) if e_path else None
     mesh = BlendshapeMesh.load(args.mesh) if args.mesh else None
     held = held_out_takes(args.takes, store) if args.takes is not None else None
-    result = evaluate(mut.generator, store, args.split, viseme, style, mesh, args.max_takes, held)
+    reference, reference_style = _reference(args, store)
+    result = evaluate(mut.generator, store, args.split, viseme, style, mesh, args.max_takes, held, reference,
+                      reference_style)
     report = write_report(args.out, result.metrics, result, run_dir_of(mut.checkpoint), not args.no_pictures)
     print("\n".join(summary_lines(result.metrics)))
     for note in result.notes:
         print(f"note: {note}")
     print(f"\nwrote {args.out / METRICS_FILE}\n      {report}\n      {report.with_name('report.html')}")
     return 0
+
+
+def _reference(args: argparse.Namespace, store):
+    """``--reference`` as the dataset's frames and ``--reference-style`` as a style, or ``(None, None)``."""
+    from facts.evaluation.runner import dataset_frames
+    from facts.export.transfer import parse_style
+    from facts.toolkit.errors import FactsError
+
+    if args.reference is None:
+        if args.reference_style is not None:
+            raise FactsError("--reference-style describes --reference: give the reference take too")
+        return None, None
+    if args.takes is None:
+        raise FactsError("--reference is a take of the performer of --takes: give the takes to measure too")
+    axes = {n: labels for n, labels in store.style_axes}
+    if args.reference_style is not None:
+        style = parse_style(args.reference_style, "--reference-style")
+    elif "neutral" in axes.get("emotion", ()):
+        style = {"emotion": "neutral"}
+    else:
+        raise FactsError("--reference needs --reference-style (the reference take's style, e.g. emotion=calm)")
+    return dataset_frames(args.reference, store, str(args.reference)), style

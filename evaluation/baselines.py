@@ -22,7 +22,7 @@ training split.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -56,8 +56,10 @@ class StyleStats:
             return None
         return src, tgt
 
-    def output(self, name: str, x: np.ndarray, source: Sequence[int], target: Sequence[int]) -> np.ndarray | None:
-        """Baseline ``name``'s output (float32 ``[T, N]``) for ``x`` sent from ``source`` to ``target``;
+    def output(self, name: str, x: np.ndarray, source: Sequence[int], target: Sequence[int],
+               reference: tuple[np.ndarray, Mapping[str, str]] | None = None) -> np.ndarray | None:
+        """Baseline ``name``'s output (float32 ``[T, N]``) for ``x`` sent from ``source`` to ``target``,
+        relative to a ``reference`` take's performer (its frames and style by name) when given;
         None for a style the training split never saw."""
         if name == "unchanged":
             return np.asarray(x, np.float32)
@@ -66,16 +68,19 @@ class StyleStats:
         styles = self._styles(source, target)
         if styles is None:
             return None
-        return transfer_by_indices(x, self.statistics, styles[0], styles[1], METHOD_OF[name])
+        frames, style = (None, None) if reference is None else (reference[0], self.statistics.indices(reference[1]))
+        return transfer_by_indices(x, self.statistics, styles[0], styles[1], METHOD_OF[name], frames, style)
 
-    def outputs(self, x: np.ndarray, source: Sequence[int], target: Sequence[int]) -> dict[str, np.ndarray]:
-        """Every baseline's output (float32 ``[T, N]``) for ``x`` sent from ``source`` to ``target``.
+    def outputs(self, x: np.ndarray, source: Sequence[int], target: Sequence[int],
+                reference: tuple[np.ndarray, Mapping[str, str]] | None = None) -> dict[str, np.ndarray]:
+        """Every baseline's output (float32 ``[T, N]``) for ``x`` sent from ``source`` to ``target``
+        (relative to ``reference``'s performer, as :meth:`output`).
 
         Keys are :data:`BASELINES`; one whose styles were not seen in training is left out.
         """
         out = {}
         for name in BASELINES:
-            y = self.output(name, x, source, target)
+            y = self.output(name, x, source, target, reference)
             if y is not None:
                 out[name] = y
         return out

@@ -115,8 +115,12 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
     """The table shown on screen (also the top of ``report.md``)."""
     cols = _columns(metrics)
     w = max(len(label) for label in [r[1] for r in ROWS] + [r[1] for r in PAIRED_ROWS] + [r[1] for r in JUDGE_ROWS])
+    ref = metrics.get("reference")
+    relative = (", model, statistics and judges relative to a reference take in "
+                + ",".join(f"{a}={v}" for a, v in ref["style"].items())) if ref else ""
     lines = [
-        f"{metrics['takes']} {metrics['split']} takes, {metrics['frames']} frames, {metrics['transfers']} transfers",
+        f"{metrics['takes']} {metrics['split']} takes, {metrics['frames']} frames, {metrics['transfers']} transfers"
+        + relative,
         f"{'metric':<{w}}" + "".join(f"  {head:>11}" for head, _ in cols),
     ]
     for key, label, fmt in ROWS:

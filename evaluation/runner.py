@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from facts.statistics.performer import Performer
 from facts.toolkit.errors import FactsError
 
 from .baselines import BASELINES, StyleStats
@@ -163,14 +164,22 @@ class _Context:
     #: eyes and brows where the rig has them (their blinks and bursts are events the input
     #: may not predict, so a reader sees where the face's error lies).
     paired_groups: dict[str, list[int]]
+    #: With a reference take: the performer every measured take is of (the model and the statistics
+    #: run relative to their face).
+    performer: Performer | None = None
 
     def G(self, x: np.ndarray, source: np.ndarray, target: np.ndarray) -> np.ndarray:
         """The model's transfer of ``x`` (in style ``source``) to ``target`` (label indices)."""
         from facts.datasets.styles import one_hot
+        from facts.export.transfer import on_performer_run
 
         code = one_hot(target[None], self.axes)
         if getattr(self.model, "needs_source", False):
             code = np.concatenate([one_hot(source[None], self.axes), code], axis=-1)
+        if self.performer is not None:
+            run = on_performer_run(self.model, code[0], self.performer, _style_names(self.axes, source),
+                                   _style_names(self.axes, target))
+            return run(np.asarray(x, np.float32))
         return self.model.run(x[None], code)[0]
 
 
@@ -338,7 +347,9 @@ def _measure_transfer(ctx: _Context, s: _Sums, t: _Take, axis: int, tgt: np.ndar
     s.add("jitter_source", jitter_abs(t.x) * n, n)
     outputs = {"model": y}
     if ctx.stats is not None:
-        for name, out in ctx.stats.outputs(t.x, t.src, tgt).items():
+        performer = ctx.performer
+        reference = None if performer is None else (performer.reference, performer.reference_style)
+        for name, out in ctx.stats.outputs(t.x, t.src, tgt, reference).items():
             _measure_output(ctx, s, f"{name}_", t, out, axis, tgt)
             outputs[name] = out
     else:
@@ -446,9 +457,17 @@ def evaluate(
     mesh: Any = None,
     max_takes: int | None = None,
     takes: list[HeldOutTake] | None = None,
+    reference: np.ndarray | None = None,
+    reference_style: dict[str, str] | None = None,
 ) -> Evaluation:
     """Measure ``model`` (a :class:`~facts.export.backends.Generator`) on ``store``'s ``split``, or on
     ``takes`` from outside the dataset (the baselines and judges still come from its training split).
+
+    With a ``reference`` (frames of the dataset's controls: a take of the performer of ``takes`` in
+    ``reference_style``, by name), every measured take is this performer's: the model and the
+    statistics run relative to their face (:mod:`facts.statistics.performer`), and the statistical
+    judges read each training take relative to its performer's takes in ``reference_style`` and
+    every measured take relative to the reference.
 
     ``viseme`` / ``style`` are :class:`~facts.evaluation.models.Classifier` (or None: those
     metrics are left out); ``mesh`` a :class:`~facts.render.blendshape_mesh.BlendshapeMesh`
@@ -467,21 +486,32 @@ def evaluate(
     if max_takes:
         sources = sources[:max_takes]
     notes = []
+    if reference is not None and takes is None:
+        raise FactsError("a reference take is of the performer of the takes measured: give those takes "
+                         "(--takes MANIFEST), not a split of the dataset")
     gap_model = lip_gap_model(mesh or BlendshapeMesh.load(default_mesh_dir()), names)
     try:
         stats = StyleStats.from_store(store, lip_gap=gap_model)
     except FactsError as e:
+        if reference is not None:
+            raise FactsError(f"a reference take needs the training split's statistics: {e}") from None
         stats = None
         notes.append(f"no baselines but the unchanged input: {e}")
+    performer = None
+    if reference is not None:
+        performer = Performer.of(stats.statistics, reference, reference_style or {})
     try:
-        judges = SplitJudges(store)
+        judges = SplitJudges(store, reference_style=None if performer is None
+                             else stats.statistics.indices(performer.reference_style))
+        if performer is not None:
+            judges.use_reference(performer.reference)
         notes += [f"no statistical judge of {why}" for why in judges.skipped]
     except FactsError as e:
         judges = None
         notes.append(f"no statistical judges: {e}")
     mouth = mouth_indices(store.rig, names)
     ctx = _Context(model, store, axes, [len(labels) for _, labels in axes], names, mouth, jaw_column(names),
-                   gap_model, viseme, style, Pairs(store), stats, judges, _paired_groups(names, mouth))
+                   gap_model, viseme, style, Pairs(store), stats, judges, _paired_groups(names, mouth), performer)
     s = _Sums()
     tables = _Tables.empty(ctx.sizes)
     example: Example | None = None
@@ -520,7 +550,10 @@ def evaluate(
                    "levels": "logistic regression of per-second means and spreads (training split)",
                    "dynamics": "logistic regression of per-second autocorrelations and velocity spread, "
                                "blind to offsets and gains (training split)",
-                   "relative_to_performer": judges is not None and judges.performer is not None},
+                   "relative_to_performer": judges is not None and (judges.performer is not None
+                                                                    or performer is not None)},
+        "reference": None if performer is None else {"style": dict(performer.reference_style),
+                                                     "frames": int(len(performer.reference))},
         "captured": _captured_block(s, axes, viseme is not None, ctx.jaw is not None),
         "transferred": _output_block(s, "", axes, cycle=True),
         "baselines": {b: _output_block(s, f"{b}_", axes, cycle=False) for b in BASELINES if f"{b}_jitter" in s.total},
@@ -540,10 +573,7 @@ def evaluate(
 def held_out_takes(manifest: Any, store: Any) -> list[HeldOutTake]:
     """The takes of ``manifest`` (a path) as :class:`HeldOutTake`: the dataset's controls (matched by
     rig name), resampled to its rate, styled by the manifest's columns for each of its axes."""
-    from facts.toolkit.curve_resample import resample_clip
-    from facts.toolkit.formats import read_clip
     from facts.toolkit.manifest import read_manifest
-    from facts.toolkit.rigs import control_key
 
     m = read_manifest(manifest)
     out = []
@@ -555,18 +585,29 @@ def held_out_takes(manifest: Any, store: Any) -> list[HeldOutTake]:
             if label not in names:
                 raise FactsError(f"{where}: style {axis}={label!r} is not one of the dataset's ({', '.join(names)})")
             labels.append(list(names).index(label))
-        clip = read_clip(row.animation, fps=row.fps, names=row.names)
-        if abs(clip.fps - store.fps) > 1e-6:
-            clip = resample_clip(clip, store.fps)
-        keyed = {control_key(n): i for i, n in enumerate(clip.names)}
-        cols = [keyed.get(control_key(c)) for c in store.control_names]
-        missing = [c for c, i in zip(store.control_names, cols) if i is None]
-        if missing:
-            raise FactsError(f"{where}: the take lacks {len(missing)} of the dataset's controls ({missing[0]}, ...)")
-        out.append(HeldOutTake(row.take, np.asarray(clip.values[:, cols], np.float32), np.asarray(labels, np.int64)))
+        values = dataset_frames(row.animation, store, where, fps=row.fps, names=row.names)
+        out.append(HeldOutTake(row.take, values, np.asarray(labels, np.int64)))
     if not out:
         raise FactsError(f"{m.path}: no takes")
     return out
+
+
+def dataset_frames(path: Any, store: Any, where: str, fps: float | None = None, names: Any = None) -> np.ndarray:
+    """The frames ``[T, N]`` (float32) of the take at ``path`` as the dataset holds them: its controls
+    (matched by rig name) at its rate; ``where`` names the take in errors."""
+    from facts.toolkit.curve_resample import resample_clip
+    from facts.toolkit.formats import read_clip
+    from facts.toolkit.rigs import control_key
+
+    clip = read_clip(path, fps=fps, names=names)
+    if abs(clip.fps - store.fps) > 1e-6:
+        clip = resample_clip(clip, store.fps)
+    keyed = {control_key(n): i for i, n in enumerate(clip.names)}
+    cols = [keyed.get(control_key(c)) for c in store.control_names]
+    missing = [c for c, i in zip(store.control_names, cols) if i is None]
+    if missing:
+        raise FactsError(f"{where}: the take lacks {len(missing)} of the dataset's controls ({missing[0]}, ...)")
+    return np.asarray(clip.values[:, cols], np.float32)
 
 
 #: How far a model's content may fall short of a statistic's and still count as keeping as much.

@@ -58,6 +58,20 @@ def data(tmp_path_factory):
     return d
 
 
+def _lifted(data, out_dir, name: str, lifts: dict[str, float]):
+    """Take ``name`` of the fixture written again with ``lifts`` (ARKit control -> amount) added: the
+    same take by a performer whose face sits higher there."""
+    from facts.toolkit.formats import write_clip
+
+    clip = read_clip(data / f"{name}.csv")
+    keyed = {control_key(c): v for c, v in lifts.items()}
+    up = np.array([keyed.get(control_key(n), 0.0) for n in clip.names])
+    tag = "-".join(f"{c}{v:g}" for c, v in sorted(lifts.items()))
+    path = out_dir / f"{name}-{tag}.csv"
+    write_clip(clip.replace(values=(clip.values + up).astype(np.float32)), path)
+    return path
+
+
 def _trainer(store, run, extra=()):
     gap = lip_gap_model(BlendshapeMesh.load(default_mesh_dir()), store.control_names)
     lips = gap
@@ -170,22 +184,43 @@ def test_it_trains_exports_and_transfers_with_the_takes_own_style(data, tmp_path
     assert out[:, brow].max() > float(store.max[brow]) + 0.2
     assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "s.onnx"), "--streaming"]) == 1
     _another_performer_through_a_reference(data, tmp_path, tmp_path / "g.v1.onnx", capsys)
+    _evaluated_relative_to_a_reference(data, tmp_path, tmp_path / "g.v1.onnx")
+
+
+def _evaluated_relative_to_a_reference(data, tmp_path, model) -> None:
+    """facts evaluate --takes of a performer whose smile, cheeks and brows sit higher: without their calm take as
+    the reference the level judge reads their calm take as keen; with it, as calm, and the model and
+    the statistics run relative to their face."""
+    import json
+
+    from facts.toolkit.manifest import write_manifest
+
+    lifts = {"mouthSmileLeft": 0.4, "mouthSmileRight": 0.4, "cheekPuff": 0.25, "browInnerUp": 0.2}
+    held = [{"take": n, "animation": str(_lifted(data, tmp_path, n, lifts)), "emotion": e}
+            for n, e in (("calm4", "calm"), ("keen5", "keen"))]
+    manifest = write_manifest(tmp_path / "new-performer.csv", held)
+    reference = _lifted(data, tmp_path, "calm0", lifts)
+    metrics = {}
+    for how, extra in (("plain", []), ("ref", ["--reference", str(reference), "--reference-style", "emotion=calm"])):
+        assert main(["evaluate", str(model), str(data / "ds"), "--takes", str(manifest), *extra, "--no-pictures",
+                     "-o", str(tmp_path / f"report-{how}")]) == 0
+        metrics[how] = json.loads((tmp_path / f"report-{how}" / "metrics.json").read_text())
+    assert metrics["plain"]["reference"] is None
+    assert metrics["ref"]["reference"]["style"] == {"emotion": "calm"}
+    assert metrics["ref"]["judges"]["relative_to_performer"]
+    plain, ref = (metrics[k]["captured"]["judged_target"]["levels"] for k in ("plain", "ref"))
+    assert ref == 1.0 and plain < 1.0
+    assert main(["evaluate", str(model), str(data / "ds"), "--reference", str(reference), "-o",
+                 str(tmp_path / "x")]) == 1
 
 
 def _another_performer_through_a_reference(data, tmp_path, model, capsys) -> None:
     """A performer whose smile and brows sit higher: with --reference G moves every moving control as
     moment matching with that reference does, so its levels follow the performer's own face."""
-    from facts.toolkit.formats import write_clip
-
     stats = tmp_path / "stats.json"
     assert main(["fit-statistics", str(data / "ds"), "-o", str(stats)]) == 0
-    raised = {}
-    for name in ("calm0", "calm2"):
-        clip = read_clip(data / f"{name}.csv")
-        lift = np.array([0.08 if control_key(n) in {control_key("browInnerUp"), control_key("mouthSmileLeft"),
-                                                    control_key("mouthSmileRight")} else 0.0 for n in clip.names])
-        raised[name] = tmp_path / f"raised-{name}.csv"
-        write_clip(clip.replace(values=(clip.values + lift).astype(np.float32)), raised[name])
+    lifts = {"browInnerUp": 0.08, "mouthSmileLeft": 0.08, "mouthSmileRight": 0.08}
+    raised = {name: _lifted(data, tmp_path, name, lifts) for name in ("calm0", "calm2")}
     common = [str(raised["calm0"]), "--from", "emotion=calm", "--style", "emotion=keen", "--reference",
               str(raised["calm2"]), "--reference-style", "emotion=calm", "--statistics", str(stats)]
     assert main(["transfer", *common, "--model", str(model), "-o", str(tmp_path / "g-ref.csv")]) == 0
@@ -266,8 +301,6 @@ def test_the_export_keeps_closures_its_clamp_would_reopen(data, tmp_path):
 def test_a_generator_without_a_base_reads_a_performer_relative_to_the_training_face(data, tmp_path):
     """The paper's G through --reference: a performer whose brows sit 0.05 higher than another's (the
     same takes otherwise) gets that performer's transfer, 0.05 higher."""
-    from facts.toolkit.formats import write_clip
-
     run = tmp_path / "g"
     assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(run), "loss.mouth=none",
                  "net.hidden=16", "net.enc_blocks=0", "net.dec_blocks=1", "batch_size=8", "steps=2", "ckpt.every=2",
@@ -277,12 +310,7 @@ def test_a_generator_without_a_base_reads_a_performer_relative_to_the_training_f
     assert main(["fit-statistics", str(data / "ds"), "-o", str(stats)]) == 0
     outs = {}
     for lift in (0.0, 0.05):
-        files = {}
-        for name in ("calm0", "calm2"):
-            clip = read_clip(data / f"{name}.csv")
-            up = np.array([lift if control_key(n) == control_key("browInnerUp") else 0.0 for n in clip.names])
-            files[name] = tmp_path / f"{name}-{lift}.csv"
-            write_clip(clip.replace(values=(clip.values + up).astype(np.float32)), files[name])
+        files = {name: _lifted(data, tmp_path, name, {"browInnerUp": lift}) for name in ("calm0", "calm2")}
         out = tmp_path / f"out-{lift}.csv"
         assert main(["transfer", str(files["calm0"]), "--model", str(tmp_path / "g.v1.onnx"), "--style", "emotion=keen",
                      "--reference", str(files["calm2"]), "--reference-style", "emotion=calm", "--statistics",
