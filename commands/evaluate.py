@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
 def _reference(args: argparse.Namespace, store):
     """``--reference`` as the dataset's frames and ``--reference-style`` as a style, or ``(None, None)``."""
     from facts.evaluation.runner import dataset_frames
-    from facts.export.transfer import parse_style
+    from facts.export.transfer import reference_style
     from facts.toolkit.errors import FactsError
 
     if args.reference is None:
@@ -133,11 +133,5 @@ def _reference(args: argparse.Namespace, store):
         return None, None
     if args.takes is None:
         raise FactsError("--reference is a take of the performer of --takes: give the takes to measure too")
-    axes = {n: labels for n, labels in store.style_axes}
-    if args.reference_style is not None:
-        style = parse_style(args.reference_style, "--reference-style")
-    elif "neutral" in axes.get("emotion", ()):
-        style = {"emotion": "neutral"}
-    else:
-        raise FactsError("--reference needs --reference-style (the reference take's style, e.g. emotion=calm)")
+    style = reference_style(args.reference_style, store.style_axes)
     return dataset_frames(args.reference, store, str(args.reference)), style

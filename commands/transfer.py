@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
 def _reference(args: argparse.Namespace, stats):
     """The reference take's frames (the statistics' controls) and style from ``--reference``/``--reference-style``,
     or ``(None, None)``."""
-    from facts.export.transfer import model_columns, parse_style
+    from facts.export.transfer import model_columns, reference_style
     from facts.toolkit.errors import FactsError
     from facts.toolkit.formats import read_clip
 
@@ -160,13 +160,7 @@ def _reference(args: argparse.Namespace, stats):
         raise FactsError("--reference-style describes --reference: give the reference take too")
     if args.reference is None:
         return None, None
-    axes = {n: labels for n, labels in stats.axes}
-    if args.reference_style is not None:
-        style = parse_style(args.reference_style, "--reference-style")
-    elif "neutral" in axes.get("emotion", ()):
-        style = {"emotion": "neutral"}
-    else:
-        raise FactsError("--reference needs --reference-style (the reference take's style, e.g. emotion=calm)")
+    style = reference_style(args.reference_style, stats.axes)
     clip = read_clip(args.reference, lost=args.lost)
     return clip.values[:, model_columns(clip, stats.controls)], style
 

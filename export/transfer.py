@@ -18,6 +18,8 @@ byte of the columns the model does not change.
 
 :func:`on_performer_run` runs the model relative to a performer's reference take (``--reference``).
 
+:func:`reference_style` gives a reference take's style (``--reference-style``, by default emotion=neutral).
+
 :func:`style_code` builds the code: axes named in the target take the target label, the
 others keep the source label; ``strength`` blends ``(1 - s) * source + s * target``, so 0 is
 the source's own code (the generator's reconstruction of the take) and 1 the full target.
@@ -64,6 +66,16 @@ def parse_style(text: str, option: str = "--style") -> dict[str, str]:
     if not out:
         raise FactsError(f"{option} is empty: expected axis=label[,axis=label...], e.g. emotion=happy")
     return out
+
+
+def reference_style(text: str | None, axes: Sequence[tuple[str, Sequence[str]]]) -> dict[str, str]:
+    """The style of a ``--reference`` take: ``--reference-style`` ``text`` parsed, or by default
+    ``emotion=neutral`` when ``axes`` (``(axis, labels)``) have that label."""
+    if text is not None:
+        return parse_style(text, "--reference-style")
+    if "neutral" in dict(axes).get("emotion", ()):
+        return {"emotion": "neutral"}
+    raise FactsError("--reference needs --reference-style (the reference take's style, e.g. emotion=calm)")
 
 
 def style_code(
