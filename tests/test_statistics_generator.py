@@ -247,6 +247,11 @@ def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     with pytest.raises(FactsError, match="net.still_only_group belongs to a generator on a statistical base"):
         StarGANTrainer(load_config(None, ["net.still_only_group=mouth", "loss.mouth=none", "steps=1"]), store,
                        tmp_path / "c", CPU)
+    with pytest.raises(FactsError, match="net.residual_seconds belongs to a generator on a statistical base"):
+        StarGANTrainer(load_config(None, ["net.residual_seconds=0.5", "loss.mouth=none", "steps=1"]), store,
+                       tmp_path / "e", CPU)
+    smoother = _trainer(store, tmp_path / "f", ["net.residual_seconds=0.5", "steps=1"]).nets["generator"]
+    assert smoother.options.residual_window == 31  # half a second at 60 fps, centred
     with pytest.raises(FactsError, match="net.still_only_group narrows net.still_only"):
         _trainer(store, tmp_path / "d", ["net.still_only=false", "net.still_only_group=mouth", "steps=1"])
     with pytest.raises(FactsError, match="net.still_only belongs to a generator on a statistical base"):

@@ -106,6 +106,10 @@ class NetConfig:
     base, adds a residual (smoothed over 5 frames at 60 fps) trained adversarially: training can
     only add to the statistic (:mod:`facts.train.statistics_path`). Excludes
     ``style_to_output``; offline only (no ``--streaming``). Empty: the paper's G."""
+    residual_seconds: float = 5 / 60
+    """With ``base``: the centred moving average G's residual is smoothed over, in seconds (5 frames at
+    60 fps): the critic cannot be satisfied with frame-to-frame noise, and the motion G gives still
+    controls is no jerkier than that."""
     still_only: bool = False
     """With ``base``: G's residual reaches only the controls still in the input (raw spread over the
     take under 1e-4, fading out by 1e-3, the evaluation's "moves"): every control that moves keeps
@@ -306,6 +310,7 @@ _FRACTION = (lambda v: 0 <= v < 1, "a number in [0, 1)")
 _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "threads": _AT_LEAST_0,
     "net.still_below": _POSITIVE,
+    "net.residual_seconds": _POSITIVE,
     "steps": _AT_LEAST_0,
     "epochs": _POSITIVE,
     "batch_size": _AT_LEAST_1,

@@ -64,6 +64,7 @@ from facts.toolkit.errors import FactsError
 
 from .checkpoint import build_model, check_controls, frozen_classifier, load_checkpoint
 from .closure_loss import closure_loss, lip_gap
+from .config import NetConfig
 from .ema import EMA
 from .foreign_classifier import load_foreign_viseme, reader_input_map, viseme_source_line
 from .gru import resolve_gp_mode
@@ -181,6 +182,7 @@ class StarGANTrainer(Trainer):
             return self._base_options(), None
         for key, on in (("net.still_only", net.still_only), ("net.still_only_group", net.still_only_group),
                         ("net.keep_closures", net.keep_closures),
+                        ("net.residual_seconds", net.residual_seconds != NetConfig.residual_seconds),
                         ("loss.lambda_residual", self.cfg.loss.lambda_residual > 0)):
             if on:
                 raise FactsError(f"{key} belongs to a generator on a statistical base: set net.base=moments")
@@ -206,7 +208,7 @@ class StarGANTrainer(Trainer):
             raise FactsError("net.keep_closures needs the face mesh's lip gap (facts train stargan computes it from "
                              "the bundled ARKit face, or from --mesh)")
         fps = float(self.store.fps)
-        window = max(1, 2 * round(RESIDUAL_SECONDS * fps / 2) + 1)  # centred, so odd
+        window = max(1, 2 * round(net.residual_seconds * fps / 2) + 1)  # centred, so odd
         group: tuple[int, ...] = ()
         if net.still_only_group:
             if not net.still_only:
@@ -499,10 +501,6 @@ class StarGANTrainer(Trainer):
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         self._g_metrics = {k: v.to(self.device) for k, v in state.get("g_metrics", {}).items()}
-
-
-#: With ``net.base``: the residual's smoothing, in seconds.
-RESIDUAL_SECONDS = 5 / 60
 
 
 def _seen_moments(stats: StyleStatistics, key: tuple[int, ...]) -> Any:
