@@ -134,6 +134,7 @@ def test_it_keeps_closures_and_moves_only_what_the_input_leaves_still(data, tmp_
     brow_sd = StyleStatistics.from_store(store).moments({0: keen}).sd[brow]
     if group:
         assert np.abs(y[:, brow] - base[:, brow]).max() > 0.1 * brow_sd
+        assert type(g.options).from_json(g.options.to_json()) == g.options  # the group survives a checkpoint
     else:
         assert np.abs(y[:, brow] - base[:, brow]).max() < 1e-4
     keen_sd = StyleStatistics.from_store(store).moments({0: keen}).sd[puff]

@@ -345,8 +345,9 @@ class Generator(nn.Module):
         if options.still_group:
             gated = torch.zeros(n)
             gated[list(options.still_group)] = 1.0
-        # 1 where the stillness gate applies, 0 where the residual is free of it (net.still_only_group)
-        self.register_buffer("still_gated", gated)
+        # 1 where the stillness gate applies, 0 where the residual is free of it (net.still_only_group);
+        # derived from the options, so not kept in checkpoints
+        self.register_buffer("still_gated", gated, persistent=False)
         if options.zero_out or options.base:
             # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
             nn.init.zeros_(self.out.weight)
