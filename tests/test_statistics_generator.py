@@ -19,7 +19,7 @@ from facts.statistics.methods import transfer_by_statistics
 from facts.toolkit.arkit import ARKIT_52
 from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import read_clip
-from facts.toolkit.rigs import control_key
+from facts.toolkit.rigs import control_key, mouth_indices
 from facts.train.config import load_config
 from facts.train.statistics_path import still_share
 from facts.train.train_stargan import StarGANTrainer
@@ -143,6 +143,51 @@ def test_it_keeps_closures_and_moves_only_what_the_input_leaves_still(data, tmp_
     assert abs(y[:, puff].mean() - base[:, puff].mean()) < 0.05 * keen_sd
 
 
+@pytest.mark.parametrize("mouth_below", [0.0, 1e-4])
+def test_the_mouth_may_count_as_still_below_its_own_spread(data, tmp_path, mouth_below):
+    # still_below 1e-3 lets G reach controls that barely move; mouth_still_below 1e-4 keeps every
+    # mouth control that moves by the evaluation's measure (1e-3) on the statistic, at transfer time
+    store = open_dataset(data / "ds")
+    extra = ["steps=1", "net.still_below=1e-3"] + ([f"net.mouth_still_below={mouth_below}"] if mouth_below else [])
+    g = _trainer(store, tmp_path / "g", extra).nets["generator"].eval()
+    torch.manual_seed(0)
+    with torch.no_grad():
+        g.out.weight.normal_(0, 1.0)
+        g.out.bias.fill_(1.0)
+    labels = store.style_axes[0][1]
+    row = next(int(r) for r in store.takes.in_split("train") if labels[int(store.takes.styles[r][0])] == "calm")
+    lo, n = int(store.takes.offset[row]), int(store.takes.length[row])
+    x = np.asarray(store.frames[lo : lo + n], np.float64)
+    z = torch.as_tensor(((x - store.mean) / store.std)[None], dtype=torch.float32)
+    code = torch.as_tensor(np.concatenate([one_hot(np.array([[labels.index("calm")]]), store.style_axes),
+                                           one_hot(np.array([[labels.index("keen")]]), store.style_axes)], -1))
+    with torch.no_grad():
+        moved = np.abs(g(z, code)[0][0].numpy() - g.start(z, code)[0].numpy()).max(0) * store.std
+        trained = np.abs(g.train()(z, code)[0][0].numpy() - g.start(z, code)[0].numpy()).max(0) * store.std
+    names = list(store.control_names)
+    coef = lip_gap_model(BlendshapeMesh.load(default_mesh_dir()), names).coefficients
+    mouth = set(mouth_indices(store.rig, names))
+    barely = (x.std(0) > 1.2e-3) & (x.std(0) < 5e-3)  # moves by the evaluation's measure, only just
+    quiet_mouth = [c for c in mouth if barely[c] and coef[c] == 0]  # off the lip gap: no closure keeping
+    quiet_other = [c for c in range(len(names)) if barely[c] and c not in mouth]
+    assert quiet_mouth and quiet_other
+    assert moved[quiet_other].min() > 1e-5
+    assert trained[quiet_mouth].min() > 1e-5  # training windows give the mouth's quiet controls to G either way
+    if mouth_below:
+        assert moved[quiet_mouth].max() < 1e-7
+        assert type(g.options).from_json(g.options.to_json()) == g.options
+    else:
+        assert moved[quiet_mouth].min() > 1e-5
+
+
+def test_the_mouths_transfer_time_gate_exports_with_parity(data, tmp_path):
+    run = tmp_path / "g"
+    assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(run), *RECIPE, "steps=2",
+                 "ckpt.every=2", "net.still_below=1e-3", "net.mouth_still_below=1e-4"]) == 0
+    # export-onnx refuses a graph whose outputs differ from the checkpoint's in evaluation mode
+    assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "g.onnx")]) == 0
+
+
 def test_still_share_is_one_for_still_controls_and_zero_for_moving_ones() -> None:
     t = torch.arange(240, dtype=torch.float32) / 60
     x = torch.stack([0.01 * torch.sin(2 * torch.pi * t), 1e-5 * torch.sin(t), 3e-4 * torch.sin(t)], -1)[None]
@@ -251,6 +296,8 @@ def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     with pytest.raises(FactsError, match="net.residual_seconds belongs to a generator on a statistical base"):
         StarGANTrainer(load_config(None, ["net.residual_seconds=0.5", "loss.mouth=none", "steps=1"]), store,
                        tmp_path / "e", CPU)
+    with pytest.raises(FactsError, match="net.mouth_still_below sets where the mouth counts as still"):
+        _trainer(store, tmp_path / "m", ["net.still_only=false", "net.mouth_still_below=1e-4", "steps=1"])
     smoother = _trainer(store, tmp_path / "f", ["net.residual_seconds=0.5", "steps=1"]).nets["generator"]
     assert smoother.options.residual_window == 31  # half a second at 60 fps, centred
     with pytest.raises(FactsError, match="net.still_only_group narrows net.still_only"):

@@ -120,6 +120,14 @@ class NetConfig:
     """With ``still_only``: the raw spread over a take under which a control counts as still; the
     residual fades out between it and ten times it (the default ends at 1e-3, the evaluation's
     "moves"; 1e-3 also lets G reach controls that barely move)."""
+    mouth_still_below: float = 0.0
+    """With ``still_only``, at transfer time (evaluation mode, ``facts transfer``, the ONNX export):
+    the mouth's controls (lips, jaw, tongue) count as still only up to this raw spread over the take,
+    fading out by ten times it (0: ``still_below`` for them too). 1e-4 holds every mouth control that
+    moves by the evaluation's measure (1e-3) to the statistic, so the speech keeps the statistic's
+    correlation with the input, while ``still_below`` lets G reach other controls that barely move.
+    Training windows keep ``still_below`` for the mouth: a second of speech is often quiet, and
+    holding it there cost G the dynamics judge. A rig without mouth controls has nothing to hold."""
     still_only_group: str = ""
     """With ``still_only``: a control group (e.g. ``mouth``), the only controls held to the
     statistic where they move; G's residual reaches every other control whether it moves or not
@@ -311,6 +319,7 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "threads": _AT_LEAST_0,
     "net.still_below": _POSITIVE,
     "net.residual_seconds": _POSITIVE,
+    "net.mouth_still_below": _AT_LEAST_0,
     "steps": _AT_LEAST_0,
     "epochs": _POSITIVE,
     "batch_size": _AT_LEAST_1,

@@ -151,6 +151,11 @@ class GeneratorOptions:
     """With ``base``: the residual reaches only controls still in the input (``net.still_only``)."""
     still_below: float = 1e-4
     """With ``still_only``: the raw spread under which a control counts as still (``net.still_below``)."""
+    mouth_still_below: float = 0.0
+    """With ``still_only``, in evaluation mode only: the raw spread under which a ``mouth_columns``
+    control counts as still (``net.mouth_still_below``; 0: ``still_below``)."""
+    mouth_columns: tuple[int, ...] = ()
+    """The columns ``mouth_still_below`` applies to (the rig's mouth group)."""
     still_group: tuple[int, ...] = ()
     """With ``still_only``: the columns of ``net.still_only_group``'s controls, the only ones the
     stillness gate holds to the statistic where they move (empty: every control)."""
@@ -167,6 +172,9 @@ class GeneratorOptions:
                              "viseme_path and affine_group")
         if self.still_group and not self.still_only:
             raise ValueError("the generator option still_group narrows still_only: it needs still_only")
+        if bool(self.mouth_columns) != (self.mouth_still_below > 0) or (self.mouth_columns and not self.still_only):
+            raise ValueError("the generator options mouth_still_below (> 0) and mouth_columns go together, "
+                             "with still_only")
         for option, on in (("still_only", self.still_only), ("keep_closures", self.keep_closures > 0),
                            ("residual_window", self.residual_window != 1)):
             if on and not self.base:
@@ -201,6 +209,7 @@ class GeneratorOptions:
         d: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
         d["affine_group"], d["affine_pivot"] = list(self.affine_group), list(self.affine_pivot)
         d["still_group"] = list(self.still_group)
+        d["mouth_columns"] = list(self.mouth_columns)
         d["viseme_path"] = None if self.viseme_path is None else self.viseme_path.to_json()
         return d
 
@@ -212,6 +221,7 @@ class GeneratorOptions:
         d["affine_group"] = tuple(int(c) for c in d.get("affine_group", ()))
         d["affine_pivot"] = tuple(float(r) for r in d.get("affine_pivot", ()))
         d["still_group"] = tuple(int(c) for c in d.get("still_group", ()))
+        d["mouth_columns"] = tuple(int(c) for c in d.get("mouth_columns", ()))
         if d.get("viseme_path") is not None:
             d["viseme_path"] = VisemeReader.from_json(d["viseme_path"])
         return cls(**d)
@@ -348,6 +358,12 @@ class Generator(nn.Module):
         # 1 where the stillness gate applies, 0 where the residual is free of it (net.still_only_group);
         # derived from the options, so not kept in checkpoints
         self.register_buffer("still_gated", gated, persistent=False)
+        mouth = None
+        if options.mouth_columns:
+            mouth = torch.zeros(n, dtype=torch.bool)
+            mouth[list(options.mouth_columns)] = True
+        # where net.mouth_still_below reads stillness instead of still_below; from the options, as above
+        self.register_buffer("mouth_gate", mouth, persistent=False)
         if options.zero_out or options.base:
             # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
             nn.init.zeros_(self.out.weight)
@@ -558,6 +574,11 @@ class Generator(nn.Module):
             # Motion for still controls only: within the target style's own spread, about the statistic's level.
             spread = self.base.spread(style[:, self.spec.n_styles:]).unsqueeze(1).to(x.dtype)
             share = still_share(x, self.raw_std, self.options.still_below)
+            if self.mouth_gate is not None and not self.training:
+                # a take's whole span, not a training window: held in training windows, where the speech
+                # is often quiet, the mouth cost G the dynamics judge (measured)
+                mouth = still_share(x, self.raw_std, self.options.mouth_still_below)
+                share = torch.where(self.mouth_gate, mouth, share)
             if self.still_gated is not None:
                 share = 1.0 - self.still_gated.to(x.dtype) * (1.0 - share)
             residual = torch.tanh(residual) * spread * share

@@ -61,6 +61,7 @@ from facts.datasets.styles import one_hot
 from facts.statistics.closure import SPREAD, LipGapModel
 from facts.statistics.fit import StyleStatistics
 from facts.toolkit.errors import FactsError
+from facts.toolkit.rigs import mouth_indices
 
 from .checkpoint import build_model, check_controls, frozen_classifier, load_checkpoint
 from .closure_loss import closure_loss, lip_gap
@@ -125,8 +126,6 @@ def load_classifier(path: str, kind: str, store: Any, device: torch.device, what
 
 def _mouth_columns(store: Any) -> list[int]:
     """The store's mouth-control columns, for the cosine mouth term."""
-    from facts.toolkit.rigs import mouth_indices
-
     try:
         return mouth_indices(store.rig, store.control_names)
     except FactsError as e:
@@ -181,6 +180,7 @@ class StarGANTrainer(Trainer):
         if net.base:
             return self._base_options(), None
         for key, on in (("net.still_only", net.still_only), ("net.still_only_group", net.still_only_group),
+                        ("net.mouth_still_below", net.mouth_still_below > 0),
                         ("net.keep_closures", net.keep_closures),
                         ("net.residual_seconds", net.residual_seconds != NetConfig.residual_seconds),
                         ("loss.lambda_residual", self.cfg.loss.lambda_residual > 0)):
@@ -215,8 +215,17 @@ class StarGANTrainer(Trainer):
                 raise FactsError("net.still_only_group narrows net.still_only to a group: set net.still_only=true")
             group = tuple(motion_columns(self.store.rig, self.store.control_names, net.still_only_group,
                                          "net.still_only_group"))
-        return GeneratorOptions(base=net.base, residual_window=window, still_only=net.still_only,
-                                still_below=net.still_below, still_group=group,
+        mouth: tuple[int, ...] = ()
+        if net.mouth_still_below > 0:
+            if not net.still_only:
+                raise FactsError("net.mouth_still_below sets where the mouth counts as still: set net.still_only=true")
+            try:
+                mouth = tuple(mouth_indices(self.store.rig, self.store.control_names))
+            except FactsError:
+                mouth = ()  # a rig without mouth controls: nothing for the key to hold
+        return GeneratorOptions(base=net.base, residual_window=window,
+                                still_only=net.still_only, still_below=net.still_below, still_group=group,
+                                mouth_still_below=net.mouth_still_below if mouth else 0.0, mouth_columns=mouth,
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0)
 
     def _affine_options(self) -> dict[str, Any]:
