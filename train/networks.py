@@ -331,6 +331,15 @@ def _check_input(x: torch.Tensor, n: int, what: str) -> None:
         raise ValueError(f"{what} expects [batch, time, {n}] controls, got shape {tuple(x.shape)}")
 
 
+def _column_mask(n: int, columns: tuple[int, ...]) -> torch.Tensor | None:
+    """A boolean mask ``[n]``, True at ``columns``; None for no columns."""
+    if not columns:
+        return None
+    mask = torch.zeros(n, dtype=torch.bool)
+    mask[list(columns)] = True
+    return mask
+
+
 class Generator(nn.Module):
     """G(x, s'): style-conditioned sequence-to-sequence mapping with a skip connection; the paper's
     G plus the parts :class:`GeneratorOptions` switches on (see the module doc)."""
@@ -351,19 +360,11 @@ class Generator(nn.Module):
             self.closures = ClosureKeeper(n, options.keep_closures)
         # Raw spread per normalised unit (the dataset's std), set by the trainer: stillness is read in raw units.
         self.register_buffer("raw_std", torch.ones(n) if options.still_only else None)
-        gated = None
-        if options.still_group:
-            gated = torch.zeros(n)
-            gated[list(options.still_group)] = 1.0
-        # 1 where the stillness gate applies, 0 where the residual is free of it (net.still_only_group);
-        # derived from the options, so not kept in checkpoints
-        self.register_buffer("still_gated", gated, persistent=False)
-        mouth = None
-        if options.mouth_columns:
-            mouth = torch.zeros(n, dtype=torch.bool)
-            mouth[list(options.mouth_columns)] = True
-        # where net.mouth_still_below reads stillness instead of still_below; from the options, as above
-        self.register_buffer("mouth_gate", mouth, persistent=False)
+        # Column masks derived from the options, so not kept in checkpoints: where the stillness gate
+        # applies (net.still_only_group; elsewhere the residual is free of it), and where
+        # net.mouth_still_below reads stillness instead of still_below.
+        self.register_buffer("still_gated", _column_mask(n, options.still_group), persistent=False)
+        self.register_buffer("mouth_gate", _column_mask(n, options.mouth_columns), persistent=False)
         if options.zero_out or options.base:
             # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
             nn.init.zeros_(self.out.weight)
@@ -580,7 +581,7 @@ class Generator(nn.Module):
                 mouth = still_share(x, self.raw_std, self.options.mouth_still_below)
                 share = torch.where(self.mouth_gate, mouth, share)
             if self.still_gated is not None:
-                share = 1.0 - self.still_gated.to(x.dtype) * (1.0 - share)
+                share = torch.where(self.still_gated, share, torch.ones_like(share))
             residual = torch.tanh(residual) * spread * share
             residual = residual - residual.mean(dim=1, keepdim=True)
         y = base + residual
