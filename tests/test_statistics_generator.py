@@ -300,6 +300,8 @@ def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
         _trainer(store, tmp_path / "m", ["net.still_only=false", "net.mouth_still_below=1e-4", "steps=1"])
     smoother = _trainer(store, tmp_path / "f", ["net.residual_seconds=0.5", "steps=1"]).nets["generator"]
     assert smoother.options.residual_window == 31  # half a second at 60 fps, centred
+    assert _trainer(store, tmp_path / "g", ["net.residual_seconds=0", "steps=1"]).nets["generator"] \
+        .options.residual_window == 1
     with pytest.raises(FactsError, match="net.still_only_group narrows net.still_only"):
         _trainer(store, tmp_path / "d", ["net.still_only=false", "net.still_only_group=mouth", "steps=1"])
     with pytest.raises(FactsError, match="net.still_only belongs to a generator on a statistical base"):

@@ -393,3 +393,40 @@ def test_stargan_bf16_autocast_on_cpu(store, viseme_ckpt, tmp_path):
     assert seen == [bf, fp, bf, fp, bf]
     assert all(torch.isfinite(v).all() for v in metrics.values())
     assert all(p.dtype == torch.float32 for p in d.parameters())
+
+
+def test_critic_reverse_shows_the_critic_windows_reversed_alike(store, viseme_ckpt, tmp_path):
+    x = torch.arange(2 * 5 * 3, dtype=torch.float32).reshape(2, 5, 3)
+    always = StarGANTrainer(_stargan_cfg(viseme_ckpt, ["steps=2", "gan.critic_reverse=1"]), store, tmp_path / "a", CPU)
+    real, fake = always._critic_view(x, x + 1.0)
+    assert torch.equal(real, x.flip(1)) and torch.equal(fake, x.flip(1) + 1.0)
+    never = StarGANTrainer(_stargan_cfg(viseme_ckpt, ["steps=2"]), store, tmp_path / "b", CPU)
+    assert never._critic_view(x)[0] is x
+    half = StarGANTrainer(_stargan_cfg(viseme_ckpt, ["steps=2", "gan.critic_reverse=0.5"]), store, tmp_path / "c", CPU)
+    many = torch.randn(400, 4, 2)
+    real, fake = half._critic_view(many, -many)
+    flipped = (real != many).flatten(1).any(1)
+    assert 150 < int(flipped.sum()) < 250  # drawn per window
+    assert torch.equal(fake, -real)  # the generated window reversed with its real one
+
+
+def test_critic_reverse_trains_and_resumes_exactly(store, viseme_ckpt, tmp_path):
+    extra = ["val.every=100", "ckpt.every=100", "gan.n_critic=2", "gan.critic_reverse=0.5"]
+    straight = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra + ["steps=8"]), store, tmp_path / "a", CPU)
+    straight.fit()
+    first = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra + ["steps=4"]), store, tmp_path / "b", CPU)
+    first.fit()
+    second = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra + ["steps=8"]), store, tmp_path / "b", CPU)
+    second.resume()
+    second.fit()
+    a, b = _weights(straight), _weights(second)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    plain = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra[:-1] + ["steps=8"]), store, tmp_path / "c", CPU)
+    plain.fit()
+    assert any(not torch.equal(a[k], _weights(plain)[k]) for k in a if k.startswith("discriminator"))
+
+
+def test_critic_reverse_must_be_a_probability():
+    with pytest.raises(FactsError, match="gan.critic_reverse"):
+        load_config(None, ["gan.critic_reverse=1.5"])

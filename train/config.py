@@ -108,8 +108,8 @@ class NetConfig:
     ``style_to_output``; offline only (no ``--streaming``). Empty: the paper's G."""
     residual_seconds: float = 5 / 60
     """With ``base``: the centred moving average G's residual is smoothed over, in seconds (5 frames at
-    60 fps): the critic cannot be satisfied with frame-to-frame noise, and the motion G gives still
-    controls is no jerkier than that."""
+    60 fps; rounded to an odd number of frames; 0: not smoothed): the critic cannot be satisfied with
+    frame-to-frame noise, and the motion G gives still controls is no jerkier than that."""
     still_only: bool = False
     """With ``base``: G's residual reaches only the controls still in the input (raw spread over the
     take under 1e-4, fading out by 1e-3, the evaluation's "moves"): every control that moves keeps
@@ -220,6 +220,10 @@ class GanConfig:
     """``one``: one changed axis per window; ``all``: every listed axis redrawn."""
     ema_decay: float = 0.0
     """Exponential moving average of G's weights (0: off; e.g. 0.999)."""
+    critic_reverse: float = 0.0
+    """Probability that a window reaches D reversed in time, drawn per window and applied alike to
+    the real window, its generated counterpart and their penalty interpolate, in D's and G's steps
+    (augmentation against a critic that memorises a few takes; 0: off, the paper)."""
     shift_init: str = "zero"
     """With ``net.style_to_output``: ``zero``, or ``data``: each label's shift starts at the
     training split's mean controls for that label minus the axis's mean over labels (and,
@@ -318,7 +322,7 @@ _FRACTION = (lambda v: 0 <= v < 1, "a number in [0, 1)")
 _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "threads": _AT_LEAST_0,
     "net.still_below": _POSITIVE,
-    "net.residual_seconds": _POSITIVE,
+    "net.residual_seconds": _AT_LEAST_0,
     "net.mouth_still_below": _AT_LEAST_0,
     "steps": _AT_LEAST_0,
     "epochs": _POSITIVE,
@@ -354,6 +358,7 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "gan.n_critic": _AT_LEAST_1,
     "gan.gp_every": _AT_LEAST_1,
     "gan.ema_decay": _FRACTION,
+    "gan.critic_reverse": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
     "val.every": _AT_LEAST_0,
     "val.max_windows": _AT_LEAST_0,
     "val.batch_size": _AT_LEAST_1,

@@ -8,7 +8,8 @@ term: ``viseme`` through a frozen viseme classifier V from ``viseme_checkpoint``
 ``cosine`` loss on the rig's mouth controls, or ``none``). Target styles are drawn per window
 on the axes in ``gan.target_axes`` (all when empty), see
 :func:`facts.train.losses.sample_target_styles`. Optional EMA of G (``gan.ema_decay``); the
-EMA network is then the one validated and deployed.
+EMA network is then the one validated and deployed. With ``gan.critic_reverse`` D reads some
+windows reversed in time (:mod:`facts.train.critic_augment`).
 
 Validation (deterministic: fixed targets, networks in eval mode) reports
 ``d_style_acc``/``style_acc`` (D's / the style classifier E's recognition of the target style
@@ -66,6 +67,7 @@ from facts.toolkit.rigs import mouth_indices
 from .checkpoint import build_model, check_controls, frozen_classifier, load_checkpoint
 from .closure_loss import closure_loss, lip_gap
 from .config import NetConfig
+from .critic_augment import reversal_mask, reverse_where
 from .ema import EMA
 from .foreign_classifier import load_foreign_viseme, reader_input_map, viseme_source_line
 from .gru import resolve_gp_mode
@@ -155,6 +157,7 @@ class StarGANTrainer(Trainer):
         self.opts["discriminator"] = self.make_adam(self.nets["discriminator"])
         self.target_gen = self.make_generator("targets", 1)
         self.gp_gen = self.make_generator("penalty", 2)
+        self.reverse_gen = self.make_generator("reverse", 3) if self.cfg.gan.critic_reverse > 0 else None
         self.gp_mode = resolve_gp_mode(self.cfg.gan.gp_gru, self.device)
         self.weights = loss_weights(self.cfg.loss)
         self.change = self._changed_axes()
@@ -408,6 +411,14 @@ class StarGANTrainer(Trainer):
             yield "closure", closure_loss(x, x_fake, self.mean, self.std, self.lip_gap.offset, self.closure_coef,
                                           self.cfg.loss.closure_gap)
 
+    def _critic_view(self, *windows: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``windows`` as D reads them: with ``gan.critic_reverse``, one draw of which windows are
+        reversed in time, applied alike to each of ``windows`` (a real batch and its generated one)."""
+        if self.reverse_gen is None:
+            return windows
+        mask = reversal_mask(windows[0].shape[0], self.cfg.gan.critic_reverse, self.reverse_gen, windows[0].device)
+        return tuple(reverse_where(w, mask) for w in windows)
+
     def train_step(self, step: int) -> dict[str, torch.Tensor]:
         weights = self.weights
         batch = self.sampler.sample()
@@ -420,11 +431,12 @@ class StarGANTrainer(Trainer):
         with self.autocast():
             with torch.no_grad():
                 x_fake, _ = G(x, c_trg)
-            critic, logits = D(torch.cat([x, x_fake]))
+            x_seen, fake_seen = self._critic_view(x, x_fake)
+            critic, logits = D(torch.cat([x_seen, fake_seen]))
         b = x.shape[0]
         lazy = self.cfg.gan.gp_every
         if step % lazy == 0:
-            penalty = gradient_penalty(self.penalty_critic, x, x_fake, self.gp_gen)
+            penalty = gradient_penalty(self.penalty_critic, x_seen, fake_seen, self.gp_gen)
             self._last_gp = penalty.detach()
         else:
             penalty = critic.new_zeros(())
@@ -440,7 +452,7 @@ class StarGANTrainer(Trainer):
         if (step + 1) % self.cfg.gan.n_critic == 0:
             with frozen(self.nets["discriminator"]), self.autocast():
                 x_fake, _, src_logits = self.nets["generator"].forward_with_source(x, c_trg)
-                d_fake = D(x_fake)
+                d_fake = D(self._critic_view(x_fake)[0])
                 x_cycle, _ = G(x_fake, c_back)
                 mouth = mouth_loss(self.cfg.loss.mouth, x, x_fake, viseme_net=self.viseme,
                                    viseme_weights=self.viseme_weights, mouth=self.mouth, mean=self.mean, std=self.std)
