@@ -259,8 +259,9 @@ def _weights(trainer) -> dict[str, torch.Tensor]:
     return {f"{n}.{k}": v.clone() for n, m in trainer.checkpoint_parts().items() for k, v in m.state_dict().items()}
 
 
-def test_resume_is_exact(store, viseme_ckpt, tmp_path):
-    extra = ["val.every=3", "ckpt.every=100", "gan.ema_decay=0.8", "gan.n_critic=3"]
+@pytest.mark.parametrize("option", [[], ["gan.critic_reverse=0.5"]], ids=["plain", "critic_reverse"])
+def test_resume_is_exact(store, viseme_ckpt, tmp_path, option):
+    extra = ["val.every=3", "ckpt.every=100", "gan.ema_decay=0.8", "gan.n_critic=3"] + option
     straight = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra + ["steps=10"]), store, tmp_path / "a", CPU)
     straight.fit()
     first = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra + ["steps=5"]), store, tmp_path / "b", CPU)
@@ -410,21 +411,15 @@ def test_critic_reverse_shows_the_critic_windows_reversed_alike(store, viseme_ck
     assert torch.equal(fake, -real)  # the generated window reversed with its real one
 
 
-def test_critic_reverse_trains_and_resumes_exactly(store, viseme_ckpt, tmp_path):
-    extra = ["val.every=100", "ckpt.every=100", "gan.n_critic=2", "gan.critic_reverse=0.5"]
-    straight = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra + ["steps=8"]), store, tmp_path / "a", CPU)
-    straight.fit()
-    first = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra + ["steps=4"]), store, tmp_path / "b", CPU)
-    first.fit()
-    second = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra + ["steps=8"]), store, tmp_path / "b", CPU)
-    second.resume()
-    second.fit()
-    a, b = _weights(straight), _weights(second)
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
-    plain = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra[:-1] + ["steps=8"]), store, tmp_path / "c", CPU)
+def test_critic_reverse_trains_another_critic(store, viseme_ckpt, tmp_path):
+    extra = ["val.every=100", "ckpt.every=100", "steps=8"]
+    cfg = _stargan_cfg(viseme_ckpt, extra + ["gan.critic_reverse=0.5"])
+    reversing = StarGANTrainer(cfg, store, tmp_path / "a", CPU)
+    reversing.fit()
+    plain = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra), store, tmp_path / "b", CPU)
     plain.fit()
-    assert any(not torch.equal(a[k], _weights(plain)[k]) for k in a if k.startswith("discriminator"))
+    a, b = _weights(reversing), _weights(plain)
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("discriminator"))
 
 
 def test_critic_reverse_must_be_a_probability():
