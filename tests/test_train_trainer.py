@@ -422,6 +422,17 @@ def test_critic_reverse_trains_another_critic(store, viseme_ckpt, tmp_path):
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("discriminator"))
 
 
+def test_a_run_continues_with_critic_reverse_turned_on(store, viseme_ckpt, tmp_path):
+    extra = ["val.every=100", "ckpt.every=100"]
+    StarGANTrainer(_stargan_cfg(viseme_ckpt, extra + ["steps=4"]), store, tmp_path / "g", CPU).fit()
+    more = StarGANTrainer(_stargan_cfg(viseme_ckpt, extra + ["steps=8", "gan.critic_reverse=0.5"]), store,
+                          tmp_path / "g", CPU)
+    more.resume()
+    assert more.step == 4
+    more.fit()
+    assert more.step == 8
+
+
 def test_critic_reverse_must_be_a_probability():
     with pytest.raises(FactsError, match="gan.critic_reverse"):
         load_config(None, ["gan.critic_reverse=1.5"])

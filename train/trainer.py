@@ -496,7 +496,8 @@ class Trainer:
         Another number of processes may continue a run: the weights and optimisers are the
         same on every rank, so they carry over; rank r takes saved rank r's RNG, generators and
         data order, and a rank the saved run did not have starts its streams as a new run's
-        rank r would. The global batch is then ``batch_size`` times the new number of processes.
+        rank r would (as does a generator the saved run's options did not need, e.g. one turned
+        on to continue it). The global batch is then ``batch_size`` times the new number of processes.
         """
         saved = int(state["world"])
         if saved != self.env.world:
@@ -509,7 +510,8 @@ class Trainer:
         if self.env.rank < len(ranks):
             mine = ranks[self.env.rank]
             for name, gen in self.generators.items():
-                gen.set_state(mine["generators"][name])
+                if name in mine["generators"]:  # one the saved run had no use for starts as a new run's
+                    gen.set_state(mine["generators"][name])
             self.sampler.load_state_dict(mine["sampler"])
             restore_rng(mine["rng"])
         self.load_extra_state(state["extra"])
