@@ -40,10 +40,11 @@ training, confusion and face-preview pictures, and REPORT_DIR/report.html, the s
 for a browser with videos of a few held-out takes (source | transferred | true target,
 with their audio; needs the `video` extra) that works offline from the folder.
 
-Style is judged three ways, and the lowest counts: by E (the most frequent label over its
-windows), and by two statistical judges of another family, fitted on the training split: a
-linear classifier of per-second levels and spreads of every control, and one of dynamics
-(autocorrelations and velocity spread, which no offset or gain can move). With a performer
+Style is judged four ways, and the lowest counts: by E (the most frequent label over its
+windows), and by three statistical judges of another family, fitted on the training split: a
+linear classifier of per-second levels and spreads of every control, one of dynamics
+(autocorrelations and velocity spread, which no offset or gain can move), and one of the
+motion's spectrum (band shares and the velocity's shape, blind to offsets and gains too). With a performer
 axis (actor) they read each take relative to its performer's training takes. The table's
 last line says whether the model beats every statistic (mean shift, moment and spectral
 matching, as facts transfer --method runs them) on this data: judged the target at least as

@@ -3,7 +3,7 @@
 A style classifier E of the project's own make (a GRU network) and a generator trained against a
 critic of the same make can agree with each other for reasons a viewer would not share. These
 judges are of another family: a multinomial logistic regression (L2-regularised, fitted by
-L-BFGS, deterministic) over per-window features, fitted on the training split only. Two feature
+L-BFGS, deterministic) over per-window features, fitted on the training split only. Three feature
 families (:data:`FAMILIES`):
 
 - ``levels``: per control, the window's mean and standard deviation (where the face sits and how
@@ -12,7 +12,14 @@ families (:data:`FAMILIES`):
   (scaled to the data's rate) and the spread of its frame-to-frame velocity over the spread of
   the signal. Each is unchanged by adding a constant to a control or multiplying it by one, so no
   offset or gain can move this judge: only a change of how the face moves does. A control still
-  within a window gives zeros.
+  within a window gives zeros;
+- ``spectrum``: per control, the share of the window's motion (its variance about its mean) in
+  each band of :data:`BANDS_HZ`, the mean absolute velocity over its spread (smooth sweeps against
+  sudden jumps) and how often the velocity changes sign per second. Blind to offsets and gains as
+  ``dynamics`` is, but it reads the motion's spectrum and the shape of its velocity rather than a
+  few autocorrelations: a check on the dynamics judge by other features (spectral matching, which
+  shapes the spectrum, is judged by what it changes; a generator tuned against the dynamics judge
+  is judged by what it was not).
 
 Windows are one second long, without overlap. A take is judged as the label whose mean
 probability over its windows is highest. When each take has a performer reference (the same
@@ -38,9 +45,11 @@ import torch
 
 from facts.toolkit.errors import FactsError
 
-FAMILIES: tuple[str, ...] = ("levels", "dynamics")
+FAMILIES: tuple[str, ...] = ("levels", "dynamics", "spectrum")
 #: Autocorrelation lags of the dynamics features, in frames at 60 fps.
 LAGS_60FPS: tuple[int, ...] = (2, 6, 15)
+#: The spectrum features' bands in Hz (the last reaches the data's Nyquist frequency).
+BANDS_HZ: tuple[tuple[float, float], ...] = ((1.0, 2.0), (2.0, 4.0), (4.0, 8.0), (8.0, float("inf")))
 _STILL_SD = 1e-4  # a control whose spread within a window is below this is still there
 _L2 = 1.0
 
@@ -51,8 +60,22 @@ def _windows(x: np.ndarray, fps: float) -> np.ndarray:
     return np.asarray(x[: n * w], np.float64).reshape(n, w, x.shape[1])
 
 
+def _spectrum(s: np.ndarray, moving: np.ndarray, fps: float) -> np.ndarray:
+    """The spectrum family's features of mean-removed windows ``s [W, T, N]``."""
+    power = np.abs(np.fft.rfft(s, axis=1)) ** 2
+    hz = np.fft.rfftfreq(s.shape[1], 1.0 / fps)
+    total = np.maximum(power[:, 1:].sum(1), 1e-300)
+    out = [np.where(moving, power[:, (hz >= lo) & (hz < hi)].sum(1) / total, 0.0) for lo, hi in BANDS_HZ]
+    vel = np.diff(s, axis=1)
+    spread = vel.std(1)
+    out.append(np.where(moving & (spread > 0), np.abs(vel).mean(1) / np.maximum(spread, 1e-300), 0.0))
+    turns = (np.diff(np.sign(vel), axis=1) != 0).sum(1) * fps / max(1, vel.shape[1] - 1)
+    out.append(np.where(moving, turns, 0.0))
+    return np.concatenate(out, axis=1)
+
+
 def features(x: np.ndarray, fps: float, family: str) -> np.ndarray:
-    """Per-second features ``[windows, F]`` of ``x [T, N]`` for ``family`` (``levels`` or ``dynamics``)."""
+    """Per-second features ``[windows, F]`` of ``x [T, N]`` for ``family`` (one of :data:`FAMILIES`)."""
     if family not in FAMILIES:
         raise FactsError(f"unknown judge family {family!r}; families: {', '.join(FAMILIES)}")
     s = _windows(np.asarray(x), fps)
@@ -61,6 +84,8 @@ def features(x: np.ndarray, fps: float, family: str) -> np.ndarray:
     s = s - s.mean(1, keepdims=True)
     var = (s**2).mean(1)
     moving = var > _STILL_SD**2
+    if family == "spectrum":
+        return _spectrum(s, moving, fps)
     out = []
     for lag in LAGS_60FPS:
         k = min(max(1, int(round(lag * fps / 60.0))), s.shape[1] - 1)

@@ -1,7 +1,7 @@
 """The evaluation's style judges: the statistical ones fitted on a training split, and E at take level.
 
 :class:`SplitJudges` fits, for every style axis of a dataset, one :class:`~facts.evaluation.judges.
-StatisticalJudge` per feature family (``levels``, ``dynamics``) on the training split's takes only.
+StatisticalJudge` per feature family (``levels``, ``dynamics``, ``spectrum``) on the training split's takes only.
 When the dataset has a performer axis (named ``actor``, ``performer``, ``speaker`` or ``person``),
 the judges of the other axes read each take relative to its performer: the mean features of that
 performer's training takes are taken off, so a judge tells the emotion and not who performs it.

@@ -61,7 +61,7 @@ BASELINE_COLUMNS = (("unchanged", "unchanged"), ("mean_shift", "mean shift"), ("
                     ("spectral_matching", "spectral"))
 #: The judges' rows: ``judged_target`` key and label.
 JUDGE_ROWS = (("E", "judged the target: E"), ("levels", "judged the target: levels judge"),
-              ("dynamics", "judged the target: dynamics judge"))
+              ("dynamics", "judged the target: dynamics judge"), ("spectrum", "judged the target: spectrum judge"))
 
 
 #: The paired ground-truth comparison's rows: ``metrics["paired"]`` key and label.

@@ -60,7 +60,7 @@ from .metrics import (
 from .paired import Pairs
 
 #: The judges of style, E first: the project's own classifier, then the statistical families.
-JUDGES: tuple[str, ...] = ("E", "levels", "dynamics")
+JUDGES: tuple[str, ...] = ("E", "levels", "dynamics", "spectrum")
 
 
 @dataclass(frozen=True)
@@ -549,6 +549,8 @@ def evaluate(
         "judges": {"E": "the style classifier E, the most frequent label over its windows",
                    "levels": "logistic regression of per-second means and spreads (training split)",
                    "dynamics": "logistic regression of per-second autocorrelations and velocity spread, "
+                               "blind to offsets and gains (training split)",
+                   "spectrum": "logistic regression of per-second band shares of the motion and velocity shape, "
                                "blind to offsets and gains (training split)",
                    "relative_to_performer": judges is not None and (judges.performer is not None
                                                                     or performer is not None)},

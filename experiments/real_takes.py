@@ -13,7 +13,7 @@ For each fold and seed, through the real CLI, in a work folder:
 4. ``facts evaluate G DATASET --takes HELD_OUT``: every held-out take sent to every other emotion,
    measured for the model and for the statistics as ``facts transfer --method`` runs them (mean
    offset, moment matching, spectral matching; and the unchanged input), each judged by E and by
-   the levels and dynamics judges fitted on the training takes, with lip closures kept,
+   the levels, dynamics and spectrum judges fitted on the training takes, with lip closures kept,
    mouth-group correlation and jitter ratio.
 
 Prints, per seed and summed over seeds, how many transfers each judge names the target emotion
@@ -44,7 +44,7 @@ JUDGE_RUN = ["net.hidden=48", "net.enc_blocks=1", "net.dec_blocks=1", "optim.lr=
              "val.every=0", "ckpt.every=800", "log.every=200", "threads=1"]
 HELD_OUT_SHARE = 0.3
 METHODS = ("model", "unchanged", "mean_shift", "moment_matching", "spectral_matching")
-JUDGES = ("E", "levels", "dynamics")
+JUDGES = ("E", "levels", "dynamics", "spectrum")
 
 
 def folds(data: Path, protocol: str) -> list[str]:
@@ -138,8 +138,8 @@ def counts(metrics: dict) -> dict[str, dict[str, float]]:
 
 def table(rows: dict[str, list[dict]]) -> list[str]:
     """Markdown table: per method, judged counts summed and content figures averaged over folds."""
-    lines = ["| method | judged target: E | levels | dynamics | lip closures kept | mouth corr. | jitter ratio |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines = ["| method | judged target: " + " | ".join(JUDGES) + " | lip closures kept | mouth corr. | jitter ratio |",
+             "| --- |" + " ---: |" * (len(JUDGES) + 3)]
     for method in METHODS:
         got = rows.get(method, [])
         if not got:

@@ -12,7 +12,7 @@ neutral, by:
 - the mean offset, moment matching and spectral matching, as ``facts transfer --method`` runs them,
   without and with ``--reference`` (the performer's own neutral take).
 
-Judged by the levels and dynamics judges (:mod:`facts.evaluation.judges`) fitted on the training
+Judged by the levels, dynamics and spectrum judges (:mod:`facts.evaluation.judges`) fitted on the training
 actors, each actor's features taken relative to their own neutral takes, and the held-out actor's
 outputs relative to their reference take (as a judge normalised by that performer's real neutral
 take); measured against the true take in the target emotion (face error, frames matched through
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from facts.devkit.cli_runs import run_facts, run_tag, trained_export
-from facts.evaluation.judges import StatisticalJudge, reference_features
+from facts.evaluation.judges import FAMILIES, StatisticalJudge, reference_features
 from facts.evaluation.metrics import closures_kept, jitter_abs, lip_gap_model, mae, mouth_correlation
 from facts.evaluation.paired import read_paired_corpus
 from facts.export.backends import open_generator
@@ -54,7 +54,6 @@ RECIPE = HERE / "recipes" / "real-takes.toml"
 EMOTIONS = "neutral,happy,sad,angry"
 METHODS = ("model", "model+ref", "unchanged", "offset", "moments", "spectral", "offset+ref", "moments+ref",
            "spectral+ref")
-FAMILIES = ("levels", "dynamics")
 
 
 def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, overrides: list[str], tag: str
@@ -127,15 +126,16 @@ def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, over
 
 def table(rows: list[dict]) -> list[str]:
     """Markdown table: per method, transfers judged the target by each judge and the content figures."""
-    lines = ["| method | judged target: levels | dynamics | face error to the truth | mouth corr. | "
-             "lip closures kept | jitter ratio |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines = ["| method | judged target: " + " | ".join(FAMILIES) + " | face error to the truth | mouth corr. | "
+             "lip closures kept | jitter ratio |", "| --- |" + " ---: |" * (len(FAMILIES) + 4)]
     for method in METHODS:
         got = [r for r in rows if r["method"] == method]
         if not got:
             continue
         n = len(got)
         mouth = [r["mouth_corr"] for r in got if r["mouth_corr"] is not None]
-        lines.append(f"| {method} | {sum(r['levels'] for r in got)}/{n} | {sum(r['dynamics'] for r in got)}/{n} | "
+        judged = " | ".join(f"{sum(r[f] for r in got)}/{n}" for f in FAMILIES)
+        lines.append(f"| {method} | {judged} | "
                      f"{np.mean([r['face_error'] for r in got]):.4f} | {np.mean(mouth):.3f} | "
                      f"{sum(r['kept'] for r in got) / max(1, sum(r['closed'] for r in got)):.3f} | "
                      f"{sum(r['jitter'] for r in got) / sum(r['jitter_in'] for r in got):.3f} |")

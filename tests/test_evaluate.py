@@ -200,10 +200,10 @@ def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path
     # the mean shift moves every frame alike: only clipping and closure keeping bend the correlations
     assert base["mean_shift"]["mouth_correlation"] > 0.9
     # every output is judged by E and both statistical judges; the identity is judged as the unchanged input
-    assert set(tr["judged_target"]) == {"E", "levels", "dynamics"}
+    assert set(tr["judged_target"]) == {"E", "levels", "dynamics", "spectrum"}
     assert tr["judged_target"] == pytest.approx(base["unchanged"]["judged_target"])
     assert tr["judged_target_lowest"] == min(tr["judged_target"].values())
-    assert set(cap["judged_target"]) == {"E", "levels", "dynamics"}
+    assert set(cap["judged_target"]) == {"E", "levels", "dynamics", "spectrum"}
     assert m["verdict"]["beats_statistics"] is False and "does not beat" in m["verdict"]["line"]
     assert 0 < base["moment_matching"]["jaw_correlation"] <= 1.0 + 1e-9
     assert all(base[b]["style_acc_per_axis"].keys() == {"actor", "emotion"} for b in base)

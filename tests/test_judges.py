@@ -29,9 +29,19 @@ def takes(seed: int, kind: str) -> list[tuple[int, np.ndarray]]:
 
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**16), offset=st.floats(-2, 2), gain=st.floats(0.1, 10))
-def test_dynamics_features_ignore_offsets_and_gains(seed: int, offset: float, gain: float) -> None:
+def test_motion_features_ignore_offsets_and_gains(seed: int, offset: float, gain: float) -> None:
     x = 0.5 + 0.1 * ar_noise(np.random.default_rng(seed), 240, 3, 0.8)
-    assert np.allclose(features(x, FPS, "dynamics"), features(offset + gain * x, FPS, "dynamics"), atol=1e-6)
+    for family in ("dynamics", "spectrum"):
+        assert np.allclose(features(x, FPS, family), features(offset + gain * x, FPS, family), atol=1e-6)
+
+
+def test_the_spectrum_features_put_a_sine_in_its_band() -> None:
+    t = np.arange(180) / FPS
+    x = np.stack([np.sin(2 * np.pi * 1.0 * t), np.sin(2 * np.pi * 5.0 * t), np.zeros_like(t)], axis=1)
+    f = features(x, FPS, "spectrum").reshape(3, 6, 3)  # windows, (4 bands, |v|/sd v, turns a second), controls
+    assert np.allclose(f[:, :4, 0], [1, 0, 0, 0], atol=1e-9) and np.allclose(f[:, :4, 1], [0, 0, 1, 0], atol=1e-9)
+    assert np.allclose(f[:, 5, 0], 2.0, atol=1.01) and np.allclose(f[:, 5, 1], 10.0, atol=1.01)  # velocity turns
+    assert np.all(f[:, :, 2] == 0)  # a still control
 
 
 def test_a_still_control_gives_zeros() -> None:
@@ -43,7 +53,8 @@ def test_a_still_control_gives_zeros() -> None:
 
 def test_each_family_sees_its_own_kind_of_style() -> None:
     labels = ("a", "b")
-    for kind, sees, blind in (("level", "levels", "dynamics"), ("pace", "dynamics", None)):
+    for kind, sees, blind in (("level", "levels", "dynamics"), ("level", "levels", "spectrum"),
+                              ("pace", "dynamics", None), ("pace", "spectrum", None)):
         train, held = takes(0, kind), takes(1, kind)
         judge = StatisticalJudge.fit(train, labels, FPS, sees)
         assert [judge.judge(x) for _, x in held] == [labels[y] for y, _ in held]
