@@ -35,6 +35,7 @@ import shutil
 from pathlib import Path
 
 from facts.devkit.cli_runs import run_facts, run_tag, trained_export
+from facts.evaluation.runner import JUDGES
 from facts.toolkit.formats import read_clip, write_clip
 from facts.toolkit.manifest import read_manifest, write_manifest
 
@@ -44,7 +45,6 @@ JUDGE_RUN = ["net.hidden=48", "net.enc_blocks=1", "net.dec_blocks=1", "optim.lr=
              "val.every=0", "ckpt.every=800", "log.every=200", "threads=1"]
 HELD_OUT_SHARE = 0.3
 METHODS = ("model", "unchanged", "mean_shift", "moment_matching", "spectral_matching")
-JUDGES = ("E", "levels", "dynamics", "spectrum")
 
 
 def folds(data: Path, protocol: str) -> list[str]:

@@ -40,7 +40,9 @@ def test_the_spectrum_features_put_a_sine_in_its_band() -> None:
     x = np.stack([np.sin(2 * np.pi * 1.0 * t), np.sin(2 * np.pi * 5.0 * t), np.zeros_like(t)], axis=1)
     f = features(x, FPS, "spectrum").reshape(3, 6, 3)  # windows, (4 bands, |v|/sd v, turns a second), controls
     assert np.allclose(f[:, :4, 0], [1, 0, 0, 0], atol=1e-9) and np.allclose(f[:, :4, 1], [0, 0, 1, 0], atol=1e-9)
-    assert np.allclose(f[:, 5, 0], 2.0, atol=1.01) and np.allclose(f[:, 5, 1], 10.0, atol=1.01)  # velocity turns
+    assert np.allclose(f[:, 4, 0], 2 * np.sqrt(2) / np.pi, atol=0.01)  # a sine's mean |v| over its spread
+    # the velocity turns twice a cycle (counted over the window's 58 velocity steps, scaled to a second)
+    assert np.allclose(f[:, 5, 0], 2.0, atol=0.1) and np.allclose(f[:, 5, 1], 10.0, atol=0.4)
     assert np.all(f[:, :, 2] == 0)  # a still control
 
 
