@@ -102,6 +102,7 @@ def _train(args: argparse.Namespace) -> int:
     from facts.train.train_stargan import StarGANTrainer
     from facts.train.train_style import StyleTrainer
     from facts.train.train_viseme import VisemeTrainer
+    from facts.train.trainer import end_env
 
     run_dir = RunDir(args.run)
     base = args.config
@@ -120,11 +121,16 @@ def _train(args: argparse.Namespace) -> int:
         trainer = cls(cfg, store, run_dir.path, lip_gap=_lip_gap(cfg, store, args.mesh))
     else:
         trainer = cls(cfg, store, run_dir.path)
-    if resuming:
-        resumed = trainer.resume(Path(args.resume_from) if args.resume_from else None)
-        if trainer.env.is_main:
-            print(f"resumed from {resumed} at step {trainer.step}")
-    final = trainer.fit()
+    try:
+        if resuming:
+            resumed = trainer.resume(Path(args.resume_from) if args.resume_from else None)
+            if trainer.env.is_main:
+                print(f"resumed from {resumed} at step {trainer.step}")
+        final = trainer.fit()
+    except BaseException:
+        end_env(trainer.env, finished=False)
+        raise
+    end_env(trainer.env, finished=True)
     if final is not None:
         print(f"final checkpoint: {run_dir.final}")
         if run_dir.best.is_file() and trainer.best is not None:

@@ -31,7 +31,8 @@ validation pass. The machinery:
   also holds for the critic's double-backward penalty, which DDP's reducer does not support.
   Each rank draws its own batches; rank 0 alone writes files. A rank that dies or fails makes
   the others' next collective fail, and they stop with one line naming the run and the step;
-  a checkpoint resumes in another number of processes (:meth:`Trainer.resume`);
+  a checkpoint resumes in another number of processes (:meth:`Trainer.resume`); the caller ends
+  the group with :func:`end_env` (a barrier first when every rank finished);
 - one writer per run folder: :meth:`Trainer.fit` and :meth:`Trainer.resume` hold the folder's
   lock (:func:`facts.toolkit.folder_lock.folder_lock`; hold it around both to keep another
   writer out between them, as ``facts train`` does).
@@ -128,6 +129,27 @@ def setup_env(cfg: TrainConfig) -> Env:
     if amp and device.type not in ("cuda", "cpu"):
         raise FactsError(f"precision=bf16 needs a CUDA device or the CPU (running on {device})")
     return Env(device=device, rank=rank, world=world, amp=amp)
+
+
+def end_env(env: Env, finished: bool) -> None:
+    """End the process group :func:`setup_env` started (nothing for one process).
+
+    A rank that exits while another still holds its gloo connections can make that one abort
+    at exit ("terminate called without an active exception", status -6) after a run that
+    succeeded, so when every rank ``finished`` they first meet at a barrier. After a failure
+    there is no barrier (a dead rank would never reach it); the group is still destroyed.
+    """
+    if env.world <= 1:
+        return
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        return
+    try:
+        if finished:
+            dist.barrier()
+    finally:
+        dist.destroy_process_group()
 
 
 def data_info(store: Any) -> DataInfo:
