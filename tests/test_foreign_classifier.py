@@ -145,7 +145,7 @@ def test_motion_weight_is_a_checked_config_key():
 def test_the_earlier_real_take_recipe_loads_and_never_drops_the_mouth_term():
     from conftest import ROOT
 
-    # real-takes.toml keeps the speech another way: its G moves only controls the input leaves still
+    # real-takes.toml keeps the speech another way: its G holds the mouth's moving controls to the statistic
     for path in [ROOT / "recipes" / "real-emotion.toml"]:
         cfg = load_config(path)
         assert cfg.loss.mouth in ("viseme", "cosine"), path

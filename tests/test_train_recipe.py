@@ -68,6 +68,7 @@ def test_shipped_recipes_load(name):
         assert cfg.net.viseme_path == "mouth" and cfg.net.viseme_context == 4
     if name == "real-takes.toml":
         assert cfg.net.base == "moments" and cfg.net.still_only and cfg.net.keep_closures
+        assert cfg.net.still_only_group == "mouth"  # the speech keeps the statistic; the rest may move
         assert cfg.loss.mouth == "none" and cfg.loss.lambda_cyc == 0.0
 
 
