@@ -180,10 +180,40 @@ def test_the_mouth_may_count_as_still_below_its_own_spread(data, tmp_path, mouth
         assert moved[quiet_mouth].min() > 1e-5
 
 
-def test_the_mouths_transfer_time_gate_exports_with_parity(data, tmp_path):
+def test_a_gain_floor_keeps_a_share_of_the_mouths_motion(data, tmp_path):
+    # moment matching to a style whose takes barely move a control scales its motion toward nothing;
+    # net.mouth_gain_floor keeps at least that share of it on the rig's mouth controls, and only there
+    store = open_dataset(data / "ds")
+    g = _trainer(store, tmp_path / "g", ["steps=1", "net.mouth_gain_floor=0.5"]).nets["generator"].eval()
+    names = list(store.control_names)
+    mouth = set(mouth_indices(store.rig, names))
+    assert set(g.options.gain_floor_columns) == mouth
+    assert type(g.options).from_json(g.options.to_json()) == g.options
+    n = len(names)
+    with torch.no_grad():
+        g.base.mean.zero_()
+        g.base.sd.fill_(1.0)
+        g.base.sd[1] = 0.1  # the second style barely moves anything
+        g.base.low.fill_(-1e4)  # no clip to the training range here
+        g.base.high.fill_(1e4)
+    x = torch.as_tensor(np.random.default_rng(0).normal(0, 1, (1, 240, n)), dtype=torch.float32)
+    code = torch.as_tensor(np.concatenate([one_hot(np.array([[0]]), store.style_axes),
+                                           one_hot(np.array([[1]]), store.style_axes)], -1))
+    with torch.no_grad():
+        y = g.start(x, code)[0].numpy()
+    kept = y.std(0) / x[0].numpy().std(0)
+    assert np.allclose(kept[sorted(mouth)], 0.5, rtol=1e-4)
+    assert np.allclose(np.delete(kept, sorted(mouth)), 0.1, rtol=1e-4)
+    with torch.no_grad():  # back to the first style: the gain is 10, over the floor
+        back = g.start(x, torch.cat([code[:, 2:], code[:, :2]], -1))[0].numpy().std(0) / x[0].numpy().std(0)
+    assert np.allclose(back, 10.0, rtol=1e-4)
+
+
+@pytest.mark.parametrize("mouth", ["net.mouth_still_below=1e-4", "net.mouth_gain_floor=0.5"])
+def test_the_mouths_options_export_with_parity(data, tmp_path, mouth):
     run = tmp_path / "g"
     assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(run), *RECIPE, "steps=2",
-                 "ckpt.every=2", "net.still_below=1e-3", "net.mouth_still_below=1e-4"]) == 0
+                 "ckpt.every=2", "net.still_below=1e-3", mouth]) == 0
     # export-onnx refuses a graph whose outputs differ from the checkpoint's in evaluation mode
     assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "g.onnx")]) == 0
 
@@ -298,6 +328,9 @@ def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
                        tmp_path / "e", CPU)
     with pytest.raises(FactsError, match="net.mouth_still_below sets where the mouth counts as still"):
         _trainer(store, tmp_path / "m", ["net.still_only=false", "net.mouth_still_below=1e-4", "steps=1"])
+    with pytest.raises(FactsError, match="net.mouth_gain_floor belongs to a generator on a statistical base"):
+        StarGANTrainer(load_config(None, ["net.mouth_gain_floor=0.5", "loss.mouth=none", "steps=1"]), store,
+                       tmp_path / "h", CPU)
     smoother = _trainer(store, tmp_path / "f", ["net.residual_seconds=0.5", "steps=1"]).nets["generator"]
     assert smoother.options.residual_window == 31  # half a second at 60 fps, centred
     assert _trainer(store, tmp_path / "g", ["net.residual_seconds=0", "steps=1"]).nets["generator"] \

@@ -132,6 +132,11 @@ class NetConfig:
     """With ``still_only``: a control group (e.g. ``mouth``), the only controls held to the
     statistic where they move; G's residual reaches every other control whether it moves or not
     (within the target style's spread, about the statistic's level). Empty: every control."""
+    mouth_gain_floor: float = 0.0
+    """With ``base``: the least gain the base's moment matching gives a mouth control (lips, jaw,
+    tongue), so a mouth the target style's takes barely move keeps that share of the input's motion
+    rather than being held still (0: moment matching's own gain, which ``facts transfer --method
+    moments`` uses). A rig without mouth controls has nothing to floor."""
     keep_closures: bool = False
     """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
     lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and
@@ -324,6 +329,7 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "net.still_below": _POSITIVE,
     "net.residual_seconds": _AT_LEAST_0,
     "net.mouth_still_below": _AT_LEAST_0,
+    "net.mouth_gain_floor": _AT_LEAST_0,
     "steps": _AT_LEAST_0,
     "epochs": _POSITIVE,
     "batch_size": _AT_LEAST_1,

@@ -161,6 +161,11 @@ class GeneratorOptions:
     stillness gate holds to the statistic where they move (empty: every control)."""
     keep_closures: float = 0.0
     """With ``base``: ``net.keep_closures`` on, as the frames a closure correction fades over (0: off)."""
+    mouth_gain_floor: float = 0.0
+    """With ``base``: the least gain the base's moment matching gives a ``gain_floor_columns`` control
+    (``net.mouth_gain_floor``; 0: moment matching's own gain)."""
+    gain_floor_columns: tuple[int, ...] = ()
+    """The columns ``mouth_gain_floor`` applies to (the rig's mouth group)."""
 
     def __post_init__(self) -> None:
         if self.source_pool not in SOURCE_POOLS:
@@ -175,7 +180,10 @@ class GeneratorOptions:
         if bool(self.mouth_columns) != (self.mouth_still_below > 0) or (self.mouth_columns and not self.still_only):
             raise ValueError("the generator options mouth_still_below (> 0) and mouth_columns go together, "
                              "with still_only")
+        if bool(self.gain_floor_columns) != (self.mouth_gain_floor > 0):
+            raise ValueError("the generator options mouth_gain_floor (> 0) and gain_floor_columns go together")
         for option, on in (("still_only", self.still_only), ("keep_closures", self.keep_closures > 0),
+                           ("mouth_gain_floor", self.mouth_gain_floor > 0),
                            ("residual_window", self.residual_window != 1)):
             if on and not self.base:
                 raise ValueError(f"the generator option {option} needs base")
@@ -210,6 +218,7 @@ class GeneratorOptions:
         d["affine_group"], d["affine_pivot"] = list(self.affine_group), list(self.affine_pivot)
         d["still_group"] = list(self.still_group)
         d["mouth_columns"] = list(self.mouth_columns)
+        d["gain_floor_columns"] = list(self.gain_floor_columns)
         d["viseme_path"] = None if self.viseme_path is None else self.viseme_path.to_json()
         return d
 
@@ -222,6 +231,7 @@ class GeneratorOptions:
         d["affine_pivot"] = tuple(float(r) for r in d.get("affine_pivot", ()))
         d["still_group"] = tuple(int(c) for c in d.get("still_group", ()))
         d["mouth_columns"] = tuple(int(c) for c in d.get("mouth_columns", ()))
+        d["gain_floor_columns"] = tuple(int(c) for c in d.get("gain_floor_columns", ()))
         if d.get("viseme_path") is not None:
             d["viseme_path"] = VisemeReader.from_json(d["viseme_path"])
         return cls(**d)
@@ -354,7 +364,12 @@ class Generator(nn.Module):
         # With a base the trunk reads the input, the base and both codes.
         self.trunk = Trunk(2 * n + 2 * c if options.base else n + c, spec)
         self.out = nn.Linear(spec.hidden, spec.n_controls)
-        self.base: MomentBase | None = MomentBase(n, spec.axis_sizes) if options.base else None
+        self.base: MomentBase | None = None
+        if options.base:
+            floor = [0.0] * n
+            for column in options.gain_floor_columns:
+                floor[column] = options.mouth_gain_floor
+            self.base = MomentBase(n, spec.axis_sizes, tuple(floor))
         self.closures: ClosureKeeper | None = None
         if options.keep_closures:
             self.closures = ClosureKeeper(n, options.keep_closures)

@@ -10,7 +10,8 @@ takes' is not flattened to theirs). Its
 trunk reads the input and that base and adds a residual, so training can only add to the best
 statistic: where the data shows no more, G stays the statistic. The pieces:
 
-- :class:`MomentBase`: the moment-matching map between codes (one-hot or blended);
+- :class:`MomentBase`: the moment-matching map between codes (one-hot or blended), with
+  ``net.mouth_gain_floor`` a least gain on the mouth's controls;
 - :func:`box_smooth`: a centred moving average along time (the residual is smoothed over a few
   frames, so a critic cannot be satisfied with frame-to-frame noise);
 - :func:`still_share`: with ``net.still_only``, the residual reaches only the controls that are
@@ -86,10 +87,12 @@ class MomentBase(nn.Module):
     """Per-control moment matching between label combinations, in normalised units.
 
     ``mean`` and ``sd`` ``[K, N]`` hold each combination's training moments (a persistent buffer:
-    saved with the weights, set by the trainer); ``low`` and ``high`` the training range.
+    saved with the weights, set by the trainer); ``low`` and ``high`` the training range;
+    ``gain_floor`` ``[N]`` the least gain each control gets (``net.mouth_gain_floor``; derived from
+    the options, so not kept in checkpoints).
     """
 
-    def __init__(self, n_controls: int, axis_sizes: tuple[int, ...]) -> None:
+    def __init__(self, n_controls: int, axis_sizes: tuple[int, ...], gain_floor: tuple[float, ...] = ()) -> None:
         super().__init__()
         self.axis_sizes = tuple(int(a) for a in axis_sizes)
         k = math.prod(self.axis_sizes)
@@ -97,6 +100,8 @@ class MomentBase(nn.Module):
         self.register_buffer("sd", torch.ones(k, n_controls))
         self.register_buffer("low", torch.full((n_controls,), -1e4))
         self.register_buffer("high", torch.full((n_controls,), 1e4))
+        floor = torch.tensor(gain_floor if gain_floor else (0.0,) * n_controls)
+        self.register_buffer("gain_floor", floor, persistent=False)
 
     def _moments(self, code: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         w = combination_code(list(torch.split(code, list(self.axis_sizes), dim=-1))).to(self.mean.dtype)
@@ -112,6 +117,7 @@ class MomentBase(nn.Module):
         ms, ss = self._moments(source)
         mt, st = self._moments(target)
         gain = torch.where(ss > _MIN_SD, st / ss.clamp_min(_MIN_SD), torch.ones_like(ss))
+        gain = torch.maximum(gain, self.gain_floor.to(gain.dtype))
         y = (x - ms.unsqueeze(1).to(x.dtype)) * gain.unsqueeze(1).to(x.dtype) + mt.unsqueeze(1).to(x.dtype)
         return clip_to_span(y, x, self.low.to(x.dtype), self.high.to(x.dtype))
 

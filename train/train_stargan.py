@@ -184,6 +184,7 @@ class StarGANTrainer(Trainer):
             return self._base_options(), None
         for key, on in (("net.still_only", net.still_only), ("net.still_only_group", net.still_only_group),
                         ("net.mouth_still_below", net.mouth_still_below > 0),
+                        ("net.mouth_gain_floor", net.mouth_gain_floor > 0),
                         ("net.keep_closures", net.keep_closures),
                         ("net.residual_seconds", net.residual_seconds != NetConfig.residual_seconds),
                         ("loss.lambda_residual", self.cfg.loss.lambda_residual > 0)):
@@ -226,7 +227,15 @@ class StarGANTrainer(Trainer):
                 mouth = tuple(mouth_indices(self.store.rig, self.store.control_names))
             except FactsError:
                 mouth = ()  # a rig without mouth controls: nothing for the key to hold
+        floored: tuple[int, ...] = ()
+        if net.mouth_gain_floor > 0:
+            try:
+                floored = tuple(mouth_indices(self.store.rig, self.store.control_names))
+            except FactsError:
+                floored = ()  # a rig without mouth controls: nothing to floor
         return GeneratorOptions(base=net.base, residual_window=window,
+                                mouth_gain_floor=net.mouth_gain_floor if floored else 0.0,
+                                gain_floor_columns=floored,
                                 still_only=net.still_only, still_below=net.still_below, still_group=group,
                                 mouth_still_below=net.mouth_still_below if mouth else 0.0, mouth_columns=mouth,
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0)
