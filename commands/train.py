@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import Any
 
@@ -144,12 +145,22 @@ def _lip_gap(cfg: Any, store: Any, mesh_dir: Path | None) -> Any:
     """The face mesh's linear lip gap for ``store``'s controls when ``loss.lambda_closure`` or
     ``net.keep_closures`` needs it, else None.
 
+    On a rig the mesh cannot tell the lips' gap from (MetaHuman controls, a custom rig, without a
+    ``--mesh`` of that face) ``net.keep_closures`` is turned off for the run with a line saying so,
+    as ``facts fit-statistics`` does, so a recipe that keeps closures still trains there;
+    ``loss.lambda_closure`` cannot do without it (:class:`FactsError`).
     Computed here because ``train`` sits below ``render`` and ``evaluation``.
     """
     if cfg.loss.lambda_closure <= 0 and not cfg.net.keep_closures:
         return None
-    from facts.evaluation.metrics import lip_gap_model
+    from facts.evaluation.metrics import lip_gap_for
     from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
-    names = tuple(store.control_names)
-    gap = lip_gap_model(BlendshapeMesh.load(mesh_dir or default_mesh_dir()), names)
+    from facts.toolkit.errors import FactsError
+    gap, why = lip_gap_for(BlendshapeMesh.load(mesh_dir or default_mesh_dir()), tuple(store.control_names))
+    if gap is None:
+        if cfg.loss.lambda_closure > 0:
+            raise FactsError(f"loss.lambda_closure needs the lips' gap, and {why}")
+        cfg.net.keep_closures = False
+        if int(os.environ.get("RANK", "0")) == 0:
+            print(f"closures: not kept ({why}); net.keep_closures is off for this run")
     return gap

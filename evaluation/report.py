@@ -350,14 +350,16 @@ def write_report(out: str | os.PathLike[str], metrics: dict[str, Any], evaluatio
         notes += more
     if notes:
         md += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
+    gap = metrics.get("lip_gap")
+    lips = (f"under {gap['closed_below'] * 1000:g} mm on `{gap['mesh']}`" if gap
+            else "closed (not measured here: no face mesh tells the lips' gap from these controls)")
     md += ["Definitions: style accuracy is the independent style classifier's recognition of the target label on the "
            "changed axis; viseme agreement compares top visemes frame by frame; bilabial closure is the share of "
-           f"frames (or p b m spans) the aligned audio calls bilabial whose midline lip gap is under "
-           f"{metrics['lip_gap']['closed_below'] * 1000:g} mm on `{metrics['lip_gap']['mesh']}`; jitter is the mean "
-           "absolute second difference over time; the correlations are Pearson's between input and output "
-           "(jawOpen, and the mean over the mouth controls that move in the input); lip closures kept is the share "
-           "of the input's closed-lip frames that stay closed. Baselines: the unchanged input, the input plus the "
-           "training split's mean style difference, and per-control moment matching "
+           f"frames (or p b m spans) the aligned audio calls bilabial whose midline lip gap is {lips}; "
+           "jitter is the mean absolute second difference over time; the correlations are Pearson's between input "
+           "and output (jawOpen, and the mean over the mouth controls that move in the input); lip closures kept is "
+           "the share of the input's closed-lip frames that stay closed. Baselines: the unchanged input, the input "
+           "plus the training split's mean style difference, and per-control moment matching "
            "((x - mean_s) / sd_s * sd_t + mean_t, clipped to the training range).", ""]
     path = out / REPORT_FILE
     with atomic_file(path) as tmp:

@@ -52,7 +52,7 @@ from .metrics import (
     closures_kept,
     jaw_column,
     jitter_abs,
-    lip_gap_model,
+    lip_gap_for,
     mae,
     mouth_correlation,
     pearson,
@@ -154,7 +154,7 @@ class _Context:
     names: tuple[str, ...]
     mouth: list[int]
     jaw: int | None
-    gap_model: Any  # a facts.evaluation.metrics.LipGap
+    gap_model: Any  # a facts.statistics.closure.LipGapModel, or None when the mesh cannot tell the lips' gap
     viseme: Any
     style: Any
     pairs: Pairs
@@ -193,7 +193,7 @@ class _Take:
     src: np.ndarray
     audio: np.ndarray | None
     vx: np.ndarray | None
-    gap: np.ndarray
+    gap: np.ndarray | None
     name: str = ""
 
 
@@ -211,12 +211,14 @@ class _Tables:
 
 
 def _lip_sync(s: _Sums, prefix: str, values: np.ndarray, v_ids: np.ndarray | None, audio: np.ndarray | None,
-              gap: np.ndarray) -> None:
-    """Viseme-vs-audio agreement and bilabial closure of one take's ``values`` (lip gap ``gap``)."""
+              gap: np.ndarray | None) -> None:
+    """Viseme-vs-audio agreement and bilabial closure of one take's ``values`` (lip gap ``gap``; None: no closure)."""
     if audio is None:
         return
     if v_ids is not None and len(v_ids):
         s.add(f"{prefix}viseme_audio_agreement", *agreement(v_ids, audio[: len(v_ids)]))
+    if gap is None:
+        return
     c = closure_stats(gap, audio)
     s.add(f"{prefix}bilabial_closure", c["closed_frames"], c["frames"])
     s.add(f"{prefix}bilabial_closure_spans", c["closed_spans"], c["spans"])
@@ -241,14 +243,19 @@ def _load_take(ctx: _Context, row: int) -> _Take:
     x = np.array(ctx.store.frames[lo : lo + n], np.float32)  # a writable copy of the mapped rows
     audio = np.asarray(ctx.store.visemes[lo : lo + n]).argmax(-1) if takes.has_visemes[row] else None
     vx = ctx.viseme.viseme_ids(x) if ctx.viseme is not None else None
-    return _Take(row, x, np.asarray(takes.styles[row], np.int64), audio, vx, ctx.gap_model.gap(x), takes.take[row])
+    return _Take(row, x, np.asarray(takes.styles[row], np.int64), audio, vx, _gap(ctx, x), takes.take[row])
 
 
 def _held_out_take(ctx: _Context, take: HeldOutTake) -> _Take:
     """A take from outside the dataset (no audio visemes, no ground truth)."""
     x = np.asarray(take.values, np.float32)
     vx = ctx.viseme.viseme_ids(x) if ctx.viseme is not None else None
-    return _Take(None, x, np.asarray(take.style, np.int64), None, vx, ctx.gap_model.gap(x), take.name)
+    return _Take(None, x, np.asarray(take.style, np.int64), None, vx, _gap(ctx, x), take.name)
+
+
+def _gap(ctx: _Context, values: np.ndarray) -> np.ndarray | None:
+    """The lip gap per frame of ``values``; None when the face mesh cannot tell it from these controls."""
+    return None if ctx.gap_model is None else ctx.gap_model.gap(values)
 
 
 def _judge(ctx: _Context, s: _Sums, prefix: str, y: np.ndarray, axis: int, style: np.ndarray, goal: int,
@@ -297,7 +304,7 @@ def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarra
     vy = ctx.viseme.viseme_ids(y) if ctx.viseme is not None else None
     if vy is not None and len(vy):
         s.add(f"{prefix}viseme_agreement", *agreement(vy, t.vx))
-    gap = ctx.gap_model.gap(y)
+    gap = _gap(ctx, y)
     _lip_sync(s, prefix, y, vy, t.audio, gap)
     s.add(f"{prefix}mouth_error", mae(y[:, ctx.mouth], t.x[:, ctx.mouth]) * n, n)
     s.add(f"{prefix}jitter", jitter_abs(y) * n, n)
@@ -307,7 +314,8 @@ def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarra
     mouth = mouth_correlation(t.x, y, ctx.mouth)
     if mouth is not None:
         s.add(f"{prefix}mouth_correlation", mouth * n, n)
-    s.add(f"{prefix}closures_kept", *closures_kept(t.gap, gap))
+    if gap is not None:
+        s.add(f"{prefix}closures_kept", *closures_kept(t.gap, gap))
     return pred
 
 
@@ -489,7 +497,9 @@ def evaluate(
     if reference is not None and takes is None:
         raise FactsError("a reference take is of the performer of the takes measured: give those takes "
                          "(--takes MANIFEST), not a split of the dataset")
-    gap_model = lip_gap_model(mesh or BlendshapeMesh.load(default_mesh_dir()), names)
+    gap_model, why = lip_gap_for(mesh or BlendshapeMesh.load(default_mesh_dir()), names)
+    if gap_model is None:
+        notes.append(f"lip closures not measured, nor kept by the baselines: {why}")
     try:
         stats = StyleStats.from_store(store, lip_gap=gap_model)
     except FactsError as e:
@@ -545,7 +555,8 @@ def evaluate(
         "transfers": n_transfers,
         "viseme_classifier": str(viseme.path) if viseme is not None else None,
         "style_classifier": str(style.path) if style is not None else None,
-        "lip_gap": {"mesh": gap_model.source, "closed_below": CLOSED_GAP, "units": "mesh units (m)"},
+        "lip_gap": None if gap_model is None else {"mesh": gap_model.source, "closed_below": CLOSED_GAP,
+                                                   "units": "mesh units (m)"},
         "judges": {"E": "the style classifier E, the most frequent label over its windows",
                    "levels": "logistic regression of per-second means and spreads (training split)",
                    "dynamics": "logistic regression of per-second autocorrelations and velocity spread, "
