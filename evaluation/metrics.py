@@ -24,6 +24,8 @@ Raises :class:`~facts.toolkit.errors.FactsError` when a mesh cannot drive the ri
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from facts.phonemes.visemes import BILABIAL
@@ -125,10 +127,10 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float | None:
 
 
 def jaw_column(names: tuple[str, ...] | list[str]) -> int | None:
-    """Index of the jaw-opening control (``jawOpen``, or a rig's ``..._jawOpen``), None if absent."""
+    """Index of the jaw-opening control (``jawOpen``, a rig's ``..._jawOpen``, ``jaw_open``), None if absent."""
     for i, name in enumerate(names):
-        low = name.lower()
-        if low == "jawopen" or low.endswith("_jawopen"):
+        words = re.split(r"[^0-9a-z]+", re.sub(r"([a-z0-9])([A-Z])", r"\1_\2", name).lower())
+        if words[-2:] == ["jaw", "open"]:
             return i
     return None
 

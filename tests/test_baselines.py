@@ -86,6 +86,8 @@ def test_content_metrics_known_answers() -> None:
     assert closures_kept(gap_in, gap_out) == (2, 3)
     assert jaw_column(["mouthClose", "jawOpen"]) == 1 and jaw_column(["CTRL_expressions_jawOpen"]) == 0
     assert jaw_column(["browInnerUp"]) is None
+    assert jaw_column(["brow_raiser", "jaw_open"]) == 1 and jaw_column(["JAW_OPEN"]) == 0
+    assert jaw_column(["jawOpenness", "mouthJawOpenLeft"]) is None
 
 
 def _identity_warp(n: int, group: str) -> Warp:

@@ -13,7 +13,7 @@ import pytest
 from facts.cli import main
 
 RECIPE = Path(__file__).resolve().parent.parent / "recipes" / "real-takes.toml"
-NAMES = ("jaw_drop", "lip_corner_puller_l", "lip_corner_puller_r", "brow_raiser", "eyes_closed_l", "eyes_closed_r")
+NAMES = ("jaw_open", "lip_corner_puller_l", "lip_corner_puller_r", "brow_raiser", "eyes_closed_l", "eyes_closed_r")
 
 
 def _write_take(path: Path, values: np.ndarray, fps: float) -> None:
@@ -56,6 +56,7 @@ def test_the_recipe_trains_without_keeping_closures_and_evaluate_says_why(takes,
     assert metrics["lip_gap"] is None and metrics["transfers"] == 2
     assert metrics["transferred"]["closures_kept"] is None
     assert metrics["transferred"]["mouth_correlation"] is not None  # the rest is measured
+    assert metrics["transferred"]["jaw_correlation"] is not None
     assert "lip closures not measured" in (report / "report.md").read_text()
 
 
