@@ -10,7 +10,7 @@ from facts.toolkit.clip import Clip
 from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import read_clip
 from facts.toolkit.retarget import arkit_to_metahuman, arkit_to_metahuman_weights, to_rig
-from facts.toolkit.rigs import control_key, detect_rig, get_rig
+from facts.toolkit.rigs import control_key, custom_rig, detect_rig, get_rig
 
 
 @pytest.mark.parametrize("spelling", ["mouthSmileLeft", "MouthSmileLeft", "mouthSmile_L", "MOUTHSMILE_LEFT",
@@ -42,6 +42,17 @@ def test_profiles_have_their_controls_and_groups():
     assert "cheekPuff" in arkit.groups["cheeks"] and "noseSneerLeft" in arkit.groups["nose"]
     assert arkit.groups["head"] == () and len(arkit.groups["mouth"]) == 28
     assert "CTRL_expressions_jawOpen" in mh.groups["mouth"]
+    # speech: the mouth's articulation, not the shapes an expression makes
+    for rig, said, shown in ((arkit, ("jawOpen", "mouthClose", "mouthFunnel", "mouthLowerDownLeft", "tongueOut"),
+                              ("mouthSmileLeft", "mouthFrownRight", "mouthPressLeft", "mouthStretchLeft", "mouthLeft")),
+                             (mh, ("jawOpen", "mouthLowerLipDepressL", "mouthFunnelUL", "mouthLipsTogetherUL"),
+                              ("mouthCornerPullL", "mouthLipsPressL", "mouthDimpleR", "mouthUp"))):
+        prefix = "CTRL_expressions_" if rig is mh else ""
+        assert set(rig.groups["speech"]) <= set(rig.groups["mouth"])
+        assert all(prefix + c in rig.groups["speech"] for c in said)
+        assert not any(prefix + c in rig.groups["speech"] for c in shown)
+    assert len(arkit.groups["speech"]) == 16
+    assert custom_rig(["JawOpen", "LipPucker", "MouthSmile_L", "BrowUp"]).groups["speech"] == ("JawOpen", "LipPucker")
     assert "CTRL_expressions_headTurnUpCor" in mh.groups["head"]
     with pytest.raises(FactsError, match="unknown rig"):
         get_rig("rokoko")

@@ -180,14 +180,19 @@ def test_the_mouth_may_count_as_still_below_its_own_spread(data, tmp_path, mouth
         assert moved[quiet_mouth].min() > 1e-5
 
 
-def test_a_gain_floor_keeps_a_share_of_the_mouths_motion(data, tmp_path):
+def test_a_gain_floor_keeps_a_share_of_the_speech_motion(data, tmp_path):
     # moment matching to a style whose takes barely move a control scales its motion toward nothing;
-    # net.mouth_gain_floor keeps at least that share of it on the rig's mouth controls, and only there
+    # net.mouth_gain_floor keeps at least that share of it on the mouth's speech controls (jaw, lips'
+    # articulation, tongue), and only there: a smile or a frown keeps moment matching's gain
     store = open_dataset(data / "ds")
     g = _trainer(store, tmp_path / "g", ["steps=1", "net.mouth_gain_floor=0.5"]).nets["generator"].eval()
     names = list(store.control_names)
-    mouth = set(mouth_indices(store.rig, names))
-    assert set(g.options.gain_floor_columns) == mouth
+    speech = {names.index(c) for c in ("jawOpen", "mouthClose", "mouthFunnel", "mouthPucker", "mouthRollLower",
+                                       "mouthShrugUpper", "mouthLowerDownLeft", "mouthUpperUpRight", "tongueOut")}
+    assert speech <= set(g.options.gain_floor_columns) <= set(mouth_indices(store.rig, names))
+    assert not {names.index(c) for c in ("mouthSmileLeft", "mouthFrownRight", "mouthPressLeft",
+                                         "mouthStretchLeft", "mouthLeft")} & set(g.options.gain_floor_columns)
+    floored = sorted(g.options.gain_floor_columns)
     assert type(g.options).from_json(g.options.to_json()) == g.options
     n = len(names)
     with torch.no_grad():
@@ -202,8 +207,8 @@ def test_a_gain_floor_keeps_a_share_of_the_mouths_motion(data, tmp_path):
     with torch.no_grad():
         y = g.start(x, code)[0].numpy()
     kept = y.std(0) / x[0].numpy().std(0)
-    assert np.allclose(kept[sorted(mouth)], 0.5, rtol=1e-4)
-    assert np.allclose(np.delete(kept, sorted(mouth)), 0.1, rtol=1e-4)
+    assert np.allclose(kept[floored], 0.5, rtol=1e-4)
+    assert np.allclose(np.delete(kept, floored), 0.1, rtol=1e-4)
     with torch.no_grad():  # back to the first style: the gain is 10, over the floor
         back = g.start(x, torch.cat([code[:, 2:], code[:, :2]], -1))[0].numpy().std(0) / x[0].numpy().std(0)
     assert np.allclose(back, 10.0, rtol=1e-4)

@@ -13,8 +13,10 @@ usual value range and named *groups* of controls. Profiles:
 
 Groups, by keyword (:func:`classify_control`): ``jaw``, ``lips`` (mouth and lip shapes),
 ``tongue`` (tongue and teeth), ``brows``, ``eyes``, ``cheeks``, ``nose``, ``head`` (head and
-neck; empty for ARKit-52), ``other``; and ``mouth`` = lips + jaw + tongue, the set the
-mouth loss and the lip-sync metrics use. Every group is in profile order.
+neck; empty for ARKit-52), ``other``; ``mouth`` = lips + jaw + tongue, the set the
+mouth loss and the lip-sync metrics use; and ``speech``, the mouth without the lip shapes that
+carry an expression (smile, frown, dimple, stretch, press, corner, the whole mouth moved sideways
+or up and down). Every group is in profile order.
 
 Offers :func:`control_key`, :func:`classify_control`, :class:`RigProfile`, :class:`RigMatch`,
 :func:`get_rig`, :func:`detect_rig`, :func:`custom_rig`, :data:`RIG_NAMES`. Raises
@@ -36,7 +38,11 @@ from .clip import Clip
 from .errors import FactsError
 
 MH_PREFIX = "CTRL_expressions_"
-GROUPS: tuple[str, ...] = ("jaw", "lips", "tongue", "mouth", "brows", "eyes", "cheeks", "nose", "head", "other")
+GROUPS: tuple[str, ...] = ("jaw", "lips", "tongue", "mouth", "speech", "brows", "eyes", "cheeks", "nose", "head",
+                           "other")
+#: Lip shapes that carry an expression rather than articulate speech: the mouth's smile, frown,
+#: dimple, stretch, press and corner shapes, and the whole mouth moved sideways or up and down.
+_EXPRESSION_SHAPE = re.compile(r"smile|frown|dimple|stretch|(?<!de)press|corner|^mouth(left|right|up|down)$")
 _RULES: tuple[tuple[str, re.Pattern[str]], ...] = tuple(
     (g, re.compile(p))
     for g, p in (
@@ -78,9 +84,7 @@ def control_key(name: str) -> str:
 
 def classify_control(name: str) -> str:
     """The group a control belongs to, by keyword (``other`` when none fits)."""
-    low = re.split(r"[:|]", name)[-1].lower()
-    if low.startswith(MH_PREFIX.lower()):
-        low = low[len(MH_PREFIX):]
+    low = _bare(name)
     for group, pattern in _RULES:
         if pattern.search(low):
             return group
@@ -91,7 +95,15 @@ def _groups_for(controls: Sequence[str]) -> dict[str, tuple[str, ...]]:
     kinds = [classify_control(c) for c in controls]
     groups = {g: tuple(c for c, k in zip(controls, kinds) if k == g) for g in GROUPS if g != "mouth"}
     groups["mouth"] = tuple(c for c, k in zip(controls, kinds) if k in ("lips", "jaw", "tongue"))
+    groups["speech"] = tuple(c for c, k in zip(controls, kinds) if k in ("jaw", "tongue")
+                             or (k == "lips" and not _EXPRESSION_SHAPE.search(_bare(c))))
     return {g: groups[g] for g in GROUPS}
+
+
+def _bare(name: str) -> str:
+    """``name`` without a namespace or the MetaHuman prefix, lower case."""
+    low = re.split(r"[:|]", name)[-1].lower()
+    return low[len(MH_PREFIX):] if low.startswith(MH_PREFIX.lower()) else low
 
 
 @dataclass(frozen=True, eq=False)

@@ -133,10 +133,12 @@ class NetConfig:
     statistic where they move; G's residual reaches every other control whether it moves or not
     (within the target style's spread, about the statistic's level). Empty: every control."""
     mouth_gain_floor: float = 0.0
-    """With ``base``: the least gain the base's moment matching gives a mouth control (lips, jaw,
-    tongue), so a mouth the target style's takes barely move keeps that share of the input's motion
-    rather than being held still (0: moment matching's own gain, which ``facts transfer --method
-    moments`` uses). A rig without mouth controls has nothing to floor."""
+    """With ``base``: the least gain the base's moment matching gives the rig's ``speech`` controls
+    (the mouth's articulation: jaw, tongue and the lips' shapes other than smile, frown, dimple,
+    stretch, press and corner), so speech the target style's takes barely move keeps that share of
+    the input's motion rather than being held still, while the expression shapes stay the style's
+    (0: moment matching's own gain, which ``facts transfer --method moments`` uses). A rig without
+    speech controls has nothing to floor."""
     keep_closures: bool = False
     """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
     lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and

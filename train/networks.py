@@ -165,7 +165,7 @@ class GeneratorOptions:
     """With ``base``: the least gain the base's moment matching gives a ``gain_floor_columns`` control
     (``net.mouth_gain_floor``; 0: moment matching's own gain)."""
     gain_floor_columns: tuple[int, ...] = ()
-    """The columns ``mouth_gain_floor`` applies to (the rig's mouth group)."""
+    """The columns ``mouth_gain_floor`` applies to (the rig's ``speech`` group)."""
 
     def __post_init__(self) -> None:
         if self.source_pool not in SOURCE_POOLS:

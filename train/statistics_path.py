@@ -11,7 +11,7 @@ trunk reads the input and that base and adds a residual, so training can only ad
 statistic: where the data shows no more, G stays the statistic. The pieces:
 
 - :class:`MomentBase`: the moment-matching map between codes (one-hot or blended), with
-  ``net.mouth_gain_floor`` a least gain on the mouth's controls;
+  ``net.mouth_gain_floor`` a least gain on the mouth's speech controls;
 - :func:`box_smooth`: a centred moving average along time (the residual is smoothed over a few
   frames, so a critic cannot be satisfied with frame-to-frame noise);
 - :func:`still_share`: with ``net.still_only``, the residual reaches only the controls that are

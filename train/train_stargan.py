@@ -230,9 +230,10 @@ class StarGANTrainer(Trainer):
         floored: tuple[int, ...] = ()
         if net.mouth_gain_floor > 0:
             try:
-                floored = tuple(mouth_indices(self.store.rig, self.store.control_names))
+                floored = tuple(motion_columns(self.store.rig, self.store.control_names, "speech",
+                                               "net.mouth_gain_floor"))
             except FactsError:
-                floored = ()  # a rig without mouth controls: nothing to floor
+                floored = ()  # a rig without speech controls: nothing to floor
         return GeneratorOptions(base=net.base, residual_window=window,
                                 mouth_gain_floor=net.mouth_gain_floor if floored else 0.0,
                                 gain_floor_columns=floored,
