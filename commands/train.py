@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 from typing import Any
 
@@ -119,7 +118,10 @@ def _train(args: argparse.Namespace) -> int:
     store = open_dataset(args.data)
     cls = {"viseme": VisemeTrainer, "stargan": StarGANTrainer, "style-classifier": StyleTrainer}[args.model]
     if args.model == "stargan":
-        trainer = cls(cfg, store, run_dir.path, lip_gap=_lip_gap(cfg, store, args.mesh))
+        gap, note = _lip_gap(cfg, store, args.mesh)
+        trainer = cls(cfg, store, run_dir.path, lip_gap=gap)
+        if note and trainer.env.is_main:
+            print(note)
     else:
         trainer = cls(cfg, store, run_dir.path)
     try:
@@ -141,18 +143,18 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _lip_gap(cfg: Any, store: Any, mesh_dir: Path | None) -> Any:
+def _lip_gap(cfg: Any, store: Any, mesh_dir: Path | None) -> tuple[Any, str]:
     """The face mesh's linear lip gap for ``store``'s controls when ``loss.lambda_closure`` or
-    ``net.keep_closures`` needs it, else None.
+    ``net.keep_closures`` needs it (else None), and a line to print about it (or "").
 
     On a rig the mesh cannot tell the lips' gap from (MetaHuman controls, a custom rig, without a
-    ``--mesh`` of that face) ``net.keep_closures`` is turned off for the run with a line saying so,
+    ``--mesh`` of that face) ``net.keep_closures`` is turned off for the run, and the line says so,
     as ``facts fit-statistics`` does, so a recipe that keeps closures still trains there;
     ``loss.lambda_closure`` cannot do without it (:class:`FactsError`).
     Computed here because ``train`` sits below ``render`` and ``evaluation``.
     """
     if cfg.loss.lambda_closure <= 0 and not cfg.net.keep_closures:
-        return None
+        return None, ""
     from facts.evaluation.metrics import lip_gap_for
     from facts.render.blendshape_mesh import BlendshapeMesh, default_mesh_dir
     from facts.toolkit.errors import FactsError
@@ -161,6 +163,5 @@ def _lip_gap(cfg: Any, store: Any, mesh_dir: Path | None) -> Any:
         if cfg.loss.lambda_closure > 0:
             raise FactsError(f"loss.lambda_closure needs the lips' gap, and {why}")
         cfg.net.keep_closures = False
-        if int(os.environ.get("RANK", "0")) == 0:
-            print(f"closures: not kept ({why}); net.keep_closures is off for this run")
-    return gap
+        return None, f"closures: not kept ({why}); net.keep_closures is off for this run"
+    return gap, ""

@@ -52,7 +52,8 @@ def test_profiles_have_their_controls_and_groups():
         assert all(prefix + c in rig.groups["speech"] for c in said)
         assert not any(prefix + c in rig.groups["speech"] for c in shown)
     assert len(arkit.groups["speech"]) == 16
-    assert custom_rig(["JawOpen", "LipPucker", "MouthSmile_L", "BrowUp"]).groups["speech"] == ("JawOpen", "LipPucker")
+    assert custom_rig(["JawOpen", "LipPucker", "MouthSmile_L", "mouth_left", "BrowUp"]).groups["speech"] \
+        == ("JawOpen", "LipPucker")
     assert "CTRL_expressions_headTurnUpCor" in mh.groups["head"]
     with pytest.raises(FactsError, match="unknown rig"):
         get_rig("rokoko")

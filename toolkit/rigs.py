@@ -96,7 +96,7 @@ def _groups_for(controls: Sequence[str]) -> dict[str, tuple[str, ...]]:
     groups = {g: tuple(c for c, k in zip(controls, kinds) if k == g) for g in GROUPS if g != "mouth"}
     groups["mouth"] = tuple(c for c, k in zip(controls, kinds) if k in ("lips", "jaw", "tongue"))
     groups["speech"] = tuple(c for c, k in zip(controls, kinds) if k in ("jaw", "tongue")
-                             or (k == "lips" and not _EXPRESSION_SHAPE.search(_bare(c))))
+                             or (k == "lips" and not _EXPRESSION_SHAPE.search(re.sub(r"[_\-\s]", "", _bare(c)))))
     return {g: groups[g] for g in GROUPS}
 
 
