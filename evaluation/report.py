@@ -52,6 +52,7 @@ ROWS = (
     ("cycle_error", "cycle error (MAE)", "{:.4f}"),
     ("jitter", "jitter (mean abs. 2nd difference)", "{:.5f}"),
     ("jitter_ratio", "jitter ratio to source", "{:.3f}"),
+    ("jitter_ratio_per_transfer", "jitter ratio, mean of the transfers'", "{:.3f}"),
     ("jaw_correlation", "jawOpen correlation with the input", "{:.3f}"),
     ("mouth_correlation", "mouth correlation with the input", "{:.3f}"),
     ("closures_kept", "lip closures kept (< 3 mm)", "{:.3f}"),
@@ -186,7 +187,8 @@ def headline_lines(metrics: dict[str, Any]) -> list[str]:
         f"{f3(tr.get('viseme_audio_agreement'))} (real takes {f3(cap.get('viseme_audio_agreement'))})",
         f"bilabial closure {f3(tr.get('bilabial_closure'))} of p b m frames "
         f"(real takes {f3(cap.get('bilabial_closure'))})",
-        f"cycle error {_fmt('{:.4f}', tr.get('cycle_error'))}, jitter ratio {f3(tr.get('jitter_ratio'))}",
+        f"cycle error {_fmt('{:.4f}', tr.get('cycle_error'))}, jitter ratio {f3(tr.get('jitter_ratio'))} "
+        f"(each transfer's, on average {f3(tr.get('jitter_ratio_per_transfer'))})",
     ]
     paired = metrics.get("paired")
     if paired:

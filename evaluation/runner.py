@@ -12,7 +12,8 @@ back to its own style for the cycle. Measured, over all (take, target) pairs:
   (:func:`facts.evaluation.metrics.closure_stats` on the lip gap of
   :func:`facts.evaluation.metrics.lip_gap_model`); the mouth group's mean absolute change;
 - content: cycle error (mean absolute G(G(x, s'), s) - x) and jitter (mean absolute second
-  difference) of the transferred takes, and its ratio to the sources';
+  difference) of the transferred takes, and its ratio to the sources': pooled over every frame
+  (which the takes that move most weigh most) and the mean of each transfer's own ratio;
 - content kept without audio, between input and output: correlation of ``jawOpen``, mean
   correlation of the mouth group's moving controls, and lip closures kept (input frames with
   the lips closed on the mesh that stay closed);
@@ -307,7 +308,10 @@ def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarra
     gap = _gap(ctx, y)
     _lip_sync(s, prefix, y, vy, t.audio, gap)
     s.add(f"{prefix}mouth_error", mae(y[:, ctx.mouth], t.x[:, ctx.mouth]) * n, n)
-    s.add(f"{prefix}jitter", jitter_abs(y) * n, n)
+    jit_y, jit_x = jitter_abs(y), jitter_abs(t.x)
+    s.add(f"{prefix}jitter", jit_y * n, n)
+    if jit_x > 0:
+        s.add(f"{prefix}jitter_ratio_per_transfer", jit_y / jit_x, 1)
     jaw = pearson(t.x[:, ctx.jaw], y[:, ctx.jaw]) if ctx.jaw is not None else None
     if jaw is not None:
         s.add(f"{prefix}jaw_correlation", jaw * n, n)
@@ -380,6 +384,7 @@ def _output_block(s: _Sums, prefix: str, axes: list, cycle: bool) -> dict[str, A
         "cycle_error": m("cycle_error") if cycle else None,
         "jitter": jit,
         "jitter_ratio": (jit / jit_src) if jit is not None and jit_src else None,
+        "jitter_ratio_per_transfer": m(f"{prefix}jitter_ratio_per_transfer"),
         "jaw_correlation": m(f"{prefix}jaw_correlation"),
         "mouth_correlation": m(f"{prefix}mouth_correlation"),
         "closures_kept": m(f"{prefix}closures_kept"),
@@ -409,6 +414,7 @@ def _captured_block(s: _Sums, axes: list, has_viseme: bool, has_jaw: bool) -> di
         "cycle_error": 0.0,
         "jitter": m("captured_jitter"),
         "jitter_ratio": 1.0,
+        "jitter_ratio_per_transfer": 1.0,
         "jaw_correlation": 1.0 if has_jaw else None,
         "mouth_correlation": 1.0,
         "closures_kept": 1.0 if s.count.get("closures_kept") else None,

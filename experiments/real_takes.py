@@ -132,14 +132,16 @@ def counts(metrics: dict) -> dict[str, dict[str, float]]:
         judged = block.get("judged_target") or {}
         out[method] = {**{j: round((judged.get(j) or 0.0) * n) for j in JUDGES}, "n": n,
                        "closures_kept": block.get("closures_kept"), "mouth_correlation": block.get("mouth_correlation"),
-                       "jitter_ratio": block.get("jitter_ratio")}
+                       "jitter_ratio": block.get("jitter_ratio"),
+                       "jitter_ratio_per_transfer": block.get("jitter_ratio_per_transfer")}
     return out
 
 
 def table(rows: dict[str, list[dict]]) -> list[str]:
     """Markdown table: per method, judged counts summed and content figures averaged over folds."""
-    lines = ["| method | judged target: " + " | ".join(JUDGES) + " | lip closures kept | mouth corr. | jitter ratio |",
-             "| --- |" + " ---: |" * (len(JUDGES) + 3)]
+    lines = ["| method | judged target: " + " | ".join(JUDGES) + " | lip closures kept | mouth corr. | jitter ratio "
+             "| jitter ratio per transfer |",
+             "| --- |" + " ---: |" * (len(JUDGES) + 4)]
     for method in METHODS:
         got = rows.get(method, [])
         if not got:
@@ -151,7 +153,8 @@ def table(rows: dict[str, list[dict]]) -> list[str]:
 
         judged = " | ".join(f"{sum(g[j] for g in got)}/{n}" for j in JUDGES)
         lines.append(f"| {method.replace('_', ' ')} | {judged} | {mean('closures_kept'):.3f} | "
-                     f"{mean('mouth_correlation'):.3f} | {mean('jitter_ratio'):.3f} |")
+                     f"{mean('mouth_correlation'):.3f} | {mean('jitter_ratio'):.3f} | "
+                     f"{mean('jitter_ratio_per_transfer'):.3f} |")
     return lines
 
 

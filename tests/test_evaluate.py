@@ -157,6 +157,31 @@ def test_take_baselines_by_name(corpus: dict[str, Path]) -> None:
         take_baselines(store, "nope", {})
 
 
+def test_jitter_ratio_pooled_over_frames_and_per_transfer(corpus: dict[str, Path]) -> None:
+    # A generator that gives every output the same jitter: each transfer's ratio is that jitter
+    # over its own source's, while the pooled ratio is over the sources' frame-weighted jitter.
+    import dataclasses
+
+    store = open_dataset(corpus["data"])
+    identity = open_model(corpus["identity"]).generator
+    level = 2e-3
+
+    def same_jitter(controls: np.ndarray, style: np.ndarray) -> np.ndarray:
+        return np.stack([c.mean(0) + (c - c.mean(0)) * (level / jitter_abs(c)) for c in controls]).astype(np.float32)
+
+    g = dataclasses.replace(identity, _run=same_jitter)
+    tr = evaluate(g, store, "val").metrics["transferred"]
+    sources = []
+    for row in store.takes.in_split("val"):
+        lo, n = int(store.takes.offset[row]), int(store.takes.length[row])
+        sources.append((jitter_abs(np.array(store.frames[lo : lo + n], np.float32)), n))
+    per = [level / j for j, _ in sources]
+    pooled = level / (sum(j * n for j, n in sources) / sum(n for _, n in sources))
+    assert tr["jitter_ratio_per_transfer"] == pytest.approx(float(np.mean(per)), rel=1e-3)
+    assert tr["jitter_ratio"] == pytest.approx(pooled, rel=1e-3)
+    assert abs(tr["jitter_ratio_per_transfer"] - tr["jitter_ratio"]) > 1e-3
+
+
 def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path]) -> None:
     store = open_dataset(corpus["data"])
     mut = open_model(corpus["identity"])
@@ -169,6 +194,7 @@ def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path
     assert tr["mouth_error"] == pytest.approx(0.0, abs=1e-3)
     assert tr["cycle_error"] == pytest.approx(0.0, abs=1e-3)
     assert tr["jitter_ratio"] == pytest.approx(1.0, abs=1e-2)
+    assert tr["jitter_ratio_per_transfer"] == pytest.approx(1.0, abs=1e-2)
     assert tr["viseme_agreement"] == pytest.approx(1.0)
     assert tr["bilabial_closure"] == pytest.approx(cap["bilabial_closure"])
     assert tr["viseme_audio_agreement"] == pytest.approx(cap["viseme_audio_agreement"])
