@@ -51,8 +51,8 @@ ROWS = (
     ("mouth_error", "mouth-control change (MAE)", "{:.4f}"),
     ("cycle_error", "cycle error (MAE)", "{:.4f}"),
     ("jitter", "jitter (mean abs. 2nd difference)", "{:.5f}"),
-    ("jitter_ratio", "jitter ratio to source", "{:.3f}"),
-    ("jitter_ratio_per_transfer", "jitter ratio, mean of the transfers'", "{:.3f}"),
+    ("jitter_ratio", "jitter ratio to source (pooled over frames)", "{:.3f}"),
+    ("jitter_ratio_per_transfer", "jitter ratio to source (mean per transfer)", "{:.3f}"),
     ("jaw_correlation", "jawOpen correlation with the input", "{:.3f}"),
     ("mouth_correlation", "mouth correlation with the input", "{:.3f}"),
     ("closures_kept", "lip closures kept (< 3 mm)", "{:.3f}"),
@@ -358,11 +358,15 @@ def write_report(out: str | os.PathLike[str], metrics: dict[str, Any], evaluatio
     md += ["Definitions: style accuracy is the independent style classifier's recognition of the target label on the "
            "changed axis; viseme agreement compares top visemes frame by frame; bilabial closure is the share of "
            f"frames (or p b m spans) the aligned audio calls bilabial whose midline lip gap is {lips}; "
-           "jitter is the mean absolute second difference over time; the correlations are Pearson's between input "
+           "jitter is the mean absolute second difference over time (its ratio to the source pooled over every "
+           "frame, and each transfer's averaged); the correlations are Pearson's between input "
            "and output (jawOpen, and the mean over the mouth controls that move in the input); lip closures kept is "
-           "the share of the input's closed-lip frames that stay closed. Baselines: the unchanged input, the input "
-           "plus the training split's mean style difference, and per-control moment matching "
-           "((x - mean_s) / sd_s * sd_t + mean_t, clipped to the training range).", ""]
+           "the share of the input's closed-lip frames that stay closed. Baselines: the unchanged input and the "
+           "statistics of the training split as facts transfer --method runs them: the mean shift (the mean style "
+           "difference added), per-control moment matching ((x - mean_s) / sd_s * sd_t + mean_t) and spectral "
+           "matching (the motion's spectrum reshaped to the target's, then moment matching), clipped to the "
+           "training range widened to the take's own span (with a reference take, to the rig's range)"
+           + (", keeping closed lips closed." if gap else "."), ""]
     path = out / REPORT_FILE
     with atomic_file(path) as tmp:
         tmp.write_text("\n".join(md), encoding="utf-8")
