@@ -17,7 +17,7 @@ actors, each actor's features taken relative to their own neutral takes, and the
 outputs relative to their reference take (as a judge normalised by that performer's real neutral
 take); measured against the true take in the target emotion (face error, frames matched through
 the corpus's warps), and for content against the input (mouth-group correlation, lip closures kept,
-jitter ratio).
+jitter ratio: pooled over the transfers, and each transfer's averaged).
 
     .venv/bin/python experiments/unseen_performer.py [-o out/unseen] [--actors 4] [--sentences 8]
         [--seeds 0,1] [--recipe recipes/real-takes.toml] [KEY=VALUE ...]
@@ -127,7 +127,8 @@ def run_fold(corpus: Path, work: Path, actor: str, seed: int, recipe: Path, over
 def table(rows: list[dict]) -> list[str]:
     """Markdown table: per method, transfers judged the target by each judge and the content figures."""
     lines = ["| method | judged target: " + " | ".join(FAMILIES) + " | face error to the truth | mouth corr. | "
-             "lip closures kept | jitter ratio |", "| --- |" + " ---: |" * (len(FAMILIES) + 4)]
+             "lip closures kept | jitter ratio | jitter ratio per transfer |",
+             "| --- |" + " ---: |" * (len(FAMILIES) + 5)]
     for method in METHODS:
         got = [r for r in rows if r["method"] == method]
         if not got:
@@ -138,7 +139,8 @@ def table(rows: list[dict]) -> list[str]:
         lines.append(f"| {method} | {judged} | "
                      f"{np.mean([r['face_error'] for r in got]):.4f} | {np.mean(mouth):.3f} | "
                      f"{sum(r['kept'] for r in got) / max(1, sum(r['closed'] for r in got)):.3f} | "
-                     f"{sum(r['jitter'] for r in got) / sum(r['jitter_in'] for r in got):.3f} |")
+                     f"{sum(r['jitter'] for r in got) / sum(r['jitter_in'] for r in got):.3f} | "
+                     f"{np.mean([r['jitter'] / r['jitter_in'] for r in got if r['jitter_in'] > 0]):.3f} |")
     return lines
 
 
