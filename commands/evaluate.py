@@ -11,10 +11,10 @@ DESCRIPTION = """\
 Transfer every take of a dataset split to every other label of every style axis and back,
 and measure the result beside the same measurements of the real takes ("captured") and of
 four unpaired baselines estimated on the training split, as facts transfer --method runs
-them (clipped to the training range, closed lips kept closed): the unchanged input, the
-mean shift (the input plus the mean per-control difference between the styles), moment
-matching ((x - mean_s) / sd_s * sd_t + mean_t) and spectral matching (the motion reshaped to
-the target style's power spectrum, then moment matching).
+them (clipped to the training range widened to the take's span, closed lips kept closed):
+the unchanged input, the mean shift (the input plus the mean per-control difference between
+the styles), moment matching ((x - mean_s) / sd_s * sd_t + mean_t) and spectral matching
+(the motion reshaped to the target style's power spectrum, then moment matching).
 
   style       accuracy of the independent style classifier E on the changed axis, per
               axis, and tables by (source, target) label
@@ -23,7 +23,8 @@ the target style's power spectrum, then moment matching).
               midline lip gap on the ARKit face (--mesh) is under 3 mm, also per p b m
               span; the mouth controls' mean absolute change
   content     cycle error |G(G(x, s'), s) - x| and jitter (mean |second difference|) with
-              its ratio to the source's; and, needing no audio, the correlation of jawOpen
+              its ratio to the source's, pooled over every frame and each transfer's
+              averaged; and, needing no audio, the correlation of jawOpen
               with the input, the mean correlation of the mouth controls that move, and
               lip closures kept (input frames under 3 mm that stay under 3 mm)
   paired      on a `facts synth` corpus, the error to the true take in the target style
