@@ -195,6 +195,8 @@ class _Take:
     audio: np.ndarray | None
     vx: np.ndarray | None
     gap: np.ndarray | None
+    jitter: float
+    """:func:`~facts.evaluation.metrics.jitter_abs` of ``x``, which every output's ratio is to."""
     name: str = ""
 
 
@@ -244,14 +246,15 @@ def _load_take(ctx: _Context, row: int) -> _Take:
     x = np.array(ctx.store.frames[lo : lo + n], np.float32)  # a writable copy of the mapped rows
     audio = np.asarray(ctx.store.visemes[lo : lo + n]).argmax(-1) if takes.has_visemes[row] else None
     vx = ctx.viseme.viseme_ids(x) if ctx.viseme is not None else None
-    return _Take(row, x, np.asarray(takes.styles[row], np.int64), audio, vx, _gap(ctx, x), takes.take[row])
+    return _Take(row, x, np.asarray(takes.styles[row], np.int64), audio, vx, _gap(ctx, x), jitter_abs(x),
+                 takes.take[row])
 
 
 def _held_out_take(ctx: _Context, take: HeldOutTake) -> _Take:
     """A take from outside the dataset (no audio visemes, no ground truth)."""
     x = np.asarray(take.values, np.float32)
     vx = ctx.viseme.viseme_ids(x) if ctx.viseme is not None else None
-    return _Take(None, x, np.asarray(take.style, np.int64), None, vx, _gap(ctx, x), take.name)
+    return _Take(None, x, np.asarray(take.style, np.int64), None, vx, _gap(ctx, x), jitter_abs(x), take.name)
 
 
 def _gap(ctx: _Context, values: np.ndarray) -> np.ndarray | None:
@@ -288,7 +291,7 @@ def _measure_captured(ctx: _Context, s: _Sums, t: _Take, tables: _Tables) -> Non
     for a in range(len(ctx.axes)):
         _judge(ctx, s, "captured_", t.x, a, t.src, int(t.src[a]), None if pred is None else pred[:, a])
     _lip_sync(s, "captured_", t.x, t.vx, t.audio, t.gap)
-    s.add("captured_jitter", jitter_abs(t.x) * len(t.x), len(t.x))
+    s.add("captured_jitter", t.jitter * len(t.x), len(t.x))
 
 
 def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarray, axis: int,
@@ -308,10 +311,10 @@ def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarra
     gap = _gap(ctx, y)
     _lip_sync(s, prefix, y, vy, t.audio, gap)
     s.add(f"{prefix}mouth_error", mae(y[:, ctx.mouth], t.x[:, ctx.mouth]) * n, n)
-    jit_y, jit_x = jitter_abs(y), jitter_abs(t.x)
-    s.add(f"{prefix}jitter", jit_y * n, n)
-    if jit_x > 0:
-        s.add(f"{prefix}jitter_ratio_per_transfer", jit_y / jit_x, 1)
+    jit = jitter_abs(y)
+    s.add(f"{prefix}jitter", jit * n, n)
+    if t.jitter > 0:
+        s.add(f"{prefix}jitter_ratio_per_transfer", jit / t.jitter, 1)
     jaw = pearson(t.x[:, ctx.jaw], y[:, ctx.jaw]) if ctx.jaw is not None else None
     if jaw is not None:
         s.add(f"{prefix}jaw_correlation", jaw * n, n)
@@ -356,7 +359,7 @@ def _measure_transfer(ctx: _Context, s: _Sums, t: _Take, axis: int, tgt: np.ndar
         tables.count[axis][t.src[axis], tgt[axis]] += len(pred)
         np.add.at(tables.predicted[axis], (np.full(len(pred), tgt[axis]), pred), 1)
     s.add("cycle_error", mae(back, t.x) * n, n)
-    s.add("jitter_source", jitter_abs(t.x) * n, n)
+    s.add("jitter_source", t.jitter * n, n)
     outputs = {"model": y}
     if ctx.stats is not None:
         performer = ctx.performer
