@@ -21,8 +21,10 @@ families (:data:`FAMILIES`):
   shapes the spectrum, is judged by what it changes; a generator tuned against the dynamics judge
   is judged by what it was not).
 
-Windows are one second long, without overlap. A take is judged as the label whose mean
-probability over its windows is highest. When each take has a performer reference (the same
+Windows are one second long, without overlap. Features are standardised by their spread over the
+training windows, but by no less than :data:`SCALE_FLOOR` of the median spread of the judge's
+features, so that a control at rest in every training take cannot decide a take. A take is judged
+as the label whose mean probability over its windows is highest. When each take has a performer reference (the same
 performer's take in a reference style, or their mean over all their takes), the features are
 taken relative to the reference's (levels: the difference; dynamics: the difference), so the
 judge reads the style and not the performer.
@@ -52,6 +54,8 @@ LAGS_60FPS: tuple[int, ...] = (2, 6, 15)
 BANDS_HZ: tuple[tuple[float, float], ...] = ((1.0, 2.0), (2.0, 4.0), (4.0, 8.0), (8.0, float("inf")))
 _STILL_SD = 1e-4  # a control whose spread within a window is below this is still there
 _L2 = 1.0
+#: A feature is standardised by at least this share of the median spread of its judge's features.
+SCALE_FLOOR = 0.01
 
 
 def _windows(x: np.ndarray, fps: float) -> np.ndarray:
@@ -139,7 +143,10 @@ class StatisticalJudge:
         y = np.concatenate(ys) if ys else np.zeros(0, int)
         if len(x) == 0 or len(set(y.tolist())) < 2:
             raise FactsError(f"the {family} judge needs training windows (one second each) of at least two labels")
-        mean, scale = x.mean(0), x.std(0)
+        mean, spread = x.mean(0), x.std(0)
+        # A control at rest in every training take (a tongue) has a spread of a millionth: standardised by
+        # it, a held-out take that moves it by a thousandth would outweigh every other feature.
+        scale = np.maximum(spread, SCALE_FLOOR * np.median(spread))
         scale = np.where(scale > 1e-9, scale, 1.0)
         z = torch.tensor((x - mean) / scale)
         target = torch.tensor(y)

@@ -93,3 +93,17 @@ def test_too_little_to_fit_on_is_one_line() -> None:
         judge.judge(np.zeros((30, 4)))
     with pytest.raises(FactsError, match="unknown judge family"):
         features(np.zeros((120, 2)), FPS, "vibes")
+
+
+def test_a_control_that_barely_varies_in_training_cannot_decide_a_take() -> None:
+    # A tongue at rest in every training take, off by a hair more in one style's (a spread of 1e-7 that
+    # tells the styles apart): one held-out take moving it by a thousandth must not outweigh the levels.
+    rng = np.random.default_rng(3)
+    train = [(y, np.concatenate([x, 0.01 + 2e-7 * y + 1e-8 * rng.standard_normal((len(x), 1))], axis=1))
+             for y, x in takes(0, "level")]
+    judge = StatisticalJudge.fit(train, ("a", "b"), FPS, "levels")
+    for y, x in takes(1, "level"):
+        at_rest = np.full((len(x), 1), 0.01 + 2e-7 * y)
+        moved = np.full((len(x), 1), 0.01 + 1e-3 * (1 - 2 * y))
+        assert judge.judge(np.concatenate([x, at_rest], axis=1)) == ("a", "b")[y]
+        assert judge.judge(np.concatenate([x, moved], axis=1)) == ("a", "b")[y]
