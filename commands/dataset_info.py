@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +12,10 @@ NAME = "dataset-info"
 HELP = "summarise a dataset: splits, styles, viseme histogram, controls"
 DESCRIPTION = """\
 Print a dataset's identity (fingerprint, rig, frame rate, window), the duration, takes and
-windows of each split, the windows per style label in each split, a histogram of the most
-likely viseme per frame (frames with viseme targets only) and each control's training
-statistics (mean, std, min, max). --verify also re-hashes every file against meta.json.
+windows of each split, the windows per style label in each split, the takes of each performer
+(a manifest's actor, performer, speaker or person column that is no style axis), a histogram
+of the most likely viseme per frame (frames with viseme targets only) and each control's
+training statistics (mean, std, min, max). --verify also re-hashes every file against meta.json.
 
 example:
   facts dataset-info data/corpus-60 --verify
@@ -66,6 +68,10 @@ def describe(store) -> list[str]:
             lines.append(f"    {axis}:")
             for lab, w, t, f in zip(labels, windows, takes, frames):
                 lines.append(f"      {lab:<12} {_duration(f / store.fps):>8}  {t:4d} takes  {w:7d} windows")
+    if store.takes.performer:
+        counts = Counter(store.takes.performer)
+        lines.append("performers (the manifest's performer column): "
+                     + ", ".join(f"{who} {n} takes" for who, n in sorted(counts.items(), key=lambda kv: str(kv[0]))))
     has = store.takes.frame_has_visemes()
     hist = np.zeros(N_VISEMES, np.int64)
     for i in range(0, len(has), CHUNK):

@@ -25,7 +25,10 @@ processes, never the corpus):
    :mod:`facts.toolkit.lost`) is stored as its tracked stretches of at least T frames, each
    its own take-table entry ``take@first-frame``, so no window overlaps a lost span; the
    frames left out and each take's lost spans are recorded in ``meta.json`` (``lost``), and
-   ``BuildOptions.lost == "error"`` refuses such takes instead.
+   ``BuildOptions.lost == "error"`` refuses such takes instead. A manifest column that says who
+   performs each take (:func:`facts.datasets.styles.performer_column`) and is no style axis is
+   kept in the take table, so that the evaluation's judges can read each take relative to its
+   performer.
 
 Splits (:mod:`facts.datasets.split`) and style vocabularies (:mod:`facts.datasets.styles`)
 are decided from the manifest before any take is read, and every referenced file is checked
@@ -71,7 +74,7 @@ from facts.toolkit.rigs import RigProfile, detect_rig, get_rig
 from .normalise import STD_FLOOR, RunningStats
 from .split import SPLITS, SplitItem, assign_splits
 from .store import FRAMES, META, SCHEMA, VISEME_FILE, NpyAppender, TakeTable, split_counts, write_store
-from .styles import build_axes, n_codes
+from .styles import build_axes, n_codes, performer_column
 from .window_index import window_starts
 
 RIG_CHOICES = ("auto", "arkit", "metahuman")
@@ -444,7 +447,8 @@ def _skip(manifest: Manifest, row: ManifestRow, n: int, options: BuildOptions,
     return skipped
 
 
-def _take_table(stored: Sequence[StoredTake], axes: list[tuple[str, tuple[str, ...]]]) -> TakeTable:
+def _take_table(stored: Sequence[StoredTake], axes: list[tuple[str, tuple[str, ...]]], performer: str | None
+                ) -> TakeTable:
     lengths = np.array([t.frames for t in stored], np.int64)
     label_of = {a: {label: i for i, label in enumerate(labels)} for a, labels in axes}
     return TakeTable(
@@ -458,6 +462,7 @@ def _take_table(stored: Sequence[StoredTake], axes: list[tuple[str, tuple[str, .
         sentence=tuple(t.row.sentence for t in stored),
         pair_group=tuple(t.row.pair_group for t in stored),
         has_visemes=np.array([t.has_visemes for t in stored], bool),
+        performer=tuple(t.row.styles[performer] for t in stored) if performer else (),
     )
 
 
@@ -516,7 +521,9 @@ def _write_takes(
         )
     if stats.count == 0:
         raise FactsError(f"{manifest.path}: no take of the training split is at least {options.window} frames long")
-    takes = _take_table(stored, axes)
+    performer = performer_column(manifest.style_axes)
+    # an actor axis already says who performs each take (and its datasets stay as they were built)
+    takes = _take_table(stored, axes, None if performer in {a for a, _ in axes} else performer)
     windows = _windows(takes, options)
     meta = _meta(manifest, options, axes, profile, stats, takes, windows, skipped, lost_record, sources)
     return meta, takes, windows, skipped

@@ -8,7 +8,7 @@ Layout (schema ``facts.dataset`` version 1)::
     frames.npy           float32 [F, N]   every kept take's controls, raw rig units, back to back
     visemes.npy          float32 [F, 16]  per-frame viseme probabilities (zeros: no aligned file)
     takes.json           the take table (offset, length, style indices, split, take id,
-                         sentence, pair group, has_visemes), one column per key
+                         sentence, pair group, has_visemes, performer), one column per key
     windows-<split>.npy  int64 [W]        start frames of the split's T-frame windows
 
 :class:`NpyAppender` writes a ``.npy`` incrementally (the header is rewritten with the final
@@ -138,6 +138,8 @@ class TakeTable:
     sentence: tuple[str | None, ...]
     pair_group: tuple[str | None, ...]
     has_visemes: np.ndarray
+    #: Who performs each take (the manifest's performer column where it is no style axis); empty: not known.
+    performer: tuple[str | None, ...] = ()
 
     def __len__(self) -> int:
         return len(self.take)
@@ -153,13 +155,17 @@ class TakeTable:
         """int64 indices of the takes in ``split``."""
         return np.array([i for i, s in enumerate(self.split) if s == split], dtype=np.int64)
 
+    def performer_of(self, row: int) -> str | None:
+        """Who performs take ``row`` by the performer column; None without one (an actor axis tells it instead)."""
+        return self.performer[row] if self.performer else None
+
     def frame_has_visemes(self) -> np.ndarray:
         """bool ``[F]``: whether each stored frame has viseme targets."""
         return np.repeat(self.has_visemes.astype(bool), self.length)
 
     def to_json(self) -> dict[str, Any]:
-        """Column-wise JSON-ready dict."""
-        return {
+        """Column-wise JSON-ready dict (``performer`` only where known, so that other datasets are as before)."""
+        out = {
             "take": list(self.take),
             "offset": self.offset.tolist(),
             "length": self.length.tolist(),
@@ -169,6 +175,9 @@ class TakeTable:
             "pair_group": list(self.pair_group),
             "has_visemes": self.has_visemes.astype(bool).tolist(),
         }
+        if self.performer:
+            out["performer"] = list(self.performer)
+        return out
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any], n_axes: int) -> "TakeTable":
@@ -184,8 +193,11 @@ class TakeTable:
             sentence=tuple(d["sentence"]),
             pair_group=tuple(d["pair_group"]),
             has_visemes=np.asarray(d["has_visemes"], bool).reshape(k),
+            # datasets built before the column was kept have none
+            performer=tuple(None if p is None else str(p) for p in d.get("performer") or ()),
         )
-        if not (len(table.split) == len(table.sentence) == len(table.pair_group) == k):
+        if not (len(table.split) == len(table.sentence) == len(table.pair_group) == k) or (
+                table.performer and len(table.performer) != k):
             raise ValueError("take table columns differ in length")
         return table
 

@@ -11,6 +11,9 @@ naming the manifest line, as is a label outside a vocabulary given with ``--labe
 with a single label (nothing to transfer between) and a manifest with no style axis. A label
 seen once while every other label on its axis is common is reported as a warning (a likely
 typo, but also a legitimate rare style). Errors are :class:`FactsError` / :class:`FormatError`.
+
+:func:`performer_column` names the manifest column that says who performs each take
+(:data:`PERFORMER_COLUMNS`); a dataset keeps it per take where it is no style axis.
 """
 
 from __future__ import annotations
@@ -28,8 +31,16 @@ from facts.toolkit.manifest import Manifest
 StyleAxes = list[tuple[str, tuple[str, ...]]]
 """``[(axis_name, labels), ...]`` in code order; labels sorted."""
 
+#: Manifest columns that name who performs a take, in order of preference.
+PERFORMER_COLUMNS: tuple[str, ...] = ("actor", "performer", "speaker", "person")
+
 # A singleton label is only suspicious when every other label on the axis is at least this common.
 COMMON_COUNT = 5
+
+
+def performer_column(columns: Sequence[str]) -> str | None:
+    """The first of :data:`PERFORMER_COLUMNS` among ``columns`` (a manifest's or a dataset's axes), else None."""
+    return next((c for c in PERFORMER_COLUMNS if c in columns), None)
 
 
 @dataclass(frozen=True)

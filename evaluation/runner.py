@@ -72,6 +72,8 @@ class HeldOutTake:
     name: str
     values: np.ndarray
     style: np.ndarray
+    performer: str | None = None
+    """Who performs it (the manifest's performer column), None if it has none."""
 
 
 @dataclass
@@ -198,6 +200,7 @@ class _Take:
     jitter: float
     """:func:`~facts.evaluation.metrics.jitter_abs` of ``x``, which every output's ratio is to."""
     name: str = ""
+    performer: str | None = None
 
 
 @dataclass
@@ -247,14 +250,15 @@ def _load_take(ctx: _Context, row: int) -> _Take:
     audio = np.asarray(ctx.store.visemes[lo : lo + n]).argmax(-1) if takes.has_visemes[row] else None
     vx = ctx.viseme.viseme_ids(x) if ctx.viseme is not None else None
     return _Take(row, x, np.asarray(takes.styles[row], np.int64), audio, vx, _gap(ctx, x), jitter_abs(x),
-                 takes.take[row])
+                 takes.take[row], takes.performer_of(row))
 
 
 def _held_out_take(ctx: _Context, take: HeldOutTake) -> _Take:
     """A take from outside the dataset (no audio visemes, no ground truth)."""
     x = np.asarray(take.values, np.float32)
     vx = ctx.viseme.viseme_ids(x) if ctx.viseme is not None else None
-    return _Take(None, x, np.asarray(take.style, np.int64), None, vx, _gap(ctx, x), jitter_abs(x), take.name)
+    return _Take(None, x, np.asarray(take.style, np.int64), None, vx, _gap(ctx, x), jitter_abs(x), take.name,
+                 take.performer)
 
 
 def _gap(ctx: _Context, values: np.ndarray) -> np.ndarray | None:
@@ -262,16 +266,17 @@ def _gap(ctx: _Context, values: np.ndarray) -> np.ndarray | None:
     return None if ctx.gap_model is None else ctx.gap_model.gap(values)
 
 
-def _judge(ctx: _Context, s: _Sums, prefix: str, y: np.ndarray, axis: int, style: np.ndarray, goal: int,
+def _judge(ctx: _Context, s: _Sums, prefix: str, y: np.ndarray, axis: int, t: _Take, goal: int,
            e_windows: np.ndarray | None) -> None:
-    """Whether each judge (E at take level, and the statistical ones) names label ``goal`` on ``axis`` for ``y``."""
+    """Whether each judge (E at take level, and the statistical ones) names label ``goal`` on ``axis`` for ``y``,
+    an output of take ``t`` (whose style and performer the judges read it relative to)."""
     if e_windows is not None:
         label = take_label(e_windows)
         if label is not None:
             s.add(f"{prefix}judged_E", label == goal, 1)
             s.add(f"{prefix}judged_E_{ctx.axes[axis][0]}", label == goal, 1)
     if ctx.judges is not None:
-        for family, label in ctx.judges.judge(y, axis, style).items():
+        for family, label in ctx.judges.judge(y, axis, t.src, t.performer).items():
             s.add(f"{prefix}judged_{family}", label == goal, 1)
             s.add(f"{prefix}judged_{family}_{ctx.axes[axis][0]}", label == goal, 1)
 
@@ -289,7 +294,7 @@ def _measure_captured(ctx: _Context, s: _Sums, t: _Take, tables: _Tables) -> Non
             tables.hits[a][t.src[a], t.src[a]] += (same[:, a] == t.src[a]).sum()
             tables.count[a][t.src[a], t.src[a]] += len(same)
     for a in range(len(ctx.axes)):
-        _judge(ctx, s, "captured_", t.x, a, t.src, int(t.src[a]), None if pred is None else pred[:, a])
+        _judge(ctx, s, "captured_", t.x, a, t, int(t.src[a]), None if pred is None else pred[:, a])
     _lip_sync(s, "captured_", t.x, t.vx, t.audio, t.gap)
     s.add("captured_jitter", t.jitter * len(t.x), len(t.x))
 
@@ -304,7 +309,7 @@ def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarra
         hits = int((pred == tgt[axis]).sum())
         s.add(f"{prefix}style_acc", hits, len(pred))
         s.add(f"{prefix}style_acc_{ctx.axes[axis][0]}", hits, len(pred))
-    _judge(ctx, s, prefix, y, axis, t.src, int(tgt[axis]), pred)
+    _judge(ctx, s, prefix, y, axis, t, int(tgt[axis]), pred)
     vy = ctx.viseme.viseme_ids(y) if ctx.viseme is not None else None
     if vy is not None and len(vy):
         s.add(f"{prefix}viseme_agreement", *agreement(vy, t.vx))
@@ -572,7 +577,7 @@ def evaluate(
                                "blind to offsets and gains (training split)",
                    "spectrum": "logistic regression of per-second band shares of the motion and velocity shape, "
                                "blind to offsets and gains (training split)",
-                   "relative_to_performer": judges is not None and (judges.performer is not None
+                   "relative_to_performer": judges is not None and (judges.performers
                                                                     or performer is not None)},
         "reference": None if performer is None else {"style": dict(performer.reference_style),
                                                      "frames": int(len(performer.reference))},
@@ -594,10 +599,13 @@ def evaluate(
 
 def held_out_takes(manifest: Any, store: Any) -> list[HeldOutTake]:
     """The takes of ``manifest`` (a path) as :class:`HeldOutTake`: the dataset's controls (matched by
-    rig name), resampled to its rate, styled by the manifest's columns for each of its axes."""
+    rig name), resampled to its rate, styled by the manifest's columns for each of its axes, performed by
+    the performer its performer column names (:func:`~facts.datasets.styles.performer_column`), if any."""
+    from facts.datasets.styles import performer_column
     from facts.toolkit.manifest import read_manifest
 
     m = read_manifest(manifest)
+    who = performer_column(m.style_axes)
     out = []
     for row in m.rows:
         where = f"{m.path}: line {row.line}, take {row.take!r}"
@@ -608,7 +616,7 @@ def held_out_takes(manifest: Any, store: Any) -> list[HeldOutTake]:
                 raise FactsError(f"{where}: style {axis}={label!r} is not one of the dataset's ({', '.join(names)})")
             labels.append(list(names).index(label))
         values = dataset_frames(row.animation, store, where, fps=row.fps, names=row.names)
-        out.append(HeldOutTake(row.take, values, np.asarray(labels, np.int64)))
+        out.append(HeldOutTake(row.take, values, np.asarray(labels, np.int64), row.styles.get(who) if who else None))
     if not out:
         raise FactsError(f"{m.path}: no takes")
     return out
