@@ -16,7 +16,7 @@
 - :func:`agreement`: frames where two per-frame label sequences agree.
 - Content kept without audio, between an input take and its transfer: :func:`pearson`
   (of one control, e.g. ``jawOpen``: :func:`jaw_column` finds it), :func:`mouth_correlation`
-  (mean correlation over the mouth controls that move in the input) and
+  (mean correlation over the mouth controls that move in the input, or in the input and the output) and
   :func:`closures_kept` (input frames with closed lips whose output lips stay closed).
 
 Raises :class:`~facts.toolkit.errors.FactsError` when a mesh cannot drive the rig's controls.
@@ -135,9 +135,13 @@ def jaw_column(names: tuple[str, ...] | list[str]) -> int | None:
     return None
 
 
-def mouth_correlation(x: np.ndarray, y: np.ndarray, columns: list[int]) -> float | None:
-    """Mean :func:`pearson` of input ``x`` and output ``y`` (``[T, N]``) over ``columns`` that move in ``x``."""
-    values = [pearson(x[:, c], y[:, c]) for c in columns]
+def mouth_correlation(x: np.ndarray, y: np.ndarray, columns: list[int], still_outputs: bool = True) -> float | None:
+    """Mean :func:`pearson` of input ``x`` and output ``y`` (``[T, N]``) over ``columns`` that move in ``x``.
+
+    ``still_outputs=False`` leaves out the columns the output holds still as well (a target style
+    whose takes never move a control makes it still: the mouth's motion that is left, read alone).
+    """
+    values = [pearson(x[:, c], y[:, c]) for c in columns if still_outputs or np.std(y[:, c]) >= 1e-12]
     kept = [v for v in values if v is not None]
     return float(np.mean(kept)) if kept else None
 

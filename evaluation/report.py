@@ -55,6 +55,7 @@ ROWS = (
     ("jitter_ratio_per_transfer", "jitter ratio to source (mean per transfer)", "{:.3f}"),
     ("jaw_correlation", "jawOpen correlation with the input", "{:.3f}"),
     ("mouth_correlation", "mouth correlation with the input", "{:.3f}"),
+    ("mouth_correlation_moving", "  the same, controls the output holds still left out", "{:.3f}"),
     ("closures_kept", "lip closures kept (< 3 mm)", "{:.3f}"),
 )
 #: The baselines' columns beside the model's: ``metrics["baselines"]`` key and short header.
@@ -202,7 +203,8 @@ def headline_lines(metrics: dict[str, Any]) -> list[str]:
     tr = metrics["transferred"]
     if tr.get("jaw_correlation") is not None or tr.get("closures_kept") is not None:
         lines.append(f"content kept: jawOpen correlation {f3(tr.get('jaw_correlation'))}, mouth correlation "
-                     f"{f3(tr.get('mouth_correlation'))}, lip closures kept {f3(tr.get('closures_kept'))}")
+                     f"{f3(tr.get('mouth_correlation'))} ({f3(tr.get('mouth_correlation_moving'))} over the controls "
+                     f"it keeps moving), lip closures kept {f3(tr.get('closures_kept'))}")
     judged = tr.get("judged_target") or {}
     if judged:
         lines.append("judged the target style: " + ", ".join(f"{j} {f3(v)}" for j, v in judged.items())

@@ -326,6 +326,9 @@ def _measure_output(ctx: _Context, s: _Sums, prefix: str, t: _Take, y: np.ndarra
     mouth = mouth_correlation(t.x, y, ctx.mouth)
     if mouth is not None:
         s.add(f"{prefix}mouth_correlation", mouth * n, n)
+    moving = mouth_correlation(t.x, y, ctx.mouth, still_outputs=False)
+    if moving is not None:
+        s.add(f"{prefix}mouth_correlation_moving", moving * n, n)
     if gap is not None:
         s.add(f"{prefix}closures_kept", *closures_kept(t.gap, gap))
     return pred
@@ -395,6 +398,7 @@ def _output_block(s: _Sums, prefix: str, axes: list, cycle: bool) -> dict[str, A
         "jitter_ratio_per_transfer": m(f"{prefix}jitter_ratio_per_transfer"),
         "jaw_correlation": m(f"{prefix}jaw_correlation"),
         "mouth_correlation": m(f"{prefix}mouth_correlation"),
+        "mouth_correlation_moving": m(f"{prefix}mouth_correlation_moving"),
         "closures_kept": m(f"{prefix}closures_kept"),
         **_judged_block(s, prefix, axes),
     }
@@ -425,6 +429,7 @@ def _captured_block(s: _Sums, axes: list, has_viseme: bool, has_jaw: bool) -> di
         "jitter_ratio_per_transfer": 1.0,
         "jaw_correlation": 1.0 if has_jaw else None,
         "mouth_correlation": 1.0,
+        "mouth_correlation_moving": 1.0,
         "closures_kept": 1.0 if s.count.get("closures_kept") else None,
         **_judged_block(s, "captured_", axes),
     }

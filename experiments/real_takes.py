@@ -132,6 +132,7 @@ def counts(metrics: dict) -> dict[str, dict[str, float]]:
         judged = block.get("judged_target") or {}
         out[method] = {**{j: round((judged.get(j) or 0.0) * n) for j in JUDGES}, "n": n,
                        "closures_kept": block.get("closures_kept"), "mouth_correlation": block.get("mouth_correlation"),
+                       "mouth_correlation_moving": block.get("mouth_correlation_moving"),
                        "jitter_ratio": block.get("jitter_ratio"),
                        "jitter_ratio_per_transfer": block.get("jitter_ratio_per_transfer")}
     return out
@@ -139,21 +140,22 @@ def counts(metrics: dict) -> dict[str, dict[str, float]]:
 
 def table(rows: dict[str, list[dict]]) -> list[str]:
     """Markdown table: per method, judged counts summed and content figures averaged over folds."""
-    lines = ["| method | judged target: " + " | ".join(JUDGES) + " | lip closures kept | mouth corr. | jitter ratio "
-             "| jitter ratio per transfer |",
-             "| --- |" + " ---: |" * (len(JUDGES) + 4)]
+    lines = ["| method | judged target: " + " | ".join(JUDGES) + " | lip closures kept | mouth corr. | the same, "
+             "still outputs left out | jitter ratio | jitter ratio per transfer |",
+             "| --- |" + " ---: |" * (len(JUDGES) + 5)]
     for method in METHODS:
         got = rows.get(method, [])
         if not got:
             continue
         n = sum(g["n"] for g in got)
         def mean(k: str) -> float:
-            values = [g[k] for g in got if g[k] is not None]
+            values = [g[k] for g in got if g.get(k) is not None]
             return sum(values) / max(1, len(values))
 
         judged = " | ".join(f"{sum(g[j] for g in got)}/{n}" for j in JUDGES)
         lines.append(f"| {method.replace('_', ' ')} | {judged} | {mean('closures_kept'):.3f} | "
-                     f"{mean('mouth_correlation'):.3f} | {mean('jitter_ratio'):.3f} | "
+                     f"{mean('mouth_correlation'):.3f} | {mean('mouth_correlation_moving'):.3f} | "
+                     f"{mean('jitter_ratio'):.3f} | "
                      f"{mean('jitter_ratio_per_transfer'):.3f} |")
     return lines
 

@@ -22,6 +22,12 @@ the correction fades in and out instead of stepping. Frames whose input lips are
 alone: the style may open or close them. The same function runs in
 ``facts transfer --method``, in the evaluation's baselines and inside a generator's ONNX graph.
 
+With ``take_quantile`` (``q`` in (0, 1]) the share is one number for the whole take instead: the
+``q``-quantile (nearest rank) of the shares its closed frames need, so at least ``q`` of them come
+out closed. A share that varies from frame to frame mixes the input's mouth and the transfer's,
+which a control's correlation with the input reads as lost motion; one share for the take keeps
+each lip-gap control an affine function of the input and its transfer.
+
 Raises :class:`~facts.toolkit.errors.FactsError` for a model whose controls do not match, and
 :class:`~facts.toolkit.errors.FormatError` for a damaged one in a file.
 """
@@ -136,6 +142,18 @@ def closure_share(
     return share.clamp(0.0, 1.0) * (room / ROOM).clamp(0.0, 1.0)
 
 
+def take_share(share: torch.Tensor, closed: torch.Tensor, quantile: float) -> torch.Tensor:
+    """Per take, the ``quantile`` (nearest rank) of ``share [..., T]`` over the frames where ``closed``
+    (0 for a take with none), broadcast back to ``[..., T]``; exportable to ONNX (a sort and a gather)."""
+    ranked, _ = torch.sort(torch.where(closed, share, torch.full_like(share, -1.0)), dim=-1)
+    n_closed = closed.to(share.dtype).sum(-1, keepdim=True)
+    n_open = share.shape[-1] - n_closed
+    rank = n_open + torch.clamp(torch.ceil(quantile * n_closed) - 1.0, min=0.0)
+    rank = torch.minimum(rank, torch.full_like(rank, share.shape[-1] - 1))
+    value = torch.gather(ranked, -1, rank.to(torch.int64)).clamp_min(0.0)
+    return torch.where(n_closed > 0, value, torch.zeros_like(value)).expand_as(share)
+
+
 def keep_closures(
     x: Any,
     y: Any,
@@ -145,12 +163,16 @@ def keep_closures(
     margin: float = MARGIN,
     spread: float = SPREAD,
     fps: float = 60.0,
+    take_quantile: float = 0.0,
 ) -> Any:
     """``y`` with the lips closed wherever ``x``'s are (see the module doc); same type and shape as ``y``.
 
-    ``x`` and ``y`` are ``[..., T, N]`` (torch or NumPy), ``coef`` the lip-gap coefficients ``[N]``.
-    A torch output keeps ``y``'s gradient (the share itself is computed without one).
+    ``x`` and ``y`` are ``[..., T, N]`` (torch or NumPy), ``coef`` the lip-gap coefficients ``[N]``;
+    ``take_quantile`` in (0, 1] gives one share per take (module doc), 0 a share per frame. A torch
+    output keeps ``y``'s gradient (the share itself is computed without one).
     """
+    if not 0.0 <= take_quantile <= 1.0:
+        raise FactsError(f"keep_closures: take_quantile must be in [0, 1], got {take_quantile}")
     as_numpy = isinstance(y, np.ndarray)
     xt = torch.as_tensor(np.asarray(x, np.float64) if as_numpy else x)
     yt = torch.as_tensor(np.asarray(y, np.float64) if as_numpy else y)
@@ -161,7 +183,11 @@ def keep_closures(
     with torch.no_grad():
         gx = offset + xt.to(yt.dtype) @ c
         room = (yt - xt.to(yt.dtype)) @ c
-        share = _envelope(closure_share(gx, room, closed, margin), spread_weights(spread, fps).to(yt.dtype))
+        need = closure_share(gx, room, closed, margin)
+        if take_quantile > 0:
+            share = take_share(need, gx < closed, take_quantile)
+        else:
+            share = _envelope(need, spread_weights(spread, fps).to(yt.dtype))
     mask = (c != 0).to(yt.dtype)
     out = yt + (share[..., None] * mask) * (xt.to(yt.dtype) - yt)
     return out.numpy().astype(np.asarray(y).dtype) if as_numpy else out

@@ -81,6 +81,9 @@ def test_content_metrics_known_answers() -> None:
     # the third control does not move in the input: the mean is over the first two only
     assert mouth_correlation(x, y, [0, 1, 2]) == pytest.approx(0.0, abs=1e-12)
     assert mouth_correlation(x, y, [2]) is None
+    held = np.stack([2 * t, np.full(50, 0.1), t], axis=1)  # the second control held still by the output
+    assert mouth_correlation(x, held, [0, 1]) == pytest.approx(0.5)  # a still output counts 0
+    assert mouth_correlation(x, held, [0, 1], still_outputs=False) == pytest.approx(1.0)  # or is left out
     gap_in = np.array([0.001, 0.002, 0.010, 0.001, 0.02])
     gap_out = np.array([0.001, 0.005, 0.001, 0.0029, 0.02])
     assert closures_kept(gap_in, gap_out) == (2, 3)

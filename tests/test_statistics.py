@@ -207,6 +207,38 @@ def test_closure_keeping_is_the_same_in_torch_with_a_gradient_for_the_output() -
     assert yt.grad is not None and torch.isfinite(yt.grad).all()
 
 
+@pytest.mark.parametrize("quantile", [0.5, 0.9, 1.0])
+def test_one_share_for_the_take_keeps_each_control_affine_and_a_quantile_of_the_closures(quantile) -> None:
+    lips = _lips()
+    rng = np.random.default_rng(2)
+    t = np.arange(900)
+    # closures of varying depth: how far each must be pulled back differs from one to the next
+    a = np.where((t // 60) % 2 == 0, 0.5, 0.12 * rng.uniform(0, 1, 15).repeat(60))
+    x = np.stack([a + 0.005 * np.sin(t / 3), np.zeros(900), np.sin(t / 7)], 1)
+    y = x * np.array([1.3, 1.0, 1.0]) + np.array([0.1, 0.0, 0.3])  # an affine transfer that opens the mouth
+    kept = keep_closures(x, y, lips.coefficients, lips.offset, take_quantile=quantile)
+    per_frame = keep_closures(x, y, lips.coefficients, lips.offset)
+    shut = lips.gap(x) < CLOSED_GAP
+    share_kept = (lips.gap(kept)[shut] < CLOSED_GAP).mean()
+    assert share_kept >= quantile - 1e-9
+    assert quantile > 0.5 or share_kept < 1.0  # a share that closes half of them leaves some open
+    # one share on every frame: the opening control stays an exact affine function of the input (a
+    # share per frame is not one: over the closed frames it follows each closure's own depth)
+    assert np.corrcoef(x[:, 0], kept[:, 0])[0, 1] > 1 - 1e-9
+    assert np.corrcoef(x[shut, 0], kept[shut, 0])[0, 1] > 1 - 1e-9
+    assert np.corrcoef(x[shut, 0], per_frame[shut, 0])[0, 1] < 0.9
+    assert np.allclose(kept[:, 2], y[:, 2])
+    t_out = keep_closures(torch.tensor(x[None]), torch.tensor(y[None]), torch.tensor(lips.coefficients),
+                          lips.offset, take_quantile=quantile)
+    assert np.allclose(t_out[0].numpy(), kept)
+    open_only = x.copy()
+    open_only[:, 0] = 0.5  # no closed frame: nothing to keep
+    assert np.allclose(keep_closures(open_only, open_only + 0.1, lips.coefficients, lips.offset, take_quantile=0.9),
+                       open_only + 0.1)
+    with pytest.raises(FactsError, match="take_quantile must be in"):
+        keep_closures(x, y, lips.coefficients, lips.offset, take_quantile=1.5)
+
+
 def test_a_transfer_with_a_lip_model_keeps_closures() -> None:
     stats, takes = two_styles()
     lips = _lips()

@@ -214,7 +214,8 @@ def test_a_gain_floor_keeps_a_share_of_the_speech_motion(data, tmp_path):
     assert np.allclose(back, 10.0, rtol=1e-4)
 
 
-@pytest.mark.parametrize("mouth", ["net.mouth_still_below=1e-4", "net.mouth_gain_floor=0.5"])
+@pytest.mark.parametrize("mouth", ["net.mouth_still_below=1e-4", "net.mouth_gain_floor=0.5",
+                                   "net.closure_quantile=0.9"])
 def test_the_mouths_options_export_with_parity(data, tmp_path, mouth):
     run = tmp_path / "g"
     assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(run), *RECIPE, "steps=2",
@@ -340,6 +341,11 @@ def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     assert smoother.options.residual_window == 31  # half a second at 60 fps, centred
     assert _trainer(store, tmp_path / "g", ["net.residual_seconds=0", "steps=1"]).nets["generator"] \
         .options.residual_window == 1
+    with pytest.raises(FactsError, match="net.closure_quantile sets how net.keep_closures keeps closed lips"):
+        _trainer(store, tmp_path / "q", ["net.keep_closures=false", "net.closure_quantile=0.9", "steps=1"])
+    with pytest.raises(FactsError, match="net.closure_quantile belongs to a generator on a statistical base"):
+        StarGANTrainer(load_config(None, ["net.closure_quantile=0.9", "loss.mouth=none", "steps=1"]), store,
+                       tmp_path / "r", CPU)
     with pytest.raises(FactsError, match="net.still_only_group narrows net.still_only"):
         _trainer(store, tmp_path / "d", ["net.still_only=false", "net.still_only_group=mouth", "steps=1"])
     with pytest.raises(FactsError, match="net.still_only belongs to a generator on a statistical base"):

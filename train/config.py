@@ -143,6 +143,10 @@ class NetConfig:
     """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
     lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and
     its export."""
+    closure_quantile: float = 0.0
+    """With ``keep_closures``: in (0, 1], one closure correction for the whole take (in training, the
+    window), the share that closes this quantile of its closed frames, so each lip-gap control stays
+    an affine function of the input and its transfer (0: a share per frame, every closed frame kept)."""
     zero_out: bool = False
     """G's output layer (the trunk's change) starts at zero, so G starts as its skip connection
     and style path alone (false: PyTorch's default initialisation, the paper's)."""
@@ -332,6 +336,7 @@ _LIMITS: dict[str, tuple[typing.Callable[[float], bool], str]] = {
     "net.residual_seconds": _AT_LEAST_0,
     "net.mouth_still_below": _AT_LEAST_0,
     "net.mouth_gain_floor": _AT_LEAST_0,
+    "net.closure_quantile": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
     "steps": _AT_LEAST_0,
     "epochs": _POSITIVE,
     "batch_size": _AT_LEAST_1,

@@ -161,6 +161,9 @@ class GeneratorOptions:
     stillness gate holds to the statistic where they move (empty: every control)."""
     keep_closures: float = 0.0
     """With ``base``: ``net.keep_closures`` on, as the frames a closure correction fades over (0: off)."""
+    closure_quantile: float = 0.0
+    """With ``keep_closures``: one closure share for the whole take, this quantile of the shares its
+    closed frames need (``net.closure_quantile``; 0: a share per frame)."""
     mouth_gain_floor: float = 0.0
     """With ``base``: the least gain the base's moment matching gives a ``gain_floor_columns`` control
     (``net.mouth_gain_floor``; 0: moment matching's own gain)."""
@@ -180,6 +183,8 @@ class GeneratorOptions:
         if bool(self.mouth_columns) != (self.mouth_still_below > 0) or (self.mouth_columns and not self.still_only):
             raise ValueError("the generator options mouth_still_below (> 0) and mouth_columns go together, "
                              "with still_only")
+        if not 0.0 <= self.closure_quantile <= 1.0 or (self.closure_quantile > 0 and not self.keep_closures > 0):
+            raise ValueError("the generator option closure_quantile is in [0, 1] and needs keep_closures")
         if bool(self.gain_floor_columns) != (self.mouth_gain_floor > 0):
             raise ValueError("the generator options mouth_gain_floor (> 0) and gain_floor_columns go together")
         for option, on in (("still_only", self.still_only), ("keep_closures", self.keep_closures > 0),
@@ -372,7 +377,7 @@ class Generator(nn.Module):
             self.base = MomentBase(n, spec.axis_sizes, tuple(floor))
         self.closures: ClosureKeeper | None = None
         if options.keep_closures:
-            self.closures = ClosureKeeper(n, options.keep_closures)
+            self.closures = ClosureKeeper(n, options.keep_closures, options.closure_quantile)
         # Raw spread per normalised unit (the dataset's std), set by the trainer: stillness is read in raw units.
         self.register_buffer("raw_std", torch.ones(n) if options.still_only else None)
         # Column masks derived from the options, so not kept in checkpoints: where the stillness gate

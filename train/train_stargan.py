@@ -186,6 +186,7 @@ class StarGANTrainer(Trainer):
                         ("net.mouth_still_below", net.mouth_still_below > 0),
                         ("net.mouth_gain_floor", net.mouth_gain_floor > 0),
                         ("net.keep_closures", net.keep_closures),
+                        ("net.closure_quantile", net.closure_quantile > 0),
                         ("net.residual_seconds", net.residual_seconds != NetConfig.residual_seconds),
                         ("loss.lambda_residual", self.cfg.loss.lambda_residual > 0)):
             if on:
@@ -208,6 +209,9 @@ class StarGANTrainer(Trainer):
         if clash:
             raise FactsError(f"net.base={net.base} starts G from the statistics' transfer, which replaces the style "
                              f"path: turn off {', '.join(clash)}")
+        if net.closure_quantile > 0 and not net.keep_closures:
+            raise FactsError("net.closure_quantile sets how net.keep_closures keeps closed lips: set "
+                             "net.keep_closures=true")
         if net.keep_closures and self.lip_gap is None:
             raise FactsError("net.keep_closures needs the face mesh's lip gap (facts train stargan computes it from "
                              "the bundled ARKit face, or from --mesh)")
@@ -239,7 +243,8 @@ class StarGANTrainer(Trainer):
                                 gain_floor_columns=floored,
                                 still_only=net.still_only, still_below=net.still_below, still_group=group,
                                 mouth_still_below=net.mouth_still_below if mouth else 0.0, mouth_columns=mouth,
-                                keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0)
+                                keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0,
+                                closure_quantile=net.closure_quantile)
 
     def _affine_options(self) -> dict[str, Any]:
         """``net.affine_group`` as its columns and, with ``net.affine_pivot = rest``, their rest pose."""
