@@ -141,7 +141,9 @@ def mouth_correlation(x: np.ndarray, y: np.ndarray, columns: list[int], still_ou
     ``still_outputs=False`` leaves out the columns the output holds still as well (a target style
     whose takes never move a control makes it still: the mouth's motion that is left, read alone).
     """
-    values = [pearson(x[:, c], y[:, c]) for c in columns if still_outputs or np.std(y[:, c]) >= 1e-12]
+    # the spread in float64, as pearson reads it: a still float32 column's own std is rounding, not motion
+    values = [pearson(x[:, c], y[:, c]) for c in columns
+              if still_outputs or np.asarray(y[:, c], np.float64).std() >= 1e-12]
     kept = [v for v in values if v is not None]
     return float(np.mean(kept)) if kept else None
 

@@ -150,7 +150,7 @@ def table(rows: dict[str, list[dict]]) -> list[str]:
         n = sum(g["n"] for g in got)
         def mean(k: str) -> float:
             values = [g[k] for g in got if g.get(k) is not None]
-            return sum(values) / max(1, len(values))
+            return sum(values) / len(values) if values else float("nan")
 
         judged = " | ".join(f"{sum(g[j] for g in got)}/{n}" for j in JUDGES)
         lines.append(f"| {method.replace('_', ' ')} | {judged} | {mean('closures_kept'):.3f} | "

@@ -145,8 +145,11 @@ def closure_share(
 def take_share(share: torch.Tensor, closed: torch.Tensor, quantile: float) -> torch.Tensor:
     """Per take, the ``quantile`` (nearest rank) of ``share [..., T]`` over the frames where ``closed``
     (0 for a take with none), broadcast back to ``[..., T]``; exportable to ONNX (a sort and a gather)."""
+    if share.shape[-1] == 0:
+        return share
     ranked, _ = torch.sort(torch.where(closed, share, torch.full_like(share, -1.0)), dim=-1)
-    n_closed = closed.to(share.dtype).sum(-1, keepdim=True)
+    # the rank in float64: in float32 0.3 * 50 is a hair over 15, and the ceiling would take the 16th
+    n_closed = closed.to(torch.float64).sum(-1, keepdim=True)
     n_open = share.shape[-1] - n_closed
     rank = n_open + torch.clamp(torch.ceil(quantile * n_closed) - 1.0, min=0.0)
     rank = torch.minimum(rank, torch.full_like(rank, share.shape[-1] - 1))

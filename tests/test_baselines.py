@@ -84,6 +84,12 @@ def test_content_metrics_known_answers() -> None:
     held = np.stack([2 * t, np.full(50, 0.1), t], axis=1)  # the second control held still by the output
     assert mouth_correlation(x, held, [0, 1]) == pytest.approx(0.5)  # a still output counts 0
     assert mouth_correlation(x, held, [0, 1], still_outputs=False) == pytest.approx(1.0)  # or is left out
+    # a model's float32 output held at a value float32 cannot hold exactly is still, not moving by rounding
+    long = np.linspace(0, 1, 1000)
+    x_long = np.stack([long, np.sin(7 * long)], axis=1)
+    held32 = np.stack([2 * long, np.full(1000, 0.1)], axis=1).astype(np.float32)
+    assert np.std(held32[:, 1]) > 0
+    assert mouth_correlation(x_long, held32, [0, 1], still_outputs=False) == pytest.approx(1.0)
     gap_in = np.array([0.001, 0.002, 0.010, 0.001, 0.02])
     gap_out = np.array([0.001, 0.005, 0.001, 0.0029, 0.02])
     assert closures_kept(gap_in, gap_out) == (2, 3)

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from facts.devkit.signals import ar_noise
-from facts.statistics.closure import CLOSED_GAP, ROOM, LipGapModel, keep_closures
+from facts.statistics.closure import CLOSED_GAP, ROOM, LipGapModel, keep_closures, take_share
 from facts.statistics.fit import StyleStatistics, read_statistics, write_statistics
 from facts.statistics.methods import transfer_by_statistics
 from facts.statistics.performer import Performer, on_performer, performer_offset
@@ -231,12 +231,25 @@ def test_one_share_for_the_take_keeps_each_control_affine_and_a_quantile_of_the_
     t_out = keep_closures(torch.tensor(x[None]), torch.tensor(y[None]), torch.tensor(lips.coefficients),
                           lips.offset, take_quantile=quantile)
     assert np.allclose(t_out[0].numpy(), kept)
+    t32 = keep_closures(torch.tensor(x[None], dtype=torch.float32), torch.tensor(y[None], dtype=torch.float32),
+                        torch.tensor(lips.coefficients, dtype=torch.float32), lips.offset, take_quantile=quantile)
+    assert np.allclose(t32[0].numpy(), kept, atol=1e-5)  # the rank is the same in float32 (the export's)
     open_only = x.copy()
     open_only[:, 0] = 0.5  # no closed frame: nothing to keep
     assert np.allclose(keep_closures(open_only, open_only + 0.1, lips.coefficients, lips.offset, take_quantile=0.9),
                        open_only + 0.1)
     with pytest.raises(FactsError, match="take_quantile must be in"):
         keep_closures(x, y, lips.coefficients, lips.offset, take_quantile=1.5)
+
+
+def test_the_take_share_is_the_nearest_rank_in_float32_too() -> None:
+    share = torch.arange(1, 51, dtype=torch.float32)[None] / 100  # 50 closed frames needing 0.01 .. 0.50
+    closed = torch.ones_like(share, dtype=torch.bool)
+    # 0.3 * 50 is 15 (in float32 a hair over it): the 15th smallest share, not the 16th
+    assert float(take_share(share, closed, 0.3)[0, 0]) == pytest.approx(0.15)
+    assert float(take_share(share, closed, 1.0)[0, 0]) == pytest.approx(0.50)
+    assert float(take_share(share, ~closed, 0.9)[0, 0]) == 0.0  # no closed frame: nothing to keep
+    assert take_share(share[:, :0], closed[:, :0], 0.9).shape == (1, 0)
 
 
 def test_a_transfer_with_a_lip_model_keeps_closures() -> None:
