@@ -44,8 +44,9 @@ class SplitJudges:
     def __init__(self, store: Any, split: str = "train", reference_style: Mapping[int, int] | None = None) -> None:
         self.axes = [(n, tuple(labels)) for n, labels in store.style_axes]
         self.fps = float(store.fps)
-        self.performer = performer_column([n for n, _ in self.axes])
-        self._axis = None if self.performer is None else [n for n, _ in self.axes].index(self.performer)
+        names = [n for n, _ in self.axes]
+        column = performer_column(names)
+        self._axis = None if column is None else names.index(column)
         rows = store.takes.in_split(split)
         if len(rows) == 0:
             raise FactsError(f"{store.path}: the {split} split has no takes to fit the judges on")

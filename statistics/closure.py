@@ -153,8 +153,8 @@ def take_share(share: torch.Tensor, closed: torch.Tensor, quantile: float) -> to
     n_open = share.shape[-1] - n_closed
     rank = n_open + torch.clamp(torch.ceil(quantile * n_closed) - 1.0, min=0.0)
     rank = torch.minimum(rank, torch.full_like(rank, share.shape[-1] - 1))
-    value = torch.gather(ranked, -1, rank.to(torch.int64)).clamp_min(0.0)
-    return torch.where(n_closed > 0, value, torch.zeros_like(value)).expand_as(share)
+    # with no closed frame the rank lands on an open one's -1, which the clamp makes 0
+    return torch.gather(ranked, -1, rank.to(torch.int64)).clamp_min(0.0).expand_as(share)
 
 
 def keep_closures(
