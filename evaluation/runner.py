@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from facts.statistics.performer import Performer
-from facts.toolkit.errors import FactsError
+from facts.toolkit.errors import FactsError, FormatError
 
 from .baselines import BASELINES, StyleStats
 from .judging import SplitJudges, take_label
@@ -620,7 +620,10 @@ def held_out_takes(manifest: Any, store: Any) -> list[HeldOutTake]:
             if label not in names:
                 raise FactsError(f"{where}: style {axis}={label!r} is not one of the dataset's ({', '.join(names)})")
             labels.append(list(names).index(label))
-        values = dataset_frames(row.animation, store, where, fps=row.fps, names=row.names)
+        try:
+            values = dataset_frames(row.animation, store, where, fps=row.fps, names=row.names)
+        except FormatError as e:
+            raise FactsError(f"{where}: {e}") from None
         out.append(HeldOutTake(row.take, values, np.asarray(labels, np.int64), row.styles.get(who) if who else None))
     if not out:
         raise FactsError(f"{m.path}: no takes")

@@ -29,9 +29,9 @@ from typing import Any, Callable
 import numpy as np
 
 from facts.toolkit.errors import FactsError, FormatError
-from facts.toolkit.input_files import check_input
 
 from .model_card import check_card, style_width
+from .versions import check_model_file
 
 BACKENDS = ("onnx", "torch")
 
@@ -145,7 +145,7 @@ def open_generator(path: str | Path, backend: str = "onnx", threads: int | None 
     path = Path(path)
     if backend not in BACKENDS:
         raise FactsError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
-    check_input(path, "model file")
+    check_model_file(path)
     if path.suffix.lower() == ".onnx":
         if backend == "torch":
             raise FactsError(f"{path}: the torch backend needs a training checkpoint (.safetensors), not an ONNX file")
@@ -201,7 +201,7 @@ class StreamingGenerator:
 def open_streaming(path: str | Path, threads: int | None = None) -> StreamingGenerator:
     """Open an ONNX export made with ``facts export-onnx --streaming``."""
     path = Path(path)
-    check_input(path, "model file")
+    check_model_file(path)
     if path.suffix.lower() != ".onnx":
         raise FactsError(f"{path}: needs a streaming ONNX export (facts export-onnx CKPT -o stream.onnx --streaming)")
     sess, card = _onnx_model(path, threads, streaming=True)

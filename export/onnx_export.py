@@ -20,7 +20,6 @@ slow parity check, so concurrent exports never pick the same one. Raises :class:
 from __future__ import annotations
 
 import io
-import re
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -39,11 +38,11 @@ from facts.train.checkpoint import Checkpoint, load_checkpoint
 
 from .graph import GraphIO, graph_for
 from .model_card import build_card, card_text, embed_card, needs_source, sealed_card
+from .versions import parse_version, versions_of
 
 OPSET = 17
 PARITY_TOLERANCE = 1e-4
 PARITY_CASES: tuple[tuple[int, int], ...] = ((1, 30), (3, 30), (1, 1000), (3, 1000))
-_VERSIONED = re.compile(r"^(?P<stem>.+)\.v(?P<n>\d+)$")
 
 
 @dataclass(frozen=True)
@@ -136,18 +135,16 @@ def claim_versioned_path(out: Path, force: bool) -> Iterator[tuple[Path, int]]:
     out = Path(out)
     if out.suffix.lower() != ".onnx":
         raise FactsError(f"{out}: the output must end in .onnx")
-    m = _VERSIONED.match(out.stem)
-    if m:
+    given = parse_version(out)
+    if given:
         if out.exists() and not force:
             raise FactsError(f"{out}: already exists; pass --force to replace it, or omit the version to get a new one")
         with reserve_name(out) as ok:
             if not ok and not (force and out.exists()):
                 raise FactsError(f"{out}: another export is writing it now")
-            yield out, int(m.group("n"))
+            yield out, given[1]
         return
-    taken = [int(v.group("n")) for p in out.parent.glob(f"{out.stem}.v*.onnx")
-             if (v := _VERSIONED.match(p.stem)) and v.group("stem") == out.stem]
-    n = max(taken, default=0) + 1
+    n = max((v for v, _ in versions_of(out)), default=0) + 1
     while True:
         candidate = out.with_name(f"{out.stem}.v{n}.onnx")
         with reserve_name(candidate) as ok:

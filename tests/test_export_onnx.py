@@ -12,6 +12,7 @@ import torch
 
 from facts.cli import main
 from facts.devkit.tiny_models import make_checkpoint
+from facts.export.backends import open_generator
 from facts.export.graph import graph_for
 from facts.export.model_card import card_from_onnx
 from facts.export.onnx_export import PARITY_CASES, example_inputs, export_onnx
@@ -103,6 +104,20 @@ def test_versions_increase_and_explicit_versions_need_force(ckpts, tmp_path):
         export_onnx(ckpts["stargan"], tmp_path / "g.v1.onnx")
     assert a.path.read_bytes() == before
     assert export_onnx(ckpts["stargan"], tmp_path / "g.v1.onnx", force=True).card["export_version"] == 1
+
+
+def test_the_unversioned_name_of_an_export_points_at_its_newest_version(ckpts, tmp_path, capsys):
+    for _ in range(2):
+        export_onnx(ckpts["stargan"], tmp_path / "g.onnx")
+    with pytest.raises(FormatError, match=r"g\.onnx: no such model file; .*newest here is .*g\.v2\.onnx$"):
+        open_generator(tmp_path / "g.onnx")
+    with pytest.raises(FormatError, match=r"h\.onnx: no such model file$"):
+        open_generator(tmp_path / "h.onnx")
+    take = tmp_path / "take.csv"
+    take.write_text("jawOpen\n0.1\n")
+    assert main(["transfer", str(take), "--model", str(tmp_path / "g.onnx"), "--style", "emotion=happy",
+                 "-o", str(tmp_path / "out.csv")]) == 1
+    assert "newest here is" in capsys.readouterr().err
 
 
 def test_cli_export_and_not_ours(ckpts, tmp_path, capsys):

@@ -65,3 +65,17 @@ def test_a_closure_loss_needs_the_lips_gap(takes, tmp_path, capsys):
                  "loss.lambda_closure=1", "loss.mouth=none", "steps=1"]) == 1
     err = capsys.readouterr().err
     assert "loss.lambda_closure needs the lips' gap, and the face mesh" in err and err.count("\n") == 1
+
+
+def test_a_held_out_take_that_is_not_there_is_named_by_its_manifest_line(takes, tmp_path, capsys):
+    run = tmp_path / "g"
+    assert main(["train", "stargan", "--data", str(takes / "ds"), "--run", str(run), "--config", str(RECIPE),
+                 "steps=1", "ckpt.every=1", "threads=1"]) == 0
+    held = tmp_path / "held.csv"  # beside no takes: its rows' paths resolve from its own folder
+    held.write_text((takes / "held.csv").read_text(), encoding="utf-8")
+    capsys.readouterr()
+    assert main(["evaluate", str(run / "final.safetensors"), str(takes / "ds"), "--takes", str(held),
+                 "--no-pictures", "-o", str(tmp_path / "report")]) == 1
+    err = capsys.readouterr().err
+    assert f"{held}: line 2, take 't4': {tmp_path / 't4.csv'}: no such file" in err and err.count("\n") == 1
+    assert not (tmp_path / "report").exists()

@@ -150,3 +150,8 @@ def test_info_says_what_the_time_model_does_with_a_take(takes, tmp_path, capsys)
     fast = retimed_take(takes["dropped frames"], tmp_path / "fast.csv", 120.0, rows=200)
     assert main(["info", "--brief", "--model-fps", "60", str(fast)]) == 0
     assert "rows at 120 fps are faster than a 60 fps model: facts transfer resamples" in capsys.readouterr().out
+    headset = tmp_path / "headset.csv"  # 25 fps rows land 2 or 3 frames apart by their rate alone
+    headset.write_text("time,jawOpen\n" + "".join(f"{i / 25:.2f},0.1\n" for i in range(100)))
+    assert main(["info", "--brief", str(headset)]) == 0
+    out = capsys.readouterr().out
+    assert "rows at 25 fps go 2 or 3 frames apart (2.4 a row on average)" in out and "slow clock" not in out

@@ -218,11 +218,17 @@ def grid_effect(clip: Clip, fps: float, reset_after: float = DEFAULT_RESET_AFTER
     steps = np.diff(plan.frame[live])[np.diff(plan.segment[live]) == 0]
     if not steps.size:
         return None
-    typical = int(np.median(steps))
-    extra = int(np.sum(steps - typical, where=steps > typical))
+    # A take slower than the model by a ratio that is no whole number (25 fps on 60) goes
+    # floor(ratio) or ceil(ratio) frames a row by its rate alone: only steps beyond that are
+    # dropped frames or a slow clock.
+    ratio = fps / clip.fps if clip.fps > 0 else float(np.median(steps))
+    lo, hi = (round(ratio),) * 2 if abs(ratio - round(ratio)) < 0.01 else (int(np.floor(ratio)), int(np.ceil(ratio)))
+    extra = int(np.sum(steps - hi, where=steps > hi))
     parts = []
+    if lo != hi and np.any(steps != steps[0]):
+        parts.append(f"rows at {clip.fps:g} fps go {lo} or {hi} frames apart ({ratio:.3g} a row on average)")
     if extra:
-        parts.append(f"{extra} in-between frame{'s' if extra != 1 else ''} beyond {typical} a row "
+        parts.append(f"{extra} in-between frame{'s' if extra != 1 else ''} beyond {hi} a row "
                      "(dropped frames or a slow clock)")
     if plan.stale.any():
         parts.append(f"{int(plan.stale.sum())} stale rows (time not after the row before) keep the output before")
