@@ -164,5 +164,6 @@ def _lip_gap(cfg: Any, store: Any, mesh_dir: Path | None) -> tuple[Any, str]:
             raise FactsError(f"loss.lambda_closure needs the lips' gap, and {why}")
         cfg.net.keep_closures = False
         cfg.net.closure_quantile = 0.0
+        cfg.net.closure_group = ""
         return None, f"closures: not kept ({why}); net.keep_closures is off for this run"
     return gap, ""

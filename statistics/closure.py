@@ -26,7 +26,10 @@ With ``take_quantile`` (``q`` in (0, 1]) the share is one number for the whole t
 ``q``-quantile (nearest rank) of the shares its closed frames need, so at least ``q`` of them come
 out closed. A share that varies from frame to frame mixes the input's mouth and the transfer's,
 which a control's correlation with the input reads as lost motion; one share for the take keeps
-each lip-gap control an affine function of the input and its transfer.
+each lip-gap control an affine function of the input and its transfer. With ``blend`` only some
+lip-gap controls are blended back (the speech controls, say: the jaw and the lips' opening), and
+the others (a smile, a frown) keep the transfer's values; the share then closes what gap they
+leave as well, where the blended controls can.
 
 Raises :class:`~facts.toolkit.errors.FactsError` for a model whose controls do not match, and
 :class:`~facts.toolkit.errors.FormatError` for a damaged one in a file.
@@ -124,17 +127,20 @@ def _envelope(share: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
 
 def closure_share(
     gap_in: torch.Tensor, room: torch.Tensor, closed: float = CLOSED_GAP, margin: float = MARGIN, band: float = BAND,
+    rest: torch.Tensor | float = 0.0,
 ) -> torch.Tensor:
     """Per frame, the share of the way back to the input that closes the output's lips (0 where nothing is needed).
 
-    ``room`` is how much more open the output's lips are than the input's (the output's gap minus
-    the input's, taken from the controls' difference so that two rounded gaps do not cancel). The
+    ``room`` is how much more open the blended controls leave the output's lips than the input's
+    (taken from the controls' difference so that two rounded gaps do not cancel), ``rest`` what
+    the controls that are not blended add to the gap (0 when every lip-gap control is). The
     output's gap may reach ``margin * closed`` where the input's is under ``closed``, and
-    ``margin * closed / (1 - u)`` where it is ``u`` of the way across the ``band`` above it.
+    ``margin * closed / (1 - u)`` where it is ``u`` of the way across the ``band`` above it; where
+    ``rest`` alone passes that, the share is 1.
     """
     u = ((gap_in - closed) / max(band, 1e-12)).clamp(0.0, 1.0)
     ceiling = margin * closed / (1.0 - u).clamp_min(1e-6)
-    excess = gap_in + room - ceiling
+    excess = gap_in + rest + room - ceiling
     need = (u < 1.0) & (excess > 0) & (room > 0)
     share = torch.where(need, excess / torch.where(need, room, torch.ones_like(room)), torch.zeros_like(room))
     # Where the output's lips are barely more open than the input's the blend fades to nothing, so a
@@ -167,12 +173,15 @@ def keep_closures(
     spread: float = SPREAD,
     fps: float = 60.0,
     take_quantile: float = 0.0,
+    blend: Any = None,
 ) -> Any:
     """``y`` with the lips closed wherever ``x``'s are (see the module doc); same type and shape as ``y``.
 
     ``x`` and ``y`` are ``[..., T, N]`` (torch or NumPy), ``coef`` the lip-gap coefficients ``[N]``;
-    ``take_quantile`` in (0, 1] gives one share per take (module doc), 0 a share per frame. A torch
-    output keeps ``y``'s gradient (the share itself is computed without one).
+    ``take_quantile`` in (0, 1] gives one share per take (module doc), 0 a share per frame.
+    ``blend`` (a boolean mask ``[N]``; None: every control) limits the blend to those lip-gap
+    controls: the others keep the output's values, and the share closes the gap they leave too
+    where it can. A torch output keeps ``y``'s gradient (the share itself is computed without one).
     """
     if not 0.0 <= take_quantile <= 1.0:
         raise FactsError(f"keep_closures: take_quantile must be in [0, 1], got {take_quantile}")
@@ -183,14 +192,20 @@ def keep_closures(
     if c.shape[-1] != yt.shape[-1] or xt.shape != yt.shape:
         raise FactsError(f"keep_closures: input {tuple(xt.shape)}, output {tuple(yt.shape)} and "
                          f"{c.shape[-1]} coefficients do not fit together")
+    mask = (c != 0).to(yt.dtype)
+    if blend is not None:
+        chosen = torch.as_tensor(np.asarray(blend, bool) if not torch.is_tensor(blend) else blend)
+        if chosen.shape != c.shape:
+            raise FactsError(f"keep_closures: a blend mask of {tuple(chosen.shape)} for {c.shape[-1]} controls")
+        mask = mask * chosen.to(yt.dtype)
     with torch.no_grad():
         gx = offset + xt.to(yt.dtype) @ c
-        room = (yt - xt.to(yt.dtype)) @ c
-        need = closure_share(gx, room, closed, margin)
+        change = yt - xt.to(yt.dtype)
+        room = change @ (c * mask)
+        need = closure_share(gx, room, closed, margin, rest=change @ (c * (1.0 - mask)) if blend is not None else 0.0)
         if take_quantile > 0:
             share = take_share(need, gx < closed, take_quantile)
         else:
             share = _envelope(need, spread_weights(spread, fps).to(yt.dtype))
-    mask = (c != 0).to(yt.dtype)
     out = yt + (share[..., None] * mask) * (xt.to(yt.dtype) - yt)
     return out.numpy().astype(np.asarray(y).dtype) if as_numpy else out

@@ -242,6 +242,31 @@ def test_one_share_for_the_take_keeps_each_control_affine_and_a_quantile_of_the_
         keep_closures(x, y, lips.coefficients, lips.offset, take_quantile=1.5)
 
 
+def test_a_blend_mask_leaves_the_other_lip_controls_as_transferred_and_closes_what_they_leave() -> None:
+    lips = _lips()
+    t = np.arange(600)
+    x = np.stack([np.where((t // 100) % 2 == 0, 0.0, 0.5), np.zeros(600), np.sin(t / 7)], 1)
+    # the transfer opens the lips (a) and relaxes the press (b), which opens them a little more
+    y = x + np.array([0.2, -0.5, 0.3])
+    only_a = np.array([True, False, False])
+    for quantile in (0.0, 0.9):
+        kept = keep_closures(x, y, lips.coefficients, lips.offset, take_quantile=quantile, blend=only_a)
+        assert np.array_equal(kept[:, 1:], y[:, 1:])  # b and c as transferred
+        shut = lips.gap(x) < CLOSED_GAP
+        assert (lips.gap(kept)[shut] < CLOSED_GAP).mean() >= max(quantile, 0.99)  # b's opening closed by a
+        everything = keep_closures(x, y, lips.coefficients, lips.offset, take_quantile=quantile)
+        assert not np.allclose(everything[:, 1], y[:, 1])  # without the mask b is blended back too
+    # a press that opens the lips beyond what the blended control can give back: the share stops at 1
+    wide = x + np.array([0.2, -5.0, 0.0])
+    kept = keep_closures(x, wide, lips.coefficients, lips.offset, blend=only_a)
+    assert np.allclose(kept[shut, 0], x[shut, 0]) and (lips.gap(kept)[shut] >= CLOSED_GAP).all()
+    t_out = keep_closures(torch.tensor(x), torch.tensor(y), torch.tensor(lips.coefficients), lips.offset,
+                          blend=torch.tensor(only_a))
+    assert np.allclose(t_out.numpy(), keep_closures(x, y, lips.coefficients, lips.offset, blend=only_a))
+    with pytest.raises(FactsError, match="a blend mask of"):
+        keep_closures(x, y, lips.coefficients, lips.offset, blend=only_a[:2])
+
+
 def test_the_take_share_is_the_nearest_rank_in_float32_too() -> None:
     share = torch.arange(1, 51, dtype=torch.float32)[None] / 100  # 50 closed frames needing 0.01 .. 0.50
     closed = torch.ones_like(share, dtype=torch.bool)

@@ -215,11 +215,11 @@ def test_a_gain_floor_keeps_a_share_of_the_speech_motion(data, tmp_path):
 
 
 @pytest.mark.parametrize("mouth", ["net.mouth_still_below=1e-4", "net.mouth_gain_floor=0.5",
-                                   "net.closure_quantile=0.9"])
+                                   "net.closure_quantile=0.9", "net.closure_quantile=0.9 net.closure_group=speech"])
 def test_the_mouths_options_export_with_parity(data, tmp_path, mouth):
     run = tmp_path / "g"
     assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(run), *RECIPE, "steps=2",
-                 "ckpt.every=2", "net.still_below=1e-3", mouth]) == 0
+                 "ckpt.every=2", "net.still_below=1e-3", *mouth.split()]) == 0
     # export-onnx refuses a graph whose outputs differ from the checkpoint's in evaluation mode
     assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "g.onnx")]) == 0
 
@@ -346,6 +346,14 @@ def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     with pytest.raises(FactsError, match="net.closure_quantile belongs to a generator on a statistical base"):
         StarGANTrainer(load_config(None, ["net.closure_quantile=0.9", "loss.mouth=none", "steps=1"]), store,
                        tmp_path / "r", CPU)
+    speech = _trainer(store, tmp_path / "s", ["net.closure_group=speech", "steps=1"]).nets["generator"]
+    names = list(store.control_names)
+    assert [names[c] for c in speech.options.closure_columns] == [
+        n for n in names if n.startswith(("jaw", "mouthClose", "mouthFunnel", "mouthPucker", "mouthRoll",
+                                          "mouthShrug", "mouthUpper", "mouthLower", "tongue"))]
+    assert speech.closures is not None and int(speech.closures.blend.sum()) == len(speech.options.closure_columns)
+    with pytest.raises(FactsError, match="net.closure_group narrows which controls net.keep_closures blends back"):
+        _trainer(store, tmp_path / "t", ["net.keep_closures=false", "net.closure_group=speech", "steps=1"])
     with pytest.raises(FactsError, match="net.still_only_group narrows net.still_only"):
         _trainer(store, tmp_path / "d", ["net.still_only=false", "net.still_only_group=mouth", "steps=1"])
     with pytest.raises(FactsError, match="net.still_only belongs to a generator on a statistical base"):

@@ -147,6 +147,11 @@ class NetConfig:
     """With ``keep_closures``: in (0, 1], one closure correction for the whole take (in training, the
     window), the share that closes this quantile of its closed frames, so each lip-gap control stays
     an affine function of the input and its transfer (0: a share per frame, every closed frame kept)."""
+    closure_group: str = ""
+    """With ``keep_closures``: a control group (``speech``: the jaw, the tongue and the lips' opening,
+    funnel, pucker and roll) whose controls alone are blended back toward the input to close the
+    lips, so the expression shapes (smile, frown, press, stretch) keep the transfer's values
+    (empty: every control the lips' gap depends on)."""
     zero_out: bool = False
     """G's output layer (the trunk's change) starts at zero, so G starts as its skip connection
     and style path alone (false: PyTorch's default initialisation, the paper's)."""

@@ -164,6 +164,9 @@ class GeneratorOptions:
     closure_quantile: float = 0.0
     """With ``keep_closures``: one closure share for the whole take, this quantile of the shares its
     closed frames need (``net.closure_quantile``; 0: a share per frame)."""
+    closure_columns: tuple[int, ...] = ()
+    """With ``keep_closures``: the columns of ``net.closure_group``'s controls, the only ones blended
+    back toward the input (empty: every lip-gap control)."""
     mouth_gain_floor: float = 0.0
     """With ``base``: the least gain the base's moment matching gives a ``gain_floor_columns`` control
     (``net.mouth_gain_floor``; 0: moment matching's own gain)."""
@@ -185,6 +188,8 @@ class GeneratorOptions:
                              "with still_only")
         if not 0.0 <= self.closure_quantile <= 1.0 or (self.closure_quantile > 0 and not self.keep_closures > 0):
             raise ValueError("the generator option closure_quantile is in [0, 1] and needs keep_closures")
+        if self.closure_columns and not self.keep_closures > 0:
+            raise ValueError("the generator option closure_columns narrows keep_closures: it needs keep_closures")
         if bool(self.gain_floor_columns) != (self.mouth_gain_floor > 0):
             raise ValueError("the generator options mouth_gain_floor (> 0) and gain_floor_columns go together")
         for option, on in (("still_only", self.still_only), ("keep_closures", self.keep_closures > 0),
@@ -224,6 +229,7 @@ class GeneratorOptions:
         d["still_group"] = list(self.still_group)
         d["mouth_columns"] = list(self.mouth_columns)
         d["gain_floor_columns"] = list(self.gain_floor_columns)
+        d["closure_columns"] = list(self.closure_columns)
         d["viseme_path"] = None if self.viseme_path is None else self.viseme_path.to_json()
         return d
 
@@ -237,6 +243,7 @@ class GeneratorOptions:
         d["still_group"] = tuple(int(c) for c in d.get("still_group", ()))
         d["mouth_columns"] = tuple(int(c) for c in d.get("mouth_columns", ()))
         d["gain_floor_columns"] = tuple(int(c) for c in d.get("gain_floor_columns", ()))
+        d["closure_columns"] = tuple(int(c) for c in d.get("closure_columns", ()))
         if d.get("viseme_path") is not None:
             d["viseme_path"] = VisemeReader.from_json(d["viseme_path"])
         return cls(**d)
@@ -377,7 +384,7 @@ class Generator(nn.Module):
             self.base = MomentBase(n, spec.axis_sizes, tuple(floor))
         self.closures: ClosureKeeper | None = None
         if options.keep_closures:
-            self.closures = ClosureKeeper(n, options.keep_closures, options.closure_quantile)
+            self.closures = ClosureKeeper(n, options.keep_closures, options.closure_quantile, options.closure_columns)
         # Raw spread per normalised unit (the dataset's std), set by the trainer: stillness is read in raw units.
         self.register_buffer("raw_std", torch.ones(n) if options.still_only else None)
         # Column masks derived from the options, so not kept in checkpoints: where the stillness gate

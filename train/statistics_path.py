@@ -125,16 +125,21 @@ class MomentBase(nn.Module):
 class ClosureKeeper(nn.Module):
     """Closed lips kept closed (see the module doc); ``coef`` and ``offset`` are the lip gap in
     normalised units (persistent buffers, set by the trainer from the face mesh); ``spread`` the
-    frames over which a correction fades in and out; ``quantile`` (> 0) one share for the whole take."""
+    frames over which a correction fades in and out; ``quantile`` (> 0) one share for the whole take;
+    ``columns`` the controls blended back (``net.closure_group``; empty: every lip-gap control)."""
 
-    def __init__(self, n_controls: int, spread: float, quantile: float = 0.0) -> None:
+    def __init__(self, n_controls: int, spread: float, quantile: float = 0.0, columns: tuple[int, ...] = ()) -> None:
         super().__init__()
         self.spread = float(spread)
         self.quantile = float(quantile)
         self.register_buffer("coef", torch.zeros(n_controls))
         self.register_buffer("offset", torch.zeros(()))
+        # Which controls are blended back (net.closure_group); derived from the options, so not kept in checkpoints.
+        blend = torch.zeros(n_controls, dtype=torch.bool)
+        blend[list(columns)] = True
+        self.register_buffer("blend", blend if columns else None, persistent=False)
 
     def forward(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         # keep_closures reads the spread in frames at 60 fps: at that rate it is this spread's own.
         return keep_closures(x, y, self.coef.to(y.dtype), float(self.offset), CLOSED_GAP, MARGIN, self.spread, 60.0,
-                             self.quantile)
+                             self.quantile, self.blend)

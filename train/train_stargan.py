@@ -187,6 +187,7 @@ class StarGANTrainer(Trainer):
                         ("net.mouth_gain_floor", net.mouth_gain_floor > 0),
                         ("net.keep_closures", net.keep_closures),
                         ("net.closure_quantile", net.closure_quantile > 0),
+                        ("net.closure_group", net.closure_group),
                         ("net.residual_seconds", net.residual_seconds != NetConfig.residual_seconds),
                         ("loss.lambda_residual", self.cfg.loss.lambda_residual > 0)):
             if on:
@@ -212,6 +213,9 @@ class StarGANTrainer(Trainer):
         if net.closure_quantile > 0 and not net.keep_closures:
             raise FactsError("net.closure_quantile sets how net.keep_closures keeps closed lips: set "
                              "net.keep_closures=true")
+        if net.closure_group and not net.keep_closures:
+            raise FactsError("net.closure_group narrows which controls net.keep_closures blends back: set "
+                             "net.keep_closures=true")
         if net.keep_closures and self.lip_gap is None:
             raise FactsError("net.keep_closures needs the face mesh's lip gap (facts train stargan computes it from "
                              "the bundled ARKit face, or from --mesh)")
@@ -231,6 +235,10 @@ class StarGANTrainer(Trainer):
                 mouth = tuple(mouth_indices(self.store.rig, self.store.control_names))
             except FactsError:
                 mouth = ()  # a rig without mouth controls: nothing for the key to hold
+        closing: tuple[int, ...] = ()
+        if net.closure_group:
+            closing = tuple(motion_columns(self.store.rig, self.store.control_names, net.closure_group,
+                                           "net.closure_group"))
         floored: tuple[int, ...] = ()
         if net.mouth_gain_floor > 0:
             try:
@@ -244,7 +252,7 @@ class StarGANTrainer(Trainer):
                                 still_only=net.still_only, still_below=net.still_below, still_group=group,
                                 mouth_still_below=net.mouth_still_below if mouth else 0.0, mouth_columns=mouth,
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0,
-                                closure_quantile=net.closure_quantile)
+                                closure_quantile=net.closure_quantile, closure_columns=closing)
 
     def _affine_options(self) -> dict[str, Any]:
         """``net.affine_group`` as its columns and, with ``net.affine_pivot = rest``, their rest pose."""
