@@ -354,6 +354,8 @@ def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     assert speech.closures is not None and int(speech.closures.blend.sum()) == len(speech.options.closure_columns)
     with pytest.raises(FactsError, match="net.closure_group narrows which controls net.keep_closures blends back"):
         _trainer(store, tmp_path / "t", ["net.keep_closures=false", "net.closure_group=speech", "steps=1"])
+    with pytest.raises(FactsError, match="net.closure_group='eyes': none of its controls moves the lips' gap"):
+        _trainer(store, tmp_path / "u", ["net.closure_group=eyes", "steps=1"])
     with pytest.raises(FactsError, match="net.still_only_group narrows net.still_only"):
         _trainer(store, tmp_path / "d", ["net.still_only=false", "net.still_only_group=mouth", "steps=1"])
     with pytest.raises(FactsError, match="net.still_only belongs to a generator on a statistical base"):

@@ -239,6 +239,11 @@ class StarGANTrainer(Trainer):
         if net.closure_group:
             closing = tuple(motion_columns(self.store.rig, self.store.control_names, net.closure_group,
                                            "net.closure_group"))
+            if self.lip_gap is not None:
+                coef = self.lip_gap.for_controls(tuple(self.store.control_names))
+                if not np.any(coef[list(closing)] != 0):
+                    raise FactsError(f"net.closure_group={net.closure_group!r}: none of its controls moves the "
+                                     f"lips' gap on {self.lip_gap.source}, so none could close the lips")
         floored: tuple[int, ...] = ()
         if net.mouth_gain_floor > 0:
             try:
