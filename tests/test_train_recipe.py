@@ -69,6 +69,8 @@ def test_shipped_recipes_load(name):
     if name == "real-takes.toml":
         assert cfg.net.base == "moments" and cfg.net.still_only and cfg.net.keep_closures
         assert cfg.net.still_only_group == "mouth"  # the speech keeps the statistic; the rest may move
+        # closed lips kept by one share for the take, on the speech controls only
+        assert (cfg.net.closure_quantile, cfg.net.closure_group) == (0.9, "speech")
         assert cfg.loss.mouth == "none" and cfg.loss.lambda_cyc == 0.0
 
 
