@@ -202,7 +202,7 @@ def keep_closures(
         gx = offset + xt.to(yt.dtype) @ c
         change = yt - xt.to(yt.dtype)
         room = change @ (c * mask)
-        need = closure_share(gx, room, closed, margin, rest=change @ (c * (1.0 - mask)) if blend is not None else 0.0)
+        need = closure_share(gx, room, closed, margin, rest=change @ (c * (1.0 - mask)))
         if take_quantile > 0:
             share = take_share(need, gx < closed, take_quantile)
         else:

@@ -326,26 +326,18 @@ def _another_performer_through_a_reference(data, tmp_path, model, capsys) -> Non
 
 def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     store = open_dataset(data / "ds")
-    with pytest.raises(FactsError, match="net.still_only_group belongs to a generator on a statistical base"):
-        StarGANTrainer(load_config(None, ["net.still_only_group=mouth", "loss.mouth=none", "steps=1"]), store,
-                       tmp_path / "c", CPU)
-    with pytest.raises(FactsError, match="net.residual_seconds belongs to a generator on a statistical base"):
-        StarGANTrainer(load_config(None, ["net.residual_seconds=0.5", "loss.mouth=none", "steps=1"]), store,
-                       tmp_path / "e", CPU)
+    for key in ("net.still_only=true", "net.still_only_group=mouth", "net.residual_seconds=0.5",
+                "net.mouth_gain_floor=0.5", "net.closure_quantile=0.9", "net.closure_group=speech"):
+        with pytest.raises(FactsError, match=f"{key.split('=')[0]} belongs to a generator on a statistical base"):
+            StarGANTrainer(load_config(None, [key, "loss.mouth=none", "steps=1"]), store, tmp_path / "paper", CPU)
     with pytest.raises(FactsError, match="net.mouth_still_below sets where the mouth counts as still"):
         _trainer(store, tmp_path / "m", ["net.still_only=false", "net.mouth_still_below=1e-4", "steps=1"])
-    with pytest.raises(FactsError, match="net.mouth_gain_floor belongs to a generator on a statistical base"):
-        StarGANTrainer(load_config(None, ["net.mouth_gain_floor=0.5", "loss.mouth=none", "steps=1"]), store,
-                       tmp_path / "h", CPU)
     smoother = _trainer(store, tmp_path / "f", ["net.residual_seconds=0.5", "steps=1"]).nets["generator"]
     assert smoother.options.residual_window == 31  # half a second at 60 fps, centred
     assert _trainer(store, tmp_path / "g", ["net.residual_seconds=0", "steps=1"]).nets["generator"] \
         .options.residual_window == 1
     with pytest.raises(FactsError, match="net.closure_quantile sets how net.keep_closures keeps closed lips"):
         _trainer(store, tmp_path / "q", ["net.keep_closures=false", "net.closure_quantile=0.9", "steps=1"])
-    with pytest.raises(FactsError, match="net.closure_quantile belongs to a generator on a statistical base"):
-        StarGANTrainer(load_config(None, ["net.closure_quantile=0.9", "loss.mouth=none", "steps=1"]), store,
-                       tmp_path / "r", CPU)
     speech = _trainer(store, tmp_path / "s", ["net.closure_group=speech", "steps=1"]).nets["generator"]
     names = list(store.control_names)
     assert [names[c] for c in speech.options.closure_columns] == [
@@ -358,9 +350,6 @@ def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
         _trainer(store, tmp_path / "u", ["net.closure_group=eyes", "steps=1"])
     with pytest.raises(FactsError, match="net.still_only_group narrows net.still_only"):
         _trainer(store, tmp_path / "d", ["net.still_only=false", "net.still_only_group=mouth", "steps=1"])
-    with pytest.raises(FactsError, match="net.still_only belongs to a generator on a statistical base"):
-        StarGANTrainer(load_config(None, ["net.still_only=true", "loss.mouth=none", "steps=1"]), store,
-                       tmp_path / "a", CPU)
     with pytest.raises(FactsError, match="turn off net.style_to_output"):
         _trainer(store, tmp_path / "b", ["net.style_to_output=true", "steps=1"])
 
