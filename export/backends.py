@@ -49,6 +49,9 @@ class Generator:
     _run: Callable[[np.ndarray, np.ndarray], np.ndarray] = field(repr=False)
     needs_source: bool = False
     """Whether ``style`` holds the take's own code before the target's (card ``style_input``)."""
+    closures: dict[str, Any] | None = None
+    """How the model keeps closed lips closed itself (card ``closures``: ``take_quantile`` and
+    ``controls``), or None when it does not (or its card, of version 2, does not say)."""
 
     def run(self, controls: np.ndarray, style: np.ndarray) -> np.ndarray:
         """Transfer raw ``controls [B, T, N]`` to the styles ``style [B, C]`` (``[B, 2C]``: source, target)."""
@@ -137,7 +140,7 @@ def _from_card(source: Path, backend: str, card: dict[str, Any], run) -> Generat
     _check_generator(source, card)
     axes = [(a["name"], tuple(a["labels"])) for a in card["style_axes"]]
     return Generator(source, backend, tuple(card["controls"]), card["rig"], float(card["fps"]), axes, run,
-                     card.get("style_input") == "source+target")
+                     card.get("style_input") == "source+target", card.get("closures"))
 
 
 def open_generator(path: str | Path, backend: str = "onnx", threads: int | None = None) -> Generator:

@@ -1,8 +1,10 @@
 """Model cards: what an exported ONNX model expects and produces, beside it and inside it.
 
-A card (schema ``facts.model-card`` version 2) is a JSON object with the export version, what
+A card (schema ``facts.model-card`` version 3) is a JSON object with the export version, what
 was exported, control names in order, rig and fps, the style axes with their code layout,
-the inputs and outputs, the checkpoint it came from (path, SHA-256, step), the measured
+the inputs and outputs, how a generator keeps closed lips closed itself (``closures``: the
+take quantile and the controls it blends back, or null when it does not; version 2 cards, read
+as well, lack it), the checkpoint it came from (path, SHA-256, step), the measured
 parity error and ``model_sha256``: the SHA-256 of the ONNX graph (the model without its
 ``metadata_props``) followed by the card itself (without that field). The card is as much
 part of the model as its weights (it says which column is which control, the rate, the
@@ -42,8 +44,8 @@ if TYPE_CHECKING:
     from facts.train.checkpoint import Checkpoint
 
 SCHEMA = "facts.model-card"
-VERSION = 2
-KNOWN_VERSIONS = (2,)
+VERSION = 3
+KNOWN_VERSIONS = (2, 3)
 METADATA_KEY = "facts.model_card"
 HASH_KEY = "model_sha256"
 #: What an export can hold.
@@ -71,6 +73,8 @@ CARD_SPEC = Obj({
     "outputs": List(_NAMED, min_len=1),
     "checkpoint": Obj({"path": Str(empty=True), "sha256": Str(empty=True), "step": Num(0, whole=True)}),
     "parity": Nullable(Obj({"max_abs_error": Num(0)})),
+}, optional={
+    "closures": Nullable(Obj({"take_quantile": Num(0, 1), "controls": List(Str(), min_len=1, unique=True)})),
 })
 """The fields a card must hold, and their types and ranges (:mod:`facts.toolkit.json_input`)."""
 
@@ -92,6 +96,18 @@ def needs_source(ckpt: Any) -> bool:
     """Whether a checkpoint's generator reads the take's own style code before the target's (``net.base``)."""
     spec = ckpt.specs.get("generator") if ckpt.kind == "stargan" else None
     return bool(spec is not None and spec.generator.base)
+
+
+def closure_keeping(ckpt: Any) -> dict[str, Any] | None:
+    """A checkpoint's generator's own way of keeping closed lips closed (``net.keep_closures``) as the
+    card's ``closures`` field, or None when it does not keep them."""
+    spec = ckpt.specs.get("generator") if ckpt.kind == "stargan" else None
+    options = spec.generator if spec is not None else None
+    if options is None or not options.keep_closures > 0:
+        return None
+    controls = list(ckpt.data.controls)
+    chosen = [controls[c] for c in options.closure_columns] if options.closure_columns else controls
+    return {"take_quantile": float(options.closure_quantile), "controls": chosen}
 
 
 def style_width(card: dict[str, Any]) -> int:
@@ -133,6 +149,7 @@ def build_card(
         "style_input": "source+target" if needs_source(ckpt) else "target",
         "visemes": ckpt.header.get("data", {}).get("visemes"),
         "hidden": hidden,
+        "closures": closure_keeping(ckpt) if what == "generator" else None,
         # Lists, not objects: the card is written with sorted keys and the order matters.
         "inputs": [{"name": n, "description": _IO_DOC["controls_in" if n == "controls" else n]} for n in inputs],
         "outputs": [{"name": n, "description": _IO_DOC[n]} for n in outputs],
@@ -205,6 +222,12 @@ def check_card(card: Any, source: str | Path) -> dict[str, Any]:
     if card.get("version") not in KNOWN_VERSIONS:
         raise SchemaVersionError(source, SCHEMA, card.get("version"), KNOWN_VERSIONS)
     check(card, CARD_SPEC, source, "model card")
+    if card["version"] >= 3 and "closures" not in card:
+        raise FormatError(source, "a model card of version 3 without its 'closures' field (damaged or edited?)")
+    unknown = set((card.get("closures") or {}).get("controls", ())) - set(card["controls"])
+    if unknown:
+        raise FormatError(source, f"model card field 'closures' names controls the model does not have: "
+                          f"{', '.join(sorted(unknown))}")
     offset = 0
     for k, axis in enumerate(card["style_axes"]):
         if axis["offset"] != offset or axis["size"] != len(axis["labels"]):

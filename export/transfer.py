@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from facts.datasets.styles import encode
+from facts.statistics.closure import ClosureKeeping
 from facts.statistics.fit import StyleStatistics
 from facts.statistics.methods import transfer_by_statistics
 from facts.statistics.performer import Performer
@@ -155,7 +156,8 @@ def on_performer_run(
     if not gen.needs_source:
         return lambda frames: performer.run(frames, run)
     own = dict(source or {})
-    return lambda frames: performer.run_on_statistics(frames, run, own, {**own, **target}, strength)
+    closures = ClosureKeeping.from_json(gen.closures)
+    return lambda frames: performer.run_on_statistics(frames, run, own, {**own, **target}, strength, closures)
 
 
 def run_on_clip(

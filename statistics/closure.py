@@ -29,7 +29,9 @@ which a control's correlation with the input reads as lost motion; one share for
 each lip-gap control an affine function of the input and its transfer. With ``blend`` only some
 lip-gap controls are blended back (the speech controls, say: the jaw and the lips' opening), and
 the others (a smile, a frown) keep the transfer's values; the share then closes what gap they
-leave as well, where the blended controls can.
+leave as well, where the blended controls can. :class:`ClosureKeeping` names one such choice (the
+quantile and the blended controls) so that a generator's way can be kept again outside it (a
+transfer run relative to a performer's reference take).
 
 Raises :class:`~facts.toolkit.errors.FactsError` for a model whose controls do not match, and
 :class:`~facts.toolkit.errors.FormatError` for a damaged one in a file.
@@ -99,6 +101,31 @@ class LipGapModel:
         if len(names) != len(coef) or not all(math.isfinite(v) for v in (offset, *coef)):
             raise FormatError(where, "lip_gap: names and coef differ in length, or a value is not finite")
         return cls(names, offset, coef, str(d.get("source", where)))
+
+
+@dataclass(frozen=True)
+class ClosureKeeping:
+    """How closed lips are kept closed: :func:`keep_closures`' ``take_quantile`` and the controls it
+    blends back (``blend``). :meth:`apply` runs it; ``None`` where a caller takes one stands for the
+    default, a share per frame over every lip-gap control."""
+
+    take_quantile: float
+    controls: tuple[str, ...]
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any] | None) -> ClosureKeeping | None:
+        """From a model card's checked ``closures`` field (``{"take_quantile", "controls"}``; None stays None)."""
+        return None if d is None else cls(float(d["take_quantile"]), tuple(str(c) for c in d["controls"]))
+
+    def blend(self, names: Sequence[str]) -> np.ndarray:
+        """The :func:`keep_closures` ``blend`` mask ``[N]`` of ``names``: True on :attr:`controls`."""
+        chosen = set(self.controls)
+        return np.array([n in chosen for n in names], bool)
+
+    def apply(self, x: np.ndarray, y: np.ndarray, gap: LipGapModel, controls: Sequence[str], fps: float) -> np.ndarray:
+        """:func:`keep_closures` of frames ``y`` toward ``x`` (``[T, N]`` of ``controls``, ``gap``'s) this way."""
+        return keep_closures(x, y, gap.for_controls(controls), gap.offset, fps=fps, take_quantile=self.take_quantile,
+                             blend=self.blend(controls))
 
 
 def spread_weights(spread: float, fps: float = 60.0) -> torch.Tensor:

@@ -11,14 +11,17 @@ control). :class:`Performer` holds the two and runs a transfer relative to them:
   the training performers' face, the result moved back, ``run(x - d) + d``;
 - :meth:`Performer.run_on_statistics`, for a generator on the statistics (``net.base``): moment
   matching with the reference (``transfer_by_statistics(..., reference=...)``) plus what the
-  generator adds to moment matching when both read ``x - d``. Moved there and back, moment
-  matching is exactly its reference map but for the clip: a transfer on the statistics clips to
-  the training range, which moved onto a performer whose face sits higher cuts the levels their
-  face reaches; the reference map clips to the rig's range only.
+  generator adds to moment matching (without its closure keeping, as the generator's base is)
+  when both read ``x - d``. Moved there and back, moment matching is exactly its reference map
+  but for the clip: a transfer on the statistics clips to the training range, which moved onto a
+  performer whose face sits higher cuts the levels their face reaches; the reference map clips to
+  the rig's range only.
 
 Both clip the result to the rig's range and, with a lip-gap model, keep closed lips closed where
-the take's own are (the transfer kept those of ``x - d``). ``facts transfer --model ...
---reference ... --statistics ...`` runs a model through them.
+the take's own are (the transfer kept those of ``x - d``): the generator's own way when it keeps
+them itself (a :class:`~facts.statistics.closure.ClosureKeeping`: one share per take, on a group
+of controls), else a share per frame over every lip-gap control, as the statistics do. ``facts
+transfer --model ... --reference ... --statistics ...`` runs a model through them.
 
 Raises :class:`~facts.toolkit.errors.FactsError` for a reference that does not fit the statistics'
 controls or is shorter than two frames, or a style they never saw.
@@ -33,7 +36,7 @@ import numpy as np
 
 from facts.toolkit.errors import FactsError
 
-from .closure import keep_closures
+from .closure import ClosureKeeping, keep_closures
 from .fit import StyleStatistics
 from .methods import transfer_by_statistics
 
@@ -85,23 +88,31 @@ class Performer:
         source: Mapping[str, str],
         target: Mapping[str, str],
         strength: float = 1.0,
+        closures: ClosureKeeping | None = None,
     ) -> np.ndarray:
         """For a generator ``transfer`` on the statistics (``net.base = "moments"``, from ``source`` to
         ``target`` at ``strength``): moment matching with this reference plus what the generator adds
-        to moment matching, both reading the take moved onto the training performers' face (module doc)."""
+        to moment matching, both reading the take moved onto the training performers' face, closed lips
+        kept closed the generator's way ``closures`` (None: a share per frame; module doc)."""
         x = np.asarray(x, np.float64)
         moved = (x - self.offset).astype(np.float32)
         added = (np.asarray(transfer(moved), np.float64)
-                 - transfer_by_statistics(moved, self.stats, source, target, "moments", strength=strength))
+                 - transfer_by_statistics(moved, self.stats, source, target, "moments", strength=strength,
+                                          closures=False))
         y = transfer_by_statistics(x, self.stats, source, target, "moments", self.reference, self.reference_style,
                                    strength, closures=False) + added
-        return _finish(x, y, self.stats)
+        return _finish(x, y, self.stats, closures)
 
 
-def _finish(x: np.ndarray, y: np.ndarray, stats: StyleStatistics) -> np.ndarray:
-    """``y`` clipped to the rig's range, closed lips kept closed where ``x``'s are (with a lip-gap model); float32."""
+def _finish(x: np.ndarray, y: np.ndarray, stats: StyleStatistics, closures: ClosureKeeping | None = None
+            ) -> np.ndarray:
+    """``y`` clipped to the rig's range, closed lips kept closed where ``x``'s are (with a lip-gap model)
+    by ``closures`` (None: a share per frame over every lip-gap control); float32."""
     if stats.value_range is not None:
         y = np.clip(y, *stats.value_range)
     if stats.lip_gap is not None:
-        y = keep_closures(x, y, stats.lip_gap.for_controls(stats.controls), stats.lip_gap.offset, fps=stats.fps)
+        if closures is None:
+            y = keep_closures(x, y, stats.lip_gap.for_controls(stats.controls), stats.lip_gap.offset, fps=stats.fps)
+        else:
+            y = closures.apply(x, y, stats.lip_gap, stats.controls, stats.fps)
     return np.asarray(y, np.float32)

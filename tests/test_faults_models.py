@@ -73,6 +73,9 @@ _MISSING = object()
     ("controls", _MISSING, "field 'controls' is missing"),
     ("rig", "nosuchrig", "field 'rig' must be one of arkit, metahuman, custom"),
     ("version", 1, "a model card of version 1"),
+    ("closures", _MISSING, "a model card of version 3 without its 'closures' field"),
+    ("closures", {"take_quantile": 0.9, "controls": ["jawOpen", "lipBite"]},
+     "field 'closures' names controls the model does not have: lipBite"),
 ])
 def test_a_card_field_of_the_wrong_kind_is_one_line(export, samples, tmp_path, capsys, key, value, message):
     bad = edited(export, tmp_path / "m.onnx", _set(key, value))
@@ -128,8 +131,17 @@ def test_a_card_moved_onto_another_graph_does_not_match(export, tmp_path):
 def test_an_unedited_export_still_opens_and_the_card_beside_it_is_the_same(export):
     card = card_from_onnx(export)
     assert card == json.loads(export.with_suffix(".json").read_text())
-    assert card["version"] == 2 and len(card["model_sha256"]) == 64
+    assert card["version"] == 3 and len(card["model_sha256"]) == 64
+    assert card["closures"] is None  # the paper's G keeps no closures itself
     assert open_generator(export).run(np.zeros((1, 5, 52)), np.eye(5)[None, 0]).shape == (1, 5, 52)
+
+
+def test_a_version_2_card_still_opens_without_saying_how_the_model_keeps_closures(export, tmp_path):
+    card = card_from_onnx(export)
+    old = {k: v for k, v in card.items() if k not in ("closures", "model_sha256")}
+    (tmp_path / "v2.onnx").write_bytes(embed_card(export.read_bytes(), {**old, "version": 2}))
+    gen = open_generator(tmp_path / "v2.onnx")
+    assert gen.closures is None and card_from_onnx(tmp_path / "v2.onnx")["version"] == 2
 
 
 # -- graphs that do not keep the card's contract; onnxruntime's failures ----------------------------------------

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from facts.devkit.signals import ar_noise
-from facts.statistics.closure import CLOSED_GAP, ROOM, LipGapModel, keep_closures, take_share
+from facts.statistics.closure import CLOSED_GAP, ROOM, ClosureKeeping, LipGapModel, keep_closures, take_share
 from facts.statistics.fit import StyleStatistics, read_statistics, write_statistics
 from facts.statistics.methods import transfer_by_statistics
 from facts.statistics.performer import Performer, on_performer, performer_offset
@@ -321,6 +321,33 @@ CALM, LIVELY = {"mood": "calm"}, {"mood": "lively"}
 
 def _moments(stats):
     return lambda f: transfer_by_statistics(f, stats, CALM, LIVELY, "moments")
+
+
+def test_through_a_reference_closed_lips_are_kept_the_generators_own_way() -> None:
+    """A generator that keeps closures by one share per take on some controls keeps them so through a
+    reference too; without saying how, a share per frame over every lip control (the statistics' way)."""
+    plain, takes = two_styles()
+    lips = _lips()
+    stats = plain.with_lip_gap(lips)
+    x = takes["calm"].copy()
+    x[:, 0] = np.where(np.arange(len(x)) % 120 < 40, 0.1, x[:, 0] + 0.05)  # closed every two seconds
+    shut = lips.gap(x) < CLOSED_GAP
+
+    def relaxes_the_press(f: np.ndarray) -> np.ndarray:  # a generator on moment matching that also opens b
+        return transfer_by_statistics(f, stats, CALM, LIVELY, "moments", closures=False) - np.array([0, 0.3, 0])
+    ref = takes["calm"] + np.array([0.02, 0.0, 0.0])
+    raw = Performer.of(plain, ref, CALM).run_on_statistics(x, relaxes_the_press, CALM, LIVELY)
+    performer = Performer.of(stats, ref, CALM)
+    own = ClosureKeeping.from_json({"take_quantile": 0.9, "controls": ["a"]})
+    y = performer.run_on_statistics(x, relaxes_the_press, CALM, LIVELY, closures=own)
+    per_frame = performer.run_on_statistics(x, relaxes_the_press, CALM, LIVELY)
+    assert (lips.gap(raw)[shut] >= CLOSED_GAP).mean() > 0.5  # left alone, the lips open
+    assert (lips.gap(y)[shut] < CLOSED_GAP).mean() >= 0.9 and (lips.gap(per_frame)[shut] < CLOSED_GAP).all()
+    assert np.allclose(y[:, 1:], raw[:, 1:], atol=1e-6)  # b (and c) as the generator gave them
+    assert not np.allclose(per_frame[shut, 1], raw[shut, 1], atol=1e-3)  # the statistics' way blends b back
+    one = np.unique(np.round((y[shut, 0] - raw[shut, 0]) / (x[shut, 0] - raw[shut, 0]), 6))
+    assert len(one) == 1  # one share for the whole take
+    assert ClosureKeeping.from_json(None) is None
 
 
 def test_the_offset_is_the_references_mean_over_the_training_styles() -> None:

@@ -222,6 +222,17 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, mouth):
                  "ckpt.every=2", "net.still_below=1e-3", *mouth.split()]) == 0
     # export-onnx refuses a graph whose outputs differ from the checkpoint's in evaluation mode
     assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "g.onnx")]) == 0
+    # the card says how the model keeps closures, so a transfer through a reference keeps them so too
+    from facts.export.backends import open_generator
+
+    closures = open_generator(tmp_path / "g.v1.onnx").closures
+    names = list(open_dataset(data / "ds").control_names)
+    assert closures["take_quantile"] == (0.9 if "closure_quantile" in mouth else 0.0)
+    speech = {"jawOpen", "mouthFunnel", "mouthRollLower"}
+    if "closure_group" in mouth:
+        assert speech <= set(closures["controls"]) and "mouthSmileLeft" not in closures["controls"]
+    else:
+        assert closures["controls"] == names
 
 
 def test_still_share_is_one_for_still_controls_and_zero_for_moving_ones() -> None:
