@@ -277,13 +277,19 @@ def test_the_take_share_is_the_nearest_rank_in_float32_too() -> None:
     assert take_share(share[:, :0], closed[:, :0], 0.9).shape == (1, 0)
 
 
-def test_a_transfer_with_a_lip_model_keeps_closures() -> None:
-    stats, takes = two_styles()
+def _closing_take() -> tuple[StyleStatistics, StyleStatistics, dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """:func:`two_styles` without and with :func:`_lips`, their takes, a calm take whose lips close every
+    two seconds, and its closed frames."""
+    plain, takes = two_styles()
     lips = _lips()
-    stats = stats.with_lip_gap(lips)
     x = takes["calm"].copy()
-    x[:, 0] = np.where(np.arange(len(x)) % 120 < 40, 0.1, x[:, 0] + 0.05)  # closed every two seconds
-    shut = lips.gap(x) < CLOSED_GAP
+    x[:, 0] = np.where(np.arange(len(x)) % 120 < 40, 0.1, x[:, 0] + 0.05)
+    return plain, plain.with_lip_gap(lips), takes, x, lips.gap(x) < CLOSED_GAP
+
+
+def test_a_transfer_with_a_lip_model_keeps_closures() -> None:
+    _, stats, _, x, shut = _closing_take()
+    lips = _lips()
     for method in ("offset", "moments", "spectral"):
         y = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, method)
         assert (lips.gap(y)[shut] < CLOSED_GAP).all(), method
@@ -326,12 +332,8 @@ def _moments(stats):
 def test_through_a_reference_closed_lips_are_kept_the_generators_own_way() -> None:
     """A generator that keeps closures by one share per take on some controls keeps them so through a
     reference too; without saying how, a share per frame over every lip control (the statistics' way)."""
-    plain, takes = two_styles()
+    plain, stats, takes, x, shut = _closing_take()
     lips = _lips()
-    stats = plain.with_lip_gap(lips)
-    x = takes["calm"].copy()
-    x[:, 0] = np.where(np.arange(len(x)) % 120 < 40, 0.1, x[:, 0] + 0.05)  # closed every two seconds
-    shut = lips.gap(x) < CLOSED_GAP
 
     def relaxes_the_press(f: np.ndarray) -> np.ndarray:  # a generator on moment matching that also opens b
         return transfer_by_statistics(f, stats, CALM, LIVELY, "moments", closures=False) - np.array([0, 0.3, 0])
