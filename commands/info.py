@@ -268,7 +268,23 @@ def _describe_onnx(path: Path, args: argparse.Namespace) -> list[str]:
         f"checkpoint: {card['checkpoint']['path']} (step {card['checkpoint']['step']}, "
         f"sha256 {card['checkpoint']['sha256'][:16]})",
         f"parity vs PyTorch: max |error| {parity.get('max_abs_error', float('nan')):.2e}",
+        *([_closures_line(card)] if card["what"] == "generator" else []),
     ]
+
+
+def _closures_line(card: dict) -> str:
+    """How a generator export keeps closed lips closed itself, from its card's ``closures``."""
+    if "closures" not in card:
+        return f"closed lips: not said (a model card of version {card['version']}; export it again to say)"
+    c = card["closures"]
+    if c is None:
+        return "closed lips: not kept by the model itself"
+    names = c["controls"]
+    which = ("every lip control" if len(names) == len(card["controls"]) else
+             f"{len(names)} controls ({', '.join(names[:6])}{' ...' if len(names) > 6 else ''})")
+    how = (f"one share per take, at least {c['take_quantile']:g} of the closed frames" if c["take_quantile"] > 0
+           else "a share per frame")
+    return f"closed lips: kept by the model, {how}, blending back {which}"
 
 
 #: Tried in order; the first whose ``claims`` is true describes the file.

@@ -136,12 +136,16 @@ def test_an_unedited_export_still_opens_and_the_card_beside_it_is_the_same(expor
     assert open_generator(export).run(np.zeros((1, 5, 52)), np.eye(5)[None, 0]).shape == (1, 5, 52)
 
 
-def test_a_version_2_card_still_opens_without_saying_how_the_model_keeps_closures(export, tmp_path):
+def test_a_version_2_card_still_opens_without_saying_how_the_model_keeps_closures(export, tmp_path, capsys):
     card = card_from_onnx(export)
     old = {k: v for k, v in card.items() if k not in ("closures", "model_sha256")}
     (tmp_path / "v2.onnx").write_bytes(embed_card(export.read_bytes(), {**old, "version": 2}))
     gen = open_generator(tmp_path / "v2.onnx")
     assert gen.closures is None and card_from_onnx(tmp_path / "v2.onnx")["version"] == 2
+    for model, said in ((export, "closed lips: not kept by the model itself"),
+                        (tmp_path / "v2.onnx", "closed lips: not said (a model card of version 2")):
+        assert main(["info", str(model)]) == 0
+        assert said in capsys.readouterr().out
 
 
 # -- graphs that do not keep the card's contract; onnxruntime's failures ----------------------------------------

@@ -216,7 +216,7 @@ def test_a_gain_floor_keeps_a_share_of_the_speech_motion(data, tmp_path):
 
 @pytest.mark.parametrize("mouth", ["net.mouth_still_below=1e-4", "net.mouth_gain_floor=0.5",
                                    "net.closure_quantile=0.9", "net.closure_quantile=0.9 net.closure_group=speech"])
-def test_the_mouths_options_export_with_parity(data, tmp_path, mouth):
+def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     run = tmp_path / "g"
     assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(run), *RECIPE, "steps=2",
                  "ckpt.every=2", "net.still_below=1e-3", *mouth.split()]) == 0
@@ -233,6 +233,11 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, mouth):
         assert speech <= set(closures["controls"]) and "mouthSmileLeft" not in closures["controls"]
     else:
         assert closures["controls"] == names
+    capsys.readouterr()
+    assert main(["info", str(tmp_path / "g.v1.onnx")]) == 0
+    line = next(s for s in capsys.readouterr().out.splitlines() if "closed lips:" in s)
+    assert ("one share per take, at least 0.9" if "closure_quantile" in mouth else "a share per frame") in line
+    assert ("every lip control" in line) != ("closure_group" in mouth)
 
 
 def test_still_share_is_one_for_still_controls_and_zero_for_moving_ones() -> None:
