@@ -3,16 +3,25 @@
 :func:`run_facts` runs ``python -m facts ARGS`` with one thread and no progress bars, appends the
 command and its output to a log file, and stops the script with the log's tail when it fails;
 :func:`run_tag` names a recipe and its overrides, so that work folders of different settings stay
-apart; :func:`trained_export` trains and exports a StarGAN once. Raises :class:`SystemExit` on a failed command.
+apart; :func:`trained_export` trains and exports a StarGAN once; :func:`merged_results` adds a
+run's results to the JSON file earlier runs of other seeds or folds wrote (two processes of one
+experiment, each on some folds, may finish at once: the file is updated under a lock and replaced
+whole). Raises :class:`SystemExit` on a failed command.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
+import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+from facts.toolkit.atomic import atomic_file
 
 
 def run_facts(args: list[str], log: Path) -> None:
@@ -46,3 +55,17 @@ def trained_export(ds: Path, run: Path, recipe: Path, seed: int, overrides: list
     if not onnx.is_file():
         run_facts(["export-onnx", str(g), "-o", str(run / "g.onnx")], log)
     return onnx
+
+
+def merged_results(path: Path, merge: Callable[[dict[str, Any] | None], dict[str, Any]]) -> dict[str, Any]:
+    """Write ``merge(what path holds, or None)`` to the JSON file ``path`` and return it; the read and
+    the write hold an exclusive lock on ``path`` + ``.lock``, so runs that finish together each keep
+    their part."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a+") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        old = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
+        new = merge(old)
+        with atomic_file(path) as tmp:
+            tmp.write_text(json.dumps(new, indent=1, default=float) + "\n", encoding="utf-8")
+    return new

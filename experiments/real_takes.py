@@ -17,7 +17,8 @@ For each fold and seed, through the real CLI, in a work folder:
    mouth-group correlation and jitter ratio.
 
 Prints, per seed and summed over seeds, how many transfers each judge names the target emotion
-for each method, and the content figures; writes ``results.json``. Work folders are reused:
+for each method, and the content figures; adds them to ``results-PROTOCOL-TAG.json`` (earlier runs'
+fold-seeds stay). Work folders are reused:
 finished stages are not run again (``--fresh`` starts over).
 
     .venv/bin/python experiments/real_takes.py --data TAKES [-o out/real-takes] \\
@@ -34,7 +35,7 @@ import json
 import shutil
 from pathlib import Path
 
-from facts.devkit.cli_runs import run_facts, run_tag, trained_export
+from facts.devkit.cli_runs import merged_results, run_facts, run_tag, trained_export
 from facts.evaluation.runner import JUDGES
 from facts.toolkit.formats import read_clip, write_clip
 from facts.toolkit.manifest import read_manifest, write_manifest
@@ -198,9 +199,14 @@ def main() -> None:
     print(f"\nall seeds ({len(seeds)}):")
     print("\n".join(table(total)))
     out = args.out / f"results-{args.protocol}-{tag}.json"
-    out.write_text(json.dumps({"protocol": args.protocol, "recipe": str(args.recipe), "overrides": args.overrides,
-                               "seeds": seeds, "folds": names, "results": results}, indent=1) + "\n")
-    print(f"\nwrote {out}")
+
+    def merge(old: dict | None) -> dict:
+        old = old or {}
+        return {"protocol": args.protocol, "recipe": str(args.recipe), "overrides": args.overrides,
+                "seeds": sorted({*old.get("seeds", ()), *seeds}), "folds": sorted({*old.get("folds", ()), *names}),
+                "results": {**old.get("results", {}), **results}}
+    merged = merged_results(out, merge)
+    print(f"\nwrote {out} ({len(merged['results'])} fold-seeds, this run's and earlier runs' of other seeds or folds)")
 
 
 if __name__ == "__main__":

@@ -23,19 +23,18 @@ jitter ratio: pooled over the transfers, and each transfer's averaged).
         [--seeds 0,1] [--recipe recipes/real-takes.toml] [KEY=VALUE ...]
 
 Work folders are reused (finished stages are not run again; a model's folder is named for the
-recipe and overrides, TAG); prints one table per seed and one over all seeds, and writes
-``results-TAG.json``.
+recipe and overrides, TAG); prints one table per seed and one over all seeds, and adds its rows
+to ``results-TAG.json`` (those of earlier runs of other seeds or held-out actors stay).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
-from facts.devkit.cli_runs import run_facts, run_tag, trained_export
+from facts.devkit.cli_runs import merged_results, run_facts, run_tag, trained_export
 from facts.evaluation.judges import FAMILIES, StatisticalJudge, reference_features
 from facts.evaluation.metrics import closures_kept, jitter_abs, lip_gap_model, mae, mouth_correlation
 from facts.evaluation.paired import read_paired_corpus
@@ -175,9 +174,14 @@ def main() -> None:
     print(f"\nall seeds ({len(everything) // len(METHODS)} transfers):")
     print("\n".join(table(everything)))
     path = args.out / f"results-{tag}.json"
-    path.write_text(json.dumps({"recipe": str(args.recipe), "overrides": args.overrides, "rows": everything},
-                               indent=1, default=float) + "\n")
-    print(f"\nwrote {path}")
+    ran = {(r["seed"], r["fold"]) for r in everything}
+
+    def merge(old: dict | None) -> dict:
+        kept = [r for r in (old or {}).get("rows", []) if (r["seed"], r["fold"]) not in ran]
+        return {"recipe": str(args.recipe), "overrides": args.overrides, "rows": kept + everything}
+    rows = merged_results(path, merge)["rows"]
+    print(f"\nwrote {path} ({len(rows) // len(METHODS)} transfers: this run's, and earlier runs' of other seeds "
+          "or folds)")
 
 
 if __name__ == "__main__":
