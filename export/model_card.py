@@ -92,17 +92,22 @@ _IO_DOC = {
 }
 
 
+def _generator_options(ckpt: Any) -> Any:
+    """A StarGAN checkpoint's generator options, or None for another checkpoint."""
+    spec = ckpt.specs.get("generator") if ckpt.kind == "stargan" else None
+    return None if spec is None else spec.generator
+
+
 def needs_source(ckpt: Any) -> bool:
     """Whether a checkpoint's generator reads the take's own style code before the target's (``net.base``)."""
-    spec = ckpt.specs.get("generator") if ckpt.kind == "stargan" else None
-    return bool(spec is not None and spec.generator.base)
+    options = _generator_options(ckpt)
+    return bool(options is not None and options.base)
 
 
 def closure_keeping(ckpt: Any) -> dict[str, Any] | None:
     """A checkpoint's generator's own way of keeping closed lips closed (``net.keep_closures``) as the
     card's ``closures`` field, or None when it does not keep them."""
-    spec = ckpt.specs.get("generator") if ckpt.kind == "stargan" else None
-    options = spec.generator if spec is not None else None
+    options = _generator_options(ckpt)
     if options is None or not options.keep_closures > 0:
         return None
     controls = list(ckpt.data.controls)

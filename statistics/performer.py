@@ -36,7 +36,7 @@ import numpy as np
 
 from facts.toolkit.errors import FactsError
 
-from .closure import ClosureKeeping, keep_closures
+from .closure import ClosureKeeping
 from .fit import StyleStatistics
 from .methods import transfer_by_statistics
 
@@ -111,8 +111,6 @@ def _finish(x: np.ndarray, y: np.ndarray, stats: StyleStatistics, closures: Clos
     if stats.value_range is not None:
         y = np.clip(y, *stats.value_range)
     if stats.lip_gap is not None:
-        if closures is None:
-            y = keep_closures(x, y, stats.lip_gap.for_controls(stats.controls), stats.lip_gap.offset, fps=stats.fps)
-        else:
-            y = closures.apply(x, y, stats.lip_gap, stats.controls, stats.fps)
+        keeping = closures or ClosureKeeping(0.0, tuple(stats.controls))
+        y = keeping.apply(x, y, stats.lip_gap, stats.controls, stats.fps)
     return np.asarray(y, np.float32)
