@@ -1,11 +1,12 @@
 """The evaluation's outputs: ``metrics.json``, the on-screen table and ``report.md`` with pictures.
 
 - :func:`write_metrics` / :func:`read_metrics`: ``metrics.json``, schema ``facts.metrics``
-  version 3 (the metrics of :func:`facts.evaluation.runner.evaluate` plus the schema fields;
+  version 4 (the metrics of :func:`facts.evaluation.runner.evaluate` plus the schema fields;
   v2 added the content metrics, the ``baselines`` block and the moment-matching baseline; v3
   the statistical judges' ``judged_target`` of every output, the spectral-matching baseline, the
   baselines as ``facts transfer --method`` runs them (clipped, closure-safe) and the
-  ``verdict``; v1 and v2 files are still read); the reader refuses other schemas and versions
+  ``verdict``; v4 the verdict's ``outcome``, ``ahead`` and ``beaten_by``; v1 to v3 files are
+  still read); the reader refuses other schemas and versions
   (:class:`SchemaVersionError`).
 - :func:`summary_lines`: the table printed on screen (captured data, the model's transfers
   and the baselines', and the paired ground-truth errors of the model and the baselines).
@@ -35,8 +36,8 @@ from facts.toolkit.json_input import read_json
 from .html_report import HTML_FILE, write_html_report, write_videos
 
 SCHEMA = "facts.metrics"
-VERSION = 3
-KNOWN_VERSIONS = (1, 2, 3)
+VERSION = 4
+KNOWN_VERSIONS = (1, 2, 3, 4)
 METRICS_FILE = "metrics.json"
 REPORT_FILE = "report.md"
 #: Lip-sync controls always drawn in the curve plot, when the rig has them.

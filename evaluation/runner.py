@@ -25,8 +25,8 @@ The unpaired baselines of :mod:`facts.evaluation.baselines` (the unchanged input
 statistical methods as ``facts transfer --method`` runs them: the mean shift, moment matching
 and spectral matching) are measured the same way (style accuracy, lip-sync, content, paired
 error), so the model is always shown beside them. Every output is judged by E (at take level)
-and by the statistical judges of :mod:`facts.evaluation.judging`; :func:`verdict` says whether
-the model beats every statistic.
+and by the statistical judges of :mod:`facts.evaluation.judging`; the verdict
+(:mod:`facts.evaluation.verdict`) sets the model against each statistic.
 
 The real takes themselves are measured the same way as the ``captured`` reference. All
 errors are in the rig's raw units (ARKit: 0..1). Returns an :class:`Evaluation` (metrics as
@@ -59,6 +59,7 @@ from .metrics import (
     pearson,
 )
 from .paired import Pairs
+from .verdict import verdict
 
 #: The judges of style, E first: the project's own classifier, then the statistical families.
 JUDGES: tuple[str, ...] = ("E", "levels", "dynamics", "spectrum")
@@ -646,47 +647,3 @@ def dataset_frames(path: Any, store: Any, where: str, fps: float | None = None, 
     if missing:
         raise FactsError(f"{where}: the take lacks {len(missing)} of the dataset's controls ({missing[0]}, ...)")
     return np.asarray(clip.values[:, cols], np.float32)
-
-
-#: How far a model's content may fall short of a statistic's and still count as keeping as much.
-CONTENT_TOLERANCE = {"closures_kept": 0.02, "mouth_correlation": 0.03}
-#: The statistical baselines a model is compared with.
-STATISTICS = ("mean_shift", "moment_matching", "spectral_matching")
-
-
-def verdict(metrics: dict[str, Any]) -> dict[str, Any] | None:
-    """Whether the model beats every statistical baseline on this data, and one line saying so.
-
-    The model beats a statistic when its transfers are judged the target style at least as often by
-    the lowest of the judges, while it keeps as many lip closures and as much of the mouth's motion
-    (within :data:`CONTENT_TOLERANCE`) and a jitter ratio at least as near 1. ``None`` without judges.
-    """
-    model = metrics["transferred"]
-    rows = {b: metrics["baselines"][b] for b in STATISTICS if b in metrics.get("baselines", {})}
-    if model.get("judged_target_lowest") is None or not rows:
-        return None
-    behind = []
-    for name, b in rows.items():
-        why = []
-        if b.get("judged_target_lowest") is not None and model["judged_target_lowest"] < b["judged_target_lowest"]:
-            why.append(f"judged the target {model['judged_target_lowest']:.3f} vs {b['judged_target_lowest']:.3f}")
-        for key, tol in CONTENT_TOLERANCE.items():
-            if model.get(key) is not None and b.get(key) is not None and model[key] < b[key] - tol:
-                why.append(f"{key.replace('_', ' ')} {model[key]:.3f} vs {b[key]:.3f}")
-        mj, bj = model.get("jitter_ratio"), b.get("jitter_ratio")
-        if mj is not None and bj is not None and abs(mj - 1) > abs(bj - 1) + 0.05:
-            why.append(f"jitter ratio {mj:.3f} vs {bj:.3f}")
-        if why:
-            behind.append((name, why))
-    best = max(rows, key=lambda k: rows[k].get("judged_target_lowest") or 0.0)
-    if not behind:
-        line = (f"the model beats every statistic on this data: judged the target {model['judged_target_lowest']:.3f} "
-                f"by the lowest judge, the best statistic ({best.replace('_', ' ')}) "
-                f"{rows[best]['judged_target_lowest']:.3f}, keeping as much content")
-    else:
-        name, why = behind[0]
-        line = f"the model does not beat {name.replace('_', ' ')} on this data: " + "; ".join(why)
-        if len(behind) > 1:
-            line += f" (nor {', '.join(n.replace('_', ' ') for n, _ in behind[1:])})"
-    return {"beats_statistics": not behind, "line": line,
-            "behind": {name: why for name, why in behind}, "best_statistic": best}

@@ -230,7 +230,8 @@ def test_identity_generator_scores_as_the_unchanged_input(corpus: dict[str, Path
     assert tr["judged_target"] == pytest.approx(base["unchanged"]["judged_target"])
     assert tr["judged_target_lowest"] == min(tr["judged_target"].values())
     assert set(cap["judged_target"]) == {"E", "levels", "dynamics", "spectrum"}
-    assert m["verdict"]["beats_statistics"] is False and "does not beat" in m["verdict"]["line"]
+    # the identity keeps every content count but is judged the target no more than the unchanged input
+    assert m["verdict"]["outcome"] in ("beaten", "trade-off") and m["verdict"]["beats_statistics"] is False
     assert 0 < base["moment_matching"]["jaw_correlation"] <= 1.0 + 1e-9
     assert all(base[b]["style_acc_per_axis"].keys() == {"actor", "emotion"} for b in base)
     acc = m["confusion"]["emotion"]["transfer_accuracy"]
@@ -243,10 +244,11 @@ def test_cli_writes_metrics_and_report(corpus: dict[str, Path], tmp_path: Path, 
     assert main(["evaluate", str(corpus["random"]), str(corpus["data"]), "-o", str(out), "--no-pictures"]) == 0
     printed = capsys.readouterr().out
     assert "style accuracy (E, per window)" in printed and "baseline: unchanged input" in printed
-    assert "judged the target: dynamics judge" in printed and "the model does not beat" in printed
+    assert "judged the target: dynamics judge" in printed
     assert "whole face by the axis that changed:" in printed and "  emotion changed: model 0." in printed
     m = read_metrics(out / "metrics.json")
-    assert m["schema"] == "facts.metrics" and m["version"] == 3
+    assert m["schema"] == "facts.metrics" and m["version"] == 4
+    assert m["verdict"]["line"].startswith(("the model", "neither")) and m["verdict"]["line"] in printed
     assert m["viseme_classifier"] == str(corpus["v"])  # found through the run's configuration
     assert m["transferred"]["cycle_error"] > 0
     assert (out / "report.md").read_text(encoding="utf-8").startswith("# facts evaluate")
@@ -259,7 +261,7 @@ def test_metrics_file_refuses_unknown_versions(tmp_path: Path) -> None:
     doc["version"] = 1
     p.write_text(json.dumps(doc))
     assert read_metrics(p)["takes"] == 3  # version 1 files are still read
-    doc["version"] = 4
+    doc["version"] = 5
     p.write_text(json.dumps(doc))
     with pytest.raises(SchemaVersionError):
         read_metrics(p)
