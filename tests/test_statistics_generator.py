@@ -21,7 +21,7 @@ from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import read_clip
 from facts.toolkit.rigs import control_key, mouth_indices
 from facts.train.config import load_config
-from facts.train.statistics_path import still_share
+from facts.train.statistics_path import JITTER_MAX_GAIN, binomial_smooth, keep_jitter, still_share
 from facts.train.train_stargan import StarGANTrainer
 
 CPU = None
@@ -214,7 +214,55 @@ def test_a_gain_floor_keeps_a_share_of_the_speech_motion(data, tmp_path):
     assert np.allclose(back, 10.0, rtol=1e-4)
 
 
-@pytest.mark.parametrize("mouth", ["net.mouth_still_below=1e-4", "net.mouth_gain_floor=0.5",
+def _jitter(r: torch.Tensor) -> torch.Tensor:
+    return (r[:, 2:] - 2 * r[:, 1:-1] + r[:, :-2]).abs().mean(dim=1)[0]
+
+
+def test_keep_jitter_gives_each_control_the_inputs_jitter_through_its_fast_band_alone() -> None:
+    g = torch.Generator().manual_seed(0)
+    t = torch.arange(600, dtype=torch.float64) / 60
+    slow = torch.sin(2 * torch.pi * 0.5 * t)
+    x = torch.stack([slow + 0.05 * torch.randn(600, generator=g, dtype=torch.float64) for _ in range(4)], -1)[None]
+    x[..., 2] = 0.3  # the input holds this control still: nothing to give back
+    calm = binomial_smooth(x, 3) * 0.6 + 1.0  # a calmer style: smaller and smoother
+    calm[..., 3] = -1.0  # and one control the transfer holds still on purpose
+    out = keep_jitter(x, calm, 5)
+    assert torch.allclose(_jitter(out)[:2], _jitter(x)[:2], rtol=1e-4)
+    assert _jitter(calm)[0] < 0.5 * _jitter(x)[0]
+    assert torch.equal(out[..., 2:], calm[..., 2:])
+    # only the fast band changed: the output minus the transfer is a multiple of the transfer's fast band
+    fast = (calm - binomial_smooth(calm, 5))[..., :2]
+    gain = ((out[..., :2] - calm[..., :2]) * fast).sum(1) / (fast * fast).sum(1)
+    assert torch.allclose(out[..., :2] - calm[..., :2], gain[:, None] * fast, atol=1e-9) and bool((gain > 0).all())
+    # a jittery transfer is calmed down to the input's jitter; no band at all cannot be made jittery
+    rough = x + 0.2 * torch.randn(x.shape, generator=g, dtype=torch.float64)
+    assert torch.allclose(_jitter(keep_jitter(x, rough, 5))[:2], _jitter(x)[:2], rtol=1e-4)
+    faint = binomial_smooth(x, 3) * 0.02  # a fast band too faint to give back all of the input's jitter
+    band = (faint - binomial_smooth(faint, 5))[..., :2]
+    gain = ((keep_jitter(x, faint, 5)[..., :2] - faint[..., :2]) * band).sum(1) / (band * band).sum(1) + 1
+    assert torch.allclose(gain, torch.full_like(gain, JITTER_MAX_GAIN), rtol=1e-5)
+    assert torch.equal(keep_jitter(x[:, :2], calm[:, :2], 5), calm[:, :2])  # too short to read a jitter
+
+
+def test_keep_jitter_acts_at_transfer_time_only(data, tmp_path):
+    store = open_dataset(data / "ds")
+    g = _trainer(store, tmp_path / "j", ["steps=1", "net.keep_jitter=true"]).nets["generator"]
+    assert g.options.keep_jitter == 5  # at 60 fps
+    with torch.no_grad():
+        torch.nn.init.normal_(g.out.weight, std=0.5)  # a residual, so the output moves as the input does not
+    n = len(store.control_names)
+    x = torch.as_tensor(np.random.default_rng(1).normal(0, 1, (1, 240, n)), dtype=torch.float32)
+    code = torch.as_tensor(np.concatenate([one_hot(np.array([[0]]), store.style_axes),
+                                           one_hot(np.array([[1]]), store.style_axes)], -1))
+    with torch.no_grad():
+        trained = g.train()(x, code)[0]
+        transferred = g.eval()(x, code)[0]
+    assert not torch.allclose(trained, transferred)
+    with pytest.raises(ValueError, match="keep_jitter is 0 or an odd number"):
+        type(g.options)(base="moments", keep_jitter=4)
+
+
+@pytest.mark.parametrize("mouth", ["net.mouth_still_below=1e-4", "net.mouth_gain_floor=0.5", "net.keep_jitter=true",
                                    "net.closure_quantile=0.9", "net.closure_quantile=0.9 net.closure_group=speech"])
 def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     run = tmp_path / "g"
@@ -342,7 +390,7 @@ def _another_performer_through_a_reference(data, tmp_path, model, capsys) -> Non
 
 def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     store = open_dataset(data / "ds")
-    for key in ("net.still_only=true", "net.still_only_group=mouth", "net.residual_seconds=0.5",
+    for key in ("net.still_only=true", "net.still_only_group=mouth", "net.residual_seconds=0.5", "net.keep_jitter=true",
                 "net.mouth_gain_floor=0.5", "net.closure_quantile=0.9", "net.closure_group=speech"):
         with pytest.raises(FactsError, match=f"{key.split('=')[0]} belongs to a generator on a statistical base"):
             StarGANTrainer(load_config(None, [key, "loss.mouth=none", "steps=1"]), store, tmp_path / "paper", CPU)

@@ -139,6 +139,14 @@ class NetConfig:
     the input's motion rather than being held still, while the expression shapes stay the style's
     (0: moment matching's own gain, which ``facts transfer --method moments`` uses). A rig without
     speech controls has nothing to floor."""
+    keep_jitter: bool = False
+    """With ``base``, at transfer time (evaluation mode, ``facts transfer``, the ONNX export): each
+    control's fast band (the output minus its binomial smoothing over 5 frames at 60 fps, 3 at
+    25 or 30) is scaled over the take, by 0 to 16, so the control's jitter (mean absolute second
+    difference) is the input's: the style reshapes the slower motion and the transfer keeps how
+    crisply the take moves frame to frame. A control the input or the output holds still is left
+    as it is. Costs the motion judges a little (measured on real takes: docs/experiments-log.md).
+    Training windows are left alone: a second is too short to read a control's jitter."""
     keep_closures: bool = False
     """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
     lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and

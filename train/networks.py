@@ -77,7 +77,7 @@ from facts.toolkit import limits
 
 from .gru import GRU
 from .layers import Dropout, LeakyReLU
-from .statistics_path import ClosureKeeper, MomentBase, box_smooth, combination_code, still_share
+from .statistics_path import ClosureKeeper, MomentBase, box_smooth, combination_code, keep_jitter, still_share
 from .viseme_path import VisemeMap, causal_features_from, context_features, history_frames, smooth_probs
 
 NETWORK_KINDS: tuple[str, ...] = ("generator", "discriminator", "viseme", "style")
@@ -167,6 +167,11 @@ class GeneratorOptions:
     closure_columns: tuple[int, ...] = ()
     """With ``keep_closures``: the columns of ``net.closure_group``'s controls, the only ones blended
     back toward the input (empty: every lip-gap control)."""
+    keep_jitter: int = 0
+    """With ``base``, in evaluation mode only (``facts transfer``, the ONNX export): the frames of the
+    binomial smoothing whose remainder, each control's fast band, is scaled over the take so the
+    control's jitter is the input's (:func:`facts.train.statistics_path.keep_jitter`;
+    ``net.keep_jitter``; 0: off)."""
     mouth_gain_floor: float = 0.0
     """With ``base``: the least gain the base's moment matching gives a ``gain_floor_columns`` control
     (``net.mouth_gain_floor``; 0: moment matching's own gain)."""
@@ -194,6 +199,7 @@ class GeneratorOptions:
             raise ValueError("the generator options mouth_gain_floor (> 0) and gain_floor_columns go together")
         for option, on in (("still_only", self.still_only), ("keep_closures", self.keep_closures > 0),
                            ("mouth_gain_floor", self.mouth_gain_floor > 0),
+                           ("keep_jitter", self.keep_jitter > 0),
                            ("residual_window", self.residual_window != 1)):
             if on and not self.base:
                 raise ValueError(f"the generator option {option} needs base")
@@ -215,6 +221,8 @@ class GeneratorOptions:
                              f"{len(self.affine_group)} affine_group columns")
         if not self.still_below > 0:
             raise ValueError(f"still_below must be a spread > 0, got {self.still_below}")
+        if self.keep_jitter and (self.keep_jitter < 3 or self.keep_jitter % 2 == 0):
+            raise ValueError(f"keep_jitter is 0 or an odd number of frames >= 3, got {self.keep_jitter}")
         if self.viseme_context < 0:
             raise ValueError(f"viseme_context must be >= 0 frames, got {self.viseme_context}")
         if self.viseme_map_hidden < 0:
@@ -593,7 +601,7 @@ class Generator(nn.Module):
                          ) -> tuple[torch.Tensor, torch.Tensor, None]:
         """``base``: the statistics' transfer plus the trunk's residual (smoothed; with ``still_only``
         on the input's still controls alone, bounded by the target style's spread and without a mean
-        of its own), closed lips kept closed."""
+        of its own), with ``keep_jitter`` the input's jitter given back per control, closed lips kept closed."""
         base = self.start(x, style)
         codes = style.to(x.dtype).unsqueeze(1).expand(-1, x.shape[1], -1)
         z, h_n = self.trunk(torch.cat([x, base, codes], dim=-1), h0)
@@ -612,6 +620,9 @@ class Generator(nn.Module):
             residual = torch.tanh(residual) * spread * share
             residual = residual - residual.mean(dim=1, keepdim=True)
         y = base + residual
+        if self.options.keep_jitter and not self.training:
+            # a take's whole span, not a training window: a second is too short to read a control's jitter
+            y = keep_jitter(x, y, self.options.keep_jitter)
         if self.closures is not None:
             y = self.closures(x, y)
         return y, h_n, None

@@ -21,6 +21,10 @@ statistic: where the data shows no more, G stays the statistic. The pieces:
   input has none (a neutral face's unused gaze or brows, in the target style's manner); that motion
   is ``tanh``-bounded by the target style's own spread of the control and has no mean of its own,
   so the statistic sets every level;
+- :func:`keep_jitter`: with ``net.keep_jitter``, at transfer time only, each control's fast band
+  (the output minus its binomial smoothing over a few frames) scaled over the take so that the
+  control's jitter (mean absolute second difference) is the input's: the transfer keeps how
+  crisply the performance moves frame to frame, whatever the style does to its slower motion;
 - :class:`ClosureKeeper`: the output's closed lips kept closed where the input's are
   (:func:`facts.statistics.closure.keep_closures`, in normalised units).
 
@@ -42,6 +46,11 @@ from facts.statistics.closure import CLOSED_GAP, MARGIN, keep_closures
 STILL = 1e-4
 _MOVES_OVER_STILL = 10.0
 _MIN_SD = 1e-6
+#: The most :func:`keep_jitter` scales a control's fast band by (a transfer to a calmer style can
+#: shrink it tenfold; past this the band is mostly the output's rounding).
+JITTER_MAX_GAIN = 16.0
+_JITTER_STEPS = 24  # bisection steps: the gain to within 16 / 2**24
+_STILL_JITTER = 1e-7  # mean |second difference| of a control held still (float32 rounding), normalised units
 
 
 def combination_code(per_axis: list[torch.Tensor]) -> torch.Tensor:
@@ -62,6 +71,47 @@ def box_smooth(r: torch.Tensor, frames: int) -> torch.Tensor:
     z = r.transpose(1, 2).reshape(b * n, 1, t)
     z = nn.functional.pad(z, (frames // 2, frames // 2), mode="replicate")
     return nn.functional.avg_pool1d(z, frames, 1).reshape(b, n, t).transpose(1, 2)
+
+
+def binomial_smooth(r: torch.Tensor, frames: int) -> torch.Tensor:
+    """``r [B, T, N]`` smoothed along time by the binomial weights of ``frames`` taps (odd; the ends
+    repeated): 5 taps weigh 1, 4, 6, 4, 1."""
+    if frames <= 1 or r.shape[1] < 2:
+        return r
+    half = frames // 2
+    b, t, n = r.shape
+    z = nn.functional.pad(r.transpose(1, 2).reshape(b * n, 1, t), (half, half), mode="replicate")
+    weights = [math.comb(frames - 1, k) / 2 ** (frames - 1) for k in range(frames)]
+    out = sum(w * z[..., k : k + t] for k, w in enumerate(weights))
+    return out.reshape(b, n, t).transpose(1, 2)
+
+
+def _second_difference(r: torch.Tensor) -> torch.Tensor:
+    return r[:, 2:] - 2.0 * r[:, 1:-1] + r[:, :-2]
+
+
+def keep_jitter(x: torch.Tensor, y: torch.Tensor, frames: int) -> torch.Tensor:
+    """``y [B, T, N]`` (a transfer of ``x``, same units) with each control's fast band, ``y`` minus its
+    :func:`binomial_smooth` over ``frames``, scaled by a gain in ``[0, JITTER_MAX_GAIN]`` found by
+    bisection so that the control's mean absolute second difference over time is ``x``'s (as near
+    as the bounds allow). A control still in the input or in the output keeps ``y`` as it is: the
+    input has no jitter to give back, or the output holds it still on purpose."""
+    if x.shape[1] < 3:
+        return y
+    fast = y - binomial_smooth(y, frames)
+    want = _second_difference(x).abs().mean(dim=1, keepdim=True)
+    d_slow, d_fast = _second_difference(y - fast), _second_difference(fast)
+    low = torch.zeros_like(want)
+    high = torch.full_like(want, JITTER_MAX_GAIN)
+    for _ in range(_JITTER_STEPS):
+        gain = 0.5 * (low + high)
+        over = (d_slow + gain * d_fast).abs().mean(dim=1, keepdim=True) > want
+        high = torch.where(over, gain, high)
+        low = torch.where(over, low, gain)
+    gain = 0.5 * (low + high)
+    moving = (want > _STILL_JITTER) & (d_fast.abs().mean(dim=1, keepdim=True) > _STILL_JITTER)
+    gain = torch.where(moving, gain, torch.ones_like(gain))
+    return y + (gain - 1.0) * fast
 
 
 def still_share(x: torch.Tensor, raw_std: torch.Tensor, still: float = STILL) -> torch.Tensor:

@@ -185,6 +185,7 @@ class StarGANTrainer(Trainer):
         for key, on in (("net.still_only", net.still_only), ("net.still_only_group", net.still_only_group),
                         ("net.mouth_still_below", net.mouth_still_below > 0),
                         ("net.mouth_gain_floor", net.mouth_gain_floor > 0),
+                        ("net.keep_jitter", net.keep_jitter),
                         ("net.keep_closures", net.keep_closures),
                         ("net.closure_quantile", net.closure_quantile > 0),
                         ("net.closure_group", net.closure_group),
@@ -256,6 +257,7 @@ class StarGANTrainer(Trainer):
                                 gain_floor_columns=floored,
                                 still_only=net.still_only, still_below=net.still_below, still_group=group,
                                 mouth_still_below=net.mouth_still_below if mouth else 0.0, mouth_columns=mouth,
+                                keep_jitter=2 * max(1, round(2 * fps / 60)) + 1 if net.keep_jitter else 0,
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0,
                                 closure_quantile=net.closure_quantile, closure_columns=closing)
 
