@@ -286,6 +286,10 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     line = next(s for s in capsys.readouterr().out.splitlines() if "closed lips:" in s)
     assert ("one share per take, at least 0.9" if "closure_quantile" in mouth else "a share per frame") in line
     assert ("every lip control" in line) != ("closure_group" in mouth)
+    assert main(["info", str(run / "final.safetensors")]) == 0
+    line = next(s for s in capsys.readouterr().out.splitlines() if "on a statistical base" in s)
+    assert ("jitter kept at transfer (5-frame band)" in line) == ("keep_jitter" in mouth)
+    assert "closed lips kept" in line
 
 
 def test_still_share_is_one_for_still_controls_and_zero_for_moving_ones() -> None:

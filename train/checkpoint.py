@@ -429,6 +429,12 @@ def describe(path: str | Path) -> list[str]:
         lines.append(f"part {name}: {spec.kind} network, hidden {spec.hidden}, "
                      f"blocks {spec.enc_blocks}+{spec.dec_blocks}, dropout {spec.dropout}")
         g = spec.generator
+        if g.base:
+            closures = ("closed lips kept, " + ("one share per take" if g.closure_quantile else "a share per frame")
+                        if g.keep_closures else "closed lips not kept")
+            jitter = (f"each control's jitter kept at transfer ({g.keep_jitter}-frame band)" if g.keep_jitter
+                      else "jitter as trained")
+            lines.append(f"  on a statistical base ({g.base}): {closures}; {jitter}")
         if g.viseme_path is not None:
             frames = (f"the {2 * g.viseme_context} frames before each frame and itself" if g.viseme_causal
                       else f"+-{g.viseme_context} frames")
