@@ -47,9 +47,11 @@ linear classifier of per-second levels and spreads of every control, one of dyna
 (autocorrelations and velocity spread, which no offset or gain can move), and one of the
 motion's spectrum (band shares and the velocity's shape, blind to offsets and gains too). With a performer
 axis (actor) they read each take relative to its performer's training takes. The table's
-last line says whether the model beats every statistic (mean shift, moment and spectral
-matching, as facts transfer --method runs them) on this data: judged the target at least as
-often by the lowest judge while keeping as many lip closures and as much mouth motion.
+last line sets the model against each statistic (mean shift, moment and spectral matching, as
+facts transfer --method runs them) on this data, by how often the lowest judge names the
+target, lip closures kept, mouth motion kept and jitter: the model beats every statistic, or one
+beats it (use that --method), or they trade off (what each keeps better, beside how often it is
+judged the target).
 
 --takes MANIFEST measures takes that are not in the dataset (a manifest with the dataset's
 style columns), e.g. when the dataset was built from every take you have. When they are of a
