@@ -46,8 +46,9 @@ from facts.statistics.closure import CLOSED_GAP, MARGIN, keep_closures
 STILL = 1e-4
 _MOVES_OVER_STILL = 10.0
 _MIN_SD = 1e-6
-#: The most :func:`keep_jitter` scales a control's fast band by (a transfer to a calmer style can
-#: shrink it tenfold; past this the band is mostly the output's rounding).
+#: The most :func:`keep_jitter` scales a control's fast band by: a transfer to a calmer style can
+#: shrink the band tenfold, and a bound keeps an output the style holds nearly still from being
+#: blown up into the input's noise.
 JITTER_MAX_GAIN = 16.0
 _JITTER_STEPS = 24  # bisection steps: the gain to within 16 / 2**24
 _STILL_JITTER = 1e-7  # mean |second difference| of a control held still (float32 rounding), normalised units
