@@ -25,10 +25,14 @@ ONNX metadata_props.
                     H is the card's "hidden" (a causal viseme path, net.viseme_causal, adds V's
                     state and its last viseme probabilities to it); a G that reads frames ahead
                     (net.viseme_path without net.viseme_causal) is refused
+  --keep-jitter     a generator on the statistics (net.base) gives each control back the
+                    input's frame-to-frame jitter at transfer (net.keep_jitter), whatever it was
+                    trained with: the key acts at transfer time only, so no retraining
 
 examples:
   facts export-onnx runs/stargan/best.safetensors -o exports/stargan.onnx
   facts export-onnx runs/stargan/best.safetensors -o exports/stream.onnx --streaming
+  facts export-onnx runs/real/final.safetensors -o exports/real-crisp.onnx --keep-jitter
   facts export-onnx runs/viseme/best.safetensors -o exports/viseme.onnx --what viseme
 """
 
@@ -40,6 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="which network (default: the checkpoint's own: generator for a stargan run)")
     p.add_argument("--streaming", action="store_true", help="GRU state as explicit input and output")
     p.add_argument("--force", action="store_true", help="replace an explicitly versioned output that exists")
+    p.add_argument("--keep-jitter", action="store_true",
+                   help="a generator on the statistics keeps each control's jitter (net.keep_jitter)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,10 +54,11 @@ def run(args: argparse.Namespace) -> int:
 
     what = args.what or {"stargan": "generator", "viseme": "viseme", "style": "style-classifier"}[
         read_header(args.checkpoint)["kind"]]
-    res = export_onnx(args.checkpoint, args.out, what=what, streaming=args.streaming, force=args.force)
+    res = export_onnx(args.checkpoint, args.out, what=what, streaming=args.streaming, force=args.force,
+                      keep_jitter=args.keep_jitter)
     par = res.card["parity"]
     print(f"wrote {res.path} (export version {res.card['export_version']}, {what}"
-          f"{', streaming' if args.streaming else ''})")
+          f"{', streaming' if args.streaming else ''}{', jitter kept' if res.card.get('jitter') else ''})")
     print(f"      {res.card_path} (model card)")
     print(f"parity vs PyTorch: max |error| {par['max_abs_error']:.2e} over "
           + ", ".join(f"{c['batch']}x{c['frames']}" for c in par["cases"]) + f" (tolerance {par['tolerance']:g})")

@@ -268,8 +268,17 @@ def _describe_onnx(path: Path, args: argparse.Namespace) -> list[str]:
         f"checkpoint: {card['checkpoint']['path']} (step {card['checkpoint']['step']}, "
         f"sha256 {card['checkpoint']['sha256'][:16]})",
         f"parity vs PyTorch: max |error| {parity.get('max_abs_error', float('nan')):.2e}",
-        *([_closures_line(card)] if card["what"] == "generator" else []),
+        *([_closures_line(card), _jitter_line(card)] if card["what"] == "generator" else []),
     ]
+
+
+def _jitter_line(card: dict) -> str:
+    """Whether a generator export gives each control back the input's jitter, from its card's ``jitter``."""
+    if "jitter" not in card:
+        return f"jitter: not said (a model card of version {card['version']}; export it again to say)"
+    if card["jitter"] is None:
+        return "jitter: as the model transfers it (not kept)"
+    return f"jitter: each control's kept at the input's ({card['jitter']['band_frames']}-frame band)"
 
 
 def _closures_line(card: dict) -> str:

@@ -1,12 +1,14 @@
 """Model cards: what an exported ONNX model expects and produces, beside it and inside it.
 
-A card (schema ``facts.model-card`` version 3) is a JSON object with the export version, what
+A card (schema ``facts.model-card`` version 4) is a JSON object with the export version, what
 was exported, control names in order, rig and fps, the style axes with their code layout,
 the inputs and outputs, how a generator keeps closed lips closed itself (``closures``: the
 take quantile and the controls it blends back, or null when it does not; version 2 cards, read
-as well, lack it), the checkpoint it came from (path, SHA-256, step), the measured
-parity error and ``model_sha256``: the SHA-256 of the ONNX graph (the model without its
-``metadata_props``) followed by the card itself (without that field). The card is as much
+as well, lack it), whether it gives each control back the input's jitter (``jitter``: the
+smoothing's ``band_frames``, or null; version 2 and 3 cards lack it), the checkpoint it came
+from (path, SHA-256, step), the measured parity error and ``model_sha256``: the SHA-256 of the
+ONNX graph (the model without its ``metadata_props``) followed by the card itself (without that
+field). The card is as much
 part of the model as its weights (it says which column is which control, the rate, the
 labels), so an edited card (swapped or renamed controls, another fps or rig) no longer
 matches its hash and is refused, as is a card moved onto another graph.
@@ -44,8 +46,8 @@ if TYPE_CHECKING:
     from facts.train.checkpoint import Checkpoint
 
 SCHEMA = "facts.model-card"
-VERSION = 3
-KNOWN_VERSIONS = (2, 3)
+VERSION = 4
+KNOWN_VERSIONS = (2, 3, 4)
 METADATA_KEY = "facts.model_card"
 HASH_KEY = "model_sha256"
 #: What an export can hold.
@@ -75,6 +77,7 @@ CARD_SPEC = Obj({
     "parity": Nullable(Obj({"max_abs_error": Num(0)})),
 }, optional={
     "closures": Nullable(Obj({"take_quantile": Num(0, 1), "controls": List(Str(), min_len=1, unique=True)})),
+    "jitter": Nullable(Obj({"band_frames": Num(3, whole=True)})),
 })
 """The fields a card must hold, and their types and ranges (:mod:`facts.toolkit.json_input`)."""
 
@@ -113,6 +116,15 @@ def closure_keeping(ckpt: Any) -> dict[str, Any] | None:
     controls = list(ckpt.data.controls)
     chosen = [controls[c] for c in options.closure_columns] if options.closure_columns else controls
     return {"take_quantile": float(options.closure_quantile), "controls": chosen}
+
+
+def jitter_keeping(ckpt: Any) -> dict[str, Any] | None:
+    """Whether a checkpoint's generator gives each control back the input's jitter at transfer
+    (``net.keep_jitter``) as the card's ``jitter`` field, or None when it does not."""
+    options = _generator_options(ckpt)
+    if options is None or not options.keep_jitter:
+        return None
+    return {"band_frames": int(options.keep_jitter)}
 
 
 def style_width(card: dict[str, Any]) -> int:
@@ -155,6 +167,7 @@ def build_card(
         "visemes": ckpt.header.get("data", {}).get("visemes"),
         "hidden": hidden,
         "closures": closure_keeping(ckpt) if what == "generator" else None,
+        "jitter": jitter_keeping(ckpt) if what == "generator" else None,
         # Lists, not objects: the card is written with sorted keys and the order matters.
         "inputs": [{"name": n, "description": _IO_DOC["controls_in" if n == "controls" else n]} for n in inputs],
         "outputs": [{"name": n, "description": _IO_DOC[n]} for n in outputs],
@@ -227,8 +240,10 @@ def check_card(card: Any, source: str | Path) -> dict[str, Any]:
     if card.get("version") not in KNOWN_VERSIONS:
         raise SchemaVersionError(source, SCHEMA, card.get("version"), KNOWN_VERSIONS)
     check(card, CARD_SPEC, source, "model card")
-    if card["version"] >= 3 and "closures" not in card:
-        raise FormatError(source, "a model card of version 3 without its 'closures' field (damaged or edited?)")
+    for field, since in (("closures", 3), ("jitter", 4)):
+        if card["version"] >= since and field not in card:
+            raise FormatError(source, f"a model card of version {card['version']} without its {field!r} field "
+                              "(damaged or edited?)")
     unknown = set((card.get("closures") or {}).get("controls", ())) - set(card["controls"])
     if unknown:
         raise FormatError(source, f"model card field 'closures' names controls the model does not have: "

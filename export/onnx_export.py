@@ -14,7 +14,11 @@ Versions: ``-o exports/happy.onnx`` writes ``exports/happy.v<N>.onnx`` and
 ``exports/happy.v<N>.json`` with ``N`` one more than the highest version already there, so
 an export never replaces another. Naming a version explicitly (``happy.v2.onnx``) that
 exists is refused unless ``force``. The version is reserved (exclusive create) before the
-slow parity check, so concurrent exports never pick the same one. Raises :class:`~facts.toolkit.errors.FactsError`.
+slow parity check, so concurrent exports never pick the same one.
+
+``keep_jitter`` (:func:`with_jitter_kept`, ``--keep-jitter``) exports a generator on the statistics
+with ``net.keep_jitter`` on whatever it was trained with: the option acts at transfer time only,
+so the same weights give both exports. Raises :class:`~facts.toolkit.errors.FactsError`.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import io
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +39,7 @@ from facts.toolkit.atomic import atomic_files, reserve_name
 from facts.toolkit.errors import FactsError
 from facts.toolkit.hashing import file_sha256
 from facts.train.checkpoint import Checkpoint, load_checkpoint
+from facts.train.statistics_path import jitter_band
 
 from .graph import GraphIO, graph_for
 from .model_card import build_card, card_text, embed_card, needs_source, sealed_card
@@ -154,15 +159,32 @@ def claim_versioned_path(out: Path, force: bool) -> Iterator[tuple[Path, int]]:
         n += 1
 
 
+def with_jitter_kept(ckpt: Checkpoint) -> Checkpoint:
+    """``ckpt`` with its generator giving each control back the input's jitter at transfer
+    (``net.keep_jitter``, which acts in evaluation mode only, so it needs no training)."""
+    spec = ckpt.specs.get("generator") if ckpt.kind == "stargan" else None
+    if spec is None or not spec.generator.base:
+        raise FactsError(f"{ckpt.path}: --keep-jitter is for a generator on the statistics (net.base = moments, "
+                         "as recipes/real-takes.toml trains)")
+    options = replace(spec.generator, keep_jitter=jitter_band(ckpt.data.fps))
+    return replace(ckpt, specs={**ckpt.specs, "generator": replace(spec, generator=options)})
+
+
 def export_onnx(
     ckpt_path: str | Path,
     out: str | Path,
     what: str = "generator",
     streaming: bool = False,
     force: bool = False,
+    keep_jitter: bool = False,
 ) -> ExportResult:
-    """Export one network of a checkpoint to a versioned, parity-checked ONNX file."""
+    """Export one network of a checkpoint to a versioned, parity-checked ONNX file; ``keep_jitter``:
+    a generator on the statistics keeps each control's jitter (:func:`with_jitter_kept`)."""
     ckpt = load_checkpoint(ckpt_path)
+    if keep_jitter:
+        if what != "generator":
+            raise FactsError(f"--keep-jitter applies to a generator, not a {what} export")
+        ckpt = with_jitter_kept(ckpt)
     graph, io_ = graph_for(ckpt, what, streaming)
     with claim_versioned_path(Path(out), force) as (path, version):
         model_bytes = to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 2, 30, state_size=graph.hidden))

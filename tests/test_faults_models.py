@@ -73,7 +73,9 @@ _MISSING = object()
     ("controls", _MISSING, "field 'controls' is missing"),
     ("rig", "nosuchrig", "field 'rig' must be one of arkit, metahuman, custom"),
     ("version", 1, "a model card of version 1"),
-    ("closures", _MISSING, "a model card of version 3 without its 'closures' field"),
+    ("closures", _MISSING, "a model card of version 4 without its 'closures' field"),
+    ("jitter", _MISSING, "a model card of version 4 without its 'jitter' field"),
+    ("jitter", {"band_frames": 1}, "field 'jitter.band_frames' must be"),
     ("closures", {"take_quantile": 0.9, "controls": ["jawOpen", "lipBite"]},
      "field 'closures' names controls the model does not have: lipBite"),
 ])
@@ -131,21 +133,28 @@ def test_a_card_moved_onto_another_graph_does_not_match(export, tmp_path):
 def test_an_unedited_export_still_opens_and_the_card_beside_it_is_the_same(export):
     card = card_from_onnx(export)
     assert card == json.loads(export.with_suffix(".json").read_text())
-    assert card["version"] == 3 and len(card["model_sha256"]) == 64
-    assert card["closures"] is None  # the paper's G keeps no closures itself
+    assert card["version"] == 4 and len(card["model_sha256"]) == 64
+    assert card["closures"] is None and card["jitter"] is None  # the paper's G keeps neither itself
     assert open_generator(export).run(np.zeros((1, 5, 52)), np.eye(5)[None, 0]).shape == (1, 5, 52)
 
 
-def test_a_version_2_card_still_opens_without_saying_how_the_model_keeps_closures(export, tmp_path, capsys):
+def test_older_cards_still_open_without_saying_what_they_lack(export, tmp_path, capsys):
     card = card_from_onnx(export)
-    old = {k: v for k, v in card.items() if k not in ("closures", "model_sha256")}
-    (tmp_path / "v2.onnx").write_bytes(embed_card(export.read_bytes(), {**old, "version": 2}))
+    v2 = {k: v for k, v in card.items() if k not in ("closures", "jitter", "model_sha256")}
+    (tmp_path / "v2.onnx").write_bytes(embed_card(export.read_bytes(), {**v2, "version": 2}))
+    v3 = {k: v for k, v in card.items() if k not in ("jitter", "model_sha256")}
+    (tmp_path / "v3.onnx").write_bytes(embed_card(export.read_bytes(), {**v3, "version": 3}))
     gen = open_generator(tmp_path / "v2.onnx")
     assert gen.closures is None and card_from_onnx(tmp_path / "v2.onnx")["version"] == 2
-    for model, said in ((export, "closed lips: not kept by the model itself"),
-                        (tmp_path / "v2.onnx", "closed lips: not said (a model card of version 2")):
+    assert card_from_onnx(tmp_path / "v3.onnx")["version"] == 3
+    for model, said in ((export, ["closed lips: not kept by the model itself", "jitter: as the model transfers it"]),
+                        (tmp_path / "v2.onnx", ["closed lips: not said (a model card of version 2",
+                                                "jitter: not said (a model card of version 2"]),
+                        (tmp_path / "v3.onnx", ["closed lips: not kept",
+                                                "jitter: not said (a model card of version 3"])):
         assert main(["info", str(model)]) == 0
-        assert said in capsys.readouterr().out
+        out = capsys.readouterr().out
+        assert all(s in out for s in said), out
 
 
 # -- graphs that do not keep the card's contract; onnxruntime's failures ----------------------------------------

@@ -286,10 +286,38 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     line = next(s for s in capsys.readouterr().out.splitlines() if "closed lips:" in s)
     assert ("one share per take, at least 0.9" if "closure_quantile" in mouth else "a share per frame") in line
     assert ("every lip control" in line) != ("closure_group" in mouth)
+    from facts.export.model_card import card_from_onnx
+
+    assert card_from_onnx(tmp_path / "g.v1.onnx")["jitter"] == (
+        {"band_frames": 5} if "keep_jitter" in mouth else None)
     assert main(["info", str(run / "final.safetensors")]) == 0
     line = next(s for s in capsys.readouterr().out.splitlines() if "on a statistical base" in s)
     assert ("jitter kept at transfer (5-frame band)" in line) == ("keep_jitter" in mouth)
     assert "closed lips kept" in line
+    if "keep_jitter" not in mouth:
+        return
+    # the key acts at transfer time only: the export can switch it on for a G trained without it
+    plain = tmp_path / "plain"
+    assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(plain), *RECIPE, "steps=2",
+                 "ckpt.every=2", "net.still_below=1e-3"]) == 0
+    for out, extra in (("p.onnx", []), ("k.onnx", ["--keep-jitter"])):
+        assert main(["export-onnx", str(plain / "final.safetensors"), "-o", str(tmp_path / out), *extra]) == 0
+    assert "jitter kept" in capsys.readouterr().out
+    kept, as_trained = (open_generator(tmp_path / n) for n in ("k.v1.onnx", "p.v1.onnx"))
+    cards = {n: card_from_onnx(tmp_path / f"{n}.v1.onnx") for n in "kpg"}
+    assert cards["k"]["jitter"] == {"band_frames": 5} == cards["g"]["jitter"] and cards["p"]["jitter"] is None
+    from facts.export.transfer import model_columns
+
+    clip = read_clip(data / "calm0.csv")
+    take = clip.values[None, :, model_columns(clip, list(open_dataset(data / "ds").control_names))].astype(np.float32)
+    code = np.concatenate([one_hot(np.array([[0]]), open_dataset(data / "ds").style_axes),
+                           one_hot(np.array([[1]]), open_dataset(data / "ds").style_axes)], -1).astype(np.float32)
+    y_kept, y_plain = kept.run(take, code), as_trained.run(take, code)
+    assert not np.allclose(y_kept, y_plain)
+    assert cards["k"]["checkpoint"]["sha256"] == cards["p"]["checkpoint"]["sha256"]  # the same weights
+    with pytest.raises(FactsError, match="--keep-jitter applies to a generator"):
+        from facts.export.onnx_export import export_onnx
+        export_onnx(plain / "final.safetensors", tmp_path / "v.onnx", what="viseme", keep_jitter=True)
 
 
 def test_still_share_is_one_for_still_controls_and_zero_for_moving_ones() -> None:

@@ -28,7 +28,8 @@ statistic: where the data shows no more, G stays the statistic. The pieces:
 - :class:`ClosureKeeper`: the output's closed lips kept closed where the input's are
   (:func:`facts.statistics.closure.keep_closures`, in normalised units).
 
-:func:`combination_code` is the code of label combinations from per-axis codes; :func:`clip_to_span`
+:func:`jitter_band` is ``keep_jitter``'s smoothing in frames at a frame rate; :func:`combination_code`
+the code of label combinations from per-axis codes; :func:`clip_to_span`
 the statistics' clip (the training range widened to the input's span), also the export's for such a G.
 """
 
@@ -89,6 +90,11 @@ def binomial_smooth(r: torch.Tensor, frames: int) -> torch.Tensor:
 
 def _second_difference(r: torch.Tensor) -> torch.Tensor:
     return r[:, 2:] - 2.0 * r[:, 1:-1] + r[:, :-2]
+
+
+def jitter_band(fps: float) -> int:
+    """The frames of :func:`keep_jitter`'s smoothing at ``fps``: 5 at 60 fps, 3 at 25 or 30 (odd, at least 3)."""
+    return 2 * max(1, round(2 * fps / 60)) + 1
 
 
 def keep_jitter(x: torch.Tensor, y: torch.Tensor, frames: int) -> torch.Tensor:

@@ -85,6 +85,7 @@ from .losses import (
 from .motion_loss import jitter_hinge, motion_columns, motion_loss
 from .networks import Discriminator, Generator, GeneratorOptions, VisemeReader, split_axes
 from .seeding import VALIDATION_STREAM
+from .statistics_path import jitter_band
 from .train_viseme import viseme_weight_vector
 from .trainer import Trainer, frozen, net_spec
 from .validation import Tally, agreement_stats, jitter
@@ -257,7 +258,7 @@ class StarGANTrainer(Trainer):
                                 gain_floor_columns=floored,
                                 still_only=net.still_only, still_below=net.still_below, still_group=group,
                                 mouth_still_below=net.mouth_still_below if mouth else 0.0, mouth_columns=mouth,
-                                keep_jitter=2 * max(1, round(2 * fps / 60)) + 1 if net.keep_jitter else 0,
+                                keep_jitter=jitter_band(fps) if net.keep_jitter else 0,
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0,
                                 closure_quantile=net.closure_quantile, closure_columns=closing)
 
