@@ -166,8 +166,11 @@ def with_jitter_kept(ckpt: Checkpoint) -> Checkpoint:
     if spec is None or not spec.generator.base:
         raise FactsError(f"{ckpt.path}: --keep-jitter is for a generator on the statistics (net.base = moments, "
                          "as recipes/real-takes.toml trains)")
-    options = replace(spec.generator, keep_jitter=jitter_band(ckpt.data.fps))
-    return replace(ckpt, specs={**ckpt.specs, "generator": replace(spec, generator=options)})
+    band = jitter_band(ckpt.data.fps)
+    # every generator part: the trained one and its weight average (the one exported when there is one)
+    specs = {part: replace(s, generator=replace(s.generator, keep_jitter=band)) if s.kind == "generator" else s
+             for part, s in ckpt.specs.items()}
+    return replace(ckpt, specs=specs)
 
 
 def export_onnx(

@@ -299,7 +299,7 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     # the key acts at transfer time only: the export can switch it on for a G trained without it
     plain = tmp_path / "plain"
     assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(plain), *RECIPE, "steps=2",
-                 "ckpt.every=2", "net.still_below=1e-3"]) == 0
+                 "ckpt.every=2", "net.still_below=1e-3", "gan.ema_decay=0.5"]) == 0  # exports the average
     for out, extra in (("p.onnx", []), ("k.onnx", ["--keep-jitter"])):
         assert main(["export-onnx", str(plain / "final.safetensors"), "-o", str(tmp_path / out), *extra]) == 0
     assert "jitter kept" in capsys.readouterr().out
