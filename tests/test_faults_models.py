@@ -257,3 +257,11 @@ def test_an_edited_meta_no_longer_gives_its_fingerprint(store):
     open_dataset(store, verify=False)  # a plausible value: only the fingerprint tells
     with pytest.raises(FactsError, match="meta.json: damaged dataset: its content differs from its fingerprint"):
         open_dataset(store)
+
+
+def test_keeping_the_jitter_of_a_generator_without_the_statistics_is_one_line(tmp_path, capsys):
+    ckpt = make_checkpoint(tmp_path / "paper.safetensors")  # the paper's G: no statistical base
+    assert main(["export-onnx", str(ckpt), "-o", str(tmp_path / "g.onnx"), "--keep-jitter"]) == 1
+    assert "--keep-jitter is for a generator on the statistics (net.base = moments" in one_line_error(
+        capsys, "export-onnx")
+    assert not list(tmp_path.glob("g*.onnx"))
