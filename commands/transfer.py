@@ -38,7 +38,11 @@ default, PyTorch with --backend torch (checkpoints only).
 No model: --method offset|moments|spectral with --statistics (from facts fit-statistics)
 moves the take by the training styles' statistics alone (the mean offset; per-control moment
 matching; spectral matching: the motion reshaped to the target style's power spectrum, then
-moment matching), keeping closed lips closed. These need the take's own style (--from, or a
+moment matching), keeping closed lips closed: by default a share per frame over every lip
+control, every closed frame kept; --closures take keeps them as the real-takes recipe's model
+does, one share for the whole take on the speech controls (jaw, tongue, the lips' opening), so
+the mouth keeps more of its motion and the smile, frown and press keep the style's values, for
+a few closed frames (at least 90% stay closed). These need the take's own style (--from, or a
 manifest's style columns). --reference TAKE (the same performer in --reference-style, by
 default emotion=neutral when the statistics have that label) moves the take relative to that
 performer's own face, for a performer the training takes never saw. It works with --model too
@@ -54,6 +58,8 @@ examples:
   facts transfer corpus/manifest.csv --model exports/stargan.v1.onnx --style emotion=happy -o out/happy/
   facts transfer take.csv --method spectral --statistics ds/statistics.json --from emotion=sad \\
       --style emotion=happy -o happy.csv
+  facts transfer take.csv --method spectral --closures take --statistics ds/statistics.json \\
+      --from emotion=sad --style emotion=happy -o happy.csv
   facts transfer new_actor/sad.csv --model exports/real.v1.onnx --from emotion=sad --style emotion=happy \\
       --reference new_actor/neutral.csv --statistics ds/statistics.json -o happy.csv
 """
@@ -65,6 +71,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     how = p.add_mutually_exclusive_group(required=True)
     how.add_argument("--model", type=Path, help="exported .onnx or checkpoint .safetensors")
     how.add_argument("--method", choices=METHODS, help="no model: a statistical transfer (needs --statistics)")
+    p.add_argument("--closures", choices=("frame", "take"), default="frame",
+                   help="with --method: keep closed lips closed by a share per frame over every lip control "
+                        "(frame, the default) or one share per take on the speech controls (take)")
     p.add_argument("--statistics", type=Path, default=None,
                    help="statistics file for --method, or with --model for --reference (facts fit-statistics)")
     p.add_argument("--reference", type=Path, default=None,
@@ -98,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
     check_reset_after(args.reset_after)
     target = parse_style(args.style)
     source = parse_style(args.source, "--from") if args.source else None
+    if args.method is None and args.closures != "frame":
+        raise FactsError("--closures sets how --method keeps closed lips closed; a model keeps them its own way "
+                         "(facts info MODEL says how)")
     if args.method is None:
         performer = _performer(args)
         gen = open_generator(args.model, args.backend, args.threads)
@@ -192,6 +204,7 @@ def _performer(args: argparse.Namespace):
 def _statistical(args: argparse.Namespace, target: dict[str, str]):
     """The per-take transfer by ``--method`` and the statistics' style axes."""
     from facts.export.transfer import statistics_file
+    from facts.statistics.closure import ClosureKeeping
     from facts.statistics.fit import read_statistics
     from facts.toolkit.errors import FactsError
 
@@ -201,7 +214,9 @@ def _statistical(args: argparse.Namespace, target: dict[str, str]):
     axes = {n: labels for n, labels in stats.axes}
     reference, reference_style = _reference(args, stats)
 
+    closures = ClosureKeeping.on_speech(stats.rig, stats.controls) if args.closures == "take" else True
+
     def one(src: Path, dst: Path, src_style: dict[str, str] | None) -> None:
         statistics_file(src, dst, stats, args.method, target, src_style, args.strength, args.format, args.lost,
-                        reference, reference_style, args.reset_after)
+                        reference, reference_style, args.reset_after, closures)
     return one, set(axes)

@@ -227,12 +227,14 @@ def statistics_file(
     reference: np.ndarray | None = None,
     reference_style: Mapping[str, str] | None = None,
     reset_after: float = DEFAULT_RESET_AFTER,
+    closures: bool | ClosureKeeping = True,
 ) -> Path:
     """:func:`transfer_file` by a statistical method (:mod:`facts.statistics.methods`) instead of a model.
 
     The take's own style ``source`` is needed (statistics cannot recognise it); axes it leaves out
     are pooled over. A ``reference`` (frames of the statistics' controls) moves the take relative to
-    its performer's own face.
+    its performer's own face. ``closures``: as :func:`~facts.statistics.methods.transfer_by_statistics`
+    takes it (True: a share per frame; a :class:`~facts.statistics.closure.ClosureKeeping`: its way).
     """
     if not source:
         raise FactsError(f"{src}: the statistics need the take's own style: give --from (e.g. emotion=neutral), "
@@ -244,6 +246,6 @@ def statistics_file(
 
     def run(frames: np.ndarray) -> np.ndarray:
         return transfer_by_statistics(frames, stats, src_style, {**src_style, **target}, method, reference,
-                                      reference_style, strength)
+                                      reference_style, strength, closures)
 
     return write_like(run_on_clip(clip, stats.controls, stats.fps, run, reset_after), src, dst, format)

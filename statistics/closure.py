@@ -31,7 +31,9 @@ lip-gap controls are blended back (the speech controls, say: the jaw and the lip
 the others (a smile, a frown) keep the transfer's values; the share then closes what gap they
 leave as well, where the blended controls can. :class:`ClosureKeeping` names one such choice (the
 quantile and the blended controls) so that a generator's way can be kept again outside it (a
-transfer run relative to a performer's reference take).
+transfer run relative to a performer's reference take); :meth:`ClosureKeeping.on_speech` is the
+real-takes recipe's way (:data:`SPEECH_QUANTILE` on the speech controls), which ``facts transfer
+--method ... --closures take`` gives the statistics too.
 
 Raises :class:`~facts.toolkit.errors.FactsError` for a model whose controls do not match, and
 :class:`~facts.toolkit.errors.FormatError` for a damaged one in a file.
@@ -59,6 +61,8 @@ BAND = 0.001
 ROOM = 1e-4
 #: The Gaussian width, in frames at 60 fps, over which a correction fades in and out.
 SPREAD = 3.0
+#: :meth:`ClosureKeeping.on_speech`'s take quantile: 90% of a take's closed frames come out closed.
+SPEECH_QUANTILE = 0.9
 
 
 @dataclass(frozen=True)
@@ -116,6 +120,23 @@ class ClosureKeeping:
     def from_json(cls, d: Mapping[str, Any] | None) -> ClosureKeeping | None:
         """From a model card's checked ``closures`` field (``{"take_quantile", "controls"}``; None stays None)."""
         return None if d is None else cls(float(d["take_quantile"]), tuple(str(c) for c in d["controls"]))
+
+    @classmethod
+    def on_speech(cls, rig: str, controls: Sequence[str], take_quantile: float = SPEECH_QUANTILE) -> ClosureKeeping:
+        """One share per take (``take_quantile`` of the shares its closed frames need) on the rig's
+        ``speech`` controls (jaw, tongue and the lips' opening, funnel, pucker and roll), the way the
+        real-takes recipe's generator keeps them: the smile, frown, press and stretch keep the
+        transfer's values and each speech control stays an affine function of the input and the
+        transfer. A rig without speech controls blends every lip-gap control."""
+        from facts.toolkit.rigs import custom_rig, get_rig
+
+        try:
+            profile = get_rig(rig)
+        except FactsError:  # not a built-in rig: the controls' own names decide
+            profile = custom_rig(controls)
+        speech = set(profile.groups.get("speech", ()))
+        chosen = tuple(c for c in controls if c in speech) or tuple(controls)
+        return cls(float(take_quantile), chosen)
 
     def blend(self, names: Sequence[str]) -> np.ndarray:
         """The :func:`keep_closures` ``blend`` mask ``[N]`` of ``names``: True on :attr:`controls`."""

@@ -20,7 +20,9 @@ offset is unchanged by it). ``strength`` scales the change (0: the input, 1: the
 
 Every output is clipped to the range the training takes and the input span together (with a
 reference, to the rig's own range only: the training range is the training performers'), and
-with a lip-gap model is closure-safe (:func:`facts.statistics.closure.keep_closures`). The evaluation's
+with a lip-gap model is closure-safe (:func:`facts.statistics.closure.keep_closures`: a share per
+frame over every lip-gap control, or another :class:`~facts.statistics.closure.ClosureKeeping`,
+such as one share per take on the speech controls). The evaluation's
 baselines, ``facts transfer --method`` and the benchmarks all call :func:`transfer_by_statistics`,
 so each method has one definition.
 
@@ -36,7 +38,7 @@ import numpy as np
 
 from facts.toolkit.errors import FactsError
 
-from .closure import keep_closures
+from .closure import ClosureKeeping, keep_closures
 from .fit import StyleMoments, StyleStatistics
 from .spectra import shaping_gain, zero_phase_filter
 
@@ -63,13 +65,14 @@ def transfer_by_statistics(
     reference: np.ndarray | None = None,
     reference_style: Mapping[str, str] | None = None,
     strength: float = 1.0,
-    closures: bool = True,
+    closures: bool | ClosureKeeping = True,
 ) -> np.ndarray:
     """``x [T, N]`` (raw units, the statistics' controls) sent from ``source`` to ``target`` by ``method``.
 
     Styles are ``{axis: label}`` by name (:func:`transfer_by_indices` takes indices). ``reference
     [R, N]`` with ``reference_style`` gives the performer's own moments (module doc); ``closures``
-    keeps closed lips closed when the statistics carry a lip-gap model. Returns float32.
+    keeps closed lips closed when the statistics carry a lip-gap model: True a share per frame over
+    every lip-gap control, a :class:`~facts.statistics.closure.ClosureKeeping` its way. Returns float32.
     """
     return transfer_by_indices(x, stats, stats.indices(source), stats.indices(target), method, reference,
                                None if reference_style is None else stats.indices(reference_style), strength, closures)
@@ -99,7 +102,7 @@ def transfer_by_indices(
     reference: np.ndarray | None = None,
     reference_style: Mapping[int, int] | None = None,
     strength: float = 1.0,
-    closures: bool = True,
+    closures: bool | ClosureKeeping = True,
 ) -> np.ndarray:
     """:func:`transfer_by_statistics` with styles as ``{axis index: label index}``."""
     if method not in METHODS:
@@ -134,6 +137,8 @@ def transfer_by_indices(
     elif stats.value_range is not None:
         # the training range is the training performers'; another performer keeps only the rig's own limits
         y = np.clip(y, *stats.value_range)
-    if closures and stats.lip_gap is not None:
+    if isinstance(closures, ClosureKeeping) and stats.lip_gap is not None:
+        y = closures.apply(x, y, stats.lip_gap, stats.controls, stats.fps)
+    elif closures and stats.lip_gap is not None:
         y = keep_closures(x, y, stats.lip_gap.for_controls(stats.controls), stats.lip_gap.offset, fps=stats.fps)
     return y.astype(np.float32)

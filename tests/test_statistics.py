@@ -396,3 +396,22 @@ def test_a_generator_on_the_statistics_adds_to_the_reference_map_what_it_adds_to
     y = performer.run_on_statistics(own, adds, CALM, LIVELY)
     assert np.abs(y[:, :2] - expected[:, :2]).max() < 1e-5
     assert np.allclose(y[:, 2] - expected[:, 2], 0.01 * np.sin(np.arange(len(own)) / 7.0), atol=1e-5)
+
+
+def test_closure_keeping_on_the_speech_controls_names_the_rigs_speech_group() -> None:
+    from facts.statistics.closure import ClosureKeeping
+    from facts.toolkit.arkit import ARKIT_52
+
+    names = tuple(ARKIT_52)
+    speech = ClosureKeeping.on_speech("arkit", names)
+    assert speech.take_quantile == 0.9 and {"jawOpen", "mouthFunnel", "mouthRollLower"} <= set(speech.controls)
+    assert not {"mouthSmileLeft", "mouthFrownRight", "mouthPressLeft", "browInnerUp"} & set(speech.controls)
+    # a rig whose controls name no speech control blends every lip-gap control
+    assert ClosureKeeping.on_speech("custom", ("a", "b", "c")).controls == ("a", "b", "c")
+    _, stats, _, x, shut = _closing_take()
+    lips = _lips()
+    y = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, "moments",
+                               closures=ClosureKeeping(0.9, ("a",)))
+    free = transfer_by_statistics(x, stats, {"mood": "calm"}, {"mood": "lively"}, "moments", closures=False)
+    assert (lips.gap(y)[shut] < CLOSED_GAP).mean() >= 0.9 and (lips.gap(free)[shut] >= CLOSED_GAP).mean() > 0.5
+    assert np.array_equal(y[:, 1:], free[:, 1:])  # only the blended control moves

@@ -87,3 +87,30 @@ def test_a_reference_take_moves_another_performer_from_their_own_face(data, tmp_
                  "--reference-style", "emotion=flat", "-o", str(out)]) == 0
     b = read_clip(out).values[:, read_clip(out).names.index("BrowInnerUp")]
     assert b.mean() > 0.5
+
+
+def test_closures_kept_once_per_take_on_the_speech_controls(data, tmp_path, capsys) -> None:
+    # the jaw closes the lips here: per take, the wide style's open jaw is blended back by one share on
+    # the speech controls, so the jaw stays an affine function of the input and at least 90% of the
+    # closed frames close; the brows (not speech) keep the style's values
+    src = data / "flat0.csv"
+    gap = lip_gap_model(BlendshapeMesh.load(default_mesh_dir()), ARKIT_52)
+    a = read_clip(src)
+    x = a.values[:, [a.names.index(n[0].upper() + n[1:]) for n in ARKIT_52]]
+    shut = gap.gap(x) < CLOSED_GAP
+    outs = {}
+    for how in ("frame", "take"):
+        out = tmp_path / f"{how}.csv"
+        assert main(["transfer", str(src), "--method", "moments", "--closures", how, "--statistics",
+                     str(data / "stats.json"), "--from", "emotion=flat", "--style", "emotion=wide", "-o", str(out)]) == 0
+        b = read_clip(out)
+        outs[how] = b.values[:, [b.names.index(n[0].upper() + n[1:]) for n in ARKIT_52]]
+    jaw, brow = ARKIT_52.index("jawOpen"), ARKIT_52.index("browInnerUp")
+    take, frame = outs["take"], outs["frame"]
+    assert (gap.gap(take)[shut] < CLOSED_GAP).mean() >= 0.9
+    assert np.corrcoef(x[:, jaw], take[:, jaw])[0, 1] > 0.999  # one share for the take: affine in the input
+    assert np.allclose(take[:, brow], frame[:, brow], atol=1e-6)
+    assert not np.allclose(take[:, jaw], frame[:, jaw], atol=1e-3)
+    assert main(["transfer", str(src), "--model", str(tmp_path / "none.onnx"), "--closures", "take",
+                 "--style", "emotion=wide", "-o", str(tmp_path / "m.csv")]) == 1
+    assert "--closures sets how --method keeps closed lips closed" in capsys.readouterr().err
