@@ -102,7 +102,8 @@ def test_closures_kept_once_per_take_on_the_speech_controls(data, tmp_path, caps
     for how in ("frame", "take"):
         out = tmp_path / f"{how}.csv"
         assert main(["transfer", str(src), "--method", "moments", "--closures", how, "--statistics",
-                     str(data / "stats.json"), "--from", "emotion=flat", "--style", "emotion=wide", "-o", str(out)]) == 0
+                     str(data / "stats.json"), "--from", "emotion=flat", "--style", "emotion=wide",
+                     "-o", str(out)]) == 0
         b = read_clip(out)
         outs[how] = b.values[:, [b.names.index(n[0].upper() + n[1:]) for n in ARKIT_52]]
     jaw, brow = ARKIT_52.index("jawOpen"), ARKIT_52.index("browInnerUp")
