@@ -6,11 +6,14 @@ command and its output to a log file, and stops the script with the log's tail w
 apart; :func:`trained_export` trains and exports a StarGAN once; :func:`merged_results` adds a
 run's results to the JSON file earlier runs of other seeds or folds wrote (two processes of one
 experiment, each on some folds, may finish at once: the file is updated under a lock and replaced
-whole). Raises :class:`SystemExit` on a failed command.
+whole); :func:`add_work_folders` and :func:`work_folds` are the ``-o``/``--protocol`` arguments of
+the scripts that read ``experiments/real_takes.py``'s work folders and the folds found there.
+Raises :class:`SystemExit` on a failed command, or for work folders without folds.
 """
 
 from __future__ import annotations
 
+import argparse
 import fcntl
 import hashlib
 import json
@@ -69,3 +72,21 @@ def merged_results(path: Path, merge: Callable[[dict[str, Any] | None], dict[str
         with atomic_file(path) as tmp:
             tmp.write_text(json.dumps(new, indent=1, default=float) + "\n", encoding="utf-8")
     return new
+
+
+def add_work_folders(ap: argparse.ArgumentParser) -> None:
+    """``-o/--out`` (repeatable) and ``--protocol``: ``experiments/real_takes.py``'s work folders and protocol."""
+    ap.add_argument("-o", "--out", type=Path, action="append",
+                    help="experiments/real_takes.py's work folder (again for each, when its folds ran in "
+                         "several; default out/real-takes)")
+    ap.add_argument("--protocol", choices=("split", "loto"), default="split")
+
+
+def work_folds(args: argparse.Namespace) -> list[Path]:
+    """The folds (folders with a ``held-out.csv``) of :func:`add_work_folders`' arguments, sorted."""
+    outs = args.out or [Path("out/real-takes")]
+    folds = sorted(p for out in outs for p in (out / args.protocol).glob("*") if (p / "held-out.csv").is_file())
+    if not folds:
+        raise SystemExit(f"{', '.join(str(o / args.protocol) for o in outs)}: no folds; run "
+                         "experiments/real_takes.py with that -o first")
+    return folds

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from facts.datasets.store import open_dataset
-from facts.devkit.cli_runs import run_facts, run_tag
+from facts.devkit.cli_runs import add_work_folders, run_facts, run_tag, work_folds
 from facts.evaluation.judges import FAMILIES, SCALE_FLOOR, features
 from facts.export.backends import open_generator
 from facts.export.transfer import model_columns, style_code
@@ -132,20 +132,13 @@ def judge_fold(fold: Path, seeds: list[int], tag: str, counts: dict[tuple[str, i
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("-o", "--out", type=Path, action="append",
-                    help="experiments/real_takes.py's work folder (again for each, when its folds ran in "
-                         "several; default out/real-takes)")
-    ap.add_argument("--protocol", choices=("split", "loto"), default="split")
+    add_work_folders(ap)
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--recipe", type=Path, default=RECIPE)
     ap.add_argument("overrides", nargs="*", help="the KEY=VALUE overrides real_takes.py was given")
     args = ap.parse_args()
     tag = run_tag(args.recipe, args.overrides)
-    outs = args.out or [Path("out/real-takes")]
-    folds = sorted(p for out in outs for p in (out / args.protocol).glob("*") if (p / "held-out.csv").is_file())
-    if not folds:
-        raise SystemExit(f"{', '.join(str(o / args.protocol) for o in outs)}: no folds; run "
-                         "experiments/real_takes.py with that -o first")
+    folds = work_folds(args)
     seeds = [int(s) for s in args.seeds.split(",")]
     counts: dict[tuple[str, int | None], Counter] = {}
     for fold in folds:

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from facts.datasets.store import open_dataset
-from facts.devkit.cli_runs import run_facts
+from facts.devkit.cli_runs import add_work_folders, run_facts, work_folds
 from facts.evaluation.judging import SplitJudges
 from facts.evaluation.metrics import closures_kept, jitter_abs, mouth_correlation
 from facts.evaluation.runner import held_out_takes
@@ -83,16 +83,9 @@ def measure_fold(fold: Path, sums: dict[tuple[str, str], Counter]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("-o", "--out", type=Path, action="append",
-                    help="experiments/real_takes.py's work folder (again for each, when its folds ran in "
-                         "several; default out/real-takes)")
-    ap.add_argument("--protocol", choices=("split", "loto"), default="split")
+    add_work_folders(ap)
     args = ap.parse_args()
-    outs = args.out or [Path("out/real-takes")]
-    folds = sorted(p for out in outs for p in (out / args.protocol).glob("*") if (p / "held-out.csv").is_file())
-    if not folds:
-        raise SystemExit(f"{', '.join(str(o / args.protocol) for o in outs)}: no folds; run "
-                         "experiments/real_takes.py with that -o first")
+    folds = work_folds(args)
     sums: dict[tuple[str, str], Counter] = defaultdict(Counter)
     for fold in folds:
         measure_fold(fold, sums)
