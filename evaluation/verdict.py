@@ -40,19 +40,21 @@ def _name(key: str) -> str:
     return key.replace("_", " ")
 
 
-def _compare(model: dict[str, Any], stat: dict[str, Any]) -> tuple[list[str], list[str]]:
-    """``(behind, ahead)``: where the model falls short of the statistic, and where it does better."""
-    behind, ahead = [], []
+def _compare(model: dict[str, Any], stat: dict[str, Any]) -> tuple[dict[str, str], dict[str, str]]:
+    """``(behind, ahead)``: per count (its metric's key), where the model falls short of the statistic
+    and where it does better, as the line says it."""
+    behind: dict[str, str] = {}
+    ahead: dict[str, str] = {}
     m, s = model.get(_STYLE), stat.get(_STYLE)
     if m is not None and s is not None and m != s:
-        (behind if m < s else ahead).append(f"judged the target {m:.3f} vs {s:.3f}")
+        (behind if m < s else ahead)[_STYLE] = f"judged the target {m:.3f} vs {s:.3f}"
     for key, tol in CONTENT_TOLERANCE.items():
         m, s = model.get(key), stat.get(key)
         if m is not None and s is not None and abs(m - s) > tol:
-            (behind if m < s else ahead).append(f"{_name(key)} {m:.3f} vs {s:.3f}")
+            (behind if m < s else ahead)[key] = f"{_name(key)} {m:.3f} vs {s:.3f}"
     m, s = model.get("jitter_ratio"), stat.get("jitter_ratio")
     if m is not None and s is not None and abs(abs(m - 1) - abs(s - 1)) > JITTER_TOLERANCE:
-        (behind if abs(m - 1) > abs(s - 1) else ahead).append(f"jitter ratio {m:.3f} vs {s:.3f}")
+        (behind if abs(m - 1) > abs(s - 1) else ahead)["jitter_ratio"] = f"jitter ratio {m:.3f} vs {s:.3f}"
     return behind, ahead
 
 
@@ -69,8 +71,8 @@ def verdict(metrics: dict[str, Any]) -> dict[str, Any] | None:
     if model.get(_STYLE) is None or not rows:
         return None
     compared = {name: _compare(model, b) for name, b in rows.items()}
-    behind = {name: why for name, (why, _) in compared.items() if why}
-    ahead = {name: why for name, (_, why) in compared.items() if why}
+    behind = {name: list(why.values()) for name, (why, _) in compared.items() if why}
+    ahead = {name: list(why.values()) for name, (_, why) in compared.items() if why}
     beaten_by = [name for name in behind if name not in ahead]
     best = max(rows, key=lambda k: rows[k].get(_STYLE) or 0.0)
     if not behind:
@@ -88,8 +90,9 @@ def verdict(metrics: dict[str, Any]) -> dict[str, Any] | None:
     else:
         outcome = "trade-off"
         parts = []
-        for name, why in behind.items():
-            content = [w for w in why if not w.startswith("judged")] or ["judged the target more often"]
+        for name in behind:
+            why = compared[name][0]
+            content = [w for key, w in why.items() if key != _STYLE] or ["judged the target more often"]
             parts.append(f"{_name(name)} (judged the target {rows[name][_STYLE]:.3f}): " + ", ".join(content))
         line = (f"neither the model nor any statistic beats the other on every count on this data: the model is "
                 f"judged the target {model[_STYLE]:.3f} by the lowest judge (best statistic, {_name(best)}, "

@@ -122,19 +122,20 @@ class ClosureKeeping:
         return None if d is None else cls(float(d["take_quantile"]), tuple(str(c) for c in d["controls"]))
 
     @classmethod
+    def per_frame(cls, controls: Sequence[str]) -> ClosureKeeping:
+        """The default: a share per frame over every lip-gap control among ``controls``, every closed frame kept."""
+        return cls(0.0, tuple(controls))
+
+    @classmethod
     def on_speech(cls, rig: str, controls: Sequence[str], take_quantile: float = SPEECH_QUANTILE) -> ClosureKeeping:
         """One share per take (``take_quantile`` of the shares its closed frames need) on the rig's
         ``speech`` controls (jaw, tongue and the lips' opening, funnel, pucker and roll), the way the
         real-takes recipe's generator keeps them: the smile, frown, press and stretch keep the
         transfer's values and each speech control stays an affine function of the input and the
         transfer. A rig without speech controls blends every lip-gap control."""
-        from facts.toolkit.rigs import custom_rig, get_rig
+        from facts.toolkit.rigs import profile_of
 
-        try:
-            profile = get_rig(rig)
-        except FactsError:  # not a built-in rig: the controls' own names decide
-            profile = custom_rig(controls)
-        speech = set(profile.groups.get("speech", ()))
+        speech = set(profile_of(rig, controls).groups.get("speech", ()))
         chosen = tuple(c for c in controls if c in speech) or tuple(controls)
         return cls(float(take_quantile), chosen)
 

@@ -38,7 +38,7 @@ import numpy as np
 
 from facts.toolkit.errors import FactsError
 
-from .closure import ClosureKeeping, keep_closures
+from .closure import ClosureKeeping
 from .fit import StyleMoments, StyleStatistics
 from .spectra import shaping_gain, zero_phase_filter
 
@@ -137,8 +137,7 @@ def transfer_by_indices(
     elif stats.value_range is not None:
         # the training range is the training performers'; another performer keeps only the rig's own limits
         y = np.clip(y, *stats.value_range)
-    if isinstance(closures, ClosureKeeping) and stats.lip_gap is not None:
-        y = closures.apply(x, y, stats.lip_gap, stats.controls, stats.fps)
-    elif closures and stats.lip_gap is not None:
-        y = keep_closures(x, y, stats.lip_gap.for_controls(stats.controls), stats.lip_gap.offset, fps=stats.fps)
+    if closures and stats.lip_gap is not None:
+        keeping = closures if isinstance(closures, ClosureKeeping) else ClosureKeeping.per_frame(stats.controls)
+        y = keeping.apply(x, y, stats.lip_gap, stats.controls, stats.fps)
     return y.astype(np.float32)

@@ -111,6 +111,6 @@ def _finish(x: np.ndarray, y: np.ndarray, stats: StyleStatistics, closures: Clos
     if stats.value_range is not None:
         y = np.clip(y, *stats.value_range)
     if stats.lip_gap is not None:
-        keeping = closures or ClosureKeeping(0.0, tuple(stats.controls))
+        keeping = closures or ClosureKeeping.per_frame(stats.controls)
         y = keeping.apply(x, y, stats.lip_gap, stats.controls, stats.fps)
     return np.asarray(y, np.float32)

@@ -258,6 +258,10 @@ def test_keep_jitter_acts_at_transfer_time_only(data, tmp_path):
         trained = g.train()(x, code)[0]
         transferred = g.eval()(x, code)[0]
     assert not torch.allclose(trained, transferred)
+    # what changed is the jitter: in evaluation mode it is the input's, control by control (closures aside)
+    off = (_jitter(trained) - _jitter(x)).abs()
+    on = (_jitter(transferred) - _jitter(x)).abs()
+    assert float(on.median()) < 0.1 * float(off.median())
     with pytest.raises(ValueError, match="keep_jitter is 0 or an odd number"):
         type(g.options)(base="moments", keep_jitter=4)
 

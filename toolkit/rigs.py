@@ -261,6 +261,15 @@ def detect_rig(names: Sequence[str]) -> RigMatch:
     return RigMatch(rig, {n: n for n in rig.controls}, (), (), ())
 
 
+def profile_of(rig: str, names: Sequence[str]) -> RigProfile:
+    """The built-in profile ``rig`` names, or for any other rig name :func:`custom_rig` of ``names``
+    (the controls' own names decide their groups)."""
+    try:
+        return get_rig(rig)
+    except FactsError:
+        return custom_rig(names)
+
+
 def mouth_indices(rig: str, names: Sequence[str]) -> list[int]:
     """Column indices of the mouth controls (lips, jaw, tongue) among ``names``.
 
@@ -269,11 +278,7 @@ def mouth_indices(rig: str, names: Sequence[str]) -> list[int]:
     mouth control.
     """
     names = tuple(names)
-    try:
-        profile = get_rig(rig)
-    except FactsError:  # not a built-in rig: the controls' own names decide
-        profile = custom_rig(names)
-    mouth = set(profile.groups.get("mouth", ()))
+    mouth = set(profile_of(rig, names).groups.get("mouth", ()))
     idx = [i for i, name in enumerate(names) if name in mouth]
     if not idx:
         raise FactsError(f"none of the {len(names)} controls is in rig {rig!r}'s mouth group")

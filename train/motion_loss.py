@@ -30,7 +30,7 @@ from collections.abc import Sequence
 import torch
 
 from facts.toolkit.errors import FactsError
-from facts.toolkit.rigs import custom_rig, get_rig
+from facts.toolkit.rigs import profile_of
 
 _EPS = 1e-6
 
@@ -41,10 +41,7 @@ def motion_columns(rig: str, names: Sequence[str], group: str, key: str = "loss.
     names = tuple(names)
     if group == "all":
         return list(range(len(names)))
-    try:
-        profile = get_rig(rig)
-    except FactsError:  # not a built-in rig: the controls' own names decide
-        profile = custom_rig(names)
+    profile = profile_of(rig, names)
     members = set(profile.groups.get(group, ()))
     idx = [i for i, name in enumerate(names) if name in members]
     if not idx:
