@@ -25,9 +25,11 @@ ONNX metadata_props.
                     H is the card's "hidden" (a causal viseme path, net.viseme_causal, adds V's
                     state and its last viseme probabilities to it); a G that reads frames ahead
                     (net.viseme_path without net.viseme_causal) is refused
-  --keep-jitter     a generator on the statistics (net.base) gives each control back the
-                    input's frame-to-frame jitter at transfer (net.keep_jitter), whatever it was
-                    trained with: the key acts at transfer time only, so no retraining
+  --keep-jitter     a generator on the statistics (net.base) gives back the input's
+                    frame-to-frame jitter at transfer (net.keep_jitter), whatever it was trained
+                    with: the key acts at transfer time only, so no retraining; over the whole
+                    take by default (each control's share stays the style's), or
+                    --keep-jitter control for every control's own jitter (net.jitter_scope)
 
 examples:
   facts export-onnx runs/stargan/best.safetensors -o exports/stargan.onnx
@@ -44,8 +46,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="which network (default: the checkpoint's own: generator for a stargan run)")
     p.add_argument("--streaming", action="store_true", help="GRU state as explicit input and output")
     p.add_argument("--force", action="store_true", help="replace an explicitly versioned output that exists")
-    p.add_argument("--keep-jitter", action="store_true",
-                   help="a generator on the statistics keeps each control's jitter (net.keep_jitter)")
+    p.add_argument("--keep-jitter", nargs="?", const="take", default=None, choices=("take", "control"),
+                   metavar="SCOPE", help="a generator on the statistics keeps the input's jitter (net.keep_jitter), "
+                   "over the take (the default) or per control (net.jitter_scope)")
+
+
+def _jitter_note(card: dict) -> str:
+    from facts.export.model_card import jitter_scope
+
+    scope = jitter_scope(card)
+    return "" if scope is None else f", jitter kept {'over the take' if scope == 'take' else 'per control'}"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
                       keep_jitter=args.keep_jitter)
     par = res.card["parity"]
     print(f"wrote {res.path} (export version {res.card['export_version']}, {what}"
-          f"{', streaming' if args.streaming else ''}{', jitter kept' if res.card.get('jitter') else ''})")
+          f"{', streaming' if args.streaming else ''}{_jitter_note(res.card)})")
     print(f"      {res.card_path} (model card)")
     print(f"parity vs PyTorch: max |error| {par['max_abs_error']:.2e} over "
           + ", ".join(f"{c['batch']}x{c['frames']}" for c in par["cases"]) + f" (tolerance {par['tolerance']:g})")

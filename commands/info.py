@@ -273,12 +273,15 @@ def _describe_onnx(path: Path, args: argparse.Namespace) -> list[str]:
 
 
 def _jitter_line(card: dict) -> str:
-    """Whether a generator export gives each control back the input's jitter, from its card's ``jitter``."""
+    """Whether a generator export gives back the input's jitter, and over what, from its card's ``jitter``."""
+    from facts.export.model_card import jitter_scope
+
     if "jitter" not in card:
         return f"jitter: not said (a model card of version {card['version']}; export it again to say)"
     if card["jitter"] is None:
         return "jitter: as the model transfers it (not kept)"
-    return f"jitter: each control's kept at the input's ({card['jitter']['band_frames']}-frame band)"
+    over = "the take's" if jitter_scope(card) == "take" else "each control's"
+    return f"jitter: {over} kept at the input's ({card['jitter']['band_frames']}-frame band)"
 
 
 def _closures_line(card: dict) -> str:

@@ -1,11 +1,12 @@
 """Model cards: what an exported ONNX model expects and produces, beside it and inside it.
 
-A card (schema ``facts.model-card`` version 4) is a JSON object with the export version, what
+A card (schema ``facts.model-card`` version 5) is a JSON object with the export version, what
 was exported, control names in order, rig and fps, the style axes with their code layout,
 the inputs and outputs, how a generator keeps closed lips closed itself (``closures``: the
 take quantile and the controls it blends back, or null when it does not; version 2 cards, read
-as well, lack it), whether it gives each control back the input's jitter (``jitter``: the
-smoothing's ``band_frames``, or null; version 2 and 3 cards lack it), the checkpoint it came
+as well, lack it), whether it gives back the input's jitter (``jitter``: the smoothing's
+``band_frames`` and the ``scope``, ``take`` or ``control``, or null; version 2 and 3 cards lack it,
+version 4 cards its scope, which was per control then), the checkpoint it came
 from (path, SHA-256, step), the measured parity error and ``model_sha256``: the SHA-256 of the
 ONNX graph (the model without its ``metadata_props``) followed by the card itself (without that
 field). The card is as much
@@ -46,13 +47,15 @@ if TYPE_CHECKING:
     from facts.train.checkpoint import Checkpoint
 
 SCHEMA = "facts.model-card"
-VERSION = 4
-KNOWN_VERSIONS = (2, 3, 4)
+VERSION = 5
+KNOWN_VERSIONS = (2, 3, 4, 5)
 METADATA_KEY = "facts.model_card"
 HASH_KEY = "model_sha256"
 #: What an export can hold.
 #: What a generator's ``style`` input holds: the target's code, or the take's own code then the target's.
 STYLE_INPUTS = ("target", "source+target")
+#: Over what an export keeps the input's jitter (``net.jitter_scope``; torch-free, as card reading is).
+JITTER_SCOPES = ("take", "control")
 WHAT = ("generator", "viseme", "style-classifier")
 # ModelProto's field number of metadata_props (onnx.proto).
 _METADATA_FIELD = 14
@@ -77,7 +80,7 @@ CARD_SPEC = Obj({
     "parity": Nullable(Obj({"max_abs_error": Num(0)})),
 }, optional={
     "closures": Nullable(Obj({"take_quantile": Num(0, 1), "controls": List(Str(), min_len=1, unique=True)})),
-    "jitter": Nullable(Obj({"band_frames": Num(3, whole=True)})),
+    "jitter": Nullable(Obj({"band_frames": Num(3, whole=True)}, optional={"scope": Str(choices=JITTER_SCOPES)})),
 })
 """The fields a card must hold, and their types and ranges (:mod:`facts.toolkit.json_input`)."""
 
@@ -119,12 +122,19 @@ def closure_keeping(ckpt: Any) -> dict[str, Any] | None:
 
 
 def jitter_keeping(ckpt: Any) -> dict[str, Any] | None:
-    """Whether a checkpoint's generator gives each control back the input's jitter at transfer
-    (``net.keep_jitter``) as the card's ``jitter`` field, or None when it does not."""
+    """Whether a checkpoint's generator gives back the input's jitter at transfer (``net.keep_jitter``)
+    as the card's ``jitter`` field (its band and scope), or None when it does not."""
     options = _generator_options(ckpt)
     if options is None or not options.keep_jitter:
         return None
-    return {"band_frames": int(options.keep_jitter)}
+    return {"band_frames": int(options.keep_jitter), "scope": "take" if options.jitter_weights else "control"}
+
+
+def jitter_scope(card: dict[str, Any]) -> str | None:
+    """Over what a generator card's model keeps the input's jitter (``take`` or ``control``), or None
+    when it does not say or does not keep it; a version 4 card's jitter was kept per control."""
+    jitter = card.get("jitter")
+    return None if jitter is None else str(jitter.get("scope", "control"))
 
 
 def style_width(card: dict[str, Any]) -> int:
@@ -244,6 +254,9 @@ def check_card(card: Any, source: str | Path) -> dict[str, Any]:
         if card["version"] >= since and field not in card:
             raise FormatError(source, f"a model card of version {card['version']} without its {field!r} field "
                               "(damaged or edited?)")
+    if card["version"] >= 5 and card.get("jitter") is not None and "scope" not in card["jitter"]:
+        raise FormatError(source, f"a model card of version {card['version']} whose 'jitter' field lacks its "
+                          "'scope' (damaged or edited?)")
     unknown = set((card.get("closures") or {}).get("controls", ())) - set(card["controls"])
     if unknown:
         raise FormatError(source, f"model card field 'closures' names controls the model does not have: "

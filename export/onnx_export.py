@@ -42,7 +42,7 @@ from facts.train.checkpoint import Checkpoint, load_checkpoint
 from facts.train.statistics_path import jitter_band
 
 from .graph import GraphIO, graph_for
-from .model_card import build_card, card_text, embed_card, needs_source, sealed_card
+from .model_card import JITTER_SCOPES, build_card, card_text, embed_card, needs_source, sealed_card
 from .versions import parse_version, versions_of
 
 OPSET = 17
@@ -159,17 +159,21 @@ def claim_versioned_path(out: Path, force: bool) -> Iterator[tuple[Path, int]]:
         n += 1
 
 
-def with_jitter_kept(ckpt: Checkpoint) -> Checkpoint:
-    """``ckpt`` with its generator giving each control back the input's jitter at transfer
-    (``net.keep_jitter``, which acts in evaluation mode only, so it needs no training)."""
+def with_jitter_kept(ckpt: Checkpoint, scope: str = "take") -> Checkpoint:
+    """``ckpt`` with its generator giving back the input's jitter at transfer over ``scope``, ``take``
+    or ``control`` (``net.keep_jitter`` and ``net.jitter_scope``, which act in evaluation mode only,
+    so they need no training)."""
+    if scope not in JITTER_SCOPES:
+        raise FactsError(f"unknown jitter scope {scope!r}; known: {', '.join(JITTER_SCOPES)}")
     spec = ckpt.specs.get("generator") if ckpt.kind == "stargan" else None
     if spec is None or not spec.generator.base:
         raise FactsError(f"{ckpt.path}: --keep-jitter is for a generator on the statistics (net.base = moments, "
                          "as recipes/real-takes.toml trains)")
     band = jitter_band(ckpt.data.fps)
+    weights = tuple(float(v) for v in ckpt.data.std) if scope == "take" else ()
     # every generator part: the trained one and its weight average (the one exported when there is one)
-    specs = {part: replace(s, generator=replace(s.generator, keep_jitter=band)) if s.kind == "generator" else s
-             for part, s in ckpt.specs.items()}
+    specs = {part: replace(s, generator=replace(s.generator, keep_jitter=band, jitter_weights=weights))
+             if s.kind == "generator" else s for part, s in ckpt.specs.items()}
     return replace(ckpt, specs=specs)
 
 
@@ -179,15 +183,16 @@ def export_onnx(
     what: str = "generator",
     streaming: bool = False,
     force: bool = False,
-    keep_jitter: bool = False,
+    keep_jitter: str | None = None,
 ) -> ExportResult:
-    """Export one network of a checkpoint to a versioned, parity-checked ONNX file; ``keep_jitter``:
-    a generator on the statistics keeps each control's jitter (:func:`with_jitter_kept`)."""
+    """Export one network of a checkpoint to a versioned, parity-checked ONNX file; ``keep_jitter``
+    (``take`` or ``control``): a generator on the statistics keeps the input's jitter over it
+    (:func:`with_jitter_kept`)."""
     ckpt = load_checkpoint(ckpt_path)
     if keep_jitter:
         if what != "generator":
             raise FactsError(f"--keep-jitter applies to a generator, not a {what} export")
-        ckpt = with_jitter_kept(ckpt)
+        ckpt = with_jitter_kept(ckpt, keep_jitter)
     graph, io_ = graph_for(ckpt, what, streaming)
     with claim_versioned_path(Path(out), force) as (path, version):
         model_bytes = to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 2, 30, state_size=graph.hidden))

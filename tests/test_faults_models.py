@@ -73,9 +73,11 @@ _MISSING = object()
     ("controls", _MISSING, "field 'controls' is missing"),
     ("rig", "nosuchrig", "field 'rig' must be one of arkit, metahuman, custom"),
     ("version", 1, "a model card of version 1"),
-    ("closures", _MISSING, "a model card of version 4 without its 'closures' field"),
-    ("jitter", _MISSING, "a model card of version 4 without its 'jitter' field"),
-    ("jitter", {"band_frames": 1}, "field 'jitter.band_frames' must be"),
+    ("closures", _MISSING, "a model card of version 5 without its 'closures' field"),
+    ("jitter", _MISSING, "a model card of version 5 without its 'jitter' field"),
+    ("jitter", {"band_frames": 1, "scope": "take"}, "field 'jitter.band_frames' must be"),
+    ("jitter", {"band_frames": 5}, "a model card of version 5 whose 'jitter' field lacks its 'scope'"),
+    ("jitter", {"band_frames": 5, "scope": "sideways"}, "field 'jitter.scope' must be one of take, control"),
     ("closures", {"take_quantile": 0.9, "controls": ["jawOpen", "lipBite"]},
      "field 'closures' names controls the model does not have: lipBite"),
 ])
@@ -133,7 +135,7 @@ def test_a_card_moved_onto_another_graph_does_not_match(export, tmp_path):
 def test_an_unedited_export_still_opens_and_the_card_beside_it_is_the_same(export):
     card = card_from_onnx(export)
     assert card == json.loads(export.with_suffix(".json").read_text())
-    assert card["version"] == 4 and len(card["model_sha256"]) == 64
+    assert card["version"] == 5 and len(card["model_sha256"]) == 64
     assert card["closures"] is None and card["jitter"] is None  # the paper's G keeps neither itself
     assert open_generator(export).run(np.zeros((1, 5, 52)), np.eye(5)[None, 0]).shape == (1, 5, 52)
 
@@ -144,6 +146,9 @@ def test_older_cards_still_open_without_saying_what_they_lack(export, tmp_path, 
     (tmp_path / "v2.onnx").write_bytes(embed_card(export.read_bytes(), {**v2, "version": 2}))
     v3 = {k: v for k, v in card.items() if k not in ("jitter", "model_sha256")}
     (tmp_path / "v3.onnx").write_bytes(embed_card(export.read_bytes(), {**v3, "version": 3}))
+    v4 = {k: v for k, v in card.items() if k != "model_sha256"}  # version 4 kept the jitter per control, unsaid
+    (tmp_path / "v4.onnx").write_bytes(embed_card(export.read_bytes(), {**v4, "version": 4,
+                                                                        "jitter": {"band_frames": 5}}))
     gen = open_generator(tmp_path / "v2.onnx")
     assert gen.closures is None and card_from_onnx(tmp_path / "v2.onnx")["version"] == 2
     assert card_from_onnx(tmp_path / "v3.onnx")["version"] == 3
@@ -151,7 +156,8 @@ def test_older_cards_still_open_without_saying_what_they_lack(export, tmp_path, 
                         (tmp_path / "v2.onnx", ["closed lips: not said (a model card of version 2",
                                                 "jitter: not said (a model card of version 2"]),
                         (tmp_path / "v3.onnx", ["closed lips: not kept",
-                                                "jitter: not said (a model card of version 3"])):
+                                                "jitter: not said (a model card of version 3"]),
+                        (tmp_path / "v4.onnx", ["jitter: each control's kept at the input's (5-frame band)"])):
         assert main(["info", str(model)]) == 0
         out = capsys.readouterr().out
         assert all(s in out for s in said), out

@@ -21,6 +21,7 @@ from facts.toolkit.errors import FactsError
 from facts.toolkit.formats import read_clip
 from facts.toolkit.rigs import control_key, mouth_indices
 from facts.train.config import load_config
+from facts.train.networks import GeneratorOptions
 from facts.train.statistics_path import JITTER_MAX_GAIN, binomial_smooth, keep_jitter, still_share
 from facts.train.train_stargan import StarGANTrainer
 
@@ -244,10 +245,45 @@ def test_keep_jitter_gives_each_control_the_inputs_jitter_through_its_fast_band_
     assert torch.equal(keep_jitter(x[:, :2], calm[:, :2], 5), calm[:, :2])  # too short to read a jitter
 
 
-def test_keep_jitter_acts_at_transfer_time_only(data, tmp_path):
+def test_keep_jitter_over_the_take_gives_its_raw_jitter_back_by_one_gain() -> None:
+    g = torch.Generator().manual_seed(3)
+    t = torch.arange(600, dtype=torch.float64) / 60
+    slow = torch.sin(2 * torch.pi * 0.5 * t)[:, None]
+    x = (slow + torch.tensor([0.02, 0.05, 0.10]) * torch.randn(600, 3, generator=g, dtype=torch.float64))[None]
+    # the style calms the first control far more than the others: per control that would be undone
+    y = binomial_smooth(x, 3) * torch.tensor([0.2, 0.8, 0.8], dtype=torch.float64)
+    weights = torch.tensor([2.0, 1.0, 0.5], dtype=torch.float64)  # raw units per normalised unit
+    out = keep_jitter(x, y, 5, weights)
+
+    def raw(r: torch.Tensor) -> float:
+        return float((_jitter(r) * weights).sum())
+
+    assert raw(y) < 0.7 * raw(x) and abs(raw(out) - raw(x)) < 1e-4 * raw(x)
+    fast = y - binomial_smooth(y, 5)
+    gain = ((out - y) * fast).sum((0, 1)) / (fast * fast).sum((0, 1))
+    assert torch.allclose(out - y, gain * fast, atol=1e-9)
+    assert torch.allclose(gain, gain[0].expand(3), rtol=1e-9) and float(gain[0]) > 0  # one gain for every control
+    shares = _jitter(out) / _jitter(out).sum()
+    assert torch.allclose(shares, _jitter(y) / _jitter(y).sum(), rtol=0.05)  # each control's share the style's
+    assert not torch.allclose(_jitter(out), _jitter(x), rtol=0.2)
+    still = torch.full_like(x, 0.3)
+    assert torch.equal(keep_jitter(still, y, 5, weights), y)  # a still input has no jitter to give back
+    with pytest.raises(ValueError, match="jitter_weights .* needs keep_jitter"):
+        GeneratorOptions(base="moments", jitter_weights=(1.0,))
+    with pytest.raises(ValueError, match="all > 0"):
+        GeneratorOptions(base="moments", keep_jitter=5, jitter_weights=(1.0, 0.0))
+
+
+@pytest.mark.parametrize("scope", ["take", "control"])
+def test_keep_jitter_acts_at_transfer_time_only(data, tmp_path, scope):
     store = open_dataset(data / "ds")
-    g = _trainer(store, tmp_path / "j", ["steps=1", "net.keep_jitter=true"]).nets["generator"]
+    g = _trainer(store, tmp_path / "j", ["steps=1", "net.keep_jitter=true",
+                                         f"net.jitter_scope={scope}"]).nets["generator"]
     assert g.options.keep_jitter == 5  # at 60 fps
+    std = torch.as_tensor(np.asarray(store.std, np.float64), dtype=torch.float32)
+    assert (g.jitter_weights is None) == (scope == "control")
+    if scope == "take":
+        assert torch.equal(g.jitter_weights, std)
     with torch.no_grad():
         torch.nn.init.normal_(g.out.weight, std=0.5)  # a residual, so the output moves as the input does not
     n = len(store.control_names)
@@ -258,6 +294,11 @@ def test_keep_jitter_acts_at_transfer_time_only(data, tmp_path):
         trained = g.train()(x, code)[0]
         transferred = g.eval()(x, code)[0]
     assert not torch.allclose(trained, transferred)
+    if scope == "take":  # what changed is the take's jitter in raw units: the input's (closures aside)
+        off = abs(float((_jitter(trained) * std).sum() / (_jitter(x) * std).sum()) - 1)
+        on = abs(float((_jitter(transferred) * std).sum() / (_jitter(x) * std).sum()) - 1)
+        assert on < 0.1 * off
+        return
     # what changed is the jitter: in evaluation mode it is the input's, control by control (closures aside)
     off = (_jitter(trained) - _jitter(x)).abs()
     on = (_jitter(transferred) - _jitter(x)).abs()
@@ -293,10 +334,10 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     from facts.export.model_card import card_from_onnx
 
     assert card_from_onnx(tmp_path / "g.v1.onnx")["jitter"] == (
-        {"band_frames": 5} if "keep_jitter" in mouth else None)
+        {"band_frames": 5, "scope": "take"} if "keep_jitter" in mouth else None)
     assert main(["info", str(run / "final.safetensors")]) == 0
     line = next(s for s in capsys.readouterr().out.splitlines() if "on a statistical base" in s)
-    assert ("jitter kept at transfer (5-frame band)" in line) == ("keep_jitter" in mouth)
+    assert ("the take's jitter kept at transfer (5-frame band)" in line) == ("keep_jitter" in mouth)
     assert "closed lips kept" in line
     if "keep_jitter" not in mouth:
         return
@@ -304,12 +345,16 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     plain = tmp_path / "plain"
     assert main(["train", "stargan", "--data", str(data / "ds"), "--run", str(plain), *RECIPE, "steps=2",
                  "ckpt.every=2", "net.still_below=1e-3", "gan.ema_decay=0.5"]) == 0  # exports the average
-    for out, extra in (("p.onnx", []), ("k.onnx", ["--keep-jitter"])):
+    for out, extra in (("p.onnx", []), ("k.onnx", ["--keep-jitter"]), ("c.onnx", ["--keep-jitter", "control"])):
         assert main(["export-onnx", str(plain / "final.safetensors"), "-o", str(tmp_path / out), *extra]) == 0
-    assert "jitter kept" in capsys.readouterr().out
-    kept, as_trained = (open_generator(tmp_path / n) for n in ("k.v1.onnx", "p.v1.onnx"))
-    cards = {n: card_from_onnx(tmp_path / f"{n}.v1.onnx") for n in "kpg"}
-    assert cards["k"]["jitter"] == {"band_frames": 5} == cards["g"]["jitter"] and cards["p"]["jitter"] is None
+    said = capsys.readouterr().out
+    assert "jitter kept over the take" in said and "jitter kept per control" in said
+    kept, per_control, as_trained = (open_generator(tmp_path / n) for n in ("k.v1.onnx", "c.v1.onnx", "p.v1.onnx"))
+    cards = {n: card_from_onnx(tmp_path / f"{n}.v1.onnx") for n in "kcpg"}
+    assert cards["k"]["jitter"] == {"band_frames": 5, "scope": "take"} == cards["g"]["jitter"]
+    assert cards["c"]["jitter"] == {"band_frames": 5, "scope": "control"} and cards["p"]["jitter"] is None
+    assert main(["info", str(tmp_path / "c.v1.onnx")]) == 0
+    assert "jitter: each control's kept at the input's (5-frame band)" in capsys.readouterr().out
     from facts.export.transfer import model_columns
 
     clip = read_clip(data / "calm0.csv")
@@ -317,11 +362,11 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     code = np.concatenate([one_hot(np.array([[0]]), open_dataset(data / "ds").style_axes),
                            one_hot(np.array([[1]]), open_dataset(data / "ds").style_axes)], -1).astype(np.float32)
     y_kept, y_plain = kept.run(take, code), as_trained.run(take, code)
-    assert not np.allclose(y_kept, y_plain)
+    assert not np.allclose(y_kept, y_plain) and not np.allclose(y_kept, per_control.run(take, code))
     assert cards["k"]["checkpoint"]["sha256"] == cards["p"]["checkpoint"]["sha256"]  # the same weights
     with pytest.raises(FactsError, match="--keep-jitter applies to a generator"):
         from facts.export.onnx_export import export_onnx
-        export_onnx(plain / "final.safetensors", tmp_path / "v.onnx", what="viseme", keep_jitter=True)
+        export_onnx(plain / "final.safetensors", tmp_path / "v.onnx", what="viseme", keep_jitter="take")
 
 
 def test_still_share_is_one_for_still_controls_and_zero_for_moving_ones() -> None:
@@ -427,11 +472,14 @@ def _another_performer_through_a_reference(data, tmp_path, model, capsys) -> Non
 def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     store = open_dataset(data / "ds")
     for key in ("net.still_only=true", "net.still_only_group=mouth", "net.residual_seconds=0.5", "net.keep_jitter=true",
-                "net.mouth_gain_floor=0.5", "net.closure_quantile=0.9", "net.closure_group=speech"):
+                "net.jitter_scope=control", "net.mouth_gain_floor=0.5", "net.closure_quantile=0.9",
+                "net.closure_group=speech"):
         with pytest.raises(FactsError, match=f"{key.split('=')[0]} belongs to a generator on a statistical base"):
             StarGANTrainer(load_config(None, [key, "loss.mouth=none", "steps=1"]), store, tmp_path / "paper", CPU)
     with pytest.raises(FactsError, match="net.mouth_still_below sets where the mouth counts as still"):
         _trainer(store, tmp_path / "m", ["net.still_only=false", "net.mouth_still_below=1e-4", "steps=1"])
+    with pytest.raises(FactsError, match="net.jitter_scope='control' says how net.keep_jitter"):
+        _trainer(store, tmp_path / "s", ["net.jitter_scope=control", "steps=1"])
     smoother = _trainer(store, tmp_path / "f", ["net.residual_seconds=0.5", "steps=1"]).nets["generator"]
     assert smoother.options.residual_window == 31  # half a second at 60 fps, centred
     assert _trainer(store, tmp_path / "g", ["net.residual_seconds=0", "steps=1"]).nets["generator"] \

@@ -432,7 +432,8 @@ def describe(path: str | Path) -> list[str]:
         if g.base:
             closures = ("closed lips kept, " + ("one share per take" if g.closure_quantile else "a share per frame")
                         if g.keep_closures else "closed lips not kept")
-            jitter = (f"each control's jitter kept at transfer ({g.keep_jitter}-frame band)" if g.keep_jitter
+            over = "the take's" if g.jitter_weights else "each control's"
+            jitter = (f"{over} jitter kept at transfer ({g.keep_jitter}-frame band)" if g.keep_jitter
                       else "jitter as trained")
             lines.append(f"  on a statistical base ({g.base}): {closures}; {jitter}")
         if g.viseme_path is not None:

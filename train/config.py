@@ -140,13 +140,19 @@ class NetConfig:
     (0: moment matching's own gain, which ``facts transfer --method moments`` uses). A rig without
     speech controls has nothing to floor."""
     keep_jitter: bool = False
-    """With ``base``, at transfer time (evaluation mode, ``facts transfer``, the ONNX export): each
-    control's fast band (the output minus its binomial smoothing over 5 frames at 60 fps, 3 at
-    25 or 30) is scaled over the take, by 0 to 16, so the control's jitter (mean absolute second
-    difference) is the input's: the style reshapes the slower motion and the transfer keeps how
-    crisply the take moves frame to frame. A control the input or the output holds still is left
-    as it is. Costs the motion judges a little (measured on real takes: docs/experiments-log.md).
-    Training windows are left alone: a second is too short to read a control's jitter."""
+    """With ``base``, at transfer time (evaluation mode, ``facts transfer``, the ONNX export): the
+    output's fast band (the output minus its binomial smoothing over 5 frames at 60 fps, 3 at 25 or
+    30) is scaled over the take, by 0 to 16, so its jitter (mean absolute second difference) is the
+    input's: the style reshapes the slower motion and the transfer keeps how crisply the take moves
+    frame to frame. Over what, ``net.jitter_scope`` says. Costs the motion judges a little (measured
+    on real takes: docs/experiments-log.md). Training windows are left alone: a second is too short
+    to read a jitter."""
+    jitter_scope: str = "take"
+    """With ``keep_jitter``: ``take``, one gain for the whole take, so the take's jitter over all its
+    controls in raw units is the input's and each control's share of it stays the style's (a calmer
+    emotion's brows stay calmer than its mouth); ``control``, a gain per control, so every control's
+    jitter is the input's (a control the input or the output holds still is left as it is), which
+    takes more from the motion judges (measured)."""
     keep_closures: bool = False
     """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
     lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and
@@ -335,6 +341,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "net.source_pool": ("frame", "sequence"),
     "net.affine_pivot": ("mean", "rest"),
     "net.base": ("", "moments"),
+    "net.jitter_scope": ("take", "control"),
     "ckpt.best_mode": ("max", "min"),
 }
 

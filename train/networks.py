@@ -169,9 +169,12 @@ class GeneratorOptions:
     back toward the input (empty: every lip-gap control)."""
     keep_jitter: int = 0
     """With ``base``, in evaluation mode only (``facts transfer``, the ONNX export): the frames of the
-    binomial smoothing whose remainder, each control's fast band, is scaled over the take so the
-    control's jitter is the input's (:func:`facts.train.statistics_path.keep_jitter`;
-    ``net.keep_jitter``; 0: off)."""
+    binomial smoothing whose remainder, the fast band, is scaled over the take so the jitter is the
+    input's (:func:`facts.train.statistics_path.keep_jitter`; ``net.keep_jitter``; 0: off)."""
+    jitter_weights: tuple[float, ...] = ()
+    """With ``keep_jitter``: each control's raw units per normalised unit (the dataset's std), for one
+    gain over the whole take in raw units (``net.jitter_scope = "take"``); empty: a gain per control
+    (``"control"``, and every generator saved before the scope existed)."""
     mouth_gain_floor: float = 0.0
     """With ``base``: the least gain the base's moment matching gives a ``gain_floor_columns`` control
     (``net.mouth_gain_floor``; 0: moment matching's own gain)."""
@@ -223,6 +226,10 @@ class GeneratorOptions:
             raise ValueError(f"still_below must be a spread > 0, got {self.still_below}")
         if self.keep_jitter and (self.keep_jitter < 3 or self.keep_jitter % 2 == 0):
             raise ValueError(f"keep_jitter is 0 or an odd number of frames >= 3, got {self.keep_jitter}")
+        if self.jitter_weights and not self.keep_jitter:
+            raise ValueError("the generator option jitter_weights sets keep_jitter's scope: it needs keep_jitter")
+        if self.jitter_weights and not all(w > 0 for w in self.jitter_weights):
+            raise ValueError("jitter_weights are each control's raw units per normalised unit, all > 0")
         if self.viseme_context < 0:
             raise ValueError(f"viseme_context must be >= 0 frames, got {self.viseme_context}")
         if self.viseme_map_hidden < 0:
@@ -238,6 +245,7 @@ class GeneratorOptions:
         d["mouth_columns"] = list(self.mouth_columns)
         d["gain_floor_columns"] = list(self.gain_floor_columns)
         d["closure_columns"] = list(self.closure_columns)
+        d["jitter_weights"] = list(self.jitter_weights)
         d["viseme_path"] = None if self.viseme_path is None else self.viseme_path.to_json()
         return d
 
@@ -252,6 +260,7 @@ class GeneratorOptions:
         d["mouth_columns"] = tuple(int(c) for c in d.get("mouth_columns", ()))
         d["gain_floor_columns"] = tuple(int(c) for c in d.get("gain_floor_columns", ()))
         d["closure_columns"] = tuple(int(c) for c in d.get("closure_columns", ()))
+        d["jitter_weights"] = tuple(float(w) for w in d.get("jitter_weights", ()))
         if d.get("viseme_path") is not None:
             d["viseme_path"] = VisemeReader.from_json(d["viseme_path"])
         return cls(**d)
@@ -400,6 +409,10 @@ class Generator(nn.Module):
         # net.mouth_still_below reads stillness instead of still_below.
         self.register_buffer("still_gated", _column_mask(n, options.still_group), persistent=False)
         self.register_buffer("mouth_gate", _column_mask(n, options.mouth_columns), persistent=False)
+        weights = torch.tensor(options.jitter_weights, dtype=torch.float32) if options.jitter_weights else None
+        if weights is not None and len(weights) != n:
+            raise ValueError(f"jitter_weights has {len(weights)} numbers for {n} controls")
+        self.register_buffer("jitter_weights", weights, persistent=False)
         if options.zero_out or options.base:
             # The trunk then adds nothing at the start: G begins as the skip (or its style path) alone.
             nn.init.zeros_(self.out.weight)
@@ -601,7 +614,8 @@ class Generator(nn.Module):
                          ) -> tuple[torch.Tensor, torch.Tensor, None]:
         """``base``: the statistics' transfer plus the trunk's residual (smoothed; with ``still_only``
         on the input's still controls alone, bounded by the target style's spread and without a mean
-        of its own), with ``keep_jitter`` the input's jitter given back per control, closed lips kept closed."""
+        of its own), with ``keep_jitter`` the input's jitter given back (over the take or per control), closed
+        lips kept closed."""
         base = self.start(x, style)
         codes = style.to(x.dtype).unsqueeze(1).expand(-1, x.shape[1], -1)
         z, h_n = self.trunk(torch.cat([x, base, codes], dim=-1), h0)
@@ -622,7 +636,7 @@ class Generator(nn.Module):
         y = base + residual
         if self.options.keep_jitter and not self.training:
             # a take's whole span, not a training window: a second is too short to read a control's jitter
-            y = keep_jitter(x, y, self.options.keep_jitter)
+            y = keep_jitter(x, y, self.options.keep_jitter, self.jitter_weights)
         if self.closures is not None:
             y = self.closures(x, y)
         return y, h_n, None

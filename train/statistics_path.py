@@ -21,10 +21,12 @@ statistic: where the data shows no more, G stays the statistic. The pieces:
   input has none (a neutral face's unused gaze or brows, in the target style's manner); that motion
   is ``tanh``-bounded by the target style's own spread of the control and has no mean of its own,
   so the statistic sets every level;
-- :func:`keep_jitter`: with ``net.keep_jitter``, at transfer time only, each control's fast band
-  (the output minus its binomial smoothing over a few frames) scaled over the take so that the
-  control's jitter (mean absolute second difference) is the input's: the transfer keeps how
-  crisply the performance moves frame to frame, whatever the style does to its slower motion;
+- :func:`keep_jitter`: with ``net.keep_jitter``, at transfer time only, the output's fast band
+  (the output minus its binomial smoothing over a few frames) scaled over the take so that its
+  jitter (mean absolute second difference) is the input's, by one gain for the whole take in the
+  rig's units (``net.jitter_scope = "take"``) or a gain per control (``"control"``): the transfer
+  keeps how crisply the performance moves frame to frame, whatever the style does to its slower
+  motion;
 - :class:`ClosureKeeper`: the output's closed lips kept closed where the input's are
   (:func:`facts.statistics.closure.keep_closures`, in normalised units).
 
@@ -97,26 +99,40 @@ def jitter_band(fps: float) -> int:
     return 2 * max(1, round(2 * fps / 60)) + 1
 
 
-def keep_jitter(x: torch.Tensor, y: torch.Tensor, frames: int) -> torch.Tensor:
-    """``y [B, T, N]`` (a transfer of ``x``, same units) with each control's fast band, ``y`` minus its
+def keep_jitter(x: torch.Tensor, y: torch.Tensor, frames: int, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """``y [B, T, N]`` (a transfer of ``x``, same units) with its fast band, ``y`` minus its
     :func:`binomial_smooth` over ``frames``, scaled by a gain in ``[0, JITTER_MAX_GAIN]`` found by
-    bisection so that the control's mean absolute second difference over time is ``x``'s (as near
-    as the bounds allow). A control still in the input or in the output keeps ``y`` as it is: the
-    input has no jitter to give back, or the output holds it still on purpose."""
+    bisection so that the mean absolute second difference over time is ``x``'s (as near as the
+    bounds allow).
+
+    Without ``weights`` the gain is per control; a control still in the input or in the output keeps
+    ``y`` as it is (the input has no jitter to give back, or the output holds it still on purpose).
+    With ``weights [N]`` (each control's raw units per unit of ``x``) one gain scales every control
+    of a take, so that the take's jitter in raw units, over all its controls, is the input's: the
+    frame-to-frame crispness comes back while how it is shared among the controls stays the style's.
+    """
     if x.shape[1] < 3:
         return y
     fast = y - binomial_smooth(y, frames)
-    want = _second_difference(x).abs().mean(dim=1, keepdim=True)
     d_slow, d_fast = _second_difference(y - fast), _second_difference(fast)
+
+    def jitter(d: torch.Tensor) -> torch.Tensor:
+        per_control = d.abs().mean(dim=1, keepdim=True)
+        if weights is None:
+            return per_control
+        return (per_control * weights.to(d.dtype)).sum(dim=2, keepdim=True)
+
+    want = jitter(_second_difference(x))
     low = torch.zeros_like(want)
     high = torch.full_like(want, JITTER_MAX_GAIN)
     for _ in range(_JITTER_STEPS):
         gain = 0.5 * (low + high)
-        over = (d_slow + gain * d_fast).abs().mean(dim=1, keepdim=True) > want
+        over = jitter(d_slow + gain * d_fast) > want
         high = torch.where(over, gain, high)
         low = torch.where(over, low, gain)
     gain = 0.5 * (low + high)
-    moving = (want > _STILL_JITTER) & (d_fast.abs().mean(dim=1, keepdim=True) > _STILL_JITTER)
+    still = _STILL_JITTER if weights is None else _STILL_JITTER * weights.to(y.dtype).sum()
+    moving = (want > still) & (jitter(d_fast) > still)
     gain = torch.where(moving, gain, torch.ones_like(gain))
     return y + (gain - 1.0) * fast
 

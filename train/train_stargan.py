@@ -187,6 +187,7 @@ class StarGANTrainer(Trainer):
                         ("net.mouth_still_below", net.mouth_still_below > 0),
                         ("net.mouth_gain_floor", net.mouth_gain_floor > 0),
                         ("net.keep_jitter", net.keep_jitter),
+                        ("net.jitter_scope", net.jitter_scope != NetConfig.jitter_scope),
                         ("net.keep_closures", net.keep_closures),
                         ("net.closure_quantile", net.closure_quantile > 0),
                         ("net.closure_group", net.closure_group),
@@ -223,6 +224,9 @@ class StarGANTrainer(Trainer):
                              "the bundled ARKit face, or from --mesh)")
         fps = float(self.store.fps)
         window = max(1, 2 * round(net.residual_seconds * fps / 2) + 1)  # centred, so odd
+        if net.jitter_scope != NetConfig.jitter_scope and not net.keep_jitter:
+            raise FactsError(f"net.jitter_scope={net.jitter_scope!r} says how net.keep_jitter keeps the input's jitter: "
+                             "set net.keep_jitter=true")
         group: tuple[int, ...] = ()
         if net.still_only_group:
             if not net.still_only:
@@ -259,6 +263,8 @@ class StarGANTrainer(Trainer):
                                 still_only=net.still_only, still_below=net.still_below, still_group=group,
                                 mouth_still_below=net.mouth_still_below if mouth else 0.0, mouth_columns=mouth,
                                 keep_jitter=jitter_band(fps) if net.keep_jitter else 0,
+                                jitter_weights=(tuple(float(v) for v in self.store.std)
+                                                if net.keep_jitter and net.jitter_scope == "take" else ()),
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0,
                                 closure_quantile=net.closure_quantile, closure_columns=closing)
 
