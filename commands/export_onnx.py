@@ -28,13 +28,14 @@ ONNX metadata_props.
   --keep-jitter     a generator on the statistics (net.base) gives back the input's
                     frame-to-frame jitter at transfer (net.keep_jitter), whatever it was trained
                     with: the key acts at transfer time only, so no retraining; over the whole
-                    take by default (each control's share stays the style's), or
-                    --keep-jitter control for every control's own jitter (net.jitter_scope)
+                    take by default (each control's share stays the style's), --keep-jitter
+                    control for every control's own jitter (net.jitter_scope), --keep-jitter off
+                    for the jitter as G makes it (real-takes.toml keeps it over the take)
 
 examples:
   facts export-onnx runs/stargan/best.safetensors -o exports/stargan.onnx
   facts export-onnx runs/stargan/best.safetensors -o exports/stream.onnx --streaming
-  facts export-onnx runs/real/final.safetensors -o exports/real-crisp.onnx --keep-jitter
+  facts export-onnx runs/real/final.safetensors -o exports/real-crisp.onnx --keep-jitter control
   facts export-onnx runs/viseme/best.safetensors -o exports/viseme.onnx --what viseme
 """
 
@@ -46,9 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="which network (default: the checkpoint's own: generator for a stargan run)")
     p.add_argument("--streaming", action="store_true", help="GRU state as explicit input and output")
     p.add_argument("--force", action="store_true", help="replace an explicitly versioned output that exists")
-    p.add_argument("--keep-jitter", nargs="?", const="take", default=None, choices=("take", "control"),
-                   metavar="SCOPE", help="a generator on the statistics keeps the input's jitter (net.keep_jitter), "
-                   "over the take (the default) or per control (net.jitter_scope)")
+    p.add_argument("--keep-jitter", nargs="?", const="take", default=None, choices=("take", "control", "off"),
+                   metavar="SCOPE", help="a generator on the statistics keeps the input's jitter (net.keep_jitter) "
+                   "over the take (the default), per control (net.jitter_scope), or off")
 
 
 def _jitter_note(card: dict) -> str:

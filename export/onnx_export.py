@@ -16,9 +16,9 @@ an export never replaces another. Naming a version explicitly (``happy.v2.onnx``
 exists is refused unless ``force``. The version is reserved (exclusive create) before the
 slow parity check, so concurrent exports never pick the same one.
 
-``keep_jitter`` (:func:`with_jitter_kept`, ``--keep-jitter``) exports a generator on the statistics
-with ``net.keep_jitter`` on whatever it was trained with: the option acts at transfer time only,
-so the same weights give both exports. Raises :class:`~facts.toolkit.errors.FactsError`.
+``keep_jitter`` (:func:`with_jitter_keeping`, ``--keep-jitter``) exports a generator on the
+statistics with ``net.keep_jitter`` over the take, per control or off, whatever it was trained
+with: the option acts at transfer time only, so the same weights give every export. Raises :class:`~facts.toolkit.errors.FactsError`.
 """
 
 from __future__ import annotations
@@ -159,17 +159,21 @@ def claim_versioned_path(out: Path, force: bool) -> Iterator[tuple[Path, int]]:
         n += 1
 
 
-def with_jitter_kept(ckpt: Checkpoint, scope: str = "take") -> Checkpoint:
+#: What ``--keep-jitter`` takes: a scope of :data:`JITTER_SCOPES`, or ``off`` (the jitter as G makes it).
+JITTER_KEEPING = (*JITTER_SCOPES, "off")
+
+
+def with_jitter_keeping(ckpt: Checkpoint, scope: str = "take") -> Checkpoint:
     """``ckpt`` with its generator giving back the input's jitter at transfer over ``scope``, ``take``
-    or ``control`` (``net.keep_jitter`` and ``net.jitter_scope``, which act in evaluation mode only,
-    so they need no training)."""
-    if scope not in JITTER_SCOPES:
-        raise FactsError(f"unknown jitter scope {scope!r}; known: {', '.join(JITTER_SCOPES)}")
+    or ``control``, or with ``off`` not at all (``net.keep_jitter`` and ``net.jitter_scope``, which
+    act in evaluation mode only, so they need no training)."""
+    if scope not in JITTER_KEEPING:
+        raise FactsError(f"unknown jitter scope {scope!r}; known: {', '.join(JITTER_KEEPING)}")
     spec = ckpt.specs.get("generator") if ckpt.kind == "stargan" else None
     if spec is None or not spec.generator.base:
         raise FactsError(f"{ckpt.path}: --keep-jitter is for a generator on the statistics (net.base = moments, "
                          "as recipes/real-takes.toml trains)")
-    band = jitter_band(ckpt.data.fps)
+    band = 0 if scope == "off" else jitter_band(ckpt.data.fps)
     weights = tuple(float(v) for v in ckpt.data.std) if scope == "take" else ()
     # every generator part: the trained one and its weight average (the one exported when there is one)
     specs = {part: replace(s, generator=replace(s.generator, keep_jitter=band, jitter_weights=weights))
@@ -186,13 +190,13 @@ def export_onnx(
     keep_jitter: str | None = None,
 ) -> ExportResult:
     """Export one network of a checkpoint to a versioned, parity-checked ONNX file; ``keep_jitter``
-    (``take`` or ``control``): a generator on the statistics keeps the input's jitter over it
-    (:func:`with_jitter_kept`)."""
+    (``take``, ``control`` or ``off``): a generator on the statistics keeps the input's jitter over
+    it, or does not, whatever it was trained with (:func:`with_jitter_keeping`)."""
     ckpt = load_checkpoint(ckpt_path)
     if keep_jitter:
         if what != "generator":
             raise FactsError(f"--keep-jitter applies to a generator, not a {what} export")
-        ckpt = with_jitter_kept(ckpt, keep_jitter)
+        ckpt = with_jitter_keeping(ckpt, keep_jitter)
     graph, io_ = graph_for(ckpt, what, streaming)
     with claim_versioned_path(Path(out), force) as (path, version):
         model_bytes = to_onnx_bytes(graph, io_, example_inputs(ckpt, io_, 2, 30, state_size=graph.hidden))

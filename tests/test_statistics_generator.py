@@ -355,6 +355,12 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     assert cards["c"]["jitter"] == {"band_frames": 5, "scope": "control"} and cards["p"]["jitter"] is None
     assert main(["info", str(tmp_path / "c.v1.onnx")]) == 0
     assert "jitter: each control's kept at the input's (5-frame band)" in capsys.readouterr().out
+    # and off for a G trained keeping it: the same weights, the jitter as G makes it
+    assert main(["export-onnx", str(run / "final.safetensors"), "-o", str(tmp_path / "o.onnx"), "--keep-jitter",
+                 "off"]) == 0
+    assert card_from_onnx(tmp_path / "o.v1.onnx")["jitter"] is None
+    assert card_from_onnx(tmp_path / "o.v1.onnx")["checkpoint"]["sha256"] == cards["g"]["checkpoint"]["sha256"]
+    trained_keeping, off = (open_generator(tmp_path / n) for n in ("g.v1.onnx", "o.v1.onnx"))
     from facts.export.transfer import model_columns
 
     clip = read_clip(data / "calm0.csv")
@@ -363,6 +369,7 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
                            one_hot(np.array([[1]]), open_dataset(data / "ds").style_axes)], -1).astype(np.float32)
     y_kept, y_plain = kept.run(take, code), as_trained.run(take, code)
     assert not np.allclose(y_kept, y_plain) and not np.allclose(y_kept, per_control.run(take, code))
+    assert not np.allclose(trained_keeping.run(take, code), off.run(take, code))
     assert cards["k"]["checkpoint"]["sha256"] == cards["p"]["checkpoint"]["sha256"]  # the same weights
     with pytest.raises(FactsError, match="--keep-jitter applies to a generator"):
         from facts.export.onnx_export import export_onnx

@@ -72,6 +72,7 @@ def test_shipped_recipes_load(name):
         # closed lips kept by one share for the take, on the speech controls only
         assert (cfg.net.closure_quantile, cfg.net.closure_group) == (0.9, "speech")
         assert cfg.loss.mouth == "none" and cfg.loss.lambda_cyc == 0.0
+        assert cfg.net.keep_jitter and cfg.net.jitter_scope == "take"  # the take's jitter, each control's share G's
 
 
 def test_no_recipe_names_a_removed_key():
