@@ -18,7 +18,8 @@ slow parity check, so concurrent exports never pick the same one.
 
 ``keep_jitter`` (:func:`with_jitter_keeping`, ``--keep-jitter``) exports a generator on the
 statistics with ``net.keep_jitter`` over the take, per control or off, whatever it was trained
-with: the option acts at transfer time only, so the same weights give every export. Raises :class:`~facts.toolkit.errors.FactsError`.
+with: the option acts at transfer time only, so the same weights give every export. Raises
+:class:`~facts.toolkit.errors.FactsError`.
 """
 
 from __future__ import annotations

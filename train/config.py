@@ -153,6 +153,14 @@ class NetConfig:
     emotion's brows stay calmer than its mouth); ``control``, a gain per control, so every control's
     jitter is the input's (a control the input or the output holds still is left as it is), which
     takes more from the motion judges (measured)."""
+    speech_from_take: bool = False
+    """With ``base``, at transfer time (evaluation mode, ``facts transfer``, the ONNX export): the
+    rig's ``speech`` controls (jaw, tongue, the lips' articulation) are moved from the take's own
+    mean and spread over the whole take to the target style's, instead of from the source style's
+    training moments: a take whose jaw sits lower than the source style's training takes' is not
+    clipped still (the mouth keeps speaking), and its speech comes out at the target's level and
+    spread. The take's spread counts as at least a quarter of the larger of the two styles'.
+    Training windows are left alone: a second is too short to read a take's level."""
     keep_closures: bool = False
     """With ``base``: G's output keeps closed lips closed wherever the input's are (the face mesh's
     lip gap, the evaluation's definition; :mod:`facts.statistics.closure`), inside the network and

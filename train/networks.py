@@ -175,6 +175,10 @@ class GeneratorOptions:
     """With ``keep_jitter``: each control's raw units per normalised unit (the dataset's std), for one
     gain over the whole take in raw units (``net.jitter_scope = "take"``); empty: a gain per control
     (``"control"``, and every generator saved before the scope existed)."""
+    speech_columns: tuple[int, ...] = ()
+    """With ``base``, in evaluation mode only: the columns (the rig's ``speech`` group,
+    ``net.speech_from_take``) whose output is the take moved from its own moments to the target
+    style's (:meth:`facts.train.statistics_path.MomentBase.from_take`); empty: off."""
     mouth_gain_floor: float = 0.0
     """With ``base``: the least gain the base's moment matching gives a ``gain_floor_columns`` control
     (``net.mouth_gain_floor``; 0: moment matching's own gain)."""
@@ -203,6 +207,7 @@ class GeneratorOptions:
         for option, on in (("still_only", self.still_only), ("keep_closures", self.keep_closures > 0),
                            ("mouth_gain_floor", self.mouth_gain_floor > 0),
                            ("keep_jitter", self.keep_jitter > 0),
+                           ("speech_columns", bool(self.speech_columns)),
                            ("residual_window", self.residual_window != 1)):
             if on and not self.base:
                 raise ValueError(f"the generator option {option} needs base")
@@ -246,6 +251,7 @@ class GeneratorOptions:
         d["gain_floor_columns"] = list(self.gain_floor_columns)
         d["closure_columns"] = list(self.closure_columns)
         d["jitter_weights"] = list(self.jitter_weights)
+        d["speech_columns"] = list(self.speech_columns)
         d["viseme_path"] = None if self.viseme_path is None else self.viseme_path.to_json()
         return d
 
@@ -261,6 +267,7 @@ class GeneratorOptions:
         d["gain_floor_columns"] = tuple(int(c) for c in d.get("gain_floor_columns", ()))
         d["closure_columns"] = tuple(int(c) for c in d.get("closure_columns", ()))
         d["jitter_weights"] = tuple(float(w) for w in d.get("jitter_weights", ()))
+        d["speech_columns"] = tuple(int(c) for c in d.get("speech_columns", ()))
         if d.get("viseme_path") is not None:
             d["viseme_path"] = VisemeReader.from_json(d["viseme_path"])
         return cls(**d)
@@ -409,6 +416,7 @@ class Generator(nn.Module):
         # net.mouth_still_below reads stillness instead of still_below.
         self.register_buffer("still_gated", _column_mask(n, options.still_group), persistent=False)
         self.register_buffer("mouth_gate", _column_mask(n, options.mouth_columns), persistent=False)
+        self.register_buffer("speech_gate", _column_mask(n, options.speech_columns), persistent=False)
         weights = torch.tensor(options.jitter_weights, dtype=torch.float32) if options.jitter_weights else None
         if weights is not None and len(weights) != n:
             raise ValueError(f"jitter_weights has {len(weights)} numbers for {n} controls")
@@ -614,8 +622,8 @@ class Generator(nn.Module):
                          ) -> tuple[torch.Tensor, torch.Tensor, None]:
         """``base``: the statistics' transfer plus the trunk's residual (smoothed; with ``still_only``
         on the input's still controls alone, bounded by the target style's spread and without a mean
-        of its own), with ``keep_jitter`` the input's jitter given back (over the take or per control), closed
-        lips kept closed."""
+        of its own), with ``speech_columns`` the speech moved from the take's own moments, with ``keep_jitter``
+        the input's jitter given back (over the take or per control), closed lips kept closed."""
         base = self.start(x, style)
         codes = style.to(x.dtype).unsqueeze(1).expand(-1, x.shape[1], -1)
         z, h_n = self.trunk(torch.cat([x, base, codes], dim=-1), h0)
@@ -634,6 +642,10 @@ class Generator(nn.Module):
             residual = torch.tanh(residual) * spread * share
             residual = residual - residual.mean(dim=1, keepdim=True)
         y = base + residual
+        if self.speech_gate is not None and not self.training:
+            # a take's whole span, not a training window: its own level and spread need the whole take
+            own = self.base.from_take(x, style[:, :self.spec.n_styles], style[:, self.spec.n_styles:])
+            y = torch.where(self.speech_gate, own, y)
         if self.options.keep_jitter and not self.training:
             # a take's whole span, not a training window: a second is too short to read a control's jitter
             y = keep_jitter(x, y, self.options.keep_jitter, self.jitter_weights)

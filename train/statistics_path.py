@@ -27,6 +27,10 @@ statistic: where the data shows no more, G stays the statistic. The pieces:
   rig's units (``net.jitter_scope = "take"``) or a gain per control (``"control"``): the transfer
   keeps how crisply the performance moves frame to frame, whatever the style does to its slower
   motion;
+- :meth:`MomentBase.from_take`: with ``net.speech_from_take``, at transfer time only, the speech
+  controls moved from the take's own moments over time to the target style's (moment matching
+  from the source style's training moments clips a take whose jaw sits lower than those takes'
+  still, and the mouth stops speaking);
 - :class:`ClosureKeeper`: the output's closed lips kept closed where the input's are
   (:func:`facts.statistics.closure.keep_closures`, in normalised units).
 
@@ -53,6 +57,9 @@ _MIN_SD = 1e-6
 #: shrink the band tenfold, and a bound keeps an output the style holds nearly still from being
 #: blown up into the input's noise.
 JITTER_MAX_GAIN = 16.0
+#: The least share of the larger of the two styles' spreads that :meth:`MomentBase.from_take` counts a
+#: take's own spread as, so its gain is at most 4 times the target's spread over the source's.
+TAKE_SPREAD_FLOOR = 0.25
 _JITTER_STEPS = 24  # bisection steps: the gain to within 16 / 2**24
 _STILL_JITTER = 1e-7  # mean |second difference| of a control held still (float32 rounding), normalised units
 
@@ -183,6 +190,20 @@ class MomentBase(nn.Module):
     def spread(self, code: torch.Tensor) -> torch.Tensor:
         """The standard deviation ``[B, N]`` (normalised) of each control in the style of ``code [B, C]``."""
         return self._moments(code)[1]
+
+    def from_take(self, x: torch.Tensor, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """``x [B, T, N]`` moved from its own moments over time to those of code ``target``: every
+        control comes out with the target style's training mean and spread whatever level the take
+        sits at, so a take whose level the source style's training takes do not share is not clipped
+        still. The take's spread counts as at least :data:`TAKE_SPREAD_FLOOR` of the larger of the two
+        styles' (a control that barely moves is not blown up into the target's spread); clipped as
+        :meth:`forward` clips."""
+        _, ss = self._moments(source)
+        mt, st = self._moments(target)
+        floor = (torch.maximum(ss, st) * TAKE_SPREAD_FLOOR).unsqueeze(1).to(x.dtype)
+        spread = torch.maximum(x.std(dim=1, keepdim=True, correction=0), floor).clamp_min(_MIN_SD)
+        y = (x - x.mean(dim=1, keepdim=True)) / spread * st.unsqueeze(1).to(x.dtype) + mt.unsqueeze(1).to(x.dtype)
+        return clip_to_span(y, x, self.low.to(x.dtype), self.high.to(x.dtype))
 
     def forward(self, x: torch.Tensor, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """``x [B, T, N]`` moved from codes ``source`` to ``target`` ``[B, C]``, clipped to the training

@@ -188,6 +188,7 @@ class StarGANTrainer(Trainer):
                         ("net.mouth_gain_floor", net.mouth_gain_floor > 0),
                         ("net.keep_jitter", net.keep_jitter),
                         ("net.jitter_scope", net.jitter_scope != NetConfig.jitter_scope),
+                        ("net.speech_from_take", net.speech_from_take),
                         ("net.keep_closures", net.keep_closures),
                         ("net.closure_quantile", net.closure_quantile > 0),
                         ("net.closure_group", net.closure_group),
@@ -225,8 +226,8 @@ class StarGANTrainer(Trainer):
         fps = float(self.store.fps)
         window = max(1, 2 * round(net.residual_seconds * fps / 2) + 1)  # centred, so odd
         if net.jitter_scope != NetConfig.jitter_scope and not net.keep_jitter:
-            raise FactsError(f"net.jitter_scope={net.jitter_scope!r} says how net.keep_jitter keeps the input's jitter: "
-                             "set net.keep_jitter=true")
+            raise FactsError(f"net.jitter_scope={net.jitter_scope!r} says how net.keep_jitter keeps the input's "
+                             "jitter: set net.keep_jitter=true")
         group: tuple[int, ...] = ()
         if net.still_only_group:
             if not net.still_only:
@@ -250,6 +251,13 @@ class StarGANTrainer(Trainer):
                 if not np.any(coef[list(closing)] != 0):
                     raise FactsError(f"net.closure_group={net.closure_group!r}: none of its controls moves the "
                                      f"lips' gap on {self.lip_gap.source}, so none could close the lips")
+        speech: tuple[int, ...] = ()
+        if net.speech_from_take:
+            try:
+                speech = tuple(motion_columns(self.store.rig, self.store.control_names, "speech",
+                                              "net.speech_from_take"))
+            except FactsError:
+                speech = ()  # a rig without speech controls: nothing to move from the take
         floored: tuple[int, ...] = ()
         if net.mouth_gain_floor > 0:
             try:
@@ -265,6 +273,7 @@ class StarGANTrainer(Trainer):
                                 keep_jitter=jitter_band(fps) if net.keep_jitter else 0,
                                 jitter_weights=(tuple(float(v) for v in self.store.std)
                                                 if net.keep_jitter and net.jitter_scope == "take" else ()),
+                                speech_columns=speech,
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0,
                                 closure_quantile=net.closure_quantile, closure_columns=closing)
 
