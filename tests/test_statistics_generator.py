@@ -22,7 +22,14 @@ from facts.toolkit.formats import read_clip
 from facts.toolkit.rigs import control_key, mouth_indices
 from facts.train.config import load_config
 from facts.train.networks import GeneratorOptions
-from facts.train.statistics_path import JITTER_MAX_GAIN, binomial_smooth, keep_jitter, still_share
+from facts.train.statistics_path import (
+    JITTER_MAX_GAIN,
+    MomentBase,
+    binomial_smooth,
+    clip_to_span,
+    keep_jitter,
+    still_share,
+)
 from facts.train.train_stargan import StarGANTrainer
 
 CPU = None
@@ -274,6 +281,67 @@ def test_keep_jitter_over_the_take_gives_its_raw_jitter_back_by_one_gain() -> No
         GeneratorOptions(base="moments", keep_jitter=5, jitter_weights=(1.0, 0.0))
 
 
+def test_keep_jitter_reads_the_jitter_after_the_clip_when_given_the_bounds() -> None:
+    g = torch.Generator().manual_seed(5)
+    t = torch.arange(600, dtype=torch.float64) / 60
+    # a control resting at its floor, 0, that the input lifts in bursts with a little noise
+    x = (torch.relu(torch.sin(2 * torch.pi * 0.4 * t)) * 0.5 + 0.02 * torch.rand(600, generator=g,
+                                                                               dtype=torch.float64))[None, :, None]
+    y = binomial_smooth(x, 3) * 0.8 - 0.01  # a calmer transfer that sits a little lower
+    low, high = torch.zeros(1, dtype=torch.float64), torch.ones(1, dtype=torch.float64)
+
+    def clipped_jitter(r: torch.Tensor) -> float:
+        return float(_jitter(clip_to_span(r, x, low, high))[0])
+
+    blind, aware = keep_jitter(x, y, 5), keep_jitter(x, y, 5, bounds=(low, high))
+    assert clipped_jitter(blind) < 0.97 * float(_jitter(x)[0])  # the clip takes off what was given back
+    assert clipped_jitter(aware) == pytest.approx(float(_jitter(x)[0]), rel=1e-4)
+
+
+def test_from_take_moves_a_take_from_its_own_moments_to_the_targets() -> None:
+    base = MomentBase(3, (2,))
+    with torch.no_grad():
+        base.mean.copy_(torch.tensor([[0.0, 0.0, 0.0], [-1.0, 2.0, 0.5]]))
+        base.sd.copy_(torch.tensor([[1.0, 1.0, 1.0], [0.5, 0.5, 0.5]]))
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(1, 600, 3, generator=g, dtype=torch.float64)
+    x[..., 0] = x[..., 0] * 0.5 - 3.0  # a take whose level the source style's takes do not share
+    x[..., 2] = 0.3 + 0.01 * x[..., 2]  # one that barely moves
+    source, target = torch.tensor([[1.0, 0.0]]), torch.tensor([[0.0, 1.0]])
+    plain, own = base(x, source, target)[0], base.from_take(x, source, target)[0]
+    assert float(plain[:, 0].mean()) == pytest.approx(-2.5, abs=0.05)  # the statistics keep its distance
+    assert torch.allclose(own[:, :2].mean(0), torch.tensor([-1.0, 2.0], dtype=torch.float64), atol=1e-9)
+    assert torch.allclose(own[:, :2].std(0, correction=0), torch.tensor([0.5, 0.5], dtype=torch.float64), rtol=1e-9)
+    assert torch.allclose(own[:, :2], (x[0, :, :2] - x[0, :, :2].mean(0)) / x[0, :, :2].std(0, correction=0) * 0.5
+                          + torch.tensor([-1.0, 2.0], dtype=torch.float64), atol=1e-9)  # affine in the take
+    # the still control's spread counts as a quarter of the larger style's: a gain of 0.5 / 0.25, not 50
+    gain = float(own[:, 2].std(correction=0) / x[0, :, 2].std(correction=0))
+    assert gain == pytest.approx(0.5 / 0.25, rel=1e-6)
+
+
+def test_speech_from_take_acts_on_the_speech_controls_at_transfer_time_only(data, tmp_path):
+    store = open_dataset(data / "ds")
+    names = list(store.control_names)
+    g = _trainer(store, tmp_path / "s", ["steps=1", "net.speech_from_take=true"]).nets["generator"]
+    plain = _trainer(store, tmp_path / "p", ["steps=1"]).nets["generator"]
+    plain.load_state_dict(g.state_dict())
+    speech = list(g.options.speech_columns)
+    assert {"jawOpen", "mouthFunnel"} <= {names[c] for c in speech} and names.index("mouthSmileLeft") not in speech
+    x = torch.as_tensor(np.random.default_rng(2).normal(0, 1, (1, 240, len(names))), dtype=torch.float32)
+    code = torch.as_tensor(np.concatenate([one_hot(np.array([[0]]), store.style_axes),
+                                           one_hot(np.array([[1]]), store.style_axes)], -1))
+    with torch.no_grad():
+        assert torch.equal(g.train()(x, code)[0], plain.train()(x, code)[0])  # training is the same
+        y, y_plain = g.eval()(x, code)[0], plain.eval()(x, code)[0]
+        own = g.base.from_take(x, code[:, :2], code[:, 2:])
+    others = [c for c in range(len(names)) if c not in speech]
+    lips = set(np.flatnonzero(g.closures.coef.numpy() != 0))
+    assert torch.equal(y[..., [c for c in others if c not in lips]], y_plain[..., [c for c in others if c not in lips]])
+    assert not torch.allclose(y[..., speech], y_plain[..., speech])
+    free = [c for c in speech if c not in lips]  # the closure correction blends the lips' back
+    assert torch.allclose(y[..., free], own[..., free], atol=1e-6)
+
+
 @pytest.mark.parametrize("scope", ["take", "control"])
 def test_keep_jitter_acts_at_transfer_time_only(data, tmp_path, scope):
     store = open_dataset(data / "ds")
@@ -308,6 +376,7 @@ def test_keep_jitter_acts_at_transfer_time_only(data, tmp_path, scope):
 
 
 @pytest.mark.parametrize("mouth", ["net.mouth_still_below=1e-4", "net.mouth_gain_floor=0.5", "net.keep_jitter=true",
+                                   "net.speech_from_take=true",
                                    "net.closure_quantile=0.9", "net.closure_quantile=0.9 net.closure_group=speech"])
 def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     run = tmp_path / "g"
@@ -479,7 +548,8 @@ def _another_performer_through_a_reference(data, tmp_path, model, capsys) -> Non
 def test_options_that_need_the_base_are_refused_without_it(data, tmp_path):
     store = open_dataset(data / "ds")
     for key in ("net.still_only=true", "net.still_only_group=mouth", "net.residual_seconds=0.5", "net.keep_jitter=true",
-                "net.jitter_scope=control", "net.mouth_gain_floor=0.5", "net.closure_quantile=0.9",
+                "net.jitter_scope=control", "net.speech_from_take=true", "net.mouth_gain_floor=0.5",
+                "net.closure_quantile=0.9",
                 "net.closure_group=speech"):
         with pytest.raises(FactsError, match=f"{key.split('=')[0]} belongs to a generator on a statistical base"):
             StarGANTrainer(load_config(None, [key, "loss.mouth=none", "steps=1"]), store, tmp_path / "paper", CPU)

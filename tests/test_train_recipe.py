@@ -73,6 +73,7 @@ def test_shipped_recipes_load(name):
         assert (cfg.net.closure_quantile, cfg.net.closure_group) == (0.9, "speech")
         assert cfg.loss.mouth == "none" and cfg.loss.lambda_cyc == 0.0
         assert cfg.net.keep_jitter and cfg.net.jitter_scope == "take"  # the take's jitter, each control's share G's
+        assert cfg.net.speech_from_take  # the speech from the take's own level, so a quiet take keeps speaking
 
 
 def test_no_recipe_names_a_removed_key():

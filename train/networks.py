@@ -648,7 +648,7 @@ class Generator(nn.Module):
             y = torch.where(self.speech_gate, own, y)
         if self.options.keep_jitter and not self.training:
             # a take's whole span, not a training window: a second is too short to read a control's jitter
-            y = keep_jitter(x, y, self.options.keep_jitter, self.jitter_weights)
+            y = keep_jitter(x, y, self.options.keep_jitter, self.jitter_weights, (self.base.low, self.base.high))
         if self.closures is not None:
             y = self.closures(x, y)
         return y, h_n, None

@@ -106,7 +106,8 @@ def jitter_band(fps: float) -> int:
     return 2 * max(1, round(2 * fps / 60)) + 1
 
 
-def keep_jitter(x: torch.Tensor, y: torch.Tensor, frames: int, weights: torch.Tensor | None = None) -> torch.Tensor:
+def keep_jitter(x: torch.Tensor, y: torch.Tensor, frames: int, weights: torch.Tensor | None = None,
+                bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """``y [B, T, N]`` (a transfer of ``x``, same units) with its fast band, ``y`` minus its
     :func:`binomial_smooth` over ``frames``, scaled by a gain in ``[0, JITTER_MAX_GAIN]`` found by
     bisection so that the mean absolute second difference over time is ``x``'s (as near as the
@@ -117,29 +118,36 @@ def keep_jitter(x: torch.Tensor, y: torch.Tensor, frames: int, weights: torch.Te
     With ``weights [N]`` (each control's raw units per unit of ``x``) one gain scales every control
     of a take, so that the take's jitter in raw units, over all its controls, is the input's: the
     frame-to-frame crispness comes back while how it is shared among the controls stays the style's.
+    With ``bounds`` (the training range ``low, high [N]``) the jitter is read after the clip the
+    output gets (:func:`clip_to_span`), so what the clip takes off a control resting at its bound
+    is given back too; the result itself is left for that clip.
     """
     if x.shape[1] < 3:
         return y
     fast = y - binomial_smooth(y, frames)
-    d_slow, d_fast = _second_difference(y - fast), _second_difference(fast)
+    slow = y - fast
 
-    def jitter(d: torch.Tensor) -> torch.Tensor:
-        per_control = d.abs().mean(dim=1, keepdim=True)
+    def jitter(r: torch.Tensor) -> torch.Tensor:
+        if bounds is not None:
+            r = clip_to_span(r, x, bounds[0].to(r.dtype), bounds[1].to(r.dtype))
+        per_control = _second_difference(r).abs().mean(dim=1, keepdim=True)
         if weights is None:
             return per_control
-        return (per_control * weights.to(d.dtype)).sum(dim=2, keepdim=True)
+        return (per_control * weights.to(r.dtype)).sum(dim=2, keepdim=True)
 
-    want = jitter(_second_difference(x))
+    want = jitter(x)
     low = torch.zeros_like(want)
     high = torch.full_like(want, JITTER_MAX_GAIN)
     for _ in range(_JITTER_STEPS):
         gain = 0.5 * (low + high)
-        over = jitter(d_slow + gain * d_fast) > want
+        over = jitter(slow + gain * fast) > want
         high = torch.where(over, gain, high)
         low = torch.where(over, low, gain)
     gain = 0.5 * (low + high)
     still = _STILL_JITTER if weights is None else _STILL_JITTER * weights.to(y.dtype).sum()
-    moving = (want > still) & (jitter(d_fast) > still)
+    d_fast = _second_difference(fast).abs().mean(dim=1, keepdim=True)
+    fast_jitter = d_fast if weights is None else (d_fast * weights.to(y.dtype)).sum(dim=2, keepdim=True)
+    moving = (want > still) & (fast_jitter > still)
     gain = torch.where(moving, gain, torch.ones_like(gain))
     return y + (gain - 1.0) * fast
 
