@@ -407,6 +407,7 @@ def test_the_mouths_options_export_with_parity(data, tmp_path, capsys, mouth):
     assert main(["info", str(run / "final.safetensors")]) == 0
     line = next(s for s in capsys.readouterr().out.splitlines() if "on a statistical base" in s)
     assert ("the take's jitter kept at transfer (5-frame band)" in line) == ("keep_jitter" in mouth)
+    assert ("the speech moved from the take's own moments at transfer" in line) == ("speech_from_take" in mouth)
     assert "closed lips kept" in line
     if "keep_jitter" not in mouth:
         return

@@ -435,7 +435,8 @@ def describe(path: str | Path) -> list[str]:
             over = "the take's" if g.jitter_weights else "each control's"
             jitter = (f"{over} jitter kept at transfer ({g.keep_jitter}-frame band)" if g.keep_jitter
                       else "jitter as trained")
-            lines.append(f"  on a statistical base ({g.base}): {closures}; {jitter}")
+            speech = "; the speech moved from the take's own moments at transfer" if g.speech_columns else ""
+            lines.append(f"  on a statistical base ({g.base}): {closures}{speech}; {jitter}")
         if g.viseme_path is not None:
             frames = (f"the {2 * g.viseme_context} frames before each frame and itself" if g.viseme_causal
                       else f"+-{g.viseme_context} frames")

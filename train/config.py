@@ -142,8 +142,8 @@ class NetConfig:
     keep_jitter: bool = False
     """With ``base``, at transfer time (evaluation mode, ``facts transfer``, the ONNX export): the
     output's fast band (the output minus its binomial smoothing over 5 frames at 60 fps, 3 at 25 or
-    30) is scaled over the take, by 0 to 16, so its jitter (mean absolute second difference) is the
-    input's: the style reshapes the slower motion and the transfer keeps how crisply the take moves
+    30) is scaled over the take, by 0 to 16, so its jitter (mean absolute second difference, read
+    after the clip to the training range) is the input's: the style reshapes the slower motion and the transfer keeps how crisply the take moves
     frame to frame. Over what, ``net.jitter_scope`` says. Costs the motion judges a little (measured
     on real takes: docs/experiments-log.md). Training windows are left alone: a second is too short
     to read a jitter."""
