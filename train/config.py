@@ -143,10 +143,10 @@ class NetConfig:
     """With ``base``, at transfer time (evaluation mode, ``facts transfer``, the ONNX export): the
     output's fast band (the output minus its binomial smoothing over 5 frames at 60 fps, 3 at 25 or
     30) is scaled over the take, by 0 to 16, so its jitter (mean absolute second difference, read
-    after the clip to the training range) is the input's: the style reshapes the slower motion and the transfer keeps how crisply the take moves
-    frame to frame. Over what, ``net.jitter_scope`` says. Costs the motion judges a little (measured
-    on real takes: docs/experiments-log.md). Training windows are left alone: a second is too short
-    to read a jitter."""
+    after the clip to the training range) is the input's: the style reshapes the slower motion and
+    the transfer keeps how crisply the take moves frame to frame. Over what, ``net.jitter_scope``
+    says. Costs the motion judges a little (measured on real takes: docs/experiments-log.md).
+    Training windows are left alone: a second is too short to read a jitter."""
     jitter_scope: str = "take"
     """With ``keep_jitter``: ``take``, one gain for the whole take, so the take's jitter over all its
     controls in raw units is the input's and each control's share of it stays the style's (a calmer
