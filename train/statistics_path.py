@@ -111,7 +111,7 @@ def keep_jitter(x: torch.Tensor, y: torch.Tensor, frames: int, weights: torch.Te
     """``y [B, T, N]`` (a transfer of ``x``, same units) with its fast band, ``y`` minus its
     :func:`binomial_smooth` over ``frames``, scaled by a gain in ``[0, JITTER_MAX_GAIN]`` found by
     bisection so that the mean absolute second difference over time is ``x``'s (as near as the
-    bounds allow).
+    gain's range allows).
 
     Without ``weights`` the gain is per control; a control still in the input or in the output keeps
     ``y`` as it is (the input has no jitter to give back, or the output holds it still on purpose).
