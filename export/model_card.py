@@ -125,9 +125,9 @@ def jitter_keeping(ckpt: Any) -> dict[str, Any] | None:
     """Whether a checkpoint's generator gives back the input's jitter at transfer (``net.keep_jitter``)
     as the card's ``jitter`` field (its band and scope), or None when it does not."""
     options = _generator_options(ckpt)
-    if options is None or not options.keep_jitter:
+    if options is None or options.jitter_scope is None:
         return None
-    return {"band_frames": int(options.keep_jitter), "scope": "take" if options.jitter_weights else "control"}
+    return {"band_frames": int(options.keep_jitter), "scope": options.jitter_scope}
 
 
 def jitter_scope(card: dict[str, Any]) -> str | None:

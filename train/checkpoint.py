@@ -432,9 +432,8 @@ def describe(path: str | Path) -> list[str]:
         if g.base:
             closures = ("closed lips kept, " + ("one share per take" if g.closure_quantile else "a share per frame")
                         if g.keep_closures else "closed lips not kept")
-            over = "the take's" if g.jitter_weights else "each control's"
-            jitter = (f"{over} jitter kept at transfer ({g.keep_jitter}-frame band)" if g.keep_jitter
-                      else "jitter as trained")
+            over = {"take": "the take's", "control": "each control's"}.get(g.jitter_scope or "")
+            jitter = f"{over} jitter kept at transfer ({g.keep_jitter}-frame band)" if over else "jitter as trained"
             speech = "; the speech moved from the take's own moments at transfer" if g.speech_columns else ""
             lines.append(f"  on a statistical base ({g.base}): {closures}{speech}; {jitter}")
         if g.viseme_path is not None:

@@ -242,6 +242,14 @@ class GeneratorOptions:
         if self.viseme_causal and self.viseme_path is not None and self.viseme_path.spec.viseme_lookahead:
             raise ValueError("a causal viseme path needs a causal viseme reader (lookahead 0)")
 
+    @property
+    def jitter_scope(self) -> str | None:
+        """Over what ``keep_jitter`` keeps the input's jitter: ``take`` (with ``jitter_weights``),
+        ``control``, or None when it is off."""
+        if not self.keep_jitter:
+            return None
+        return "take" if self.jitter_weights else "control"
+
     def to_json(self) -> dict[str, Any]:
         """A JSON-ready dict (:meth:`from_json` reverses it)."""
         d: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}

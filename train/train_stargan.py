@@ -251,20 +251,8 @@ class StarGANTrainer(Trainer):
                 if not np.any(coef[list(closing)] != 0):
                     raise FactsError(f"net.closure_group={net.closure_group!r}: none of its controls moves the "
                                      f"lips' gap on {self.lip_gap.source}, so none could close the lips")
-        speech: tuple[int, ...] = ()
-        if net.speech_from_take:
-            try:
-                speech = tuple(motion_columns(self.store.rig, self.store.control_names, "speech",
-                                              "net.speech_from_take"))
-            except FactsError:
-                speech = ()  # a rig without speech controls: nothing to move from the take
-        floored: tuple[int, ...] = ()
-        if net.mouth_gain_floor > 0:
-            try:
-                floored = tuple(motion_columns(self.store.rig, self.store.control_names, "speech",
-                                               "net.mouth_gain_floor"))
-            except FactsError:
-                floored = ()  # a rig without speech controls: nothing to floor
+        speech = self._speech_columns() if net.speech_from_take or net.mouth_gain_floor > 0 else ()
+        floored = speech if net.mouth_gain_floor > 0 else ()
         return GeneratorOptions(base=net.base, residual_window=window,
                                 mouth_gain_floor=net.mouth_gain_floor if floored else 0.0,
                                 gain_floor_columns=floored,
@@ -273,9 +261,17 @@ class StarGANTrainer(Trainer):
                                 keep_jitter=jitter_band(fps) if net.keep_jitter else 0,
                                 jitter_weights=(tuple(float(v) for v in self.store.std)
                                                 if net.keep_jitter and net.jitter_scope == "take" else ()),
-                                speech_columns=speech,
+                                speech_columns=speech if net.speech_from_take else (),
                                 keep_closures=SPREAD * fps / 60.0 if net.keep_closures else 0.0,
                                 closure_quantile=net.closure_quantile, closure_columns=closing)
+
+    def _speech_columns(self) -> tuple[int, ...]:
+        """The rig's ``speech`` controls' columns (``net.speech_from_take``, ``net.mouth_gain_floor``);
+        none for a rig without speech controls, which those keys then leave alone."""
+        try:
+            return tuple(motion_columns(self.store.rig, self.store.control_names, "speech"))
+        except FactsError:
+            return ()
 
     def _affine_options(self) -> dict[str, Any]:
         """``net.affine_group`` as its columns and, with ``net.affine_pivot = rest``, their rest pose."""
